@@ -21,6 +21,9 @@ def register(subparsers):
                    help="linking radius in px around the predicted position (default: automatic)")
     p.add_argument("--memory", type=int, default=3, help="frames a tracer may be missed (default 3)")
     p.add_argument("--no-cells", action="store_true", help="tracers only: no cell detection")
+    p.add_argument("--processes", type=int, default=None,
+                   help="worker processes for the per-frame detection (default: the cores, at most 4; "
+                        "1: none). The results do not depend on it")
     p.add_argument("--no-figures", action="store_true", help="skip DIR/figures/")
     p.add_argument("-o", "--output", required=True, help="output directory")
     p.set_defaults(func=run)
@@ -33,7 +36,8 @@ def run(args):
     video = open_video(args.video, fps=args.fps, um_per_px=args.um_per_px, channel=args.channel)
     with video:
         result = analyze_video(video, diameter=args.diameter, polarity=args.polarity,
-                               search_range=args.search_range, memory=args.memory, cells=not args.no_cells)
+                               search_range=args.search_range, memory=args.memory, cells=not args.no_cells,
+                               processes=args.processes)
         out = result.save(args.output, figures=not args.no_figures)
     s = result.summary
     v = f", v_RBC {s['v_rbc_mm_s']:.3g} mm/s" if s["v_rbc_mm_s"] is not None else ""

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ptv._pool import available_cores, ordered_map
 from ptv._progress import progress
 from ptv.errors import InputError
 from ptv.io import atomic_directory, open_video
@@ -145,7 +146,7 @@ def _jsonable(obj):
 
 def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, polarity=None,
                   search_range=None, memory=3, min_track_length=10, cells=True, chunk_size=64,
-                  locate_options=None):
+                  locate_options=None, processes=None):
     """Analyze a high-speed video of red blood cells and tracers.
 
     Parameters
@@ -172,12 +173,16 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         Frames per chunk of the streaming pass.
     locate_options : dict, optional
         More options for :func:`ptv.locate_tracers` (threshold, refine, ...).
+    processes : int, optional
+        Worker processes for the per-frame detection (cells and tracers), once the
+        tracers' polarity and spot width are decided on the first chunks; the results do
+        not depend on it.  Default: the cores available, at most 4, and 1 for videos of
+        fewer than 4 chunks left.  1: everything in this process.
 
     Returns
     -------
     Analysis
     """
-    from ptv.detect import locate_block
     from ptv.track import comoving, link
 
     t_start = time.perf_counter()
@@ -191,6 +196,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     polarity = polarity or acq.tracer_polarity
     if polarity not in ("auto", "bright", "dark"):
         raise InputError(f"polarity must be auto, bright or dark, not {polarity!r}")
+    _n_processes(processes, n, chunk_size)  # a bad value fails before any work
     if acq.flow_direction == "-x":
         # mirror the frames once, so that every stage sees the cells move towards +x
         # (DESIGN: x positive downstream); x columns then count from the right edge
@@ -206,21 +212,39 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     features = []
     opts = dict(locate_options or {})
     sigma = opts.pop("sigma", None)
+    work = _ChunkWork(cell_stage, diameter, opts)
     bar = progress(total=n, desc="analyzing")
     t0 = time.perf_counter()
-    for start, block in video.iter_chunks(chunk_size):
-        masks, near = cell_stage.segment(start, block) if cell_stage else (None, None)
-        if polarity == "auto" and near is not None:
-            polarity = _decide_polarity(block, diameter, cell_stage.core(diameter), near, opts) or polarity
-        if sigma is None and near is not None and polarity != "auto":
-            sigma = _decide_sigma(block, diameter, cell_stage.core(diameter), near, polarity, opts)
-        # polarity and spot width are decided once, on the first frame with candidates,
-        # and kept, so that every frame is measured with the same model (as locate_many)
-        f, polarity, sigma = locate_block(block, diameter, polarity=polarity, mask=masks, start=start,
-                                          sigma=sigma, near=near, **opts)
+    chunks = video.iter_chunks(chunk_size)
+    done = 0
+
+    def collect(cells_found, f, n_block):
+        nonlocal done
+        if cells_found is not None and len(cells_found):
+            cell_stage.detections.append(cells_found)
         features.append(f)
-        bar.update(len(block))
-        _release_free_memory()
+        done += n_block
+        bar.update(n_block)
+
+    # polarity and spot width are decided once, on the first frames with candidates, and
+    # kept, so that every frame is measured with the same model (as locate_many); until
+    # then the chunks run here, one after the other, and the rest, whose every input is
+    # then fixed, in worker processes (the results are the same as in one process)
+    for start, block in chunks:
+        cells_found, f, polarity, sigma = work(start, block, polarity, sigma)
+        collect(cells_found, f, len(block))
+        if polarity != "auto" and sigma is not None:
+            break
+    n_proc = _n_processes(processes, n - done, chunk_size)
+    if n_proc > 1:
+        items = ((start, block, polarity, sigma) for start, block in chunks)
+        for cells_found, f, n_block in ordered_map(_run_chunk, items, processes=n_proc, initializer=_install_work,
+                                                   initargs=(work,)):
+            collect(cells_found, f, n_block)
+    else:
+        for start, block in chunks:
+            cells_found, f, polarity, sigma = work(start, block, polarity, sigma)
+            collect(cells_found, f, len(block))
     bar.close()
     timings["detect_s"] = time.perf_counter() - t0
     cell_table, cell_summary = cell_stage.finish() if cell_stage else (_empty_cells(), [])
@@ -308,6 +332,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "n_features": int(n_features),
         "n_tracks": int(tracks["particle"].nunique()) if len(tracks) else 0,
         "flow_direction": acq.flow_direction,
+        "processes": n_proc,
         "scene": "pair" if len(cell_summary) >= 2 else ("single cell" if cell_summary else "no cells"),
         "notes": notes,
         "timings_s": timings,
@@ -317,6 +342,59 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
             summary[key.replace("_summary", "")] = results.pop(key)
     background = cell_stage.background if cell_stage else None
     return Analysis(cells=cell_table, tracks=tracks, summary=summary, results=results, background=background)
+
+
+class _ChunkWork:
+    """The per-chunk detection: the cells' segmentation, then the tracers (picklable).
+
+    Called with the tracers' polarity and spot width known so far; returns the chunk's
+    cell detections (a DataFrame, or None without a cell stage), its tracer features
+    and the polarity and width carried to the next chunk.
+    """
+
+    def __init__(self, cell_stage, diameter, opts):
+        self.cell_stage, self.diameter, self.opts = cell_stage, diameter, opts
+
+    def __call__(self, start, block, polarity, sigma):
+        from ptv.detect import locate_block
+
+        stage, diameter, opts = self.cell_stage, self.diameter, self.opts
+        cells_found, masks, near = stage.segment(start, block) if stage else (None, None, None)
+        if polarity == "auto" and near is not None:
+            polarity = _decide_polarity(block, diameter, stage.core(diameter), near, opts) or polarity
+        if sigma is None and near is not None and polarity != "auto":
+            sigma = _decide_sigma(block, diameter, stage.core(diameter), near, polarity, opts)
+        f, polarity, sigma = locate_block(block, diameter, polarity=polarity, mask=masks, start=start,
+                                          sigma=sigma, near=near, **opts)
+        _release_free_memory()
+        return cells_found, f, polarity, sigma
+
+
+_WORK = None  # a worker process's _ChunkWork
+
+
+def _install_work(work):
+    global _WORK
+    _WORK = work
+
+
+def _run_chunk(start, block, polarity, sigma):
+    cells_found, f, _, _ = _WORK(start, block, polarity, sigma)
+    return cells_found, f, len(block)
+
+
+_MAX_AUTO_PROCESSES = 4
+
+
+def _n_processes(processes, frames_left, chunk_size):
+    """Worker processes for the rest of the pass (1: none, all in this process)."""
+    if processes is None:
+        if frames_left < 4 * chunk_size:  # forking and feeding workers would not pay
+            return 1
+        return max(1, min(available_cores(), _MAX_AUTO_PROCESSES))
+    if isinstance(processes, bool) or not isinstance(processes, (int, np.integer)) or processes < 1:
+        raise InputError(f"processes must be a whole number >= 1, not {processes!r}")
+    return int(processes)
 
 
 def _free_mask(near, core):
@@ -653,22 +731,21 @@ class _CellStage:
         self.tracks = None
 
     def segment(self, start, block):
-        """Segment the cells of a block; return the detection masks and near-label images.
+        """Segment the cells of a block: its cell detections, detection masks and near-label images.
 
         The masks exclude only what lies outside a plausible channel.  Cells are masked
         after the pass, once it is known which blobs are cells: ``near[k]`` holds, per
         pixel, the label of the blob within ``margin_px`` (0 where none), so that each
-        tracer detection can be tied to the blob under it.
+        tracer detection can be tied to the blob under it.  The detections are the
+        caller's to keep (in ``detections``): this may run in a worker process.
         """
         from ptv.detect import detect_cells_block
 
         if not self.active:
-            return [None] * len(block), None
+            return None, [None] * len(block), None
         cells, _, near = detect_cells_block(block, self.bg, self.walls, start=start, margin_px=self.margin_px,
                                             um_per_px=self.acq.um_per_px, flow_direction="+x")
-        if len(cells):
-            self.detections.append(cells)
-        return [self.inside] * len(block), near
+        return cells, [self.inside] * len(block), near
 
     def core(self, diameter):
         """The channel without a band of max(8 px, 1.5 diameters) along the walls (or None)."""

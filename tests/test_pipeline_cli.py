@@ -68,6 +68,8 @@ def test_failed_analysis_leaves_previous_output(beads, tmp_path, capsys, monkeyp
     (["--diameter", "1"], "diameter must be"),
     (["--polarity", "grey"], "invalid choice"),
     (["--fps", "0"], "fps must be positive"),
+    (["--processes", "0"], "processes must be a whole number >= 1"),
+    (["--processes", "two"], "invalid int value"),
 ])
 def test_analyze_bad_options(args, fragment, beads, tmp_path, capsys):
     code = main(["analyze", str(beads), "--um-per-px", "0.23", "--fps", "9000", *args, "-o", str(tmp_path / "o")])

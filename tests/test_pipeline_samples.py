@@ -74,6 +74,33 @@ def test_save_writes_design_outputs(analysed, tmp_path):
     assert len(back) == len(result.tracks)
 
 
+def test_worker_processes_give_the_same_result():
+    # the per-chunk detection of all chunks after the first runs in worker processes
+    # with every input fixed: the outcome must be the very same tables and summary as
+    # in one process, to the last bit (cluster.avi: 5 chunks of 64, 4 of them in workers)
+    from conftest import DATA
+
+    path = DATA.parent.parent / "sample_videos" / "cluster.avi"
+    one, two = ptv.analyze_video(path, processes=1), ptv.analyze_video(path, processes=2)
+    assert (one.summary["processes"], two.summary["processes"]) == (1, 2)
+    assert len(two.tracks) > 1000 and len(two.cells) > 400  # a real scene, not an empty one
+    pd.testing.assert_frame_equal(two.tracks, one.tracks)
+    pd.testing.assert_frame_equal(two.cells, one.cells)
+    a, b = dict(one.summary), dict(two.summary)
+    for s in (a, b):
+        del s["timings_s"], s["processes"]
+    assert a == b
+
+
+def test_bad_process_count_is_refused_before_any_work():
+    from conftest import DATA
+
+    path = DATA.parent.parent / "sample_videos" / "slipper.avi"
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ptv.errors.InputError, match="processes"):
+            ptv.analyze_video(path, processes=bad)
+
+
 def test_flow_towards_minus_x_gives_the_same_answers(tmp_path):
     # the croissant sample mirrored left-right, with flow_direction "-x" in its sidecar:
     # every number must be the same as for the original (x counts from the right edge)
