@@ -80,13 +80,16 @@ if mode == "trackpy":
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         tp.locate(video[0], 5, invert=True, minmass=25, engine="numba")  # numba compilation
-t, c = time.perf_counter(), time.process_time()
+def cpu(who):
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+t, c = time.perf_counter(), cpu(resource.RUSAGE_SELF) + cpu(resource.RUSAGE_CHILDREN)
 extra = {}
 if mode == "decode":
     for _, block in video.iter_chunks(64):
         pass
 elif mode == "ptv":
-    result = ptv.analyze_video(video)
+    result = ptv.analyze_video(video, processes=n_par)
     extra = {"tracks": result.summary["n_tracks"], "features": result.summary["n_features"]}
     if not warm:
         extra["heap_mb"] = tracemalloc.get_traced_memory()[1] / 2**20
@@ -101,11 +104,12 @@ else:
             tr = tp.link(f, 6, memory=3, adaptive_stop=0.5)
             extra["adaptive"] = True
     extra.update(tracks=int(tr.particle.nunique()), features=len(f))
-dt, dc = time.perf_counter() - t, time.process_time() - c
-if mode == "trackpy" and n_par > 1:
-    dc = float("nan")  # its worker processes' CPU time is not this process's
+# CPU time of this process and of its worker processes (reaped by then: trackpy's pool
+# and ptv's are shut down before they return)
+dt, dc = time.perf_counter() - t, cpu(resource.RUSAGE_SELF) + cpu(resource.RUSAGE_CHILDREN) - c
 print(json.dumps({"fps": len(video) / dt, "cpu_fps": len(video) / dc,
-                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, **extra}))
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "child_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, **extra}))
 """
 
 
@@ -169,29 +173,39 @@ def main():
         runs = [("trackpy", "trackpy", path, 1), ("trackpy 2", "trackpy", path, 2)]
         for name, p in files.items():
             if p is not None:
-                runs += [(f"decode {name}", "decode", p, 1), (f"ptv {name}", "ptv", p, 1)]
+                runs += [(f"decode {name}", "decode", p, 1), (f"ptv {name}", "ptv", p, 1),
+                         (f"ptv2 {name}", "ptv", p, 2)]
         rows = best_of(runs, args.repeats)
         print(f"{args.frames} frames of 80 x 1024, ~30 tracers in view, best of {args.repeats}\n")
-        print(f"{'run':<50}{'frames/s':>10}{'CPU f/s':>10}{'tracks':>8}{'peak RSS MB':>13}")
+        print("CPU f/s: frames per second of CPU time, the workers' included; peak RSS: the main process "
+              "(the largest worker's)\n")
+        print(f"{'run':<56}{'frames/s':>10}{'CPU f/s':>10}{'tracks':>8}{'peak RSS MB':>16}")
         labels = {"trackpy": "trackpy.batch + link, 1 process (raw AVI)",
                   "trackpy 2": "trackpy.batch + link, 2 processes (raw AVI)"}
         for label, r in rows.items():
-            name = labels.get(label, label.replace("ptv ", "ptv.analyze_video, ").replace("decode ", "bare decode, "))
+            name = labels.get(label, label.replace("ptv2 ", "ptv.analyze_video, 2 processes, ")
+                              .replace("ptv ", "ptv.analyze_video, 1 process, ").replace("decode ", "bare decode, "))
             if r.get("adaptive"):
                 name += " [adaptive]"
-            print(f"{name:<50}{r['fps']:>10,.1f}{r['cpu_fps']:>10,.1f}{r.get('tracks', ''):>8}{r['rss_mb']:>13.0f}")
-        tp1, tp2, ptv1 = rows["trackpy"], rows["trackpy 2"], rows["ptv raw AVI"]
+            rss = f"{r['rss_mb']:.0f}" + (f" ({r['child_rss_mb']:.0f})" if r["child_rss_mb"] > 50 else "")
+            print(f"{name:<56}{r['fps']:>10,.1f}{r['cpu_fps']:>10,.1f}{r.get('tracks', ''):>8}{rss:>16}")
+        tp1, tp2 = rows["trackpy"], rows["trackpy 2"]
+        ptv1, ptv2 = rows["ptv raw AVI"], rows["ptv2 raw AVI"]
         print()
-        print(f"ptv / trackpy (1 process):   {ptv1['fps'] / tp1['fps']:.2f}x wall, "
+        print(f"ptv / trackpy, 1 process each:     {ptv1['fps'] / tp1['fps']:.2f}x wall, "
               f"{ptv1['cpu_fps'] / tp1['cpu_fps']:.2f}x CPU   (goal 5x)")
-        print(f"ptv / trackpy (2 processes): {ptv1['fps'] / tp2['fps']:.2f}x wall")
+        print(f"ptv / trackpy, 2 processes each:   {ptv2['fps'] / tp2['fps']:.2f}x wall, "
+              f"{ptv2['cpu_fps'] / tp2['cpu_fps']:.2f}x CPU")
+        print(f"ptv 2 processes / trackpy 1:       {ptv2['fps'] / tp1['fps']:.2f}x wall (each tool's default here)")
         for name in files:
             if f"ptv {name}" not in rows:
                 print(f"{name}: OpenCV could not write it here")
                 continue
-            p, d = rows[f"ptv {name}"], rows[f"decode {name}"]
-            print(f"{name:<10} ptv / decode: {100 * p['fps'] / d['fps']:5.1f} % wall, "
-                  f"{100 * p['cpu_fps'] / d['cpu_fps']:5.1f} % CPU   (goal 20 %)")
+            d = rows[f"decode {name}"]
+            for k, label in (("ptv", "1 process"), ("ptv2", "2 processes")):
+                p = rows[f"{k} {name}"]
+                print(f"{name:<10} ptv ({label:<11}) / decode: {100 * p['fps'] / d['fps']:5.1f} % wall, "
+                      f"{100 * p['cpu_fps'] / d['cpu_fps']:5.1f} % CPU   (goal 20 %)")
         if args.long:
             video = open_video(path)
             frames = [video[i] for i in range(len(video))]
