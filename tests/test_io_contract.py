@@ -166,6 +166,17 @@ def test_random_access_equals_iteration(backend):
         np.testing.assert_array_equal(video[int(i)], sequential[i], err_msg=f"frame {i}")
 
 
+def test_strided_views_equal_iteration(backend):
+    # sparse views read frame by frame: forward skips of up to 16 frames decode through
+    # (OpenCV containers), longer ones seek; both must land on the very frame asked for
+    video, _, _ = backend
+    sequential = np.stack(list(video))
+    for step in (5, 17):
+        for start in (0, 3):
+            np.testing.assert_array_equal(np.stack(list(video[start::step])), sequential[start::step],
+                                          err_msg=f"step {step} from {start}")
+
+
 def test_negative_indices(backend):
     video, _, _ = backend
     n = len(video)

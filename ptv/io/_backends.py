@@ -68,6 +68,9 @@ class RawAviVideo(Video):
             self._avi.close()
 
 
+_GRAB_AHEAD = 16  # frames: skip forward by decoding up to this many, seek beyond
+
+
 class OpenCVVideo(Video):
     """Any container OpenCV's FFmpeg backend decodes (MJPEG, FFV1, H.264, ...).
 
@@ -157,7 +160,17 @@ class OpenCVVideo(Video):
     def _read_block(self, start, stop):
         if self._cap is None:
             raise VideoError(f"{self.path.name} is closed")
-        if start != self._pos:
+        if 0 < start - self._pos <= _GRAB_AHEAD:
+            # a short skip forward (a subsample spread over a short video, e.g. the
+            # background model's): decoding the frames in between is cheaper than a
+            # seek, which costs ~20 frames' decoding (FFV1 31 ms against 1.4 ms a frame,
+            # MJPEG 2.9 against 0.17 ms on bench_pipeline's 80 x 1024 video)
+            while self._pos < start:
+                if not self._cap.grab():
+                    bad, self._pos = self._pos, -1
+                    raise VideoError(f"{self.path.name}: frame {bad} cannot be decoded")
+                self._pos += 1
+        elif start != self._pos:
             self._cap.set(self._cv2.CAP_PROP_POS_FRAMES, start)
             self._pos = start
         out = np.empty((stop - start, *self._shape), self._dtype)
