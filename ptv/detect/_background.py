@@ -16,6 +16,7 @@ import dataclasses
 import math
 import warnings
 
+import cv2
 import numba
 import numpy as np
 from scipy import ndimage, signal
@@ -118,13 +119,10 @@ def estimate_background(frames, *, n_frames=200, chunk_size=64, dark_objects=Tru
         sample = np.concatenate([block for _, block in frames[idx].iter_chunks(chunk_size)], axis=0)
     else:
         sample = np.asarray(frames)[idx]
-    # One row per pixel (its samples contiguous): sorting and selecting along the last
-    # axis is several times faster than along the first.
     k = sample.shape[0]
-    # (transposed before the conversion: fewer bytes to move for 8-bit frames)
-    srt = np.ascontiguousarray(sample.reshape(k, -1).T).astype(np.float32, copy=False)
-    srt.sort(axis=1)
-    med = (0.5 * (srt[:, (k - 1) // 2] + srt[:, k // 2])).reshape(shape)
+    srt = _sorted_samples(sample)
+    lo_px, hi_px = srt[:, (k - 1) // 2], srt[:, k // 2]
+    med = _half_sum(lo_px, hi_px).reshape(shape)
     if k < 2:  # one frame: no temporal spread; a spatial estimate stands in
         sigma = np.full(shape, max(_spatial_noise(med), 1.0 / math.sqrt(12.0)), np.float32)
         return Background(image=med.astype(np.float32), sigma=sigma, frames_used=idx)
@@ -137,28 +135,67 @@ def estimate_background(frames, *, n_frames=200, chunk_size=64, dark_objects=Tru
         # in at least ~15 % of the frames).  This recovers the background under a cell
         # that covers a pixel in most frames (the plain median fails beyond half), and
         # clips only 0.4 % of the noise's lower tail elsewhere (a bias of 0.01 sigma).
-        # The samples are sorted once: the window is two counts and two lookups.
-        sig = sigma.reshape(-1)
-        top = srt[:, int(0.9 * (k - 1))]
-        j0 = np.sum(srt < (top - 4.0 * sig)[:, None], axis=1)
-        j1 = np.sum(srt <= (top + 4.0 * sig)[:, None], axis=1)
-        cnt = np.maximum(j1 - j0, 1)
-        rows = np.arange(srt.shape[0])
-        a = srt[rows, np.minimum(j0 + (cnt - 1) // 2, k - 1)]
-        b = srt[rows, np.minimum(j0 + cnt // 2, k - 1)]
-        med = (0.5 * (a + b)).reshape(shape)
+        # The samples are sorted once: the window is two binary searches and two lookups.
+        med = _window_median(srt, sigma.reshape(-1), int(0.9 * (k - 1))).reshape(shape)
     if warn and k >= 10:
         _check_coverage(sample, med, sigma, dark_objects=dark_objects)
     return Background(image=med.astype(np.float32), sigma=sigma, frames_used=idx)
+
+
+# dtypes whose samples are sorted as they are (exact in float32, no conversion); the
+# others are converted to float32 first
+_SORT_AS_IS = (np.dtype(np.uint8), np.dtype(np.int8), np.dtype(np.uint16), np.dtype(np.int16),
+               np.dtype(np.float32))
+
+
+def _sorted_samples(sample):
+    """(M * N, k) array: each pixel's k samples, contiguous and sorted in increasing order.
+
+    One row per pixel: sorting along the last axis is several times faster than along
+    the first.  8- and 16-bit samples stay in their dtype (exact in float32, so every
+    statistic below is the same as on a float32 copy; 8-bit rows are radix-sorted),
+    others are converted to float32 as before.
+    """
+    k = sample.shape[0]
+    flat = np.ascontiguousarray(sample.reshape(k, -1))
+    if flat.dtype in _SORT_AS_IS:
+        # OpenCV's blocked transpose: about 10x numpy's strided copy on these shapes
+        srt = cv2.transpose(flat) if k > 1 else flat.T.copy()
+        srt.sort(axis=1, kind="stable" if srt.dtype.itemsize == 1 else None)
+        return srt
+    srt = np.ascontiguousarray(flat.T).astype(np.float32, copy=False)
+    srt.sort(axis=1)
+    return srt
+
+
+def _half_sum(a, b):
+    """``0.5 * (a + b)`` in float32 (as numpy on float32 samples)."""
+    return np.float32(0.5) * (a.astype(np.float32) + b.astype(np.float32))
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_at_least(row, x, strict):
+    """Number of entries of the sorted ``row`` below ``x`` (``strict``) or at most ``x``."""
+    lo, hi = 0, row.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        v = np.float32(row[mid])
+        if v < x or (not strict and v == x):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 @numba.njit(cache=True, nogil=True)
 def _sorted_mad(srt, med):
     """``np.median(np.abs(srt - med[:, None]), axis=1)`` for rows sorted in increasing order.
 
-    The absolute deviations of a sorted row fall on both sides of the median in
-    increasing order, so their middle order statistics come from merging the two
-    sides outwards (O(k) per row, no partition); float32 arithmetic as numpy's.
+    The absolute deviations of a sorted row form two sorted lists, one on each side of
+    the median (read outwards), so each middle order statistic is the k-th smallest of
+    two sorted lists: a binary search, O(log k) per row (no partition, no merge);
+    float32 arithmetic as numpy's on float32 samples (``srt`` may hold 8- or 16-bit
+    integers: exact in float32).
     """
     n, k = srt.shape
     out = np.empty(n, np.float32)
@@ -167,25 +204,64 @@ def _sorted_mad(srt, med):
     half = np.float32(0.5)
     for i in range(n):
         m = med[i]
-        p = 0
-        while p < k and srt[i, p] < m:
-            p += 1
-        left = p - 1
-        right = p
-        a = np.float32(0.0)
-        b = np.float32(0.0)
-        for rank in range(hi_rank + 1):
-            if right >= k or (left >= 0 and abs(srt[i, left] - m) <= abs(srt[i, right] - m)):
-                d = abs(srt[i, left] - m)
-                left -= 1
-            else:
-                d = abs(srt[i, right] - m)
-                right += 1
-            if rank == lo_rank:
-                a = d
-            if rank == hi_rank:
-                b = d
-        out[i] = (a + b) * half if lo_rank != hi_rank else a
+        row = srt[i]
+        p = _first_at_least(row, m, True)  # the first sample >= m
+        a = _kth_deviation(row, m, p, lo_rank + 1)
+        if lo_rank != hi_rank:
+            out[i] = (a + _kth_deviation(row, m, p, hi_rank + 1)) * half
+        else:
+            out[i] = a
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _kth_deviation(row, m, p, t):
+    """The ``t``-th smallest (1-based) of ``|row - m|``, ``row`` sorted, ``row[p:] >= m > row[:p]``.
+
+    Left list ``A[i] = |row[p - 1 - i] - m|`` and right list ``B[j] = |row[p + j] - m|``
+    are both increasing; the t smallest are ``A[:i]`` and ``B[:t - i]`` for the
+    smallest ``i`` with ``A[i] >= B[t - i - 1]``.
+    """
+    na = p
+    nb = row.shape[0] - p
+    lo = max(0, t - nb)
+    hi = min(t, na)
+    while lo < hi:
+        i = (lo + hi) // 2
+        if abs(np.float32(row[p - 1 - i]) - m) < abs(np.float32(row[p + t - i - 1]) - m):
+            lo = i + 1
+        else:
+            hi = i
+    i = lo
+    j = t - i
+    best = np.float32(-1.0)
+    if i > 0:
+        best = abs(np.float32(row[p - i]) - m)
+    if j > 0:
+        best = max(best, abs(np.float32(row[p + j - 1]) - m))
+    return best
+
+
+@numba.njit(cache=True, nogil=True)
+def _window_median(srt, sig, top_rank):
+    """Per row: the median of the samples within 4 ``sig`` of the row's ``top_rank``-th.
+
+    ``srt`` sorted rows: the window's ends are two binary searches; float32 arithmetic
+    as numpy's on float32 samples.
+    """
+    n, k = srt.shape
+    out = np.empty(n, np.float32)
+    four = np.float32(4.0)
+    half = np.float32(0.5)
+    for i in range(n):
+        row = srt[i]
+        top = np.float32(row[top_rank])
+        j0 = _first_at_least(row, top - four * sig[i], True)
+        j1 = _first_at_least(row, top + four * sig[i], False)
+        cnt = max(j1 - j0, 1)
+        a = np.float32(row[min(j0 + (cnt - 1) // 2, k - 1)])
+        b = np.float32(row[min(j0 + cnt // 2, k - 1)])
+        out[i] = half * (a + b)
     return out
 
 
@@ -230,11 +306,19 @@ def _check_coverage(sample, med, sigma, *, dark_objects, k=5.0, min_px=50):
     # at once, without its float32 copies): counts of the frames beyond k sigma.
     n_hi = np.zeros(med.shape, np.int64)
     n_lo = None if dark_objects else np.zeros(med.shape, np.int64)
-    for a in range(0, sample.shape[0], 16):
-        dev = (sample[a:a + 16] / scale[a:a + 16, None, None] - med) / sigma
-        n_hi += np.count_nonzero(dev > k, axis=0)
-        if n_lo is not None:
-            n_lo += np.count_nonzero(dev < -k, axis=0)
+    if np.result_type(sample.dtype, scale.dtype, med.dtype, sigma.dtype) == np.float32:
+        # one compiled pass, float32 as numpy's below (no deviation array)
+        kk = sample.shape[0]
+        _count_beyond(np.ascontiguousarray(sample.reshape(kk, -1)), scale.astype(np.float32),
+                      med.astype(np.float32).reshape(-1), sigma.astype(np.float32).reshape(-1),
+                      np.float32(k), n_hi.reshape(-1), n_hi.reshape(-1) if n_lo is None else n_lo.reshape(-1),
+                      n_lo is not None)
+    else:
+        for a in range(0, sample.shape[0], 16):
+            dev = (sample[a:a + 16] / scale[a:a + 16, None, None] - med) / sigma
+            n_hi += np.count_nonzero(dev > k, axis=0)
+            if n_lo is not None:
+                n_lo += np.count_nonzero(dev < -k, axis=0)
     brighter = n_hi / sample.shape[0]
     odd = (brighter if dark_objects else np.maximum(brighter, n_lo / sample.shape[0])) > fraction
     n = int(odd.sum())
@@ -243,6 +327,33 @@ def _check_coverage(sample, med, sigma, *, dark_objects, k=5.0, min_px=50):
                       f"{fraction:.0%} of the sampled frames: something (a slow or resting cell) covers them "
                       "in most of the video, and the median holds it; cells there will be missed",
                       BackgroundWarning, stacklevel=3)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")  # no zero-division check: vectorized
+def _count_beyond(sample, scale, med, sigma, k, n_hi, n_lo, both):
+    """Per pixel: frames whose ``(sample / scale - med) / sigma`` exceeds ``k`` (and, with
+    ``both``, is below ``-k``), float32 arithmetic; ``sample`` (frames, pixels).
+
+    Branch-free inner loops over pixels (which the compiler vectorizes)."""
+    nf, npx = sample.shape
+    hi = np.zeros(npx, np.int32)
+    lo = np.zeros(npx, np.int32)
+    for a in range(nf):
+        sc = scale[a]
+        row = sample[a]
+        if both:
+            for p in range(npx):
+                dev = (np.float32(row[p]) / sc - med[p]) / sigma[p]
+                hi[p] += np.int32(dev > k)
+                lo[p] += np.int32(dev < -k)
+        else:
+            for p in range(npx):
+                dev = (np.float32(row[p]) / sc - med[p]) / sigma[p]
+                hi[p] += np.int32(dev > k)
+    for p in range(npx):
+        n_hi[p] += hi[p]
+        if both:
+            n_lo[p] += lo[p]
 
 
 def _spatial_noise(image):
