@@ -13,7 +13,8 @@ from scipy.spatial import cKDTree
 from scipy.special import ndtri
 
 from ..errors import InputError
-from ._refine import close_pairs, fit_centroid, fit_mle, shape_moments, split_scan, windows_and_start
+from ._refine import (close_pairs, fit_centroid, fit_mle, segment_close_pairs, shape_moments, split_scan,
+                      windows_and_start)
 
 __all__ = ["locate_tracers", "locate_many", "locate_block"]
 
@@ -36,8 +37,20 @@ def _robust_std_of(values):
     """
     if values.size == 0:
         return 0.0
-    med = np.median(values)
-    return 1.4826 * float(np.median(np.abs(values - med)))
+    med = _median_of(values)
+    return 1.4826 * float(_median_of(np.abs(values - med)))
+
+
+def _median_of(a):
+    """``np.median`` of a vector without NaN, by one partition (np.median's own call
+    chain, with its two-element partition, took four times as long on ~4096 values):
+    the middle value, or the mean of the middle two in ``a``'s dtype."""
+    n = a.size
+    h = n // 2
+    part = np.partition(a, h)
+    if n % 2:
+        return part[h]
+    return (part[:h].max() + part[h]) / part.dtype.type(2)
 
 
 def _subsample(a, mask, step):
@@ -214,12 +227,37 @@ def _gauss_ksize(sigma_k):
     return int(round(8.0 * sigma_k + 1.0)) | 1
 
 
-def _filtered(img32, sigma_k, box):
-    """Matched filter minus local mean: Gaussian(sigma_k) - box mean (box x box)."""
+def _filtered(img32, sigma_k, box, out=None):
+    """Matched filter minus local mean: Gaussian(sigma_k) - box mean (box x box).
+
+    ``out``: where to write it (an (M, N) float32 array), else a new array.
+    """
     k = _gauss_ksize(sigma_k)
     g = cv2.GaussianBlur(img32, (k, k), sigma_k, borderType=cv2.BORDER_REFLECT)
     bg = cv2.blur(img32, (box, box), borderType=cv2.BORDER_REFLECT)
-    return g - bg, bg
+    return np.subtract(g, bg, out=out), bg
+
+
+_FILTER_AS_IS = (np.dtype(np.uint8), np.dtype(np.uint16))
+
+
+def _filtered_int(img, sigma_k, box, out=None):
+    """:func:`_filtered` of ``img.astype(np.float32)`` for an 8- or 16-bit frame, the
+    same bits without the float32 copy: OpenCV's separable Gaussian reads the integers
+    directly (the same float32 kernel and sums as ``GaussianBlur`` on floats), and the
+    box mean of integers is their exact sum times 1 / box^2 in double, rounded to float32,
+    as ``cv2.blur`` computes it on floats (a third faster than that)."""
+    k = _gauss_ksize(sigma_k)
+    kern = _gauss_kernel(k, sigma_k)
+    g = cv2.sepFilter2D(img, cv2.CV_32F, kern, kern, borderType=cv2.BORDER_REFLECT)
+    bg = cv2.boxFilter(img, cv2.CV_64F, (box, box), borderType=cv2.BORDER_REFLECT).astype(np.float32)
+    return np.subtract(g, bg, out=out), bg
+
+
+@functools.lru_cache(maxsize=16)
+def _gauss_kernel(k, sigma_k):
+    """The float32 kernel ``cv2.GaussianBlur(float32 image, (k, k), sigma_k)`` uses."""
+    return cv2.getGaussianKernel(k, sigma_k, cv2.CV_32F)
 
 
 @functools.lru_cache(maxsize=16)
@@ -280,21 +318,57 @@ def _excess(z, mask, level):
 
 
 def _peaks(f, sign, level, separation, mask):
-    """Local extrema of ``sign * f`` above ``level`` (strict: a plateau gives several)."""
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * separation + 1, 2 * separation + 1))
-    if sign > 0:
-        ext = cv2.dilate(f, k, borderType=cv2.BORDER_REPLICATE)
-        hit = (f >= ext) & (f > level)
-    else:
-        ext = cv2.erode(f, k, borderType=cv2.BORDER_REPLICATE)
-        hit = (f <= ext) & (f < -level)
+    """Local extrema of ``sign * f`` above ``level`` (strict: a plateau gives several).
+
+    A pixel is a candidate when no pixel of the elliptical neighbourhood of radius
+    ``separation`` (OpenCV's structuring element, clipped at the image edges) is
+    higher (for ``sign < 0``: lower); the pixels in raster order.  That is what a
+    dilation (or erosion) of the whole frame and a comparison give, but only the few
+    pixels above the level are tested (the dilation cost 10 % of a frame).
+    """
+    hit = (f > level) if sign > 0 else (f < -level)
     if mask is not None:
         hit &= mask
-    pts = cv2.findNonZero(hit.view(np.uint8))  # much faster than np.nonzero on big frames
+    pts = cv2.findNonZero(hit.view(np.uint8))  # raster order; much faster than np.nonzero
     if pts is None:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    pts = pts.reshape(-1, 2).astype(np.intp)
+    pts = pts.reshape(-1, 2)
+    dy, dx = _ellipse_offsets(int(separation))
+    keep = _is_extremum(f, float(sign), pts, dy, dx)
+    pts = pts[keep].astype(np.intp)
     return pts[:, 1], pts[:, 0]
+
+
+@functools.lru_cache(maxsize=8)
+def _ellipse_offsets(separation):
+    """(dy, dx) offsets of OpenCV's elliptical structuring element of radius ``separation``."""
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * separation + 1, 2 * separation + 1))
+    dy, dx = np.nonzero(k)
+    return (dy - separation).astype(np.int64), (dx - separation).astype(np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _is_extremum(f, sign, pts, dy, dx):
+    """For each (x, y) of ``pts``: no pixel at the offsets (within the image) has a
+    larger ``sign * f``."""
+    h, w = f.shape
+    out = np.empty(pts.shape[0], np.bool_)
+    neg = sign < 0
+    for n in range(pts.shape[0]):
+        j, i = pts[n, 0], pts[n, 1]
+        v = -f[i, j] if neg else f[i, j]
+        peak = True
+        for o in range(dy.shape[0]):
+            ii = i + dy[o]
+            jj = j + dx[o]
+            if ii < 0 or ii >= h or jj < 0 or jj >= w:
+                continue
+            q = -f[ii, jj] if neg else f[ii, jj]
+            if q > v:
+                peak = False
+                break
+        out[n] = peak
+    return out
 
 
 def _drop_close(cy, cx, score, dist):
@@ -328,12 +402,19 @@ class _Prepared:
     """Everything about one frame that does not depend on the candidates' refinement."""
 
 
-def _filtered_frame(img, diameter, sigma, noise_model):
-    """The matched-filtered frame ``f`` (before normalization), its box mean, image32."""
+def _filtered_frame(img, diameter, sigma, noise_model, out=None):
+    """The matched-filtered frame ``f`` (before normalization), its box mean, image32.
+
+    (image32, the float32 image filtered, is None for 8- and 16-bit unsigned frames
+    without the Anscombe transform: they are filtered as they are.)
+    """
     sigma_k = float(sigma) if sigma is not None else float(diameter) / 5.0
     box = 2 * int(round(diameter)) + 1
-    img32 = img.astype(np.float32)  # a copy: the caller's array is never touched
     gain, offset, _, name = noise_model
+    if name != "poisson" and img.dtype in _FILTER_AS_IS:
+        f, bg = _filtered_int(img, sigma_k, box, out)
+        return f, bg, None, sigma_k, box
+    img32 = img.astype(np.float32)  # a copy: the caller's array is never touched
     if name == "poisson":
         # Anscombe transform: Poisson counts -> sqrt(k + 3/8), noise of standard
         # deviation 1/2 and nearly symmetric, so that the threshold's false-alarm rate
@@ -347,7 +428,7 @@ def _filtered_frame(img, diameter, sigma, noise_model):
             np.maximum(img32, np.float32(0.0), out=img32)
         img32 += np.float32(0.375)
         cv2.sqrt(img32, dst=img32)
-    f, bg = _filtered(img32, sigma_k, box)
+    f, bg = _filtered(img32, sigma_k, box, out)
     return f, bg, img32, sigma_k, box
 
 
@@ -361,8 +442,10 @@ def _noise_sample(f, inv_gain, mask):
     return vals[:: max(1, vals.size // 4096)]
 
 
-def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model):
-    f, bg, img32, sigma_k, box = _filtered_frame(img, diameter, sigma, noise_model)
+def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model, out=None):
+    """Candidates of one frame: the significance map ``p.f`` (in ``out`` if given), the
+    polarity ``p.sign``, the candidates ``p.cy, p.cx`` and their ``p.signif``."""
+    f, bg, img32, sigma_k, box = _filtered_frame(img, diameter, sigma, noise_model, out)
     inv_gain = _inv_noise_gain(img.shape, sigma_k, box)
     name = noise_model[3]
     if name == "poisson":
@@ -399,7 +482,8 @@ def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_
     p.f, p.bg, p.sd_f, p.sign, p.sigma_k, p.box, p.sep = f, bg, sd_f, sign, sigma_k, box, sep
     vals = f[cy, cx]
     signif = np.abs(vals) / sd_f
-    if len(np.unique(vals)) < len(vals):  # ties (plateaus): keep one per neighbourhood
+    srt = np.sort(vals)
+    if np.any(srt[1:] == srt[:-1]):  # ties (plateaus): keep one per neighbourhood
         keep = _drop_close(cy, cx, signif, sep - 1e-9)
         cy, cx, signif = cy[keep], cx[keep], signif[keep]
     p.cy, p.cx, p.signif = cy, cx, signif
@@ -834,6 +918,165 @@ def locate_many(frames, diameter, *, polarity="auto", mask=None, sigma=None, **o
     return df
 
 
+def _segment_pairs(cy, cx, seg, r):
+    """:func:`_pairs` of each frame's candidates (``seg``: frame boundaries), global indices.
+
+    The same pairs in the same order per frame as :func:`_pairs` (whose order fixes
+    the order in which a window adds its neighbours' light, hence the last bits of the
+    fits): brute force up to ``_BRUTE_FORCE`` candidates, the k-d tree beyond.
+    """
+    sizes = np.diff(seg)
+    big = sizes > _BRUTE_FORCE
+    pairs = segment_close_pairs(cx, cy, seg, 2 * r, both=True, skip=big)
+    if big.any():
+        extra = [pairs]
+        for g in np.flatnonzero(big):
+            a, b = seg[g], seg[g + 1]
+            pg = _pairs(cy[a:b], cx[a:b], r)
+            if pg is not None:
+                extra.append(pg + a)
+        pairs = np.concatenate(extra)
+    return pairs if len(pairs) else None
+
+
+def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts):
+    """:func:`_locate_arrays` on the frames ``ks`` of ``block`` with a given ``sigma``.
+
+    The same numbers as frame by frame, with the windows, the fits and the shape
+    moments of all the frames' candidates in one compiled call each (a frame's
+    refinement no longer pays a dozen calls of overhead): candidates of different
+    frames never interact (the fits' neighbour lists stay within a frame), and
+    frames of another polarity or noise model are fitted in a call of their own.
+
+    Returns the merged column arrays and the number of rows per frame.
+    """
+    refine, fit_sigma, noise = opts["refine"], opts["fit_sigma"], opts["noise"]
+    threshold, max_iter = float(opts["threshold"]), opts["max_iter"]
+    if fit_sigma and refine != "mle":
+        raise InputError("fit_sigma needs refine='mle'.")
+    n_fr = len(ks)
+    h, w = block.shape[1:]
+    F = np.empty((n_fr, h, w), np.float32)  # the significance maps of the frames
+    preps, models, imgs, fmasks = [], [], [], []
+    saturation = opts["saturation"]
+    for t, k in enumerate(ks):
+        img, mask = _check(block[k], diameter, polarity, masks[k], refine, noise)
+        if saturation == "auto":
+            saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
+        nm = noise_model if noise_model is not None else _noise_model(
+            img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"])
+        preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t]))
+        models.append(nm)
+        imgs.append(img)
+        fmasks.append(mask)
+    sig = float(sigma)
+    r = max(2, int(math.ceil(3.0 * sig)))
+    counts = np.array([len(p.cy) for p in preps], dtype=np.int64)
+    seg = np.concatenate([[0], np.cumsum(counts)])
+    n = int(seg[-1])
+    if n == 0:
+        return _empty_arrays(), np.zeros(n_fr, np.int64)
+    cy = np.concatenate([p.cy for p in preps]).astype(np.int64)
+    cx = np.concatenate([p.cx for p in preps]).astype(np.int64)
+    signif = np.concatenate([p.signif for p in preps])
+    fi = np.repeat(np.arange(n_fr, dtype=np.int64), counts)
+    wdt = 2 * r + 1
+    win, wt = np.empty((n, wdt, wdt)), np.empty((n, wdt, wdt))
+    params, ep_x, ep_y = np.empty((n, 5)), np.empty(n), np.empty(n)
+    ok = np.zeros(n, bool)
+    images = block[np.asarray(ks)] if not (ks[0] == 0 and len(ks) == len(block)) else block
+    # frames fitted together: one polarity and one noise model (usually all of them)
+    groups = {}
+    for t, p in enumerate(preps):
+        if counts[t]:
+            groups.setdefault((p.sign, tuple(models[t][:3])), []).append(t)
+    for (sign, nm3), ts in groups.items():
+        if len(ts) == n_fr:
+            sel = slice(None)
+            gseg = seg
+        else:
+            sel = np.concatenate([np.arange(seg[t], seg[t + 1]) for t in ts])
+            gseg = np.concatenate([[0], np.cumsum(counts[ts])])
+        gcy, gcx = cy[sel], cx[sel]
+        gwin, gwt, x0, y0, A0, b0 = windows_and_start(images, F, gcy, gcx, r, saturation, sign, frame=fi[sel])
+        if refine == "fast":
+            gpar, sd, gok = fit_centroid(gwin, gwt, x0, y0, sig, sign=sign, noise=nm3)
+            gex, gey = sd[:, 0], sd[:, 1]
+        else:
+            pairs = _segment_pairs(gcy, gcx, gseg, r)
+            gpar, cov, gok = fit_mle(gwin, gwt, x0, y0, A0, b0, sig, sign=sign, noise=nm3,
+                                     fit_sigma=fit_sigma, n_iter=max_iter, pairs=pairs, cy=gcy, cx=gcx,
+                                     saturation=saturation)
+            with np.errstate(invalid="ignore"):
+                gex, gey = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
+        win[sel], wt[sel], params[sel], ep_x[sel], ep_y[sel], ok[sel] = gwin, gwt, gpar, gex, gey, gok
+    if refine == "mle" and opts["split"]:
+        # as _locate_arrays: one round of splitting per frame (photon counts only), and
+        # the frames that gained spots are put back together with their new candidates
+        parts, changed = [], False
+        for t, p in enumerate(preps):
+            a, b = seg[t], seg[t + 1]
+            part = (p, win[a:b], wt[a:b], params[a:b], ep_x[a:b], ep_y[a:b], ok[a:b])
+            if models[t][3] == "poisson" and ok[a:b].any():
+                q, *rest, n_new = _split(imgs[t], p, win[a:b], wt[a:b], params[a:b], ok[a:b], sig, r=r,
+                                         threshold=threshold, mask=fmasks[t], noise_model=models[t][:3],
+                                         saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter,
+                                         ep=(ep_x[a:b], ep_y[a:b]))
+                if n_new:
+                    part, changed = (q, *rest), True
+            parts.append(part)
+        if changed:
+            preps = [part[0] for part in parts]
+            counts = np.array([len(p.cy) for p in preps], dtype=np.int64)
+            seg = np.concatenate([[0], np.cumsum(counts)])
+            cy = np.concatenate([p.cy for p in preps]).astype(np.int64)
+            cx = np.concatenate([p.cx for p in preps]).astype(np.int64)
+            signif = np.concatenate([p.signif for p in preps])
+            fi = np.repeat(np.arange(n_fr, dtype=np.int64), counts)
+            win, wt, params, ep_x, ep_y, ok = (np.concatenate([part[j] for part in parts]) for j in range(1, 7))
+    x = cx + params[:, 0]
+    y = cy + params[:, 1]
+    ok &= (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
+    by_mask = {}
+    for t, m in enumerate(fmasks):
+        if m is not None and counts[t]:
+            by_mask.setdefault(id(m), (m, []))[1].append(t)
+    for m, ts in by_mask.values():
+        sel = np.flatnonzero(ok & np.isin(fi, ts)) if len(ts) < n_fr else np.flatnonzero(ok)
+        ok[sel] = m[np.round(y[sel]).astype(int), np.round(x[sel]).astype(int)]
+    idx = np.flatnonzero(ok)
+    # two candidates of a frame that converged onto one spot (a ragged blob): as
+    # _drop_close frame by frame, called only for the frames where a pair is that close
+    kept_counts = np.bincount(fi[idx], minlength=n_fr)
+    kseg = np.concatenate([[0], np.cumsum(kept_counts)])
+    close = segment_close_pairs(y[idx], x[idx], kseg, 0.5 * sig, skip=kept_counts > _BRUTE_FORCE)
+    redo = np.union1d(fi[idx[close[:, 0]]], np.flatnonzero(kept_counts > _BRUTE_FORCE))
+    if len(redo):
+        keep = np.ones(len(idx), bool)
+        for t in redo:
+            a, b = kseg[t], kseg[t + 1]
+            if b - a > 1:
+                j = idx[a:b]
+                keep[a:b] = _drop_close(y[j], x[j], signif[j], 0.5 * sig)
+        idx = idx[keep]
+    size, ecc = np.empty(len(idx)), np.empty(len(idx))
+    signs = np.array([p.sign for p in preps])[fi[idx]]
+    for sign in np.unique(signs):
+        sel = signs == sign
+        j = idx[sel]
+        size[sel], ecc[sel] = shape_moments(win[j], wt[j], params[j, 0], params[j, 1], params[j, 3],
+                                            float(sign), float(diameter) / 2.0)
+    s_used = params[idx, 4]
+    A = np.abs(params[idx, 2])
+    cols = {
+        "x": x[idx], "y": y[idx], "mass": A, "size": size, "ecc": ecc,
+        "signal": A / (2 * np.pi * s_used**2),
+        "ep": np.sqrt(0.5 * (ep_x[idx] ** 2 + ep_y[idx] ** 2)), "ep_x": ep_x[idx], "ep_y": ep_y[idx],
+        "background": params[idx, 3], "sigma": s_used, "significance": signif[idx],
+    }
+    return cols, np.bincount(fi[idx], minlength=n_fr)
+
+
 def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma=None, near=None,
                  **options):
     """:func:`locate_tracers` on a block of frames, as ``ptv.analyze_video`` calls it.
@@ -893,23 +1136,30 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         imgs, sample_masks = [im for im, _ in sample], [m for _, m in sample]
         noise_model = _noise_model_of(imgs, sample_masks, opts["noise"], opts["gain"], opts["offset"],
                                       opts["read_noise"])
-    out, counts, labels = [], [], []
-    h, w = block.shape[1:]
-    for k in range(n_frames):
+    out, counts = [], []
+    k = 0
+    while k < n_frames and sigma is None:
+        # until a frame with candidates decides the polarity and sigma: frame by frame
         cols, attrs = _locate_arrays(block[k], diameter, polarity=polarity, mask=masks[k], sigma=sigma,
                                      noise_model=noise_model, **opts)
-        n = len(cols["x"])
         out.append(cols)
-        counts.append(n)
-        if near is not None:
-            iy = np.clip(np.rint(cols["y"]).astype(int), 0, h - 1)
-            ix = np.clip(np.rint(cols["x"]).astype(int), 0, w - 1)
-            labels.append(near[k][iy, ix])
-        if attrs.get("n_candidates", 0) > 0 and sigma is None:
+        counts.append(len(cols["x"]))
+        if attrs.get("n_candidates", 0) > 0:
             polarity, sigma = attrs["polarity"], attrs["sigma"]
+        k += 1
+    if k < n_frames:
+        cols, n_per = _locate_batch(block, range(k, n_frames), diameter, polarity=polarity, masks=masks,
+                                    sigma=sigma, noise_model=noise_model, opts=opts)
+        out.append(cols)
+        counts.extend(int(c) for c in n_per)
     merged = {c: np.concatenate([o[c] for o in out]) if out else np.zeros(0) for c in COLUMNS}
     df = _to_frame(merged, None)
-    df["frame"] = np.repeat(np.arange(int(start), int(start) + len(out), dtype=np.int64), counts)
+    frame = np.repeat(np.arange(int(start), int(start) + n_frames, dtype=np.int64), counts)
+    df["frame"] = frame
     if near is not None:
-        df["near_label"] = np.concatenate(labels) if labels else np.zeros(0, np.asarray(near).dtype)
+        h, w = block.shape[1:]
+        iy = np.clip(np.rint(merged["y"]).astype(int), 0, h - 1)
+        ix = np.clip(np.rint(merged["x"]).astype(int), 0, w - 1)
+        near = near if isinstance(near, np.ndarray) else np.asarray(near)
+        df["near_label"] = near[frame - int(start), iy, ix]
     return df, polarity, sigma

@@ -25,12 +25,15 @@ _EPS = 1e-6
 _INV_SQRT2 = 1.0 / math.sqrt(2.0)
 
 
-@numba.njit(cache=True, nogil=True)
-def _start_kernel(image, f, cy, cx, r, saturation, sign, win, wt, x0, y0, A0, b0):
-    h, w_img = image.shape
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _start_kernel(image, f, fi, cy, cx, r, saturation, sign, win, wt, x0, y0, A0, b0):
+    """``image, f`` (T, M, N): candidate ``i`` lies in frame ``fi[i]``."""
+    _, h, w_img = image.shape
     w = 2 * r + 1
     for i in range(cy.shape[0]):
         yc, xc = cy[i], cx[i]
+        img = image[fi[i]]
+        fk = f[fi[i]]
         ring_sum = 0.0
         ring_n = 0.0
         for a in range(w):
@@ -38,7 +41,7 @@ def _start_kernel(image, f, cy, cx, r, saturation, sign, win, wt, x0, y0, A0, b0
             rc = min(max(row, 0), h - 1)
             for c in range(w):
                 col = xc - r + c
-                v = float(image[rc, min(max(col, 0), w_img - 1)])
+                v = float(img[rc, min(max(col, 0), w_img - 1)])
                 win[i, a, c] = v
                 inside = 0 <= row < h and 0 <= col < w_img and v < saturation
                 wt[i, a, c] = 1.0 if inside else 0.0
@@ -53,19 +56,19 @@ def _start_kernel(image, f, cy, cx, r, saturation, sign, win, wt, x0, y0, A0, b0
         b0[i] = b
         A0[i] = amp if sign * amp > 0 else sign * 1e-3 * (abs(b) + 1.0)
         # parabola through the filtered image at the peak and its two neighbours
-        f0 = float(f[yc, xc])
-        x0[i] = _vertex(float(f[yc, max(xc - 1, 0)]), f0, float(f[yc, min(xc + 1, w_img - 1)]))
-        y0[i] = _vertex(float(f[max(yc - 1, 0), xc]), f0, float(f[min(yc + 1, h - 1), xc]))
+        f0 = float(fk[yc, xc])
+        x0[i] = _vertex(float(fk[yc, max(xc - 1, 0)]), f0, float(fk[yc, min(xc + 1, w_img - 1)]))
+        y0[i] = _vertex(float(fk[max(yc - 1, 0), xc]), f0, float(fk[min(yc + 1, h - 1), xc]))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _vertex(fm, f0, fp):
     den = fm - 2.0 * f0 + fp
     off = 0.5 * (fm - fp) / den if den != 0.0 else 0.0
     return min(max(off, -0.5), 0.5)
 
 
-def windows_and_start(image, f, cy, cx, r, saturation=None, sign=1.0):
+def windows_and_start(image, f, cy, cx, r, saturation=None, sign=1.0, *, frame=None):
     """Windows of half-width ``r`` around integer pixels ``(cy, cx)`` and the fits' start.
 
     One compiled pass (the numpy version, a dozen small array operations per frame,
@@ -76,6 +79,9 @@ def windows_and_start(image, f, cy, cx, r, saturation=None, sign=1.0):
     neighbours per axis, clipped to +-0.5 px; ``A0, b0`` (n,), the background as the
     mean of the window's valid outer ring and the amplitude as the rest (with the sign
     ``sign``, else a small amplitude of that sign).
+
+    ``image`` and ``f`` may also be blocks of frames (T, M, N), with ``frame`` (n,) the
+    frame of each candidate: the windows of a whole block in one call.
     """
     n = len(cy)
     w = 2 * r + 1
@@ -83,13 +89,16 @@ def windows_and_start(image, f, cy, cx, r, saturation=None, sign=1.0):
     wt = np.empty((n, w, w))
     x0, y0, A0, b0 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     if n:
-        _start_kernel(image, f, np.asarray(cy, np.int64), np.asarray(cx, np.int64), int(r),
-                      np.inf if saturation is None else float(saturation), float(sign),
+        image, f = np.asarray(image), np.asarray(f)
+        if image.ndim == 2:
+            image, f, frame = image[None], f[None], np.zeros(n, np.int64)
+        _start_kernel(image, f, np.asarray(frame, np.int64), np.asarray(cy, np.int64), np.asarray(cx, np.int64),
+                      int(r), np.inf if saturation is None else float(saturation), float(sign),
                       win, wt, x0, y0, A0, b0)
     return win, wt, x0, y0, A0, b0
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _close_kernel(x, y, d2max, both, out):
     n = x.shape[0]
     m = 0
@@ -118,7 +127,40 @@ def close_pairs(x, y, dist, *, both=False):
     return out[:m]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _segment_close_kernel(x, y, seg, skip, d2max, both, out):
+    m = 0
+    for g in range(seg.shape[0] - 1):
+        if skip[g]:
+            continue
+        for i in range(seg[g], seg[g + 1]):
+            for j in range(seg[g] if both else i + 1, seg[g + 1]):
+                if j == i:
+                    continue
+                dx = x[i] - x[j]
+                dy = y[i] - y[j]
+                if dx * dx + dy * dy <= d2max:
+                    out[m, 0] = i
+                    out[m, 1] = j
+                    m += 1
+    return m
+
+
+def segment_close_pairs(x, y, seg, dist, *, both=False, skip=None):
+    """:func:`close_pairs` within each segment ``seg[g]:seg[g + 1]`` of the points (the
+    candidates of one frame each), in one call; indices are global, rows in the order
+    :func:`close_pairs` gives segment by segment. Segments with ``skip[g]`` are left out.
+    """
+    seg = np.asarray(seg, np.int64)
+    sizes = np.diff(seg)
+    skip = np.zeros(len(sizes), np.bool_) if skip is None else np.asarray(skip, np.bool_)
+    out = np.empty((int(np.sum(np.where(skip, 0, sizes * (sizes - 1)))), 2), dtype=np.int64)
+    m = _segment_close_kernel(np.asarray(x, np.float64), np.asarray(y, np.float64), seg, skip,
+                              float(dist) ** 2, bool(both), out)
+    return out[:m]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _erf_parts(u, c, s, e, de_dc, de_ds):
     """Pixel-integrated unit 1-D Gaussian of centre ``c``, sigma ``s`` at pixel centres
     ``u`` (w,), consecutive integers, and its derivatives in ``c`` and ``s``: fills
@@ -138,10 +180,9 @@ def _erf_parts(u, c, s, e, de_dc, de_ds):
         a_lo, cdf_lo, p_lo = a_hi, cdf_hi, p_hi
 
 
-@numba.njit(cache=True, nogil=True)
-def _cholesky_solve(H, g, p, out):
-    """Solve ``H out = g`` for a small symmetric positive-definite ``H``; False if not SPD."""
-    L = np.zeros((p, p))
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _cholesky(H, p, L):
+    """Lower Cholesky factor of a small symmetric ``H`` into ``L``; False if not positive definite."""
     for i in range(p):
         for j in range(i + 1):
             acc = H[i, j]
@@ -153,7 +194,12 @@ def _cholesky_solve(H, g, p, out):
                 L[i, i] = math.sqrt(acc)
             else:
                 L[i, j] = acc / L[j, j]
-    z = np.empty(p)
+    return True
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _cholesky_apply(L, g, p, z, out):
+    """Solve ``L L^T out = g`` (``z`` a work vector)."""
     for i in range(p):
         acc = g[i]
         for k in range(i):
@@ -164,10 +210,19 @@ def _cholesky_solve(H, g, p, out):
         for k in range(i + 1, p):
             acc -= L[k, i] * out[k]
         out[i] = acc / L[i, i]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _cholesky_solve(H, g, p, out):
+    """Solve ``H out = g`` for a small symmetric positive-definite ``H``; False if not SPD."""
+    L = np.zeros((p, p))
+    if not _cholesky(H, p, L):
+        return False
+    _cholesky_apply(L, g, p, np.empty(p), out)
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _neighbour_light(i, ptr, nbr, cy, cx, x, y, A, s, u, out, ex, ey, d1, d2):
     """Light of the neighbours of candidate ``i`` (current parameters) in its window."""
     w = u.shape[0]
@@ -181,7 +236,7 @@ def _neighbour_light(i, ptr, nbr, cy, cx, x, y, A, s, u, out, ex, ey, d1, d2):
                 out[a, c] += A[j] * ey[a] * ex[c]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, p, H, g,
             ex, dex, dsx, ey, dey, dsy, J):
     """Fisher information ``H`` and score ``g`` of candidate ``i`` at its current parameters.
@@ -262,7 +317,7 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
             H[q, t] = H[t, q]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, fit_sigma,
                 n_iter, tol, rel_tol, stall_after, ptr, nbr, cy, cx, cov, ok, steps):
     n, w, _ = win.shape
@@ -274,6 +329,8 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
     g = np.empty(p)
     step = np.empty(p)
     J = np.empty(p)
+    Lf = np.zeros((p, p))
+    zf = np.empty(p)
     ex, dex, dsx = np.empty(w), np.empty(w), np.empty(w)
     ey, dey, dsy = np.empty(w), np.empty(w), np.empty(w)
     t1, t2, t3, t4 = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
@@ -304,9 +361,10 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
             # (all-zero, fully saturated) solvable; they are rejected below
             for q in range(p):
                 H[q, q] += 1e-10 * H[q, q] + 1e-300
-            if not _cholesky_solve(H, g, p, step):
+            if not _cholesky(H, p, Lf):
                 active[i] = False
                 continue
+            _cholesky_apply(Lf, g, p, zf, step)
             dx = min(max(step[0], -0.5), 0.5)
             dy = min(max(step[1], -0.5), 0.5)
             if not (math.isfinite(dx) and math.isfinite(dy)):
@@ -364,15 +422,15 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
         _neighbour_light(i, ptr, nbr, cy, cx, x, y, A, s, u, nbi, t1, t2, t3, t4)
         _fisher(win, wt, nbi, i, x[i], y[i], A[i], b[i], s[i], u, gain, offset, read_var, sat_cut, p,
                 H, g, ex, dex, dsx, ey, dey, dsy, J)
-        good = True
-        for q in range(p):
-            e_col[:] = 0.0
-            e_col[q] = 1.0
-            if not _cholesky_solve(H, e_col, p, col):
-                good = False
-                break
-            for t in range(p):
-                cov[i, t, q] = col[t]
+        # one factorization, p solves (the same numbers as p separate factorizations)
+        good = _cholesky(H, p, Lf)
+        if good:
+            for q in range(p):
+                e_col[:] = 0.0
+                e_col[q] = 1.0
+                _cholesky_apply(Lf, e_col, p, zf, col)
+                for t in range(p):
+                    cov[i, t, q] = col[t]
         # not converged (the last step still 10 times the tolerance after n_iter): not reported
         ok[i] = (good and sign * A[i] > 0 and abs(x[i]) <= r and abs(y[i]) <= r
                  and math.isfinite(x[i]) and math.isfinite(y[i]) and last[i] < 10.0)
@@ -383,7 +441,7 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
     return n_done
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _split_kernel(win, wt, x, y, A, b, s, ptr, nbr, cy, cx, sign, gain, offset, read_var,
                   check, min_d, gate, disp, T_out, px_out, py_out, chi_out):
     n, w, _ = win.shape
@@ -600,7 +658,7 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
     return params, cov, ok
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _centroid_kernel(win, wt, x, y, s, sign, gain, offset, read_var, n_iter, out_A, out_b, sd, ok):
     n, w, _ = win.shape
     r = (w - 1) // 2
@@ -736,7 +794,7 @@ def fit_centroid(win, wt, x0, y0, sigma, *, sign, noise=(1.0, 0.0, 0.0), n_iter=
     return np.stack([x, y, A, b, s], axis=1), sd, ok
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _moments_kernel(win, wt, x, y, b, sign, radius, size, ecc):
     n, w, _ = win.shape
     r = (w - 1) // 2
