@@ -250,8 +250,20 @@ def _filtered_int(img, sigma_k, box, out=None):
     k = _gauss_ksize(sigma_k)
     kern = _gauss_kernel(k, sigma_k)
     g = cv2.sepFilter2D(img, cv2.CV_32F, kern, kern, borderType=cv2.BORDER_REFLECT)
-    bg = cv2.boxFilter(img, cv2.CV_64F, (box, box), borderType=cv2.BORDER_REFLECT).astype(np.float32)
-    return np.subtract(g, bg, out=out), bg
+    total = cv2.boxFilter(img, cv2.CV_32S, (box, box), normalize=False, borderType=cv2.BORDER_REFLECT)
+    if out is None:
+        out = np.empty(img.shape, np.float32)
+    _minus_mean(g, total, 1.0 / (box * box), out)
+    return out, None
+
+
+@numba.njit(cache=True, nogil=True)
+def _minus_mean(g, total, scale, out):
+    """``out = g - float32(total * scale)`` (the scaling in double, as OpenCV's box mean)."""
+    h, w = g.shape
+    for i in range(h):
+        for j in range(w):
+            out[i, j] = g[i, j] - np.float32(total[i, j] * scale)
 
 
 @functools.lru_cache(maxsize=16)
@@ -405,13 +417,14 @@ class _Prepared:
 def _filtered_frame(img, diameter, sigma, noise_model, out=None):
     """The matched-filtered frame ``f`` (before normalization), its box mean, image32.
 
-    (image32, the float32 image filtered, is None for 8- and 16-bit unsigned frames
-    without the Anscombe transform: they are filtered as they are.)
+    (The box mean and image32, the float32 image filtered, are None for 8- and 16-bit
+    unsigned frames without the Anscombe transform: they are filtered as they are,
+    while the box sums fit in int32.)
     """
     sigma_k = float(sigma) if sigma is not None else float(diameter) / 5.0
     box = 2 * int(round(diameter)) + 1
     gain, offset, _, name = noise_model
-    if name != "poisson" and img.dtype in _FILTER_AS_IS:
+    if name != "poisson" and img.dtype in _FILTER_AS_IS and box * box * np.iinfo(img.dtype).max < 2**31:
         f, bg = _filtered_int(img, sigma_k, box, out)
         return f, bg, None, sigma_k, box
     img32 = img.astype(np.float32)  # a copy: the caller's array is never touched
@@ -432,19 +445,22 @@ def _filtered_frame(img, diameter, sigma, noise_model, out=None):
     return f, bg, img32, sigma_k, box
 
 
-def _noise_sample(f, inv_gain, mask):
+def _noise_sample(f, inv_gain, mask, plan=None):
     """The ~4096 values of the normalized filtered frame its robust standard deviation reads."""
     step = 2 if f.size > 40000 else 1
     if mask is not None and step == (2 if mask.size > 40000 else 1):
-        plan = _plan(mask)  # the same values, gathered (see _MaskPlan)
+        plan = plan or _plan(mask)  # the same values, gathered (see _MaskPlan)
         return f.reshape(-1)[plan.sd] * inv_gain.reshape(-1)[plan.sd]
     vals = _subsample(f, mask, step) * _subsample(inv_gain, mask, step)
     return vals[:: max(1, vals.size // 4096)]
 
 
-def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model, out=None):
+def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model, out=None, plan=None):
     """Candidates of one frame: the significance map ``p.f`` (in ``out`` if given), the
-    polarity ``p.sign``, the candidates ``p.cy, p.cx`` and their ``p.signif``."""
+    polarity ``p.sign``, the candidates ``p.cy, p.cx`` and their ``p.signif``.
+
+    ``plan``: ``_plan(mask)`` if the caller has it (a block's frames share a mask).
+    """
     f, bg, img32, sigma_k, box = _filtered_frame(img, diameter, sigma, noise_model, out)
     inv_gain = _inv_noise_gain(img.shape, sigma_k, box)
     name = noise_model[3]
@@ -452,7 +468,7 @@ def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_
         sd_px = 0.5  # known exactly: no estimate
     else:
         # robust standard deviation of the filtered image, in units of pixel noise
-        sd_px = _robust_std_of(_noise_sample(f, inv_gain, mask))
+        sd_px = _robust_std_of(_noise_sample(f, inv_gain, mask, plan))
         if np.issubdtype(img.dtype, np.integer):
             # integer data always carry at least the rounding noise, 1/sqrt(12)
             sd_px = max(sd_px, 0.2887)
@@ -959,13 +975,20 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     F = np.empty((n_fr, h, w), np.float32)  # the significance maps of the frames
     preps, models, imgs, fmasks = [], [], [], []
     saturation = opts["saturation"]
+    plans = {}  # the mask plans, checked once per block rather than once per frame
     for t, k in enumerate(ks):
         img, mask = _check(block[k], diameter, polarity, masks[k], refine, noise)
+        plan = None
+        if mask is not None and mask.size > 40000:  # (_noise_sample's plans: large frames)
+            if id(masks[k]) not in plans:
+                plans[id(masks[k])] = _plan(mask)
+            plan = plans[id(masks[k])]
         if saturation == "auto":
             saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
         nm = noise_model if noise_model is not None else _noise_model(
             img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"])
-        preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t]))
+        preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t],
+                              plan=plan))
         models.append(nm)
         imgs.append(img)
         fmasks.append(mask)
