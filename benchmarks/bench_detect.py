@@ -24,13 +24,37 @@ polarity "auto" per frame 6.1-6.4x (it was 4.6-5.1x before the auto decision bec
 one compiled pass), RMSE/bound unchanged (1.025 bright, 1.049 dark).
 
 Run:  /work/venv/bin/python benchmarks/bench_detect.py [--frames 80]
+
+Old against new (issue 5): ``--versus DIR`` (DIR holds a frozen copy of an older ``ptv``
+package, e.g. ``git archive <commit> ptv | tar -x -C DIR``) times
+``ptv.detect.locate_block`` on the blocks ``ptv.analyze_video`` gives it on the 80 x 1024
+croissant scene (500 frames, ~30 tracers; the inputs recorded from one run of the
+pipeline) and ``estimate_background`` on that video's frames (200 sampled, held in
+memory: no decoding), in two worker processes (the old package and this one), taking
+turns, best of ``--repeats``, CPU time, one OpenCV thread; and prints RMSE/bound,
+recall and false detections of both on this benchmark's frames (locate_block, sigma
+decided on the first frame), whether the outputs are identical, and the recall and
+precision of both against the scene's ground truth.
+
+Measured (December 2026, shared 2-core machine, old = 1b49aef): locate_block 1.7-1.9x
+(ms/frame), estimate_background 2.2-2.4x, outputs bit-identical, RMSE/bound 1.025 bright
+and 1.049 dark for both.
+
+Run:  /work/venv/bin/python benchmarks/bench_detect.py --versus /tmp/ptv_old [--repeats 5]
 """
 
 import argparse
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from scipy.spatial import cKDTree
 
 import ptv
@@ -118,6 +142,160 @@ def timed(methods, frames, polarity, repeats):
             for name in methods}
 
 
+def _record_pipeline_blocks(video_path):
+    """The arguments of every ``locate_block`` call of one ``ptv.analyze_video`` run."""
+    import ptv.detect
+
+    calls = []
+    real = ptv.detect.locate_block
+
+    def recording(frames, diameter, **kw):
+        kw = {k: (np.array(v) if k == "near" else v) for k, v in kw.items()}
+        calls.append((np.array(frames), diameter, kw))
+        return real(frames, diameter, **kw)
+
+    ptv.detect.locate_block = recording  # the pipeline imports it from ptv.detect at call time
+    try:
+        ptv.analyze_video(video_path)
+    finally:
+        ptv.detect.locate_block = real
+    return calls
+
+
+def _worker(workdir):
+    """One side of --versus: times and results of the ``ptv`` found on sys.path."""
+    import cv2
+    cv2.setNumThreads(1)
+    import ptv.detect as det
+
+    data = pickle.loads((Path(workdir) / "inputs.pkl").read_bytes())
+
+    def loc():
+        return [det.locate_block(fr, d, **kw)[0] for fr, d, kw in data["blocks"]]
+
+    def bg():
+        return det.estimate_background(data["video_frames"], n_frames=200)
+
+    loc(), bg()  # warm-up: numba compilation or cache loading
+    print(ptv.__file__, flush=True)
+    for line in sys.stdin:
+        cmd = line.strip()
+        if cmd in ("loc", "bg"):
+            t = time.process_time()
+            loc() if cmd == "loc" else bg()
+            print(time.process_time() - t, flush=True)
+        elif cmd.startswith("results"):
+            res = {"scene": loc(), "background": bg()}
+            for pol, frames in data["accuracy"].items():
+                df, _, _ = det.locate_block(np.stack(frames), DIAMETER, polarity=pol)
+                res[pol] = [df[df["frame"] == k] for k in range(len(frames))]
+            (Path(workdir) / cmd.split()[1]).write_bytes(pickle.dumps(res))
+            print("done", flush=True)
+        else:
+            break
+
+
+def _scene_scores(found, truth, blocks):
+    """Recall and precision against the scene's truth, within 1.5 px.
+
+    Recall: of the in-focus truth tracers on a free pixel of the detection mask (inside
+    the channel, not on or next to a blob: near label 0), the fraction found.
+    Precision: of the detections on free pixels, the fraction within 1.5 px of a truth
+    tracer (in focus or not).
+    """
+    det = pd.concat(found, ignore_index=True)
+    free_maps = {}
+    for fr, _, kw in blocks:
+        for j in range(len(fr)):
+            m = kw["mask"][j]
+            free = kw["near"][j] == 0
+            free_maps[kw["start"] + j] = free if m is None else (free & m)
+    n_true = n_hit = n_det = n_good = 0
+    for k, tf in truth.groupby("frame"):
+        if k not in free_maps:
+            continue
+        free = free_maps[k]
+        h, w = free.shape
+        pos = tf[["x", "y"]].to_numpy()
+        iy = np.clip(np.rint(pos[:, 1]).astype(int), 0, h - 1)
+        ix = np.clip(np.rint(pos[:, 0]).astype(int), 0, w - 1)
+        want = tf["in_focus"].to_numpy() & free[iy, ix]
+        n_true += int(want.sum())
+        df = det[(det["frame"] == k) & (det["near_label"] == 0)]
+        if len(df) == 0:
+            continue
+        d, _ = cKDTree(df[["x", "y"]].to_numpy()).query(pos[want], distance_upper_bound=1.5)
+        n_hit += int(np.isfinite(d).sum())
+        d2, _ = cKDTree(pos).query(df[["x", "y"]].to_numpy(), distance_upper_bound=1.5)
+        n_good += int(np.isfinite(d2).sum())
+        n_det += len(df)
+    return n_hit / max(n_true, 1), n_good / max(n_det, 1)
+
+
+def versus(old_dir, args):
+    from ptv.synth import make_scene, write_synthetic
+
+    new_root = str(Path(ptv.__file__).resolve().parent.parent)
+    old_dir = str(Path(old_dir).resolve())
+    if not (Path(old_dir) / "ptv" / "__init__.py").exists():
+        raise SystemExit(f"--versus: {old_dir} holds no ptv package")
+    rng = np.random.default_rng(args.seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        video = Path(tmp) / "scene.avi"
+        write_synthetic(video, make_scene("croissant", frame_shape=SHAPE, tracers_in_view=30), 500, seed=5)
+        blocks = _record_pipeline_blocks(video)
+        frames = np.stack(list(ptv.open_video(video)))
+        truth = pd.read_parquet(Path(tmp) / "scene.tracers.parquet")
+        acc, acc_truth = {}, {}
+        for pol in ("bright", "dark"):
+            acc[pol], acc_truth[pol] = make_frames(args.frames, pol, rng)
+        (Path(tmp) / "inputs.pkl").write_bytes(pickle.dumps({"blocks": blocks, "video_frames": frames,
+                                                             "accuracy": acc}))
+        workers = {}
+        for name, root in (("old", old_dir), ("new", new_root)):
+            env = dict(os.environ, PYTHONPATH=root)
+            workers[name] = subprocess.Popen([sys.executable, __file__, "--worker", tmp], env=env, text=True,
+                                             stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            print(f"{name}: {workers[name].stdout.readline().strip()}")
+        best = {(w, c): np.inf for w in workers for c in ("loc", "bg")}
+        for _ in range(args.repeats):
+            for cmd in ("loc", "bg"):
+                for name, proc in workers.items():  # taking turns: a burst of load hits both
+                    proc.stdin.write(cmd + "\n")
+                    proc.stdin.flush()
+                    best[name, cmd] = min(best[name, cmd], float(proc.stdout.readline()))
+        res = {}
+        for name, proc in workers.items():
+            proc.stdin.write(f"results {name}.pkl\n")
+            proc.stdin.flush()
+            proc.stdout.readline()
+            proc.stdin.write("quit\n")
+            proc.stdin.flush()
+            proc.wait()
+            res[name] = pickle.loads((Path(tmp) / f"{name}.pkl").read_bytes())
+    n_fr = sum(len(b[0]) for b in blocks)
+    print(f"\nlocate_block on the croissant scene ({n_fr} frames in {len(blocks)} blocks, as analyze_video calls it),"
+          f" estimate_background on its frames (200 sampled); CPU s, best of {args.repeats}\n")
+    print(f"{'':28s} {'old':>10s} {'new':>10s} {'old/new':>8s}")
+    print(f"{'locate_block ms/frame':28s} {best['old', 'loc'] / n_fr * 1e3:10.3f} "
+          f"{best['new', 'loc'] / n_fr * 1e3:10.3f} {best['old', 'loc'] / best['new', 'loc']:8.2f}")
+    print(f"{'estimate_background s':28s} {best['old', 'bg']:10.3f} {best['new', 'bg']:10.3f} "
+          f"{best['old', 'bg'] / best['new', 'bg']:8.2f}")
+    same = all(a.equals(b) for a, b in zip(res["old"]["scene"], res["new"]["scene"]))
+    bo, bn = res["old"]["background"], res["new"]["background"]
+    same_bg = np.array_equal(bo.image, bn.image) and np.array_equal(bo.sigma, bn.sigma)
+    print(f"\nscene detections identical (every column, bit for bit): {same}; background identical: {same_bg}")
+    for name in ("old", "new"):
+        rec, prec = _scene_scores(res[name]["scene"], truth, blocks)
+        print(f"{name}: scene recall (in-focus tracers on free pixels) {rec:.4f}, precision {prec:.4f}")
+    print(f"\n{'polarity':8s} {'version':8s} {'RMSE/bound':>10s} {'recall':>7s} {'false/fr':>8s} {'ep/err':>7s}"
+          f"   ({args.frames} frames of this benchmark, locate_block)")
+    for pol in ("bright", "dark"):
+        for name in ("old", "new"):
+            ratio, recall, false, ep_ratio = score(res[name][pol], acc_truth[pol], pol)
+            print(f"{pol:8s} {name:8s} {ratio:10.3f} {recall:7.4f} {false:8.3f} {ep_ratio:7.3f}")
+
+
 def main():
     import cv2
     cv2.setNumThreads(1)
@@ -125,7 +303,14 @@ def main():
     ap.add_argument("--frames", type=int, default=80)
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--versus", metavar="DIR", help="time locate_block and estimate_background against the "
+                    "ptv package in DIR (see the module docstring)")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker:
+        return _worker(args.worker)
+    if args.versus:
+        return versus(args.versus, args)
     rng = np.random.default_rng(args.seed)
     methods = {
         "trackpy.locate (numba)": run_trackpy,
