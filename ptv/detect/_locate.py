@@ -242,14 +242,14 @@ _FILTER_AS_IS = (np.dtype(np.uint8), np.dtype(np.uint16))
 
 
 def _filtered_int(img, sigma_k, box, out=None):
-    """:func:`_filtered` of ``img.astype(np.float32)`` for an 8- or 16-bit frame, the
-    same bits without the float32 copy: OpenCV's separable Gaussian reads the integers
-    directly (the same float32 kernel and sums as ``GaussianBlur`` on floats), and the
-    box mean of integers is their exact sum times 1 / box^2 in double, rounded to float32,
-    as ``cv2.blur`` computes it on floats (a third faster than that)."""
+    """:func:`_filtered` of ``img.astype(np.float32)`` for an 8- or 16-bit frame, the same
+    bits: the box mean of integers is their exact sum (int32) times 1 / box^2 in double,
+    rounded to float32, which is how ``cv2.blur`` computes it on floats (its double
+    running sums of integer values are exact), in a third less time.  (The Gaussian
+    stays on the float32 copy: OpenCV's integer-input filter rounds differently.)
+    """
     k = _gauss_ksize(sigma_k)
-    kern = _gauss_kernel(k, sigma_k)
-    g = cv2.sepFilter2D(img, cv2.CV_32F, kern, kern, borderType=cv2.BORDER_REFLECT)
+    g = cv2.GaussianBlur(img.astype(np.float32), (k, k), sigma_k, borderType=cv2.BORDER_REFLECT)
     total = cv2.boxFilter(img, cv2.CV_32S, (box, box), normalize=False, borderType=cv2.BORDER_REFLECT)
     if out is None:
         out = np.empty(img.shape, np.float32)
@@ -264,12 +264,6 @@ def _minus_mean(g, total, scale, out):
     for i in range(h):
         for j in range(w):
             out[i, j] = g[i, j] - np.float32(total[i, j] * scale)
-
-
-@functools.lru_cache(maxsize=16)
-def _gauss_kernel(k, sigma_k):
-    """The float32 kernel ``cv2.GaussianBlur(float32 image, (k, k), sigma_k)`` uses."""
-    return cv2.getGaussianKernel(k, sigma_k, cv2.CV_32F)
 
 
 @functools.lru_cache(maxsize=16)
