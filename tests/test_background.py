@@ -5,7 +5,12 @@ import pytest
 from scipy import stats
 
 from ptv.detect import estimate_background
-from ptv.detect._background import _count_beyond, _sorted_mad, _sorted_samples, _window_median
+from ptv.detect._background import (
+    _count_beyond,
+    _sorted_mad,
+    _sorted_samples,
+    _window_median,
+)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32, np.int32])

@@ -13,8 +13,15 @@ from scipy.spatial import cKDTree
 from scipy.special import ndtri
 
 from ..errors import InputError
-from ._refine import (close_pairs, fit_centroid, fit_mle, segment_close_pairs, shape_moments, split_scan,
-                      windows_and_start)
+from ._refine import (
+    close_pairs,
+    fit_centroid,
+    fit_mle,
+    segment_close_pairs,
+    shape_moments,
+    split_scan,
+    windows_and_start,
+)
 
 __all__ = ["locate_tracers", "locate_many", "locate_block"]
 
@@ -1108,7 +1115,11 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     frame: the same camera, a better precision, a fraction of the cost.  (The noise
     level of the filtered frame, which sets the threshold, stays a per-frame
     estimate: it follows what is in view, and a block's value lost 1.4 % of the true
-    tracer positions on bench_pipeline's video.)
+    tracer positions on bench_pipeline's video.)  Once sigma is known (given, or from
+    the first frame with candidates) the candidates of the remaining frames are
+    refined together, one compiled call for all their windows, fits and shape
+    moments (the frames' candidates never interact): the same numbers as frame by
+    frame, at 1.7-1.9 times the speed (``benchmarks/bench_detect.py --versus``).
 
     Parameters
     ----------

@@ -13,6 +13,14 @@ amplitude ``A`` (negative for dark spots) integrated over the pixel, a flat loca
 background ``b`` and ``nb`` the (fixed) light of neighbouring spots. The noise variance
 is ``var = gain * max(mu - offset, eps) + read_var``: ``gain=1, offset=0, read_var=0``
 is Poisson photon counting, ``gain=0`` constant Gaussian noise.
+
+The kernels are compiled with ``error_model="numpy"``: no zero-division check (and
+exception path) on every division, which lets the compiler keep the inner loops
+tight; none of their divisors can be zero (variances are floored at ``eps``, Cholesky
+pivots are checked positive, counts are floored at 1), so the numbers are the same.
+The windows of candidates of several frames (a block) may be refined in one call:
+``windows_and_start(..., frame=)`` and :func:`segment_close_pairs` keep every
+candidate's neighbours within its own frame.
 """
 
 import math
