@@ -102,3 +102,14 @@ def test_block_is_frame_by_frame(refine):
     if refine == "mle":  # the close pair: one candidate, split into two spots
         assert locate_tracers(block[1], 7, sigma=1.4).attrs["n_split"] >= 1
     pd.testing.assert_frame_equal(df[one.columns], one, check_exact=True)
+
+
+@pytest.mark.parametrize("sigma", [0.0, -1.0, float("nan"), "wide"])
+def test_bad_sigma_is_an_input_error(sigma):
+    from ptv.errors import InputError
+
+    img = np.full((32, 32), 10, np.uint16)
+    with pytest.raises(InputError, match="sigma"):
+        locate_tracers(img, 7, sigma=sigma)
+    with pytest.raises(InputError, match="sigma"):
+        locate_block(np.stack([img, img]), 7, sigma=sigma)

@@ -230,6 +230,18 @@ def _check(image, diameter, polarity, mask, refine, noise):
     return img, mask
 
 
+def _check_sigma(sigma):
+    """``sigma`` is None or a positive number of pixels (0 divided by zero in the fits)."""
+    if sigma is None:
+        return
+    try:
+        ok = math.isfinite(float(sigma)) and float(sigma) > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise InputError(f"sigma must be a positive number of pixels, got {sigma!r}.")
+
+
 def _gauss_ksize(sigma_k):
     return int(round(8.0 * sigma_k + 1.0)) | 1
 
@@ -646,6 +658,7 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
     img, mask = _check(image, diameter, polarity, mask, refine, noise)
     if fit_sigma and refine != "mle":
         raise InputError("fit_sigma needs refine='mle'.")
+    _check_sigma(sigma)
     if saturation == "auto":
         saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
     if noise_model is None:
@@ -971,6 +984,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     threshold, max_iter = float(opts["threshold"]), opts["max_iter"]
     if fit_sigma and refine != "mle":
         raise InputError("fit_sigma needs refine='mle'.")
+    _check_sigma(sigma)
     n_fr = len(ks)
     h, w = block.shape[1:]
     F = np.empty((n_fr, h, w), np.float32)  # the significance maps of the frames
