@@ -36,9 +36,11 @@ recall and false detections of both on this benchmark's frames (locate_block, si
 decided on the first frame), whether the outputs are identical, and the recall and
 precision of both against the scene's ground truth.
 
-Measured (December 2026, shared 2-core machine, old = 1b49aef): locate_block 1.7-1.9x
-(ms/frame), estimate_background 2.2-2.4x, outputs bit-identical, RMSE/bound 1.025 bright
-and 1.049 dark for both.
+Measured (December 2026, shared 2-core machine, old = 1b49aef, 40 frames, best of 5):
+locate_block 1.71-1.77x (ms/frame), estimate_background 2.35-2.59x, outputs and background
+bit-identical, RMSE/bound 1.022 bright and 1.047 dark for both (1.025 and 1.049 on the
+default 80 frames); the scene's recall and precision (a consistency check, the same
+for both by construction) 0.505 and 1.000.
 
 Run:  /work/venv/bin/python benchmarks/bench_detect.py --versus /tmp/ptv_old [--repeats 5]
 """
@@ -156,7 +158,7 @@ def _record_pipeline_blocks(video_path):
 
     ptv.detect.locate_block = recording  # the pipeline imports it from ptv.detect at call time
     try:
-        ptv.analyze_video(video_path)
+        ptv.analyze_video(video_path, processes=1)  # in this process, where the recorder is
     finally:
         ptv.detect.locate_block = real
     return calls
