@@ -113,3 +113,14 @@ def test_bad_sigma_is_an_input_error(sigma):
         locate_tracers(img, 7, sigma=sigma)
     with pytest.raises(InputError, match="sigma"):
         locate_block(np.stack([img, img]), 7, sigma=sigma)
+
+
+def test_batches_of_frames_give_the_block(monkeypatch):
+    import ptv.detect._locate as loc
+
+    block = _mixed_block(np.random.default_rng(8))
+    whole, _, _ = locate_block(block, 7, polarity="auto", sigma=1.4)
+    monkeypatch.setattr(loc, "_BATCH_BYTES", 2 * 4 * block.shape[1] * block.shape[2])  # 2 frames a batch
+    pairs, _, _ = locate_block(block, 7, polarity="auto", sigma=1.4)
+    assert len(whole) > 50
+    pd.testing.assert_frame_equal(pairs, whole, check_exact=True)

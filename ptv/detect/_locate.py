@@ -34,6 +34,7 @@ _MAX_SPLIT_DISPERSION = 2.0  # median chi2/dof above which windows are not split
 _DECIDE_WITHIN = 10  # frames locate_many may hold while looking for a frame with spots
 _BRUTE_FORCE = 256  # up to this many points, neighbour pairs by brute force (compiled)
 _BLOCK_SAMPLES = 4  # frames of a block whose noise estimates locate_block pools
+_BATCH_BYTES = 32 * 2**20  # significance maps locate_block holds at once
 
 
 def _robust_std_of(values):
@@ -1189,9 +1190,12 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         if attrs.get("n_candidates", 0) > 0:
             polarity, sigma = attrs["polarity"], attrs["sigma"]
         k += 1
-    if k < n_frames:
-        cols, n_per = _locate_batch(block, range(k, n_frames), diameter, polarity=polarity, masks=masks,
-                                    sigma=sigma, noise_model=noise_model, opts=opts)
+    # the rest in batches whose significance maps (float32, held until the fits) stay
+    # within _BATCH_BYTES: the whole block for frames of up to ~0.5 Mpx
+    step = max(1, _BATCH_BYTES // max(1, 4 * block.shape[1] * block.shape[2]))
+    for a in range(k, n_frames, step):
+        cols, n_per = _locate_batch(block, range(a, min(a + step, n_frames)), diameter, polarity=polarity,
+                                    masks=masks, sigma=sigma, noise_model=noise_model, opts=opts)
         out.append(cols)
         counts.extend(int(c) for c in n_per)
     merged = {c: np.concatenate([o[c] for o in out]) if out else np.zeros(0) for c in COLUMNS}
