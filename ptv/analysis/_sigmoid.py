@@ -1,10 +1,12 @@
 """Sigmoidal relative velocity of a tracer passing a single cell (Yaya et al. Fig. 2b)."""
 
+import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import pandas as pd
-from scipy import optimize, special
+from scipy import special
 
 from ptv.errors import InputError
 
@@ -97,6 +99,343 @@ class SigmoidFit(FitResult):
         return f"SigmoidFit({parts}, n_points={self.n_points})"
 
 
+# ---------------------------------------------------------------------------------------
+# The fit, in scaled variables tau = (t - t0) / span, vs = v / std(v), weights ws, and the
+# parameters p = (offset, amplitude, centre, log width) (scaled; width as its logarithm so
+# the problem is unconstrained).
+#
+# Given (centre, width) the model is linear in (offset, amplitude) (variable projection):
+# the best pair and the cost follow in closed form from five weighted sums.  A grid over
+# (centre, log width) finds the basin of the global minimum, a Levenberg-Marquardt polish
+# of the four parameters ends it.  Both are written by hand and compiled (numba): a
+# tracer's track has 15-400 samples, where one scipy.optimize.least_squares call spends
+# most of its ~1-5 ms in per-iteration Python overhead, and the grid needs a truncated
+# sum per grid point (only the samples within _WINDOW widths of the centre are not on a
+# plateau) that no vectorised library call expresses.
+# ---------------------------------------------------------------------------------------
+
+_WINDOW = 10.0  # widths: beyond, the grid takes the logistic as a plateau (expit(-10) = 5e-5)
+_LOG_W_CLIP = 50.0  # |log width| bound inside exp(), keeps wild trial steps finite
+_MAX_ITER = 200  # LM iterations per polish; converged fits take 5-40
+_N_POLISH = 3  # grid candidates polished: the best centre of the 3 best width levels
+_MAX_POLISH = 8  # ... and more while none ends inside the box, up to this many
+_HELD = 3  # iterations on a bound after which a polish ends there
+_STALL_ITER = 8
+_STALL_FTOL = 1e-8
+_FTOL = 1e-10  # LM stopping tolerances (relative cost reduction, relative step)
+_XTOL = 1e-10
+_ON_BOUND = 1e-3  # a polish this near a bound of the box (log width, spans) ends on it
+_CENTRE_BOX = 2.0  # spans from the middle: a centre beyond is no transition of the window
+_LOG_W_TOP = math.log(100.0)  # spans: wider is a straight line over the window
+
+
+@numba.njit(cache=True, nogil=True)
+def _expit(z):
+    if z >= 0.0:
+        return 1.0 / (1.0 + math.exp(-z))
+    ez = math.exp(z)
+    return ez / (1.0 + ez)
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid(tau, vs, w2, log_widths, h_min):
+    """Best (cost, centre, offset, amplitude) on each log-width level of a grid.
+
+    Level ``j`` has the width ``w = exp(log_widths[j])`` and uniform centres from the
+    first sample on, ``max(w, h_min)`` apart, to the last.  Cost is the weighted sum of
+    squares (not halved) with (offset, amplitude) solved for.  A sample further than
+    ``_WINDOW`` widths from a centre counts as on a plateau; nearer, its logistic
+    values at the successive centres are a geometric series (one exp per sample and
+    level).  Rows of levels where the logistic is constant over the samples are NaN.
+    """
+    n = tau.size
+    s1 = 0.0
+    sv = 0.0
+    svv = 0.0
+    w2v = np.empty(n)
+    for i in range(n):
+        w2v[i] = w2[i] * vs[i]
+        s1 += w2[i]
+        sv += w2v[i]
+        svv += w2v[i] * vs[i]
+    base = svv - sv * sv / s1  # the constant fit
+    span = tau[n - 1] - tau[0]
+    n_lev = log_widths.size
+    out = np.full((n_lev, 4), np.nan)
+    for j in range(n_lev):
+        w = math.exp(log_widths[j])
+        h = max(w, h_min)
+        n_c = int(span / h) + 2  # the last centre at or beyond the last sample
+        se = np.zeros(n_c + 1)
+        see = np.zeros(n_c + 1)
+        sev = np.zeros(n_c + 1)
+        up = np.zeros(n_c + 1)  # difference arrays of the upper-plateau sums (e = 1)
+        up_v = np.zeros(n_c + 1)
+        reach = _WINDOW * w
+        ratio = np.exp(np.arange(int(2.0 * reach / h) + 2) * (h / w))
+        for i in range(n):
+            x = tau[i] - tau[0]
+            k_lo = min(max(int(math.ceil((x - reach) / h)), 0), n_c)
+            k_hi = min(int(math.floor((x + reach) / h)), n_c - 1)
+            # centres below k_lo lie more than the window before the sample: e = 1
+            up[0] += w2[i]
+            up[k_lo] -= w2[i]
+            up_v[0] += w2v[i]
+            up_v[k_lo] -= w2v[i]
+            if k_hi < k_lo:
+                continue
+            e0 = math.exp(-(x - k_lo * h) / w)
+            wi, wvi = w2[i], w2v[i]
+            for q in range(k_hi - k_lo + 1):
+                e = 1.0 / (1.0 + e0 * ratio[q])
+                se[k_lo + q] += wi * e
+                see[k_lo + q] += wi * e * e
+                sev[k_lo + q] += wvi * e
+        best = np.inf
+        p1 = 0.0
+        pv = 0.0
+        for k in range(n_c):
+            p1 += up[k]
+            pv += up_v[k]
+            s_e = se[k] + p1
+            ve = see[k] + p1 - s_e * s_e / s1  # s1 x weighted variance of e
+            if not ve > 1e-10 * s1:
+                continue  # e constant over the samples: (offset, amplitude) not separable
+            cv = sev[k] + pv - s_e * sv / s1
+            cost = base - cv * cv / ve
+            if cost < best:
+                best = cost
+                b = cv / ve
+                out[j, 0] = cost
+                out[j, 1] = tau[0] + k * h
+                out[j, 2] = (sv - b * s_e) / s1
+                out[j, 3] = b
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _cost(tau, vs, ws, p):
+    inv_w = math.exp(-min(max(p[3], -_LOG_W_CLIP), _LOG_W_CLIP))
+    s = 0.0
+    for i in range(tau.size):
+        r = (p[0] + p[1] * _expit((tau[i] - p[2]) * inv_w) - vs[i]) * ws[i]
+        s += r * r
+    return 0.5 * s
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_equations(tau, vs, ws, p, a, g):
+    """J^T J into ``a`` (4, 4) and J^T r into ``g`` (4,) at ``p``; returns the cost."""
+    inv_w = math.exp(-min(max(p[3], -_LOG_W_CLIP), _LOG_W_CLIP))
+    a00 = a01 = a02 = a03 = a11 = a12 = a13 = a22 = a23 = a33 = 0.0
+    g0 = g1 = g2 = g3 = 0.0
+    s = 0.0
+    for i in range(tau.size):
+        z = (tau[i] - p[2]) * inv_w
+        e = _expit(z)
+        wi = ws[i]
+        r = (p[0] + p[1] * e - vs[i]) * wi
+        s += r * r
+        j1 = e * wi
+        j2 = -p[1] * e * (1.0 - e) * inv_w * wi
+        j3 = j2 * z / inv_w
+        a00 += wi * wi
+        a01 += wi * j1
+        a02 += wi * j2
+        a03 += wi * j3
+        a11 += j1 * j1
+        a12 += j1 * j2
+        a13 += j1 * j3
+        a22 += j2 * j2
+        a23 += j2 * j3
+        a33 += j3 * j3
+        g0 += wi * r
+        g1 += j1 * r
+        g2 += j2 * r
+        g3 += j3 * r
+    a[0, 0], a[0, 1], a[0, 2], a[0, 3] = a00, a01, a02, a03
+    a[1, 0], a[1, 1], a[1, 2], a[1, 3] = a01, a11, a12, a13
+    a[2, 0], a[2, 1], a[2, 2], a[2, 3] = a02, a12, a22, a23
+    a[3, 0], a[3, 1], a[3, 2], a[3, 3] = a03, a13, a23, a33
+    g[0], g[1], g[2], g[3] = g0, g1, g2, g3
+    return 0.5 * s
+
+
+@numba.njit(cache=True, nogil=True)
+def _damped_step(a, g, lam, d, free, step):
+    """Solve (a + lam diag(d)) step = -g over the free parameters (Cholesky), 0 for the rest.
+
+    False if the damped matrix is not positive definite.
+    """
+    m = np.zeros((4, 4))
+    rhs = np.zeros(4)
+    for u in range(4):
+        if free[u]:
+            rhs[u] = -g[u]
+            for q in range(4):
+                if free[q]:
+                    m[u, q] = a[u, q]
+            m[u, u] += lam * d[u]
+        else:
+            m[u, u] = 1.0
+    low = np.zeros((4, 4))
+    for u in range(4):
+        for q in range(u + 1):
+            s = m[u, q]
+            for k in range(q):
+                s -= low[u, k] * low[q, k]
+            if u == q:
+                if not s > 0.0:
+                    return False
+                low[u, u] = math.sqrt(s)
+            else:
+                low[u, q] = s / low[q, q]
+    y = np.empty(4)
+    for u in range(4):
+        s = rhs[u]
+        for k in range(u):
+            s -= low[u, k] * y[k]
+        y[u] = s / low[u, u]
+    for u in range(3, -1, -1):
+        s = y[u]
+        for k in range(u + 1, 4):
+            s -= low[k, u] * step[k]
+        step[u] = s / low[u, u]
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _polish(tau, vs, ws, p0, lo, hi):
+    """Levenberg-Marquardt (Marquardt's diagonal scaling) from ``p0`` in the box [lo, hi].
+
+    A parameter on a bound whose gradient points out of the box is held there (projected
+    LM); trial points are clipped into the box.  Stops as MINPACK's lmder does but with
+    tighter tolerances (ftol = xtol = 1e-10, MINPACK's default 1e-8): when both the
+    actual and the predicted relative reduction of the cost are below ftol, or the step
+    is below xtol relative to the parameters, or no damping gives a descent, or after
+    ``_HELD`` iterations with a parameter held on a bound (an end on the box's edge:
+    the logistic of a step sharper than the sampling is nearly flat in the centre, so
+    the rest would crawl), or when ``_STALL_ITER`` iterations gained less than
+    ``_STALL_FTOL`` (a crawl along a curved valley, e.g. a ramp fitted by the tail of a
+    logistic whose centre and amplitude run off to infinity together).
+    Returns (p, cost, iterations) with cost = sum of squares / 2.
+    """
+    p = np.minimum(np.maximum(p0, lo), hi)
+    a = np.empty((4, 4))
+    g = np.empty(4)
+    d = np.empty(4)
+    free = np.empty(4, dtype=np.bool_)
+    step = np.empty(4)
+    trial = np.empty(4)
+    cost = _normal_equations(tau, vs, ws, p, a, g)
+    lam = 1e-3
+    it = 0
+    held = 0
+    history = np.empty(_STALL_ITER)
+    for it in range(_MAX_ITER):
+        top = max(a[0, 0], a[1, 1], a[2, 2], a[3, 3])
+        if not top > 0.0 or cost == 0.0:
+            break
+        n_free = 0
+        for u in range(4):
+            d[u] = max(a[u, u], 1e-12 * top)
+            free[u] = not ((p[u] <= lo[u] and g[u] > 0.0) or (p[u] >= hi[u] and g[u] < 0.0))
+            n_free += free[u]
+        held = held + 1 if n_free < 4 else 0
+        if held > _HELD:
+            break  # pressed against the box: ends on its edge (the rest can crawl for long)
+        accepted = False
+        c_new = cost
+        while lam < 1e16:
+            if _damped_step(a, g, lam, d, free, step):
+                for u in range(4):
+                    trial[u] = min(max(p[u] + step[u], lo[u]), hi[u])
+                c_new = _cost(tau, vs, ws, trial)
+                if c_new <= cost:
+                    accepted = True
+                    break
+            lam *= 8.0
+        if not accepted:
+            break  # no descent left at any damping: a minimum to rounding
+        small_step = True
+        predicted = 0.0
+        for u in range(4):
+            du = trial[u] - p[u]
+            if abs(du) > _XTOL * (abs(p[u]) + _XTOL):
+                small_step = False
+            predicted -= g[u] * du
+            for q in range(4):
+                predicted -= 0.5 * du * a[u, q] * (trial[q] - p[q])
+        reduction = cost - c_new
+        p[:] = trial
+        old_cost = cost
+        cost = _normal_equations(tau, vs, ws, p, a, g)
+        lam = max(lam * 0.25, 1e-12)
+        if small_step or (reduction <= _FTOL * old_cost and abs(predicted) <= _FTOL * old_cost):
+            break
+        history[it % _STALL_ITER] = cost
+        if it >= _STALL_ITER and history[(it + 1) % _STALL_ITER] - cost <= _STALL_FTOL * cost:
+            break  # a crawl along a valley to the box's edge or to infinity
+    return p, cost, it
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
+    """Least squares of the scaled logistic from the grid's best width levels.
+
+    Polishes are confined to a box: width from ``exp(log_w_min)`` to
+    ``exp(_LOG_W_TOP)`` spans, centre within ``_CENTRE_BOX`` spans of the middle.  As
+    in the three-start MINPACK fit this replaces, a polish ending on the box's lower
+    width bound (a step sharper than the sampling) or its centre bounds is not a fit.
+    Each width level's best grid point is a candidate; they are polished in the order of
+    their grid cost, ``_N_POLISH`` of them, and then, while none has ended inside the
+    box, the next whose centre is not within 3 of its widths of where a polish ended on
+    the edge (there, it would end on the same step), up to ``_MAX_POLISH`` in all.
+
+    Returns
+    -------
+    p_in, p_edge : (4,) ndarray
+        Best polish inside the box, and the best ending on its edge; NaN if none.
+    """
+    n_lev = int(math.floor((log_w_max - log_w_min) / math.log(2.0))) + 2
+    log_widths = log_w_min + np.arange(n_lev) * ((log_w_max - log_w_min) / (n_lev - 1))
+    cand = _grid(tau, vs, ws * ws, log_widths, h_min)
+    lo = np.array([-np.inf, -np.inf, -_CENTRE_BOX, log_w_min])
+    hi = np.array([np.inf, np.inf, _CENTRE_BOX, _LOG_W_TOP])
+    order = np.argsort(cand[:, 0])  # NaN (levels where nothing is separable) last
+    p_in = np.full(4, np.nan)
+    p_edge = np.full(4, np.nan)
+    cost_in = np.inf
+    cost_edge = np.inf
+    edge_centres = np.empty(n_lev)
+    n_edge = 0
+    n_done = 0
+    for k in order:
+        if not np.isfinite(cand[k, 0]) or n_done >= _MAX_POLISH:
+            break
+        if n_done >= _N_POLISH:
+            if cost_in < np.inf:
+                break
+            reach = 3.0 * max(math.exp(log_widths[k]), h_min)
+            if np.any(np.abs(edge_centres[:n_edge] - cand[k, 1]) < reach):
+                continue
+        p0 = np.array([cand[k, 2], cand[k, 3], cand[k, 1], log_widths[k]])
+        p, cost, _ = _polish(tau, vs, ws, p0, lo, hi)
+        n_done += 1
+        if not (np.all(np.isfinite(p)) and np.isfinite(cost)):
+            continue
+        if p[3] <= lo[3] + _ON_BOUND or abs(p[2]) >= _CENTRE_BOX - _ON_BOUND:
+            edge_centres[n_edge] = p[2]
+            n_edge += 1
+            if cost < cost_edge:
+                cost_edge = cost
+                p_edge[:] = p
+        elif cost < cost_in:
+            cost_in = cost
+            p_in[:] = p
+    return p_in, p_edge
+
+
 def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.25):
     """Fit a logistic step to a tracer's relative velocity ``v(t)``.
 
@@ -142,48 +481,29 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     w = 1.0 / s
     t0 = 0.5 * (t[0] + t[-1])
     scale_v = float(np.std(v)) or 1.0
-    n_edge = max(2, t.size // 5)
-    lo_v, hi_v = float(np.median(v[:n_edge])), float(np.median(v[-n_edge:]))
-    dt_min = float(np.min(np.diff(t)[np.diff(t) > 0])) if np.any(np.diff(t) > 0) else span
-
-    # fit in scaled variables (times / span, velocities / std) for conditioning,
-    # with the width as its logarithm so the problem is unconstrained (MINPACK lm)
+    dt = np.diff(t)
+    dt_min = float(np.min(dt[dt > 0])) if np.any(dt > 0) else span
     tau = (t - t0) / span
     ws = w * scale_v
     vs = v / scale_v
-
-    # the clip keeps exp() finite on wild trial steps (no overflow warnings)
-    def inv_width(p):
-        return np.exp(-np.clip(p[3], -50.0, 50.0))
-
-    def resid(p):
-        return (p[0] + p[1] * special.expit((tau - p[2]) * inv_width(p)) - vs) * ws
-
-    def jac(p):
-        z = (tau - p[2]) * inv_width(p)
-        e = special.expit(z)
-        de = e * (1.0 - e)
-        return np.stack([ws, e * ws, -p[1] * de * inv_width(p) * ws, -p[1] * de * z * ws], axis=1)
-
-    best = None
+    # widths from 0.05 sample spacings (sharper is refused) to beyond the window
     log_w_min = np.log(0.05 * dt_min / span)
-    # a few starting centres, so a transition anywhere in the window is found
-    for c0 in (-0.25, 0.0, 0.25):
-        p0 = [lo_v / scale_v, (hi_v - lo_v) / scale_v, c0, np.log(0.05)]
-        try:
-            sol = optimize.least_squares(resid, p0, jac=jac, method="lm")
-        except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - defensive
-            continue
-        if not (sol.success and np.all(np.isfinite(sol.x))):
-            continue
-        if sol.x[3] < log_w_min or abs(sol.x[2]) > 2.0:
-            continue  # a step sharper than the sampling, or far outside: not a fit
-        if best is None or sol.cost < best.cost:
-            best = sol
-    if best is None:
+    log_w_max = np.log(max(1.0, 2.0 * max_width_fraction))
+    dt_med = float(np.median(dt)) / span
+    p_in, p_edge = _fit_scaled(tau, vs, ws, log_w_min, log_w_max, 0.25 * dt_med)
+    edge = not np.all(np.isfinite(p_in))
+    p = p_edge if edge else p_in
+    if not np.all(np.isfinite(p)):
         return SigmoidFit(False, "the least-squares fit did not converge to a transition", **base)
-    cov = covariance_from_jacobian(best.jac, best.fun, absolute_sigma=sigma is not None)
-    pv = best.x.copy()
+    # the Jacobian of the weighted residuals at the optimum, as the former MINPACK fit had it
+    inv_w = np.exp(-np.clip(p[3], -_LOG_W_CLIP, _LOG_W_CLIP))
+    z = (tau - p[2]) * inv_w
+    e = special.expit(z)
+    de = e * (1.0 - e)
+    fun = (p[0] + p[1] * e - vs) * ws
+    jac = np.stack([ws, e * ws, -p[1] * de * inv_w * ws, -p[1] * de * z * ws], axis=1)
+    cov = covariance_from_jacobian(jac, fun, absolute_sigma=sigma is not None)
+    pv = p.copy()
     pv[3] = np.exp(pv[3])
     # covariance of (offset, amplitude, centre, log width) -> (..., width)
     if cov is not None:
@@ -193,6 +513,11 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     par = pv * scales + np.array([0.0, 0.0, t0, 0.0])
     rms = float(np.sqrt(np.mean((v - sigmoid(t, *par)) ** 2)))
     base.update(dict(zip(_NAMES, (float(p) for p in par))), rms=rms)
+    if edge:
+        # every polish ended on the box (the former MINPACK fit's reason, made precise)
+        return SigmoidFit(False, "the least-squares fit did not converge to a transition"
+                          + (" (the best fit is a step sharper than 0.05 sample spacings)"
+                             if p[3] <= log_w_min else " (centre far outside the window)"), **base)
     if cov is None:
         return SigmoidFit(False, "no transition (parameters not determined: singular covariance)",
                           **base)

@@ -1,0 +1,215 @@
+"""Sigmoid fits: ptv.analysis.fit_sigmoid against the former three-start MINPACK fit.
+
+The former fit (a frozen copy below, ``minpack_fit_sigmoid``: three
+``scipy.optimize.least_squares(method="lm")`` starts) and the current one (a
+variable-projection grid plus a compiled Levenberg-Marquardt polish) are timed side by
+side in the same run, alternating, best of ``--repeats``, on
+
+(a) synthetic tracks like the pipeline's (15-400 samples at 9000 fps): logistic steps
+    with widths from 0.02 sample spacings to half the window, centres from before to
+    after the window, noise from none to the amplitude, plus flat noise, constants,
+    ramps and outliers;
+(b) the co-moving tracks (>= 15 points) of the bundled croissant sample
+    (``ptv.analyze_video``), i.e. what the pipeline fits.
+
+For each set it prints the time per fit of both, their ratio, the success agreement,
+and the least-squares costs: wherever the former fit succeeded the current cost must
+not be higher (to 1e-9 relative).
+
+    python benchmarks/bench_sigmoid.py [--cases 400] [--repeats 3] [--no-video]
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize, special
+
+from ptv.analysis import SigmoidFit, fit_sigmoid, sigmoid
+from ptv.analysis._fitting import covariance_from_jacobian
+
+_NAMES = ("offset", "amplitude", "centre", "width")
+FPS = 9000.0
+
+
+def minpack_fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.25):
+    """The fit_sigmoid of ptv 1b49aef (three MINPACK starts), frozen for comparison."""
+    t = np.asarray(t_s, dtype=float).ravel()
+    v = np.asarray(v_mm_s, dtype=float).ravel()
+    s = np.ones_like(v) if sigma is None else np.broadcast_to(np.asarray(sigma, float), v.shape)
+    ok = np.isfinite(t) & np.isfinite(v) & np.isfinite(s)
+    t, v, s = t[ok], v[ok], s[ok]
+    order = np.argsort(t, kind="stable")
+    t, v, s = t[order], v[order], s[order]
+    base = dict(n_points=int(t.size), t_s=t, v=v)
+    if t.size < max(min_points, 5):
+        return SigmoidFit(False, f"too few finite points ({t.size})", **base)
+    if np.any(s <= 0):
+        return SigmoidFit(False, "non-positive sigma", **base)
+    span = float(t[-1] - t[0])
+    if not span > 0:
+        return SigmoidFit(False, "zero time span", **base)
+    w = 1.0 / s
+    t0 = 0.5 * (t[0] + t[-1])
+    scale_v = float(np.std(v)) or 1.0
+    n_edge = max(2, t.size // 5)
+    lo_v, hi_v = float(np.median(v[:n_edge])), float(np.median(v[-n_edge:]))
+    dt_min = float(np.min(np.diff(t)[np.diff(t) > 0])) if np.any(np.diff(t) > 0) else span
+    tau = (t - t0) / span
+    ws = w * scale_v
+    vs = v / scale_v
+
+    def inv_width(p):
+        return np.exp(-np.clip(p[3], -50.0, 50.0))
+
+    def resid(p):
+        return (p[0] + p[1] * special.expit((tau - p[2]) * inv_width(p)) - vs) * ws
+
+    def jac(p):
+        z = (tau - p[2]) * inv_width(p)
+        e = special.expit(z)
+        de = e * (1.0 - e)
+        return np.stack([ws, e * ws, -p[1] * de * inv_width(p) * ws, -p[1] * de * z * ws], axis=1)
+
+    best = None
+    log_w_min = np.log(0.05 * dt_min / span)
+    for c0 in (-0.25, 0.0, 0.25):
+        p0 = [lo_v / scale_v, (hi_v - lo_v) / scale_v, c0, np.log(0.05)]
+        try:
+            sol = optimize.least_squares(resid, p0, jac=jac, method="lm")
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        if not (sol.success and np.all(np.isfinite(sol.x))):
+            continue
+        if sol.x[3] < log_w_min or abs(sol.x[2]) > 2.0:
+            continue
+        if best is None or sol.cost < best.cost:
+            best = sol
+    if best is None:
+        return SigmoidFit(False, "the least-squares fit did not converge to a transition", **base)
+    cov = covariance_from_jacobian(best.jac, best.fun, absolute_sigma=sigma is not None)
+    pv = best.x.copy()
+    pv[3] = np.exp(pv[3])
+    if cov is not None:
+        g = np.diag([1.0, 1.0, 1.0, pv[3]])
+        cov = g @ cov @ g.T
+    scales = np.array([scale_v, scale_v, span, span])
+    par = pv * scales + np.array([0.0, 0.0, t0, 0.0])
+    rms = float(np.sqrt(np.mean((v - sigmoid(t, *par)) ** 2)))
+    base.update(dict(zip(_NAMES, (float(p) for p in par))), rms=rms)
+    if cov is None:
+        return SigmoidFit(False, "no transition (parameters not determined: singular covariance)",
+                          **base)
+    cov = cov * np.outer(scales, scales)
+    err = np.sqrt(np.diag(cov))
+    base.update({f"{k}_stderr": float(e) for k, e in zip(_NAMES, err)}, cov=cov)
+    if not abs(par[1]) >= 3.0 * err[1]:
+        return SigmoidFit(False, "no transition (amplitude below 3 standard errors)", **base)
+    if not t[0] <= par[2] <= t[-1]:
+        return SigmoidFit(False, "transition centre outside the observed times", **base)
+    if par[3] > max_width_fraction * span:
+        return SigmoidFit(False, "transition wider than the observed window allows", **base)
+    return SigmoidFit(True, "", **base)
+
+
+def synthetic_tracks(n_cases, rng):
+    """``(kind, t_s, v_mm_s)`` tracks like the pipeline's: 15-400 samples at FPS."""
+    kinds = ["sigmoid"] * 6 + ["flat", "constant", "ramp", "outliers"]
+    out = []
+    for _ in range(n_cases):
+        kind = kinds[rng.integers(len(kinds))]
+        n = int(rng.integers(15, 401))
+        frames = np.arange(int(n * rng.uniform(1.0, 1.3)))
+        frames = np.sort(rng.choice(frames, n, replace=False))  # missed detections: gaps
+        t = frames / FPS
+        span = t[-1] - t[0]
+        amp = rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 3.0)
+        offset = rng.uniform(-2.0, 2.0)
+        width = np.exp(rng.uniform(np.log(0.02 / FPS), np.log(0.5 * span)))
+        centre = t[0] + rng.uniform(-0.1, 1.1) * span
+        noise = abs(amp) * np.exp(rng.uniform(np.log(1e-3), np.log(1.0))) * (rng.random() > 0.05)
+        if kind == "flat":
+            v = offset + 0.05 * rng.standard_normal(n)
+        elif kind == "constant":
+            v = np.full(n, offset)
+        elif kind == "ramp":
+            v = offset + amp * (t - t[0]) / span + noise * rng.standard_normal(n)
+        else:
+            v = sigmoid(t, offset, amp, centre, width) + noise * rng.standard_normal(n)
+            if kind == "outliers":
+                k = rng.integers(1, 4)
+                v[rng.choice(n, k, replace=False)] += rng.choice([-1, 1], k) * 5 * abs(amp)
+        out.append((kind, t, v))
+    return out
+
+
+def video_tracks():
+    import ptv
+
+    path = Path(__file__).resolve().parents[1] / "sample_videos" / "croissant.avi"
+    tracks = ptv.analyze_video(path).tracks.dropna(subset=["vx_rel_mm_s"])
+    out = []
+    for _, g in tracks.groupby("particle"):
+        if len(g) >= 15:
+            out.append(("video", g["t_s"].to_numpy(float), g["vx_rel_mm_s"].to_numpy(float)))
+    return out
+
+
+def chi2(f, t, v):
+    return float(np.sum((v - sigmoid(t, *f.params)) ** 2)) if np.all(np.isfinite(f.params)) else np.inf
+
+
+def compare(name, cases, repeats):
+    times = {"old": np.inf, "new": np.inf}
+    fits = {}
+    fit_sigmoid(*cases[0][1:])  # compile (numba, cached on disk) outside the timing
+    for _ in range(repeats):
+        for key, fn in (("old", minpack_fit_sigmoid), ("new", fit_sigmoid)):
+            start = time.perf_counter()
+            res = [fn(t, v) for _, t, v in cases]
+            times[key] = min(times[key], (time.perf_counter() - start) / len(cases))
+            fits[key] = res
+    old_ok = np.array([bool(f) for f in fits["old"]])
+    new_ok = np.array([bool(f) for f in fits["new"]])
+    c_old = np.array([chi2(f, t, v) for f, (_, t, v) in zip(fits["old"], cases)])
+    c_new = np.array([chi2(f, t, v) for f, (_, t, v) in zip(fits["new"], cases)])
+    # "to rounding": 1e-9 of the cost, or of the data's sum of squares for exact fits
+    ss = np.array([float(np.sum((v - v.mean()) ** 2)) for _, t, v in cases])
+    worse = old_ok & (c_new > c_old * (1 + 1e-9) + 1e-12 * ss)
+    better = np.isfinite(c_old) & (c_new < c_old * (1 - 1e-6) - 1e-12 * ss)
+    print(f"\n{name}: {len(cases)} tracks")
+    print(f"  time per fit   old {times['old'] * 1e3:8.3f} ms   new {times['new'] * 1e3:8.3f} ms"
+          f"   speed-up {times['old'] / times['new']:.1f}x")
+    print(f"  success        both {np.sum(old_ok & new_ok)}, old only {np.sum(old_ok & ~new_ok)},"
+          f" new only {np.sum(~old_ok & new_ok)}, neither {np.sum(~old_ok & ~new_ok)}")
+    print(f"  cost           new higher where old succeeded: {int(worse.sum())};"
+          f" new lower by > 1e-6: {int(better.sum())} (of which old succeeded {int((better & old_ok).sum())})")
+    both = old_ok & new_ok
+    if both.any():
+        for k in _NAMES:
+            a = np.array([getattr(f, k) for f in fits["old"]])[both]
+            b = np.array([getattr(f, k) for f in fits["new"]])[both]
+            e = np.array([getattr(f, k + "_stderr") for f in fits["new"]])[both]
+            print(f"  {k:<10}     max |new - old| / stderr over both-successes: {np.max(np.abs(b - a) / e):.2e}")
+    for i in np.flatnonzero(old_ok != new_ok)[:8]:
+        print(f"    {cases[i][0]:<9} n={cases[i][1].size:3d}  old: {fits['old'][i]!r}\n"
+              f"{'':20} new: {fits['new'][i]!r}")
+    return fits
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=400)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-video", action="store_true")
+    args = ap.parse_args()
+    compare("(a) synthetic tracks", synthetic_tracks(args.cases, np.random.default_rng(args.seed)),
+            args.repeats)
+    if not args.no_video:
+        compare("(b) croissant sample, co-moving tracks", video_tracks(), args.repeats)
+
+
+if __name__ == "__main__":
+    main()
