@@ -118,10 +118,9 @@ _WINDOW = 10.0  # widths: beyond, the grid takes the logistic as a plateau (expi
 _LOG_W_CLIP = 50.0  # |log width| bound inside exp(), keeps wild trial steps finite
 _MAX_ITER = 200  # LM iterations per polish; converged fits take 5-40
 _N_POLISH = 3  # grid candidates polished: the best centre of the 3 best width levels
-_MAX_POLISH = 8  # ... and more while none ends inside the box, up to this many
+_MAX_POLISH = 10  # ... and more while none ends inside the box, up to this many
 _HELD = 3  # iterations on a bound after which a polish ends there
-_STALL_ITER = 8
-_STALL_FTOL = 1e-8
+_RUN = 3  # LM steps the same way, after which longer steps are tried (a crawl)
 _FTOL = 1e-10  # LM stopping tolerances (relative cost reduction, relative step)
 _XTOL = 1e-10
 _ON_BOUND = 1e-3  # a polish this near a bound of the box (log width, spans) ends on it
@@ -214,169 +213,193 @@ def _grid(tau, vs, w2, log_widths, h_min):
 
 
 @numba.njit(cache=True, nogil=True)
-def _cost(tau, vs, ws, p):
-    inv_w = math.exp(-min(max(p[3], -_LOG_W_CLIP), _LOG_W_CLIP))
-    s = 0.0
-    for i in range(tau.size):
-        r = (p[0] + p[1] * _expit((tau[i] - p[2]) * inv_w) - vs[i]) * ws[i]
-        s += r * r
-    return 0.5 * s
+def _projected(tau, vs, ws, c, lw, e, out, want_jac):
+    """Variable projection at (centre ``c``, log width ``lw``): returns the cost.
 
-
-@numba.njit(cache=True, nogil=True)
-def _normal_equations(tau, vs, ws, p, a, g):
-    """J^T J into ``a`` (4, 4) and J^T r into ``g`` (4,) at ``p``; returns the cost."""
-    inv_w = math.exp(-min(max(p[3], -_LOG_W_CLIP), _LOG_W_CLIP))
-    a00 = a01 = a02 = a03 = a11 = a12 = a13 = a22 = a23 = a33 = 0.0
-    g0 = g1 = g2 = g3 = 0.0
-    s = 0.0
-    for i in range(tau.size):
-        z = (tau[i] - p[2]) * inv_w
-        e = _expit(z)
+    Solves the weighted linear least squares for (offset, amplitude) into ``out[0:2]``;
+    with ``want_jac`` also the Gauss-Newton matrix of the projected residuals (Kaufman's
+    Jacobian ``P_perp D``, ``D`` the weighted derivatives of the model in (c, lw)) into
+    ``out[2:5]`` (its entries 00, 01, 11) and the exact gradient ``D^T r`` into
+    ``out[5:7]``.  ``e`` (n,) is work space.  Cost is the sum of squares / 2; a logistic
+    constant over the samples leaves the amplitude 0 (and the derivatives 0).
+    """
+    n = tau.size
+    inv_w = math.exp(-min(max(lw, -_LOG_W_CLIP), _LOG_W_CLIP))
+    s11 = s1e = see = s1v = sev = 0.0
+    for i in range(n):
+        ei = _expit((tau[i] - c) * inv_w)
+        e[i] = ei
+        w2 = ws[i] * ws[i]
+        s11 += w2
+        s1e += w2 * ei
+        see += w2 * ei * ei
+        s1v += w2 * vs[i]
+        sev += w2 * ei * vs[i]
+    det = s11 * see - s1e * s1e
+    if det > 1e-12 * s11 * see:
+        a = (see * s1v - s1e * sev) / det
+        b = (s11 * sev - s1e * s1v) / det
+    else:
+        a = s1v / s11
+        b = 0.0
+    out[0] = a
+    out[1] = b
+    cost = 0.0
+    d0d0 = d0d1 = d1d1 = g0 = g1 = 0.0
+    f10 = f11 = fe0 = fe1 = 0.0  # Phi^T D, Phi = weighted (1, e)
+    for i in range(n):
         wi = ws[i]
-        r = (p[0] + p[1] * e - vs[i]) * wi
-        s += r * r
-        j1 = e * wi
-        j2 = -p[1] * e * (1.0 - e) * inv_w * wi
-        j3 = j2 * z / inv_w
-        a00 += wi * wi
-        a01 += wi * j1
-        a02 += wi * j2
-        a03 += wi * j3
-        a11 += j1 * j1
-        a12 += j1 * j2
-        a13 += j1 * j3
-        a22 += j2 * j2
-        a23 += j2 * j3
-        a33 += j3 * j3
-        g0 += wi * r
-        g1 += j1 * r
-        g2 += j2 * r
-        g3 += j3 * r
-    a[0, 0], a[0, 1], a[0, 2], a[0, 3] = a00, a01, a02, a03
-    a[1, 0], a[1, 1], a[1, 2], a[1, 3] = a01, a11, a12, a13
-    a[2, 0], a[2, 1], a[2, 2], a[2, 3] = a02, a12, a22, a23
-    a[3, 0], a[3, 1], a[3, 2], a[3, 3] = a03, a13, a23, a33
-    g[0], g[1], g[2], g[3] = g0, g1, g2, g3
-    return 0.5 * s
-
-
-@numba.njit(cache=True, nogil=True)
-def _damped_step(a, g, lam, d, free, step):
-    """Solve (a + lam diag(d)) step = -g over the free parameters (Cholesky), 0 for the rest.
-
-    False if the damped matrix is not positive definite.
-    """
-    m = np.zeros((4, 4))
-    rhs = np.zeros(4)
-    for u in range(4):
-        if free[u]:
-            rhs[u] = -g[u]
-            for q in range(4):
-                if free[q]:
-                    m[u, q] = a[u, q]
-            m[u, u] += lam * d[u]
+        ei = e[i]
+        r = (a + b * ei - vs[i]) * wi
+        cost += r * r
+        if want_jac:
+            dc = -b * ei * (1.0 - ei) * inv_w * wi
+            dl = dc * (tau[i] - c)
+            d0d0 += dc * dc
+            d0d1 += dc * dl
+            d1d1 += dl * dl
+            g0 += dc * r
+            g1 += dl * r
+            f10 += wi * dc
+            f11 += wi * dl
+            fe0 += wi * ei * dc
+            fe1 += wi * ei * dl
+    if want_jac:
+        # D^T D - (Phi^T D)^T (Phi^T Phi)^-1 (Phi^T D), (Phi^T Phi) = [[s11, s1e], [s1e, see]]
+        if det > 1e-12 * s11 * see:
+            q00 = (see * f10 * f10 - 2.0 * s1e * f10 * fe0 + s11 * fe0 * fe0) / det
+            q01 = (see * f10 * f11 - s1e * (f10 * fe1 + f11 * fe0) + s11 * fe0 * fe1) / det
+            q11 = (see * f11 * f11 - 2.0 * s1e * f11 * fe1 + s11 * fe1 * fe1) / det
         else:
-            m[u, u] = 1.0
-    low = np.zeros((4, 4))
-    for u in range(4):
-        for q in range(u + 1):
-            s = m[u, q]
-            for k in range(q):
-                s -= low[u, k] * low[q, k]
-            if u == q:
-                if not s > 0.0:
-                    return False
-                low[u, u] = math.sqrt(s)
-            else:
-                low[u, q] = s / low[q, q]
-    y = np.empty(4)
-    for u in range(4):
-        s = rhs[u]
-        for k in range(u):
-            s -= low[u, k] * y[k]
-        y[u] = s / low[u, u]
-    for u in range(3, -1, -1):
-        s = y[u]
-        for k in range(u + 1, 4):
-            s -= low[k, u] * step[k]
-        step[u] = s / low[u, u]
-    return True
+            q00 = q01 = q11 = 0.0
+        out[2] = max(d0d0 - q00, 0.0)
+        out[3] = d0d1 - q01
+        out[4] = max(d1d1 - q11, 0.0)
+        out[5] = g0
+        out[6] = g1
+    return 0.5 * cost
 
 
 @numba.njit(cache=True, nogil=True)
-def _polish(tau, vs, ws, p0, lo, hi):
-    """Levenberg-Marquardt (Marquardt's diagonal scaling) from ``p0`` in the box [lo, hi].
+def _polish(tau, vs, ws, c0, lw0, lo, hi):
+    """Levenberg-Marquardt on the projected problem in (centre, log width) from the grid.
 
-    A parameter on a bound whose gradient points out of the box is held there (projected
-    LM); trial points are clipped into the box.  Stops as MINPACK's lmder does but with
-    tighter tolerances (ftol = xtol = 1e-10, MINPACK's default 1e-8): when both the
-    actual and the predicted relative reduction of the cost are below ftol, or the step
-    is below xtol relative to the parameters, or no damping gives a descent, or after
-    ``_HELD`` iterations with a parameter held on a bound (an end on the box's edge:
-    the logistic of a step sharper than the sampling is nearly flat in the centre, so
-    the rest would crawl), or when ``_STALL_ITER`` iterations gained less than
-    ``_STALL_FTOL`` (a crawl along a curved valley, e.g. a ramp fitted by the tail of a
-    logistic whose centre and amplitude run off to infinity together).
-    Returns (p, cost, iterations) with cost = sum of squares / 2.
+    Box ``lo``, ``hi`` (2,): a parameter on a bound whose gradient points out of the box
+    is held there (projected LM), trial points are clipped into it.  Marquardt's
+    diagonal scaling.  Stops as MINPACK's lmder does but with tighter tolerances
+    (ftol = xtol = 1e-10, MINPACK's default 1e-8): when both the actual and the
+    predicted relative reduction of the cost are below ftol, or the step is below xtol
+    relative to the parameters, or no damping gives a descent (damping updated by
+    Nielsen's gain-ratio rule); also after ``_HELD``
+    iterations with a parameter held on a bound (an end on the box's edge: for a step
+    sharper than the sampling the cost is flat in the centre but for exponentially
+    small tails).  After ``_RUN`` successive steps the same way (a crawl), the step is
+    doubled while the cost falls.
+
+    Returns
+    -------
+    p : (4,) ndarray
+        (offset, amplitude, centre, log width), scaled.
+    cost : float
+        Sum of squares / 2.
+    iterations : int
     """
-    p = np.minimum(np.maximum(p0, lo), hi)
-    a = np.empty((4, 4))
-    g = np.empty(4)
-    d = np.empty(4)
-    free = np.empty(4, dtype=np.bool_)
-    step = np.empty(4)
-    trial = np.empty(4)
-    cost = _normal_equations(tau, vs, ws, p, a, g)
+    n = tau.size
+    e = np.empty(n)
+    out = np.empty(7)
+    trial_out = np.empty(7)
+    x = np.array([min(max(c0, lo[0]), hi[0]), min(max(lw0, lo[1]), hi[1])])
+    trial = np.empty(2)
+    step = np.empty(2)
+    free = np.empty(2, dtype=np.bool_)
+    cost = _projected(tau, vs, ws, x[0], x[1], e, out, True)
     lam = 1e-3
-    it = 0
+    nu = 2.0
     held = 0
-    history = np.empty(_STALL_ITER)
+    run = 0
+    prev0 = prev1 = 0.0
+    it = 0
     for it in range(_MAX_ITER):
-        top = max(a[0, 0], a[1, 1], a[2, 2], a[3, 3])
+        a00, a01, a11, g0, g1 = out[2], out[3], out[4], out[5], out[6]
+        top = max(a00, a11)
         if not top > 0.0 or cost == 0.0:
             break
-        n_free = 0
-        for u in range(4):
-            d[u] = max(a[u, u], 1e-12 * top)
-            free[u] = not ((p[u] <= lo[u] and g[u] > 0.0) or (p[u] >= hi[u] and g[u] < 0.0))
-            n_free += free[u]
-        held = held + 1 if n_free < 4 else 0
-        if held > _HELD:
-            break  # pressed against the box: ends on its edge (the rest can crawl for long)
+        d0 = max(a00, 1e-12 * top)
+        d1 = max(a11, 1e-12 * top)
+        free[0] = not ((x[0] <= lo[0] and g0 > 0.0) or (x[0] >= hi[0] and g0 < 0.0))
+        free[1] = not ((x[1] <= lo[1] and g1 > 0.0) or (x[1] >= hi[1] and g1 < 0.0))
+        held = held + 1 if not (free[0] and free[1]) else 0
+        if held > _HELD or not (free[0] or free[1]):
+            break  # pressed against the box: ends on its edge
         accepted = False
         c_new = cost
         while lam < 1e16:
-            if _damped_step(a, g, lam, d, free, step):
-                for u in range(4):
-                    trial[u] = min(max(p[u] + step[u], lo[u]), hi[u])
-                c_new = _cost(tau, vs, ws, trial)
-                if c_new <= cost:
-                    accepted = True
-                    break
-            lam *= 8.0
+            m00 = a00 + lam * d0
+            m11 = a11 + lam * d1
+            if free[0] and free[1]:
+                det = m00 * m11 - a01 * a01
+                if not det > 0.0:
+                    lam *= nu
+                    nu *= 2.0
+                    continue
+                step[0] = (-g0 * m11 + g1 * a01) / det
+                step[1] = (-g1 * m00 + g0 * a01) / det
+            elif free[0]:
+                step[0] = -g0 / m00
+                step[1] = 0.0
+            else:
+                step[0] = 0.0
+                step[1] = -g1 / m11
+            trial[0] = min(max(x[0] + step[0], lo[0]), hi[0])
+            trial[1] = min(max(x[1] + step[1], lo[1]), hi[1])
+            c_new = _projected(tau, vs, ws, trial[0], trial[1], e, trial_out, False)
+            if c_new <= cost:
+                accepted = True
+                break
+            lam *= nu
+            nu *= 2.0
         if not accepted:
             break  # no descent left at any damping: a minimum to rounding
-        small_step = True
-        predicted = 0.0
-        for u in range(4):
-            du = trial[u] - p[u]
-            if abs(du) > _XTOL * (abs(p[u]) + _XTOL):
-                small_step = False
-            predicted -= g[u] * du
-            for q in range(4):
-                predicted -= 0.5 * du * a[u, q] * (trial[q] - p[q])
+        du0 = trial[0] - x[0]
+        du1 = trial[1] - x[1]
+        predicted = -(g0 * du0 + g1 * du1) - 0.5 * (a00 * du0 * du0 + 2.0 * a01 * du0 * du1
+                                                     + a11 * du1 * du1)
+        # Nielsen's damping update from the gain ratio (the model's prediction is poor
+        # where residuals are large, e.g. noise fitted by a step: damp more)
+        rho = (cost - c_new) / predicted if predicted > 0.0 else 0.0
+        lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
+        nu = 2.0
+        # successive steps the same way: a crawl along a valley (for a step sharper than
+        # the sampling the cost flattens as exp(-gap / width), so each Gauss-Newton step
+        # is short); try doubling the step while the cost falls
+        same = (du0 > 0.0) == (prev0 > 0.0) and (du1 > 0.0) == (prev1 > 0.0)
+        run = run + 1 if same else 1
+        prev0, prev1 = du0, du1
+        if run >= _RUN:
+            m = 2.0
+            while m <= 1024.0:
+                y0 = min(max(x[0] + m * du0, lo[0]), hi[0])
+                y1 = min(max(x[1] + m * du1, lo[1]), hi[1])
+                c_y = _projected(tau, vs, ws, y0, y1, e, trial_out, False)
+                if not c_y < c_new:
+                    break
+                trial[0], trial[1], c_new = y0, y1, c_y
+                predicted = np.inf  # not a converged step
+                if y0 in (lo[0], hi[0]) or y1 in (lo[1], hi[1]):
+                    break
+                m *= 2.0
+            du0 = trial[0] - x[0]
+            du1 = trial[1] - x[1]
+        small_step = (abs(du0) <= _XTOL * (abs(x[0]) + _XTOL)
+                      and abs(du1) <= _XTOL * (abs(x[1]) + _XTOL))
         reduction = cost - c_new
-        p[:] = trial
         old_cost = cost
-        cost = _normal_equations(tau, vs, ws, p, a, g)
-        lam = max(lam * 0.25, 1e-12)
+        x[0] = trial[0]
+        x[1] = trial[1]
+        cost = _projected(tau, vs, ws, x[0], x[1], e, out, True)
         if small_step or (reduction <= _FTOL * old_cost and abs(predicted) <= _FTOL * old_cost):
             break
-        history[it % _STALL_ITER] = cost
-        if it >= _STALL_ITER and history[(it + 1) % _STALL_ITER] - cost <= _STALL_FTOL * cost:
-            break  # a crawl along a valley to the box's edge or to infinity
-    return p, cost, it
+    return np.array([out[0], out[1], x[0], x[1]]), cost, it
 
 
 @numba.njit(cache=True, nogil=True)
@@ -389,8 +412,8 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     width bound (a step sharper than the sampling) or its centre bounds is not a fit.
     Each width level's best grid point is a candidate; they are polished in the order of
     their grid cost, ``_N_POLISH`` of them, and then, while none has ended inside the
-    box, the next whose centre is not within 3 of its widths of where a polish ended on
-    the edge (there, it would end on the same step), up to ``_MAX_POLISH`` in all.
+    box, the next whose centre is not within one of its widths of where a polish ended
+    on the edge (there, it would end on the same step), up to ``_MAX_POLISH`` in all.
 
     Returns
     -------
@@ -400,8 +423,8 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     n_lev = int(math.floor((log_w_max - log_w_min) / math.log(2.0))) + 2
     log_widths = log_w_min + np.arange(n_lev) * ((log_w_max - log_w_min) / (n_lev - 1))
     cand = _grid(tau, vs, ws * ws, log_widths, h_min)
-    lo = np.array([-np.inf, -np.inf, -_CENTRE_BOX, log_w_min])
-    hi = np.array([np.inf, np.inf, _CENTRE_BOX, _LOG_W_TOP])
+    lo = np.array([-_CENTRE_BOX, log_w_min])
+    hi = np.array([_CENTRE_BOX, _LOG_W_TOP])
     order = np.argsort(cand[:, 0])  # NaN (levels where nothing is separable) last
     p_in = np.full(4, np.nan)
     p_edge = np.full(4, np.nan)
@@ -416,15 +439,14 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
         if n_done >= _N_POLISH:
             if cost_in < np.inf:
                 break
-            reach = 3.0 * max(math.exp(log_widths[k]), h_min)
+            reach = max(math.exp(log_widths[k]), h_min)
             if np.any(np.abs(edge_centres[:n_edge] - cand[k, 1]) < reach):
                 continue
-        p0 = np.array([cand[k, 2], cand[k, 3], cand[k, 1], log_widths[k]])
-        p, cost, _ = _polish(tau, vs, ws, p0, lo, hi)
+        p, cost, _ = _polish(tau, vs, ws, cand[k, 1], log_widths[k], lo, hi)
         n_done += 1
         if not (np.all(np.isfinite(p)) and np.isfinite(cost)):
             continue
-        if p[3] <= lo[3] + _ON_BOUND or abs(p[2]) >= _CENTRE_BOX - _ON_BOUND:
+        if p[3] <= log_w_min + _ON_BOUND or abs(p[2]) >= _CENTRE_BOX - _ON_BOUND:
             edge_centres[n_edge] = p[2]
             n_edge += 1
             if cost < cost_edge:
@@ -490,7 +512,12 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     log_w_min = np.log(0.05 * dt_min / span)
     log_w_max = np.log(max(1.0, 2.0 * max_width_fraction))
     dt_med = float(np.median(dt)) / span
-    p_in, p_edge = _fit_scaled(tau, vs, ws, log_w_min, log_w_max, 0.25 * dt_med)
+    if np.all(v == v[0]):
+        # constant data: offset exact, amplitude 0, centre and width not determined
+        # (the Jacobian below is singular, as it was for the former MINPACK fit)
+        p_in, p_edge = np.array([vs[0], 0.0, 0.0, np.log(0.05)]), np.full(4, np.nan)
+    else:
+        p_in, p_edge = _fit_scaled(tau, vs, ws, log_w_min, log_w_max, 0.25 * dt_med)
     edge = not np.all(np.isfinite(p_in))
     p = p_edge if edge else p_in
     if not np.all(np.isfinite(p)):
