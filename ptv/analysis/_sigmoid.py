@@ -421,11 +421,26 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
         Best polish inside the box, and the best ending on its edge; NaN if none.
     """
     n_lev = int(math.floor((log_w_max - log_w_min) / math.log(2.0))) + 2
-    log_widths = log_w_min + np.arange(n_lev) * ((log_w_max - log_w_min) / (n_lev - 1))
+    log_widths = np.empty(n_lev)
+    for j in range(n_lev):
+        log_widths[j] = log_w_min + j * ((log_w_max - log_w_min) / (n_lev - 1))
     cand = _grid(tau, vs, ws * ws, log_widths, h_min)
     lo = np.array([-_CENTRE_BOX, log_w_min])
     hi = np.array([_CENTRE_BOX, _LOG_W_TOP])
-    order = np.argsort(cand[:, 0])  # NaN (levels where nothing is separable) last
+    # the levels by grid cost, by insertion (a dozen or two; NaN levels, where nothing
+    # is separable, left out)
+    order = np.empty(n_lev, dtype=np.int64)
+    n_cand = 0
+    for j in range(n_lev):
+        cj = cand[j, 0]
+        if not cj == cj:
+            continue
+        k = n_cand
+        while k > 0 and cand[order[k - 1], 0] > cj:
+            order[k] = order[k - 1]
+            k -= 1
+        order[k] = j
+        n_cand += 1
     p_in = np.full(4, np.nan)
     p_edge = np.full(4, np.nan)
     cost_in = np.inf
@@ -433,18 +448,23 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     edge_centres = np.empty(n_lev)
     n_edge = 0
     n_done = 0
-    for k in order:
-        if not np.isfinite(cand[k, 0]) or n_done >= _MAX_POLISH:
+    for r in range(n_cand):
+        k = order[r]
+        if n_done >= _MAX_POLISH:
             break
         if n_done >= _N_POLISH:
             if cost_in < np.inf:
                 break
             reach = max(math.exp(log_widths[k]), h_min)
-            if np.any(np.abs(edge_centres[:n_edge] - cand[k, 1]) < reach):
+            near = False
+            for q in range(n_edge):
+                if abs(edge_centres[q] - cand[k, 1]) < reach:
+                    near = True
+            if near:
                 continue
         p, cost, _ = _polish(tau, vs, ws, cand[k, 1], log_widths[k], lo, hi)
         n_done += 1
-        if not (np.all(np.isfinite(p)) and np.isfinite(cost)):
+        if not (abs(p[0]) < np.inf and abs(p[1]) < np.inf and cost < np.inf):
             continue
         if p[3] <= log_w_min + _ON_BOUND or abs(p[2]) >= _CENTRE_BOX - _ON_BOUND:
             edge_centres[n_edge] = p[2]
@@ -594,11 +614,22 @@ def sigmoid_fits(tracks, *, t="t_s", v="vx_rel_mm_s", id="particle", sigma=None,
     missing = [c for c in needed if c not in tracks.columns]
     if missing:
         raise InputError(f"tracks lack the column(s) {missing}; present: {list(tracks.columns)}.")
-    rows = []
-    for pid, g in tracks.groupby(id, sort=False):
-        sg = g[sigma].to_numpy(float) if isinstance(sigma, str) else sigma
-        f = fit_sigmoid(g[t].to_numpy(float), g[v].to_numpy(float), sigma=sg, **options)
-        rows.append([pid, bool(f), f.reason, f.offset, f.offset_stderr, f.amplitude,
-                     f.amplitude_stderr, f.centre, f.centre_stderr, f.width, f.width_stderr,
-                     f.n_points, f.rms])
-    return pd.DataFrame(rows, columns=_COLUMNS).astype({"success": bool, "n_points": int})
+    # one pass over the table: group rows by id (order of first appearance, as
+    # groupby(sort=False); missing ids dropped) with a stable sort of the codes
+    codes, ids = pd.factorize(tracks[id], sort=False)
+    rows = np.flatnonzero(codes >= 0)
+    rows = rows[np.argsort(codes[rows], kind="stable")]
+    starts = np.searchsorted(codes[rows], np.arange(len(ids) + 1))
+    tt = tracks[t].to_numpy(float)
+    vv = tracks[v].to_numpy(float)
+    ss = tracks[sigma].to_numpy(float) if isinstance(sigma, str) else None
+    fits = []
+    for k in range(len(ids)):
+        sel = rows[starts[k]:starts[k + 1]]
+        fits.append(fit_sigmoid(tt[sel], vv[sel], sigma=sigma if ss is None else ss[sel], **options))
+    out = {"particle": ids, "success": [bool(f) for f in fits], "reason": [f.reason for f in fits]}
+    for col, attr in zip(_COLUMNS[3:], ("offset", "offset_stderr", "amplitude", "amplitude_stderr",
+                                        "centre", "centre_stderr", "width", "width_stderr",
+                                        "n_points", "rms")):
+        out[col] = [getattr(f, attr) for f in fits]
+    return pd.DataFrame(out, columns=_COLUMNS).astype({"success": bool, "n_points": int})
