@@ -117,7 +117,8 @@ class SigmoidFit(FitResult):
 _WINDOW = 10.0  # widths: beyond, the grid takes the logistic as a plateau (expit(-10) = 5e-5)
 _LOG_W_CLIP = 50.0  # |log width| bound inside exp(), keeps wild trial steps finite
 _MAX_ITER = 200  # LM iterations per polish; converged fits take 5-40
-_N_POLISH = 3  # grid candidates polished: the best centre of the 3 best width levels
+_N_POLISH = 3  # grid candidates polished, each the best centre of a width level
+_SAME_BASIN = math.log(4.0)  # log width: a start this near a polish's end is in its basin
 _MAX_POLISH = 10  # ... and more while none ends inside the box, up to this many
 _HELD = 3  # iterations on a bound after which a polish ends there
 _RUN = 3  # LM steps the same way, after which longer steps are tried (a crawl)
@@ -410,10 +411,11 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     ``exp(_LOG_W_TOP)`` spans, centre within ``_CENTRE_BOX`` spans of the middle.  As
     in the three-start MINPACK fit this replaces, a polish ending on the box's lower
     width bound (a step sharper than the sampling) or its centre bounds is not a fit.
-    Each width level's best grid point is a candidate; they are polished in the order of
-    their grid cost, ``_N_POLISH`` of them, and then, while none has ended inside the
-    box, the next whose centre is not within one of its widths of where a polish ended
-    on the edge (there, it would end on the same step), up to ``_MAX_POLISH`` in all.
+    Each width level's best grid point is a candidate.  In the order of their grid cost
+    they are polished, but for those that start near where an earlier polish ended
+    (within one of their widths in centre and ``_SAME_BASIN`` in log width: the same
+    basin), ``_N_POLISH`` of them, and on while none has ended inside the box, up to
+    ``_MAX_POLISH`` in all.
 
     Returns
     -------
@@ -445,30 +447,27 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     p_edge = np.full(4, np.nan)
     cost_in = np.inf
     cost_edge = np.inf
-    edge_centres = np.empty(n_lev)
-    n_edge = 0
+    ends = np.empty((n_lev, 2))  # (centre, log width) where the polishes ended
     n_done = 0
     for r in range(n_cand):
-        k = order[r]
-        if n_done >= _MAX_POLISH:
+        if n_done >= _MAX_POLISH or (n_done >= _N_POLISH and cost_in < np.inf):
             break
-        if n_done >= _N_POLISH:
-            if cost_in < np.inf:
-                break
-            reach = max(math.exp(log_widths[k]), h_min)
-            near = False
-            for q in range(n_edge):
-                if abs(edge_centres[q] - cand[k, 1]) < reach:
-                    near = True
-            if near:
-                continue
-        p, cost, _ = _polish(tau, vs, ws, cand[k, 1], log_widths[k], lo, hi)
+        c0, lw0 = cand[order[r], 1], log_widths[order[r]]
+        # a start near where a polish ended lies in a basin already explored
+        reach = max(math.exp(lw0), h_min)
+        explored = False
+        for q in range(n_done):
+            if abs(ends[q, 0] - c0) < reach and abs(ends[q, 1] - lw0) < _SAME_BASIN:
+                explored = True
+        if explored:
+            continue
+        p, cost, _ = _polish(tau, vs, ws, c0, lw0, lo, hi)
+        ends[n_done, 0] = p[2]
+        ends[n_done, 1] = p[3]
         n_done += 1
         if not (abs(p[0]) < np.inf and abs(p[1]) < np.inf and cost < np.inf):
             continue
         if p[3] <= log_w_min + _ON_BOUND or abs(p[2]) >= _CENTRE_BOX - _ON_BOUND:
-            edge_centres[n_edge] = p[2]
-            n_edge += 1
             if cost < cost_edge:
                 cost_edge = cost
                 p_edge[:] = p
