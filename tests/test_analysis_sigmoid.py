@@ -114,3 +114,147 @@ def test_sigmoid_fits_batch_never_raises():
     assert (np.abs(good.amplitude_mm_s - TRUE["amplitude"]) < 4 * good.amplitude_stderr_mm_s).all()
     with pytest.raises(InputError):
         sigmoid_fits(tracks, v="vx_mm_s")
+
+
+# --- a seeded batch like the pipeline's tracks (9000 fps, 15-300 samples, missed frames) ---
+
+FPS = 9000.0
+
+
+def _track(rng, n, *, width_frames, centre_frac, snr):
+    """Samples of a random logistic on frames with gaps; returns t, v, truth, noise."""
+    frames = np.sort(rng.choice(int(n * 1.2), n, replace=False))
+    t = frames / FPS
+    span = t[-1] - t[0]
+    amp = rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 3.0)
+    truth = (rng.uniform(-2.0, 2.0), amp, t[0] + centre_frac * span, width_frames / FPS)
+    noise = abs(amp) / snr
+    return t, sigmoid(t, *truth) + noise * rng.standard_normal(n), truth, noise
+
+
+def test_coverage_of_the_standard_errors_on_a_seeded_batch():
+    rng = np.random.default_rng(2024)
+    pulls = {k: [] for k in TRUE}
+    for i in range(200):
+        n = int(rng.integers(40, 301))
+        # resolved (>= 1.5 frames) and both plateaus seen (<= 5 % of the window)
+        top = min(15.0, 0.05 * n)
+        t, v, truth, noise = _track(rng, n, width_frames=np.exp(rng.uniform(np.log(1.5), np.log(top))),
+                                    centre_frac=rng.uniform(0.2, 0.8), snr=rng.uniform(10.0, 50.0))
+        # half with absolute errors (the true noise), half scaled by the residual scatter
+        f = fit_sigmoid(t, v, sigma=noise if i % 2 else None)
+        assert f, f.reason
+        for k, true in zip(TRUE, truth):
+            pulls[k].append((getattr(f, k) - true) / getattr(f, k + "_stderr"))
+    for k, p in pulls.items():
+        p = np.array(p)
+        # unit-normal pulls: 95.4 % within 2 (binomial sd 1.5 % for 200: 0.90 is 3.6 sd),
+        # mean 0 (sd 0.07: 0.25 is 3.5 sd), sd 1 (sd of the sd 0.05, +-0.2 is 4 sd)
+        assert np.mean(np.abs(p) < 2) >= 0.90, k
+        assert abs(p.mean()) < 0.25, k
+        assert 0.8 < p.std(ddof=1) < 1.2, k
+
+
+def _minpack_reference(t, v, starts):
+    """Best MINPACK lm fit (scipy least_squares) of the logistic over ``starts``.
+
+    The former fit_sigmoid's solver and rules: fit in scaled variables, log width;
+    solutions sharper than 0.05 sample spacings or centred beyond 2 spans dropped.
+    Returns (offset, amplitude, centre, width) or None.
+    """
+    from scipy import optimize, special
+
+    span, t0, sc = t[-1] - t[0], 0.5 * (t[0] + t[-1]), np.std(v)
+    tau, vs = (t - t0) / span, v / sc
+    log_w_min = np.log(0.05 * np.min(np.diff(t)) / span)
+
+    def resid(p):
+        return p[0] + p[1] * special.expit((tau - p[2]) * np.exp(-np.clip(p[3], -50, 50))) - vs
+
+    best = None
+    for o, a, c, w in starts:
+        sol = optimize.least_squares(resid, [o / sc, a / sc, (c - t0) / span, np.log(w / span)],
+                                     method="lm")
+        if sol.success and sol.x[3] >= log_w_min and abs(sol.x[2]) <= 2 and (best is None or sol.cost < best.cost):
+            best = sol
+    if best is None:
+        return None
+    return np.array([best.x[0] * sc, best.x[1] * sc, t0 + best.x[2] * span, np.exp(best.x[3]) * span])
+
+
+def test_global_minimum_at_least_that_of_minpack_from_its_starts_and_the_truth():
+    # Resolved transitions (1-20 frames wide, centre anywhere in the window but its
+    # outer 5 %, 5-100 x above the noise), some with outliers that make other minima
+    rng = np.random.default_rng(11)
+    n_same = 0
+    for i in range(60):
+        n = int(rng.integers(15, 250))
+        t, v, truth, noise = _track(rng, n, width_frames=np.exp(rng.uniform(0.0, np.log(20.0))),
+                                    centre_frac=rng.uniform(0.05, 0.95), snr=np.exp(rng.uniform(np.log(5), np.log(100))))
+        if i % 4 == 0:
+            k = rng.integers(1, 4)
+            v[rng.choice(n, k, replace=False)] += rng.choice([-5.0, 5.0], k) * abs(truth[1])
+        span, edge = t[-1] - t[0], max(2, n // 5)
+        lo, hi = np.median(v[:edge]), np.median(v[-edge:])
+        # the former fit's three starts, and the truth
+        starts = [(lo, hi - lo, t[0] + (0.5 + c) * span, 0.05 * span) for c in (-0.25, 0.0, 0.25)]
+        ref = _minpack_reference(t, v, starts + [truth])
+        f = fit_sigmoid(t, v)
+        assert np.all(np.isfinite(f.params)), f.reason
+        chi2_new = np.sum((v - f.predict(t)) ** 2)
+        if ref is None or ref[3] < 0.5 * np.min(np.diff(t)):
+            # no MINPACK fit, or a step sharper than half a frame: there the cost is flat
+            # but for exponential tails and MINPACK's end point is where it gave up
+            continue
+        chi2_ref = np.sum((v - sigmoid(t, *ref)) ** 2)
+        # never a worse minimum than MINPACK's best from those four starts (1e-7: MINPACK's
+        # own stopping tolerance is 1e-8 relative in the cost)
+        assert chi2_new <= chi2_ref * (1 + 1e-7) + 1e-20, (i, chi2_new, chi2_ref, f)
+        if chi2_ref <= chi2_new * (1 + 1e-7) and f:
+            # the same minimum: the same parameters, to far below their errors
+            err = np.array([f.offset_stderr, f.amplitude_stderr, f.centre_stderr, f.width_stderr])
+            # (equal costs to 1e-7 allow |dp| ~ sqrt(2e-7 chi2 / n) ~ 1e-3 errors; MINPACK
+            # stops at 1e-8 in the cost: 0.05 errors)
+            assert np.all(np.abs(f.params - ref) < 0.05 * err), (i, f.params, ref)
+            n_same += 1
+    assert n_same >= 40  # most of the batch is one clear transition
+
+
+def test_absolute_sigma_scales_the_errors_only():
+    rng = np.random.default_rng(5)
+    t, v = _samples(rng, noise=0.1)
+    f = fit_sigmoid(t, v)
+    g = fit_sigmoid(t, v, sigma=0.3)
+    # a constant sigma weighs all samples alike: the same fit (to solver precision)
+    np.testing.assert_allclose(g.params, f.params, rtol=1e-7)
+    # absolute errors: cov = (J^T J)^-1 sigma^2 against the scaled s^2 = chi2 / (n - 4)
+    s2 = np.sum(f.residuals() ** 2) / (t.size - 4)
+    for k in TRUE:
+        assert getattr(g, k + "_stderr") == pytest.approx(getattr(f, k + "_stderr") * 0.3 / np.sqrt(s2),
+                                                          rel=1e-6)
+
+
+def test_a_step_sharper_than_the_sampling_is_refused():
+    # a jump between two frames: width 1 % of a frame, far below the 0.05 frames allowed
+    t = np.arange(60) / FPS
+    v = sigmoid(t, 0.5, 1.5, t[30] - 0.5 / FPS, 0.01 / FPS) + 0.01 * np.random.default_rng(1).standard_normal(60)
+    f = fit_sigmoid(t, v)
+    assert not f
+    assert f.reason.startswith("the least-squares fit did not converge to a transition")
+    # its best fit is the step at the right place, reported with the refusal
+    assert t[29] < f.centre < t[30] and f.width <= 0.05 / FPS * (1 + 1e-9)
+
+
+def test_sigmoid_fits_independent_of_row_order():
+    rng = np.random.default_rng(9)
+    rows = [pd.DataFrame({"particle": pid, "t_s": t, "vx_rel_mm_s": v})
+            for pid, (t, v) in zip((7, 3, 5), (_samples(rng, n=60) for _ in range(3)))]
+    tracks = pd.concat(rows, ignore_index=True)
+    tracks.loc[5, "particle"] = np.nan  # a row without an id is left out, as groupby does
+    shuffled = tracks.sample(frac=1.0, random_state=0)
+    a, b = sigmoid_fits(tracks), sigmoid_fits(shuffled)
+    # ids in the order of their first row
+    assert a.particle.tolist() == [7, 3, 5]
+    assert b.particle.tolist() == list(pd.unique(shuffled.particle.dropna()))
+    pd.testing.assert_frame_equal(a.set_index("particle").sort_index(), b.set_index("particle").sort_index())
+    assert a.n_points.tolist() == [59, 60, 60]

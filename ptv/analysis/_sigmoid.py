@@ -291,10 +291,9 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
     (ftol = xtol = 1e-10, MINPACK's default 1e-8): when both the actual and the
     predicted relative reduction of the cost are below ftol, or the step is below xtol
     relative to the parameters, or no damping gives a descent (damping updated by
-    Nielsen's gain-ratio rule); also after ``_HELD``
-    iterations with a parameter held on a bound (an end on the box's edge: for a step
-    sharper than the sampling the cost is flat in the centre but for exponentially
-    small tails).  After ``_RUN`` successive steps the same way (a crawl), the step is
+    Nielsen's gain-ratio rule); also after ``_HELD`` iterations with the width held
+    on its lower bound (a step sharper than the sampling: the cost is flat in the
+    centre but for exponentially small tails, and the polish is not a fit anyway).  After ``_RUN`` successive steps the same way (a crawl), the step is
     doubled while the cost falls.
 
     Returns
@@ -329,7 +328,7 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
         d1 = max(a11, 1e-12 * top)
         free[0] = not ((x[0] <= lo[0] and g0 > 0.0) or (x[0] >= hi[0] and g0 < 0.0))
         free[1] = not ((x[1] <= lo[1] and g1 > 0.0) or (x[1] >= hi[1] and g1 < 0.0))
-        held = held + 1 if not (free[0] and free[1]) else 0
+        held = held + 1 if not free[1] and x[1] <= lo[1] else 0
         if held > _HELD or not (free[0] or free[1]):
             break  # pressed against the box: ends on its edge
         accepted = False
@@ -409,18 +408,19 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
 
     Polishes are confined to a box: width from ``exp(log_w_min)`` to
     ``exp(_LOG_W_TOP)`` spans, centre within ``_CENTRE_BOX`` spans of the middle.  As
-    in the three-start MINPACK fit this replaces, a polish ending on the box's lower
-    width bound (a step sharper than the sampling) or its centre bounds is not a fit.
-    Each width level's best grid point is a candidate.  In the order of their grid cost
-    they are polished, but for those that start near where an earlier polish ended
-    (within one of their widths in centre and ``_SAME_BASIN`` in log width: the same
-    basin), ``_N_POLISH`` of them, and on while none has ended inside the box, up to
+    in the three-start MINPACK fit this replaces, a polish ending on the lowest width
+    (a step sharper than the sampling) is not a fit: the best other one is taken.
+    Each width level's best grid point is a candidate.  In the order of their grid
+    cost (but the best level of widths of at least a sample spacing first) they are
+    polished, but for those that start near where an earlier polish ended (within one
+    of their widths in centre and ``_SAME_BASIN`` in log width: the same basin),
+    ``_N_POLISH`` of them, and on while all have ended on the lowest width, up to
     ``_MAX_POLISH`` in all.
 
     Returns
     -------
     p_in, p_edge : (4,) ndarray
-        Best polish inside the box, and the best ending on its edge; NaN if none.
+        Best polish not on the lowest width, and the best on it; NaN if none.
     """
     n_lev = int(math.floor((log_w_max - log_w_min) / math.log(2.0))) + 2
     log_widths = np.empty(n_lev)
@@ -447,6 +447,18 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     p_edge = np.full(4, np.nan)
     cost_in = np.inf
     cost_edge = np.inf
+    # the best level of widths of a sample spacing or more goes first: a resolved
+    # transition, which steps at outliers can outrank on the grid
+    first = -1
+    for r in range(n_cand):
+        if math.exp(log_widths[order[r]]) >= 4.0 * h_min:
+            first = r
+            break
+    if first > 0:
+        k = order[first]
+        for r in range(first, 0, -1):
+            order[r] = order[r - 1]
+        order[0] = k
     ends = np.empty((n_lev, 2))  # (centre, log width) where the polishes ended
     n_done = 0
     for r in range(n_cand):
@@ -467,7 +479,7 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
         n_done += 1
         if not (abs(p[0]) < np.inf and abs(p[1]) < np.inf and cost < np.inf):
             continue
-        if p[3] <= log_w_min + _ON_BOUND or abs(p[2]) >= _CENTRE_BOX - _ON_BOUND:
+        if p[3] <= log_w_min + _ON_BOUND:
             if cost < cost_edge:
                 cost_edge = cost
                 p_edge[:] = p
@@ -560,10 +572,10 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     rms = float(np.sqrt(np.mean((v - sigmoid(t, *par)) ** 2)))
     base.update(dict(zip(_NAMES, (float(p) for p in par))), rms=rms)
     if edge:
-        # every polish ended on the box (the former MINPACK fit's reason, made precise)
+        # every polish ended on the sharpest width allowed (the former MINPACK fit
+        # dropped such solutions, with this reason)
         return SigmoidFit(False, "the least-squares fit did not converge to a transition"
-                          + (" (the best fit is a step sharper than 0.05 sample spacings)"
-                             if p[3] <= log_w_min else " (centre far outside the window)"), **base)
+                          " (the best fit is a step sharper than 0.05 sample spacings)", **base)
     if cov is None:
         return SigmoidFit(False, "no transition (parameters not determined: singular covariance)",
                           **base)
