@@ -101,32 +101,34 @@ class SigmoidFit(FitResult):
 
 # ---------------------------------------------------------------------------------------
 # The fit, in scaled variables tau = (t - t0) / span, vs = v / std(v), weights ws, and the
-# parameters p = (offset, amplitude, centre, log width) (scaled; width as its logarithm so
-# the problem is unconstrained).
+# parameters p = (offset, amplitude, centre, log width) (scaled; the width as its
+# logarithm, as in the former fit).
 #
 # Given (centre, width) the model is linear in (offset, amplitude) (variable projection):
 # the best pair and the cost follow in closed form from five weighted sums.  A grid over
-# (centre, log width) finds the basin of the global minimum, a Levenberg-Marquardt polish
-# of the four parameters ends it.  Both are written by hand and compiled (numba): a
-# tracer's track has 15-400 samples, where one scipy.optimize.least_squares call spends
-# most of its ~1-5 ms in per-iteration Python overhead, and the grid needs a truncated
-# sum per grid point (only the samples within _WINDOW widths of the centre are not on a
-# plateau) that no vectorised library call expresses.
+# (centre, log width) ranks the basins; Levenberg-Marquardt on the projected problem in
+# (centre, log width) from the best few grid points ends in the minimum.  Both are
+# written by hand and compiled (numba): a track has 15-400 samples, where one
+# scipy.optimize.least_squares call spends most of its ~1-5 ms in per-iteration Python
+# overhead (the former fit made three), and the grid needs a truncated sum per grid
+# point (only samples within _WINDOW widths of a centre are off the plateaus) that no
+# vectorised library call expresses.  The standard errors still come from the Jacobian
+# of all four parameters at the end point (covariance_from_jacobian), as before.
 # ---------------------------------------------------------------------------------------
 
 _WINDOW = 10.0  # widths: beyond, the grid takes the logistic as a plateau (expit(-10) = 5e-5)
 _LOG_W_CLIP = 50.0  # |log width| bound inside exp(), keeps wild trial steps finite
 _MAX_ITER = 200  # LM iterations per polish; converged fits take 5-40
 _N_POLISH = 3  # grid candidates polished, each the best centre of a width level
+_MAX_POLISH = 10  # ... and more while all end on the sharpest width, up to this many
 _SAME_BASIN = math.log(4.0)  # log width: a start this near a polish's end is in its basin
-_MAX_POLISH = 10  # ... and more while none ends inside the box, up to this many
-_HELD = 3  # iterations on a bound after which a polish ends there
+_HELD = 3  # iterations with the width on its lower bound after which a polish ends
 _RUN = 3  # LM steps the same way, after which longer steps are tried (a crawl)
-_FTOL = 1e-10  # LM stopping tolerances (relative cost reduction, relative step)
-_XTOL = 1e-10
-_ON_BOUND = 1e-3  # a polish this near a bound of the box (log width, spans) ends on it
-_CENTRE_BOX = 2.0  # spans from the middle: a centre beyond is no transition of the window
-_LOG_W_TOP = math.log(100.0)  # spans: wider is a straight line over the window
+_FTOL = 1e-10  # LM stopping tolerances (relative cost reduction, relative step);
+_XTOL = 1e-10  # MINPACK's defaults are 1e-8
+_ON_BOUND = 1e-3  # log width: a polish this near the lowest width ends on it
+_CENTRE_BOX = 2.0  # spans from the middle: the centre's box (the former fit's limit)
+_LOG_W_TOP = math.log(100.0)  # spans: the widest width (a straight line over the window)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -512,7 +514,21 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     SigmoidFit
         Falsy with a ``reason`` when: too few finite points, zero span, no
         significant transition (|amplitude| < 3 standard errors), centre
-        outside the observed times, width too large, or singular covariance.
+        outside the observed times, width too large, singular covariance, or
+        when every fit found is a step sharper than 0.05 sample spacings
+        ("the least-squares fit did not converge to a transition (...)"; its
+        parameters are reported).
+
+    Notes
+    -----
+    Least squares over the box of centres within 2 spans of the middle and
+    widths from 0.05 sample spacings to 100 spans.  Given centre and width the
+    model is linear in offset and amplitude, which are solved for (variable
+    projection): a grid over (centre, log width) ranks the basins and a
+    Levenberg-Marquardt polish in (centre, log width) from the best few ends
+    in the minimum.  A polish ending on the sharpest width is not a fit (as in
+    the former three-start MINPACK fit): the best other one is taken.
+    Standard errors from the Jacobian of the four parameters at the minimum.
     """
     t = np.asarray(t_s, dtype=float).ravel()
     v = np.asarray(v_mm_s, dtype=float).ravel()
@@ -542,13 +558,15 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     # widths from 0.05 sample spacings (sharper is refused) to beyond the window
     log_w_min = np.log(0.05 * dt_min / span)
     log_w_max = np.log(max(1.0, 2.0 * max_width_fraction))
-    dt_med = float(np.median(dt)) / span
+    # the grid's finest centre spacing: a quarter of the typical sample spacing (of the
+    # mean one if most times repeat)
+    h_min = 0.25 * (float(np.median(dt)) or span / (t.size - 1)) / span
     if np.all(v == v[0]):
         # constant data: offset exact, amplitude 0, centre and width not determined
         # (the Jacobian below is singular, as it was for the former MINPACK fit)
         p_in, p_edge = np.array([vs[0], 0.0, 0.0, np.log(0.05)]), np.full(4, np.nan)
     else:
-        p_in, p_edge = _fit_scaled(tau, vs, ws, log_w_min, log_w_max, 0.25 * dt_med)
+        p_in, p_edge = _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min)
     edge = not np.all(np.isfinite(p_in))
     p = p_edge if edge else p_in
     if not np.all(np.isfinite(p)):
