@@ -551,16 +551,16 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     t0 = 0.5 * (t[0] + t[-1])
     scale_v = float(np.std(v)) or 1.0
     dt = np.diff(t)
-    dt_min = float(np.min(dt[dt > 0])) if np.any(dt > 0) else span
+    dt_min = float(np.min(dt, where=dt > 0, initial=span))
     tau = (t - t0) / span
     ws = w * scale_v
     vs = v / scale_v
     # widths from 0.05 sample spacings (sharper is refused) to beyond the window
     log_w_min = np.log(0.05 * dt_min / span)
     log_w_max = np.log(max(1.0, 2.0 * max_width_fraction))
-    # the grid's finest centre spacing: a quarter of the typical sample spacing (of the
+    # the grid's finest centre spacing: a quarter of the median sample spacing (of the
     # mean one if most times repeat)
-    h_min = 0.25 * (float(np.median(dt)) or span / (t.size - 1)) / span
+    h_min = 0.25 * (float(np.sort(dt)[dt.size // 2]) or span / (t.size - 1)) / span
     if np.all(v == v[0]):
         # constant data: offset exact, amplitude 0, centre and width not determined
         # (the Jacobian below is singular, as it was for the former MINPACK fit)
@@ -587,7 +587,7 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
         cov = g @ cov @ g.T
     scales = np.array([scale_v, scale_v, span, span])
     par = pv * scales + np.array([0.0, 0.0, t0, 0.0])
-    rms = float(np.sqrt(np.mean((v - sigmoid(t, *par)) ** 2)))
+    rms = float(np.sqrt(np.mean(np.square(fun / ws))) * scale_v)
     base.update(dict(zip(_NAMES, (float(p) for p in par))), rms=rms)
     if edge:
         # every polish ended on the sharpest width allowed (the former MINPACK fit
