@@ -13,8 +13,11 @@ side in the same run, alternating, best of ``--repeats``, on
     (``ptv.analyze_video``), i.e. what the pipeline fits.
 
 For each set it prints the time per fit of both, their ratio, the success agreement,
-and the least-squares costs: wherever the former fit succeeded the current cost must
-not be higher (to 1e-9 relative).
+the least-squares costs (wherever the former fit succeeded the current cost should not
+be higher, to 1e-9 relative; counted apart where its fit was resolved: a width of a
+sample spacing or more and a centre known to better than the window) and the
+parameter differences in standard errors; for (b) also the ``sigmoid_fits`` table
+against the former per-group loop.
 
     python benchmarks/bench_sigmoid.py [--cases 400] [--repeats 3] [--no-video]
 """
@@ -113,6 +116,17 @@ def minpack_fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_frac
     return SigmoidFit(True, "", **base)
 
 
+def groupby_sigmoid_fits(tracks, fit, t="t_s", v="vx_rel_mm_s", id="particle"):
+    """The former sigmoid_fits table loop (one pandas group per track), frozen."""
+    rows = []
+    for pid, g in tracks.groupby(id, sort=False):
+        f = fit(g[t].to_numpy(float), g[v].to_numpy(float))
+        rows.append([pid, bool(f), f.reason, f.offset, f.offset_stderr, f.amplitude,
+                     f.amplitude_stderr, f.centre, f.centre_stderr, f.width, f.width_stderr,
+                     f.n_points, f.rms])
+    return rows
+
+
 def synthetic_tracks(n_cases, rng):
     """``(kind, t_s, v_mm_s)`` tracks like the pipeline's: 15-400 samples at FPS."""
     kinds = ["sigmoid"] * 6 + ["flat", "constant", "ramp", "outliers"]
@@ -145,22 +159,39 @@ def synthetic_tracks(n_cases, rng):
 
 
 def video_tracks():
+    """The co-moving tracks of >= 15 points of the croissant sample, as the pipeline fits them."""
     import ptv
 
     path = Path(__file__).resolve().parents[1] / "sample_videos" / "croissant.avi"
     tracks = ptv.analyze_video(path).tracks.dropna(subset=["vx_rel_mm_s"])
-    out = []
-    for _, g in tracks.groupby("particle"):
-        if len(g) >= 15:
-            out.append(("video", g["t_s"].to_numpy(float), g["vx_rel_mm_s"].to_numpy(float)))
-    return out
+    tracks = tracks[tracks.groupby("particle")["t_s"].transform("size") >= 15]
+    cases = [("video", g["t_s"].to_numpy(float), g["vx_rel_mm_s"].to_numpy(float))
+             for _, g in tracks.groupby("particle", sort=False)]
+    return tracks, cases
+
+
+def compare_tables(tracks, repeats):
+    """sigmoid_fits on the whole table against the former per-group loop and fit."""
+    from ptv.analysis import sigmoid_fits
+
+    sigmoid_fits(tracks)
+    times = {"old": np.inf, "new": np.inf}
+    for _ in range(repeats):
+        for key, fn in (("old", lambda: groupby_sigmoid_fits(tracks, minpack_fit_sigmoid)),
+                        ("new", lambda: sigmoid_fits(tracks))):
+            start = time.perf_counter()
+            fn()
+            times[key] = min(times[key], time.perf_counter() - start)
+    n = tracks["particle"].nunique()
+    print(f"  sigmoid_fits table of {n} tracks: old (groupby + MINPACK) {times['old'] * 1e3:.1f} ms,"
+          f" new {times['new'] * 1e3:.1f} ms, speed-up {times['old'] / times['new']:.1f}x")
 
 
 def chi2(f, t, v):
     return float(np.sum((v - sigmoid(t, *f.params)) ** 2)) if np.all(np.isfinite(f.params)) else np.inf
 
 
-def compare(name, cases, repeats):
+def compare(name, cases, repeats, max_shown=4):
     times = {"old": np.inf, "new": np.inf}
     fits = {}
     fit_sigmoid(*cases[0][1:])  # compile (numba, cached on disk) outside the timing
@@ -177,22 +208,30 @@ def compare(name, cases, repeats):
     # "to rounding": 1e-9 of the cost, or of the data's sum of squares for exact fits
     ss = np.array([float(np.sum((v - v.mean()) ** 2)) for _, t, v in cases])
     worse = old_ok & (c_new > c_old * (1 + 1e-9) + 1e-12 * ss)
+    # old successes with a resolved width (a sample spacing or more) and a centre known
+    # to better than the window, i.e. not a sharp step with undetermined centre
+    resolved = np.array([bool(f) and f.width >= np.median(np.diff(t)) and f.centre_stderr < t[-1] - t[0]
+                         for f, (_, t, _) in zip(fits["old"], cases)])
     better = np.isfinite(c_old) & (c_new < c_old * (1 - 1e-6) - 1e-12 * ss)
     print(f"\n{name}: {len(cases)} tracks")
     print(f"  time per fit   old {times['old'] * 1e3:8.3f} ms   new {times['new'] * 1e3:8.3f} ms"
           f"   speed-up {times['old'] / times['new']:.1f}x")
     print(f"  success        both {np.sum(old_ok & new_ok)}, old only {np.sum(old_ok & ~new_ok)},"
           f" new only {np.sum(~old_ok & new_ok)}, neither {np.sum(~old_ok & ~new_ok)}")
-    print(f"  cost           new higher where old succeeded: {int(worse.sum())};"
-          f" new lower by > 1e-6: {int(better.sum())} (of which old succeeded {int((better & old_ok).sum())})")
+    print(f"  cost           new higher where old succeeded: {int(worse.sum())}"
+          f" (where its fit was resolved, width >= 1 sample spacing: {int((worse & resolved).sum())} of"
+          f" {int(resolved.sum())}); new lower by > 1e-6: {int(better.sum())}"
+          f" (of which old succeeded {int((better & old_ok).sum())})")
+    print(f"  success of resolved old fits: new agrees on {int((resolved & new_ok).sum())} of {int(resolved.sum())}")
     both = old_ok & new_ok
     if both.any():
         for k in _NAMES:
             a = np.array([getattr(f, k) for f in fits["old"]])[both]
             b = np.array([getattr(f, k) for f in fits["new"]])[both]
             e = np.array([getattr(f, k + "_stderr") for f in fits["new"]])[both]
-            print(f"  {k:<10}     max |new - old| / stderr over both-successes: {np.max(np.abs(b - a) / e):.2e}")
-    for i in np.flatnonzero(old_ok != new_ok)[:8]:
+            print(f"  {k:<10}     |new - old| / stderr where both succeeded: median {np.median(np.abs(b - a) / e):.1e},"
+                  f" max {np.max(np.abs(b - a) / e):.1e}")
+    for i in np.flatnonzero(old_ok != new_ok)[:max_shown]:
         print(f"    {cases[i][0]:<9} n={cases[i][1].size:3d}  old: {fits['old'][i]!r}\n"
               f"{'':20} new: {fits['new'][i]!r}")
     return fits
@@ -208,7 +247,9 @@ def main():
     compare("(a) synthetic tracks", synthetic_tracks(args.cases, np.random.default_rng(args.seed)),
             args.repeats)
     if not args.no_video:
-        compare("(b) croissant sample, co-moving tracks", video_tracks(), args.repeats)
+        tracks, cases = video_tracks()
+        compare("(b) croissant sample, co-moving tracks", cases, args.repeats, max_shown=len(cases))
+        compare_tables(tracks, args.repeats)
 
 
 if __name__ == "__main__":

@@ -120,13 +120,14 @@ _WINDOW = 10.0  # widths: beyond, the grid takes the logistic as a plateau (expi
 _LOG_W_CLIP = 50.0  # |log width| bound inside exp(), keeps wild trial steps finite
 _MAX_ITER = 200  # LM iterations per polish; converged fits take 5-40
 _N_POLISH = 3  # grid candidates polished, each the best centre of a width level
-_MAX_POLISH = 10  # ... and more while all end on the sharpest width, up to this many
+_MAX_POLISH = 10  # ... and more while all end at about the sharpest width, up to this many
 _SAME_BASIN = math.log(4.0)  # log width: a start this near a polish's end is in its basin
 _HELD = 3  # iterations with the width on its lower bound after which a polish ends
 _RUN = 3  # LM steps the same way, after which longer steps are tried (a crawl)
 _FTOL = 1e-10  # LM stopping tolerances (relative cost reduction, relative step);
 _XTOL = 1e-10  # MINPACK's defaults are 1e-8
 _ON_BOUND = 1e-3  # log width: a polish this near the lowest width ends on it
+_NEAR_STEP = math.log(2.0)  # log width: ends below keep the search going
 _CENTRE_BOX = 2.0  # spans from the middle: the centre's box (the former fit's limit)
 _LOG_W_TOP = math.log(100.0)  # spans: the widest width (a straight line over the window)
 
@@ -416,8 +417,8 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     cost (but the best level of widths of at least a sample spacing first) they are
     polished, but for those that start near where an earlier polish ended (within one
     of their widths in centre and ``_SAME_BASIN`` in log width: the same basin),
-    ``_N_POLISH`` of them, and on while all have ended on the lowest width, up to
-    ``_MAX_POLISH`` in all.
+    ``_N_POLISH`` of them, and on while all have ended on the lowest width or within
+    a factor 2 of it, up to ``_MAX_POLISH`` in all.
 
     Returns
     -------
@@ -463,8 +464,9 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
         order[0] = k
     ends = np.empty((n_lev, 2))  # (centre, log width) where the polishes ended
     n_done = 0
+    resolved = False
     for r in range(n_cand):
-        if n_done >= _MAX_POLISH or (n_done >= _N_POLISH and cost_in < np.inf):
+        if n_done >= _MAX_POLISH or (n_done >= _N_POLISH and resolved):
             break
         c0, lw0 = cand[order[r], 1], log_widths[order[r]]
         # a start near where a polish ended lies in a basin already explored
@@ -485,9 +487,13 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
             if cost < cost_edge:
                 cost_edge = cost
                 p_edge[:] = p
-        elif cost < cost_in:
-            cost_in = cost
-            p_in[:] = p
+        else:
+            # an end within a factor _NEAR_STEP of the sharpest width is most often a
+            # crawl towards the step that stopped short: the search goes on
+            resolved = resolved or p[3] > log_w_min + _NEAR_STEP
+            if cost < cost_in:
+                cost_in = cost
+                p_in[:] = p
     return p_in, p_edge
 
 
