@@ -189,7 +189,7 @@ def test_global_minimum_at_least_that_of_minpack_from_its_starts_and_the_truth()
     n_same = n_missed = 0
     for i in range(60):
         n = int(rng.integers(15, 250))
-        t, v, truth, noise = _track(rng, n, width_frames=np.exp(rng.uniform(0.0, np.log(20.0))),
+        t, v, truth, _ = _track(rng, n, width_frames=np.exp(rng.uniform(0.0, np.log(20.0))),
                                     centre_frac=rng.uniform(0.05, 0.95), snr=np.exp(rng.uniform(np.log(5), np.log(100))))
         outliers = i % 4 == 0
         if outliers:

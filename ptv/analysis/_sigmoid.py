@@ -406,6 +406,29 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
 
 
 @numba.njit(cache=True, nogil=True)
+def _jacobian(tau, vs, ws, p):
+    """Weighted residuals (n,) and their Jacobian (n, 4) in the scaled parameters ``p``.
+
+    The same as the former MINPACK fit's (offset, amplitude, centre, log width).
+    """
+    n = tau.size
+    inv_w = math.exp(-min(max(p[3], -_LOG_W_CLIP), _LOG_W_CLIP))
+    jac = np.empty((n, 4))
+    fun = np.empty(n)
+    for i in range(n):
+        z = (tau[i] - p[2]) * inv_w
+        e = _expit(z)
+        de = e * (1.0 - e)
+        wi = ws[i]
+        fun[i] = (p[0] + p[1] * e - vs[i]) * wi
+        jac[i, 0] = wi
+        jac[i, 1] = e * wi
+        jac[i, 2] = -p[1] * de * inv_w * wi
+        jac[i, 3] = -p[1] * de * z * wi
+    return jac, fun
+
+
+@numba.njit(cache=True, nogil=True)
 def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     """Least squares of the scaled logistic from the grid's best width levels.
 
@@ -438,7 +461,7 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
     n_cand = 0
     for j in range(n_lev):
         cj = cand[j, 0]
-        if not cj == cj:
+        if math.isnan(cj):
             continue
         k = n_cand
         while k > 0 and cand[order[k - 1], 0] > cj:
@@ -577,13 +600,7 @@ def fit_sigmoid(t_s, v_mm_s, *, sigma=None, min_points=6, max_width_fraction=0.2
     p = p_edge if edge else p_in
     if not np.all(np.isfinite(p)):
         return SigmoidFit(False, "the least-squares fit did not converge to a transition", **base)
-    # the Jacobian of the weighted residuals at the optimum, as the former MINPACK fit had it
-    inv_w = np.exp(-np.clip(p[3], -_LOG_W_CLIP, _LOG_W_CLIP))
-    z = (tau - p[2]) * inv_w
-    e = special.expit(z)
-    de = e * (1.0 - e)
-    fun = (p[0] + p[1] * e - vs) * ws
-    jac = np.stack([ws, e * ws, -p[1] * de * inv_w * ws, -p[1] * de * z * ws], axis=1)
+    jac, fun = _jacobian(tau, vs, ws, p)
     cov = covariance_from_jacobian(jac, fun, absolute_sigma=sigma is not None)
     pv = p.copy()
     pv[3] = np.exp(pv[3])
