@@ -684,7 +684,7 @@ def detect_cells(frame, background, walls=None, *, frame_index=0, polarity="both
     -----
     Frames with more than half of the channel clipped give an empty table.
     """
-    rows, labels = _detect(frame, background, walls, frame_index=frame_index, polarity=polarity,
+    rows, _, labels = _detect(frame, background, walls, frame_index=frame_index, polarity=polarity,
                            threshold=threshold, smooth_px=smooth_px, min_area_px=min_area_px,
                            um_per_px=um_per_px, band_px=band_px, flow_direction=flow_direction,
                            saturation=saturation)
@@ -730,22 +730,27 @@ def detect_cells_block(frames, background, walls=None, *, start=0, margin_px=Non
     block = np.asarray(frames)
     if block.ndim != 3:
         raise InputError(f"a block of frames must be 3-D (T, M, N), not of shape {block.shape}")
+    # the label images are written in place, cell pixels only (a frame's worth of zeros
+    # copied per frame was a tenth of the stage)
     labels = np.zeros(block.shape, np.int32)
     near = np.zeros(block.shape, np.int32) if margin_px is not None else None
     rows = []
     for k in range(block.shape[0]):
-        r, lab = _detect(block[k], background, walls, frame_index=int(start) + k, **options)
+        r, parts, _ = _detect(block[k], background, walls, frame_index=int(start) + k, out=labels[k], **options)
         rows.extend(r)
-        labels[k] = lab
         if near is not None and r:
-            near[k] = near_labels(lab, margin_px, body_px=body_px)
+            _near_from_parts(parts, margin_px, body_px, near[k])
     return _table(rows), labels, near
 
 
 def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", threshold=5.0,
             smooth_px=1.0, min_area_px=None, um_per_px=None, band_px=1, flow_direction="+x",
-            saturation=None):
-    """Body of :func:`detect_cells`: the rows (dicts) and the label image."""
+            saturation=None, out=None):
+    """Body of :func:`detect_cells`: the rows (dicts), the cells' pixels and the label image.
+
+    ``parts``: ``(label, rows, columns)`` of each cell's pixels.  The label image is
+    written into ``out`` (zeros, the frame's shape) when given, else into a new one.
+    """
     if polarity not in _POLARITIES:
         raise InputError(f"polarity must be one of {_POLARITIES}, not {polarity!r}")
     if flow_direction not in ("+x", "-x"):
@@ -757,9 +762,10 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
         raise InputError(f"frame shape {raw.shape} differs from the background's {background.shape}")
     rows, cols = raw.shape
     down = 1 if flow_direction == "+x" else -1
-    if saturation is None and np.issubdtype(raw.dtype, np.integer):
+    integer = np.issubdtype(raw.dtype, np.integer)
+    if saturation is None and integer:
         saturation = np.iinfo(raw.dtype).max
-    bg, sig_c, sig_z = _background_arrays(background)
+    bg, sig_c, sig_z, bg_finite = _background_arrays(background)
     if walls is not None and walls:
         inside, band = _channel(walls, raw.shape)
         tilt = walls.tilt
@@ -770,63 +776,51 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
 
         def axis_y(x):
             return np.full(np.shape(x), (rows - 1) / 2.0)
-    labels = np.zeros(raw.shape, np.int32)
+    labels = np.zeros(raw.shape, np.int32) if out is None else out
     if band[1] <= band[0]:
-        return [], labels
+        return [], [], labels
     # Only the rows of the channel (2 px beyond the walls) can hold a cell: the
     # per-pixel work is done on them, plus enough rows for the smoothing to see the
     # same neighbourhood as on the whole frame (below, ``pad``).
     b0, b1 = band
-    ins = inside[b0:b1] if inside is not None else None
-    raw_b = raw[b0:b1]
-    clipped = (raw_b >= saturation) if saturation is not None else np.zeros(raw_b.shape, bool)
-    if np.issubdtype(raw.dtype, np.integer):
-        clipped |= raw_b <= 0
-    n_in = int(np.count_nonzero(ins)) if ins is not None else clipped.size
-    if np.count_nonzero(clipped & ins if ins is not None else clipped) > 0.5 * n_in:
-        return [], labels
-    usable = ~clipped if ins is None else ins & ~clipped
-    # every 5th usable pixel (raster order): the median of 1/5 is as good; gathered by
-    # index rather than by two boolean masks over the band, 4x cheaper
-    idx = np.flatnonzero(usable)[::5]
-    ratio = raw_b.ravel()[idx].astype(np.float32) / bg[b0:b1].ravel()[idx]
-    gain = float(np.median(ratio)) if ratio.size else 1.0
-    if not gain > 0:
-        return [], labels
-    f = raw.astype(np.float32)
-    f /= gain
-    diff = np.subtract(bg, f, out=f)  # B - I (in place: f is not needed any more)
+    gain = _gain(raw[b0:b1], bg[b0:b1], inside[b0:b1] if inside is not None else None, saturation, integer,
+                 bg_finite)
+    if not gain > 0:  # also NaN: more than half of the channel clipped, or no usable pixel
+        return [], [], labels
     pad = int(math.ceil(4.0 * smooth_px)) + 2 if smooth_px > 0 else 1
     p0, p1 = max(b0 - pad, 0), min(b1 + pad, rows)
-    z = diff[p0:p1] / sig_z[p0:p1]
-    contrast = np.divide(diff, bg, out=diff)  # (B - I) / B
-    if polarity == "bright":
-        np.negative(z, out=z)
-    elif polarity == "both":
-        np.abs(z, out=z)
+    # The flat-fielded contrast (B - I) / B and the residual (B - I) / sigma of the
+    # rows p0:p1 (its sign by the polarity) in one compiled pass, with numpy's dtypes
+    # and roundings (float32 frame / float32 gain; the arrays' own promotions).
+    contrast = np.empty(raw.shape, np.float32)
+    z = np.empty((p1 - p0, cols), np.result_type(np.float32, sig_z.dtype))
+    _flatfield(raw, bg, sig_z, np.float32(gain), p0, p1, _POLARITIES.index(polarity), contrast, z)
     # OpenCV's separable filters, morphology, flood fill and labelling are several
     # times faster than scipy.ndimage's here.
     if smooth_px > 0:
-        zs = cv2.GaussianBlur(z.astype(np.float32), (0, 0), smooth_px, borderType=cv2.BORDER_REFLECT)
+        zs = cv2.GaussianBlur(z if z.dtype == np.float32 else z.astype(np.float32), (0, 0), smooth_px,
+                              borderType=cv2.BORDER_REFLECT)
     else:
         zs = z
     zs_noise = 1.0 / (2.0 * math.sqrt(math.pi) * smooth_px) if smooth_px > 0 else 1.0
-    mask = zs > threshold * zs_noise
-    if inside is not None:
-        mask &= inside[p0:p1]
-    mask = cv2.morphologyEx(mask.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    thr = threshold * zs_noise
+    # the comparison in numpy's type for ``zs > thr`` (a Python float takes zs's dtype)
+    thr = np.result_type(zs, thr).type(thr)
+    mask = np.empty(zs.shape, np.uint8)
+    _threshold(zs, thr, inside[p0:p1] if inside is not None else _all_true(zs.shape), mask)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _SQUARE3)
     mask = _fill_holes(mask)
     if min_area_px is None:
         min_area_px = 6.0 / um_per_px**2 if um_per_px else 100.0
     # label only the box around the mask's pixels (their coordinates: + (q0, c0))
     c0, q0, bw, bh = cv2.boundingRect(mask)
     if bw == 0 or bh == 0:
-        return [], labels
+        return [], [], labels
     n, lab = cv2.connectedComponents(mask[q0:q0 + bh, c0:c0 + bw], connectivity=4, ltype=cv2.CV_32S)
     areas, box = _components(lab, n)
     keep = np.flatnonzero(areas[1:] >= min_area_px) + 1
     if keep.size == 0:
-        return [], labels
+        return [], [], labels
     comps = []
     for old in keep:
         ya, yb, xa, xb = box[old]
@@ -835,10 +829,11 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     # the components in raster order of their first pixel, as ndimage.label numbers them
     comps.sort(key=lambda c: (int(c[0][0]), int(c[1][0])))
     # Profiles of the cells' contrast use the polarity's sign (bright cells: -c).
-    signed = contrast if polarity != "bright" else -contrast
+    signed = contrast if polarity != "bright" else np.negative(contrast, out=contrast)
     geom = dict(signed=signed, sig_c=sig_c, axis_y=axis_y, tilt=tilt, band_px=band_px, down=down, cols=cols,
                 on_axis=inside is not None)
-    out = []
+    res = []
+    parts_out = []
     next_label = 1
     for yy, xx in comps:
         yy = yy + (p0 + q0)
@@ -861,9 +856,137 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
             r = whole if len(parts) == 1 else _measure(pyy, pxx, clip=clip, **geom)
             labels[pyy, pxx] = next_label
             r.update(frame=int(frame_index), label=next_label, split=len(parts) > 1)
+            parts_out.append((next_label, pyy, pxx))
             next_label += 1
-            out.append(r)
-    return out, labels
+            res.append(r)
+    return res, parts_out, labels
+
+
+_SQUARE3 = np.ones((3, 3), np.uint8)
+_TRUE_CACHE = {}
+
+
+def _all_true(shape):
+    """A read-only all-True mask of ``shape`` (cached): the channel when there are no walls."""
+    hit = _TRUE_CACHE.get(shape)
+    if hit is None:
+        if len(_TRUE_CACHE) >= 8:
+            _TRUE_CACHE.pop(next(iter(_TRUE_CACHE)))
+        hit = _TRUE_CACHE[shape] = np.ones(shape, bool)
+        hit.flags.writeable = False
+    return hit
+
+
+def _median(a):
+    """``float(np.median(a))`` of a non-empty array, by one partition.
+
+    np.median partitions at the two middle positions and at the end (for its NaN
+    check), which costs several times one partition; the lower middle of an even
+    count is the largest value below the upper one.  The mean of the two is taken in
+    the array's dtype, as np.median does.
+    """
+    a = np.ravel(a)
+    n = a.size
+    k = n // 2
+    p = np.partition(a, k)
+    if np.isnan(p[k:]).any():  # NaNs sort last: np.median gives NaN
+        return float("nan")
+    hi = p[k]
+    if n % 2:
+        return float(hi)
+    lo = p[:k].max()
+    return float((lo + hi) / 2)
+
+
+def _gain(raw_b, bg_b, ins_b, saturation, integer, bg_finite):
+    """The frame's median ratio to the background over the usable channel pixels.
+
+    Pixels at ``saturation`` (and, for integer frames, at 0 or below) are clipped, not
+    usable; every 5th usable pixel (raster order) counts: the median of 1/5 is as good.
+    NaN when more than half of the channel's pixels are clipped or none is usable.
+    """
+    if integer:
+        # one compiled pass for the clipped count and the gathered ratios (the same
+        # values as the numpy expression below: float32 pixel / B in B's promotion)
+        ins = ins_b if ins_b is not None else _all_true(raw_b.shape)
+        sat = float(saturation) if saturation is not None else float("inf")
+        n_clip, ratio = _clipped_ratio(raw_b, bg_b, ins, sat)
+        n_in = int(np.count_nonzero(ins))
+    else:
+        clipped = (raw_b >= saturation) if saturation is not None else np.zeros(raw_b.shape, bool)
+        n_in = int(np.count_nonzero(ins_b)) if ins_b is not None else clipped.size
+        n_clip = int(np.count_nonzero(clipped & ins_b if ins_b is not None else clipped))
+        usable = ~clipped if ins_b is None else ins_b & ~clipped
+        idx = np.flatnonzero(usable)[::5]
+        ratio = raw_b.ravel()[idx].astype(np.float32) / bg_b.ravel()[idx]
+    if n_clip > 0.5 * n_in:
+        return float("nan")
+    if not ratio.size:
+        return 1.0
+    if integer and bg_finite:
+        # integer pixels over a finite background: no NaN, np.median's check is moot
+        n = ratio.size
+        k = n // 2
+        p = np.partition(ratio, k)
+        return float(p[k]) if n % 2 else float((p[:k].max() + p[k]) / 2)
+    return _median(ratio)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _clipped_ratio(raw, bg, ins, sat):
+    """Clipped channel pixels (``>= sat`` or ``<= 0``) of an integer frame, and
+    ``float32(I) / B`` at every 5th usable one (channel, not clipped; raster order)."""
+    h, w = raw.shape
+    ratio = np.empty((h * w + 4) // 5, bg.dtype)
+    n_clip = 0
+    m = 0
+    u = 0
+    for i in range(h):
+        for j in range(w):
+            if not ins[i, j]:
+                continue
+            v = raw[i, j]
+            if v >= sat or v <= 0:
+                n_clip += 1
+                continue
+            if u % 5 == 0:
+                ratio[m] = np.float32(v) / bg[i, j]
+                m += 1
+            u += 1
+    return n_clip, ratio[:m]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _flatfield(raw, bg, sig_z, gain, p0, p1, mode, contrast, z):
+    """``contrast = (B - I / g) / B`` over the frame, ``z = (B - I / g) / sigma`` over
+    rows p0:p1 (negated for mode 1, "bright"; absolute for mode 2, "both").
+
+    numpy's steps fused: ``f = I.astype(float32); f /= g; d = B - f`` (stored as
+    float32), then ``d / B`` (stored as float32) and ``d / sigma`` (in the promotion
+    of float32 and sigma's dtype, as ``z``).
+    """
+    rows, cols = raw.shape
+    for i in range(rows):
+        zr = p0 <= i < p1
+        for j in range(cols):
+            f = np.float32(raw[i, j]) / gain
+            d = np.float32(bg[i, j] - f)
+            contrast[i, j] = d / bg[i, j]
+            if zr:
+                v = d / sig_z[i, j]
+                if mode == 1:
+                    v = -v
+                elif mode == 2:
+                    v = abs(v)
+                z[i - p0, j] = v
+
+
+@numba.njit(cache=True, nogil=True)
+def _threshold(zs, thr, inside, out):
+    """``out = (zs > thr) & inside`` as 0/1 (the comparison in the promotion of the two)."""
+    for i in range(zs.shape[0]):
+        for j in range(zs.shape[1]):
+            out[i, j] = 1 if (zs[i, j] > thr and inside[i, j]) else 0
 
 
 _INT_COLUMNS = frozenset(("frame", "area", "extent_y", "n_rims", "label"))
@@ -892,7 +1015,8 @@ _CHANNEL_CACHE = {}
 
 
 def _background_arrays(background):
-    """``max(B, 1e-3)``, the contrast noise ``sigma / B`` and ``max(sigma, 1e-3)``, cached.
+    """``max(B, 1e-3)``, the contrast noise ``sigma / B``, ``max(sigma, 1e-3)`` and whether
+    the first is finite everywhere, cached.
 
     A video's frames share one background: these are computed once per background
     (the cache holds the last few, keyed by the identity of its arrays, which it keeps
@@ -909,8 +1033,9 @@ def _background_arrays(background):
         a.flags.writeable = False
     if len(_BG_CACHE) >= 4:
         _BG_CACHE.pop(next(iter(_BG_CACHE)))
-    _BG_CACHE[key] = (background.image, background.sigma, bg, sig_c, sig_z)
-    return bg, sig_c, sig_z
+    finite = bool(np.isfinite(bg).all())
+    _BG_CACHE[key] = (background.image, background.sigma, bg, sig_c, sig_z, finite)
+    return bg, sig_c, sig_z, finite
 
 
 def _channel(walls, shape):
@@ -930,10 +1055,10 @@ def _channel(walls, shape):
 
 @numba.njit(cache=True, nogil=True)
 def _components(lab, n):
-    """Pixel count and bounding box (row0, row1, col0, col1, inclusive) of labels 0..n-1.
+    """Pixel count and bounding box (row0, row1, col0, col1, inclusive) of labels 1..n-1.
 
     One pass over the label image (np.bincount and a box per label were most of the
-    labelling time).
+    labelling time); background pixels (label 0) are skipped, and its row is not filled.
     """
     areas = np.zeros(n, np.int64)
     box = np.empty((n, 4), np.int64)
@@ -944,11 +1069,12 @@ def _components(lab, n):
     for i in range(lab.shape[0]):
         for j in range(lab.shape[1]):
             k = lab[i, j]
+            if k == 0:
+                continue
             areas[k] += 1
             if i < box[k, 0]:
                 box[k, 0] = i
-            if i > box[k, 1]:
-                box[k, 1] = i
+            box[k, 1] = i  # rows are visited in increasing order
             if j < box[k, 2]:
                 box[k, 2] = j
             if j > box[k, 3]:
@@ -960,10 +1086,116 @@ def _fill_holes(mask):
     """``ndimage.binary_fill_holes`` (4-connected background) of a 0/1 uint8 image, by a
     flood fill of the background from a one-pixel frame around the image."""
     h, w = mask.shape
-    pad = np.zeros((h + 2, w + 2), np.uint8)
-    pad[1:-1, 1:-1] = mask
+    pad = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     cv2.floodFill(pad, None, (0, 0), 2, flags=4)
     return (pad[1:-1, 1:-1] != 2).view(np.uint8)
+
+
+def _disc(r):
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _crop(y0, y1, x0, x1, g, shape):
+    """The box rows y0..y1, columns x0..x1 (inclusive) grown by g within the image:
+    ``(r0, r1, c0, c1)``, half-open."""
+    return max(y0 - g, 0), min(y1 + 1 + g, shape[0]), max(x0 - g, 0), min(x1 + 1 + g, shape[1])
+
+
+def _opened(sub, r, disc):
+    """A cell's mask (0/1 uint8, on its box grown by at least r + 1 px within the image)
+    opened by ``disc`` (radius r), its edge replicated beyond the image border: a cell
+    cut by the border continues outside it, so that its pixels on the border are kept
+    (elsewhere the box's edge is background and so is the padding).  Bool, the body."""
+    pad = cv2.copyMakeBorder(sub, r + 1, r + 1, r + 1, r + 1, cv2.BORDER_REPLICATE)
+    opened = cv2.morphologyEx(pad, cv2.MORPH_OPEN, disc)[r + 1:-r - 1, r + 1:-r - 1]
+    return (sub & opened).view(bool)
+
+
+def _image_parts(lab):
+    """``(label, y0, y1, x0, x1)``: the tight box of each label > 0 of a label image
+    (``ndimage.find_objects`` on the box around the labelled pixels only)."""
+    x0, y0, w, h = cv2.boundingRect((lab != 0).view(np.uint8))
+    if w == 0 or h == 0:
+        return []
+    out = []
+    for obj, sl in enumerate(ndimage.find_objects(lab[y0:y0 + h, x0:x0 + w]), start=1):
+        if sl is not None:
+            out.append((obj, sl[0].start + y0, sl[0].stop - 1 + y0, sl[1].start + x0, sl[1].stop - 1 + x0))
+    return out
+
+
+def _margin_disc(margin_px):
+    """The offsets within ``margin_px`` (Euclidean, as distance_transform_edt's
+    ``sqrt(dy^2 + dx^2)`` in double precision) as a 0/1 structuring element."""
+    R = int(math.floor(margin_px))
+    dy, dx = np.mgrid[-R:R + 1, -R:R + 1]
+    return (np.sqrt((dy * dy + dx * dx).astype(float)) <= margin_px).astype(np.uint8)
+
+
+def _near_write(bodies, margin_px, out):
+    """Write the near-label image of cells' bodies into ``out`` (zeros).
+
+    ``bodies``: ``(label, (y0, y1, x0, x1), (r0, c0), body)`` with the tight box of the
+    cell's mask (which holds its body) and its body (bool) on a crop at (r0, c0) that
+    reaches at least ``floor(margin_px) + 1`` px beyond the box (or the image border).
+    A pixel within ``margin_px`` of one cell's body only gets its label: the body
+    dilated by the disc of that radius (the distance to the nearest body pixel is at
+    most the margin exactly when some body pixel lies within it).  Where the cells'
+    boxes grown by the margin meet, a pixel may be within reach of two, and the label
+    of the nearest is the one of ``distance_transform_edt`` (its indices) on the box
+    around all the bodies, as :func:`near_labels` always did.
+    """
+    if not margin_px >= 0:  # no pixel lies within a negative (or NaN) distance
+        return
+    R = int(math.floor(margin_px))
+    boxes = [b[1] for b in bodies]
+    apart = all(a[1] + R < b[0] - R or b[1] + R < a[0] - R or a[3] + R < b[2] - R or b[3] + R < a[2] - R
+                for i, a in enumerate(boxes) for b in boxes[i + 1:])
+    if not apart:
+        lab = np.zeros(out.shape, out.dtype)
+        for obj, _, (r0, c0), body in bodies:
+            lab[r0:r0 + body.shape[0], c0:c0 + body.shape[1]][body] = obj
+        _near_edt(lab, margin_px, out)
+        return
+    disc = _margin_disc(margin_px)
+    for obj, _, (r0, c0), body in bodies:
+        grown = cv2.dilate(body.view(np.uint8), disc) if R > 0 else body.view(np.uint8)
+        out[r0:r0 + body.shape[0], c0:c0 + body.shape[1]][grown.view(bool)] = obj
+
+
+def _near_edt(lab, margin_px, out):
+    """``np.where(d <= margin_px, lab[iy, ix], 0)`` (``d, (iy, ix)`` the Euclidean
+    distance transform of ``lab == 0`` and its indices), into ``out`` (zeros), the
+    transform run on the box around the labelled pixels grown by the margin only
+    (outside it every pixel is farther than ``margin_px``)."""
+    on = lab != 0
+    x0, y0, w, h = cv2.boundingRect(on.view(np.uint8))
+    if w == 0 or h == 0:
+        return
+    g = int(math.ceil(max(float(margin_px), 0.0))) + 1
+    r0, r1 = max(y0 - g, 0), min(y0 + h + g, lab.shape[0])
+    c0, c1 = max(x0 - g, 0), min(x0 + w + g, lab.shape[1])
+    sub = lab[r0:r1, c0:c1]
+    d, (iy, ix) = ndimage.distance_transform_edt(~on[r0:r1, c0:c1], return_indices=True)
+    out[r0:r1, c0:c1] = np.where(d <= margin_px, sub[iy, ix], 0)
+
+
+def _near_from_parts(parts, margin_px, body_px, out):
+    """:func:`near_labels` of the cells ``parts`` (``(label, rows, columns)`` of their
+    pixels, from :func:`_detect`) into ``out`` (zeros), without a pass over the frame."""
+    if not margin_px >= 0:
+        return
+    r = round(float(body_px))
+    g = max(r + 1, int(math.floor(margin_px)) + 1)
+    disc = _disc(r) if r > 0 else None
+    bodies = []
+    for obj, yy, xx in parts:
+        y0, y1, x0, x1 = int(yy.min()), int(yy.max()), int(xx.min()), int(xx.max())
+        r0, r1, c0, c1 = _crop(y0, y1, x0, x1, g, out.shape)
+        sub = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        sub[yy - r0, xx - c0] = 1
+        bodies.append((obj, (y0, y1, x0, x1), (r0, c0), _opened(sub, r, disc) if r > 0 else sub.view(bool)))
+    _near_write(bodies, margin_px, out)
 
 
 def cell_bodies(labels, body_px):
@@ -996,24 +1228,13 @@ def cell_bodies(labels, body_px):
         raise InputError(f"labels must be a 2-D image, not of shape {lab.shape}")
     out = lab.copy()
     r = round(float(body_px))
-    if r <= 0 or not lab.any():
+    if r <= 0:
         return out
-    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    h, w = lab.shape
-    for obj, sl in enumerate(ndimage.find_objects(lab), start=1):
-        if sl is None:
-            continue
-        # the cell's box, grown by the disc within the image, then beyond the image
-        # border by replicating its edge (a cell cut by the border continues outside
-        # it, so that its pixels on the border are kept; elsewhere the box's edge is
-        # background and so is the padding)
-        r0, r1 = max(sl[0].start - r - 1, 0), min(sl[0].stop + r + 1, h)
-        c0, c1 = max(sl[1].start - r - 1, 0), min(sl[1].stop + r + 1, w)
+    disc = _disc(r)
+    for obj, y0, y1, x0, x1 in _image_parts(lab):
+        r0, r1, c0, c1 = _crop(y0, y1, x0, x1, r + 1, lab.shape)
         sub = (lab[r0:r1, c0:c1] == obj).view(np.uint8)
-        pad = cv2.copyMakeBorder(sub, r + 1, r + 1, r + 1, r + 1, cv2.BORDER_REPLICATE)
-        opened = cv2.morphologyEx(pad, cv2.MORPH_OPEN, disc)[r + 1:-r - 1, r + 1:-r - 1]
-        box = out[r0:r1, c0:c1]
-        box[(sub > opened)] = 0
+        out[r0:r1, c0:c1][sub.view(bool) & ~_opened(sub, r, disc)] = 0
     return out
 
 
@@ -1050,10 +1271,11 @@ def near_labels(labels, margin_px, *, body_px=0.0):
 
     The same image as ``np.where(d <= margin_px, labels[iy, ix], 0)`` with
     ``d, (iy, ix) = scipy.ndimage.distance_transform_edt(labels == 0,
-    return_indices=True)``, but the transform runs only on the box around the cells
-    grown by the margin (outside it every pixel is farther than ``margin_px``), a
-    small part of a frame.  (Where two cells are equally near a pixel either label
-    may be given, as by the full transform.)
+    return_indices=True)``.  Each cell's pixels are dilated by the disc of radius
+    ``margin_px`` on its own box; only where two cells come within reach of one pixel
+    does the distance transform run (on the box around the cells grown by the margin;
+    there, where two cells are equally near a pixel, either label may be given, as by
+    the full transform).
 
     Parameters
     ----------
@@ -1074,19 +1296,21 @@ def near_labels(labels, margin_px, *, body_px=0.0):
     lab = np.asarray(labels)
     if lab.ndim != 2:
         raise InputError(f"labels must be a 2-D image, not of shape {lab.shape}")
-    if body_px > 0:
-        lab = cell_bodies(lab, body_px)
     near = np.zeros(lab.shape, lab.dtype)
-    on = lab != 0
-    x0, y0, w, h = cv2.boundingRect(on.view(np.uint8))
-    if w == 0 or h == 0:
+    if not margin_px >= 0:  # no pixel lies within a negative (or NaN) distance
         return near
-    g = int(math.ceil(max(float(margin_px), 0.0))) + 1
-    r0, r1 = max(y0 - g, 0), min(y0 + h + g, lab.shape[0])
-    c0, c1 = max(x0 - g, 0), min(x0 + w + g, lab.shape[1])
-    sub = lab[r0:r1, c0:c1]
-    d, (iy, ix) = ndimage.distance_transform_edt(~on[r0:r1, c0:c1], return_indices=True)
-    near[r0:r1, c0:c1] = np.where(d <= margin_px, sub[iy, ix], 0)
+    if lab.size and lab.min() < 0:  # negative labels: cell pixels, but no cell of their own
+        _near_edt(cell_bodies(lab, body_px) if body_px > 0 else lab, margin_px, near)
+        return near
+    r = round(float(body_px))
+    g = max(r + 1, int(math.floor(margin_px)) + 1)
+    disc = _disc(r) if r > 0 else None
+    bodies = []
+    for obj, y0, y1, x0, x1 in _image_parts(lab):
+        r0, r1, c0, c1 = _crop(y0, y1, x0, x1, g, lab.shape)
+        sub = (lab[r0:r1, c0:c1] == obj).view(np.uint8)
+        bodies.append((obj, (y0, y1, x0, x1), (r0, c0), _opened(sub, r, disc) if r > 0 else sub.view(bool)))
+    _near_write(bodies, margin_px, near)
     return near
 
 
