@@ -48,6 +48,7 @@ say ``split``.  A component that could not be split keeps ``n_rims`` > 2, which 
 track stage flags as merged.
 """
 
+import functools
 import math
 
 import cv2
@@ -485,14 +486,13 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     partial_lo = x0 <= 0
     partial_hi = x1 >= cols - 1
     # The cell's own box, with room for the mirror image and the profile.
-    r0, r1 = 0, rows
     c0, c1 = max(x0 - 10, 0), min(x1 + 11, cols)
-    own = np.zeros((r1 - r0, c1 - c0), bool)
-    own[yy - r0, xx - c0] = True
+    own = np.zeros((rows, c1 - c0), bool)
+    own[yy, xx - c0] = True
     # Mirror asymmetry about the channel axis and the centroid's offset from it.
     ay = float(axis_y(xc))
     mirror_rows = 2.0 * axis_y(xx.astype(float)) - yy
-    asym = _mirror_asymmetry(signed[r0:r1, c0:c1], own, yy - r0, xx - c0, np.asarray(mirror_rows - r0, float))
+    asym = _mirror_asymmetry(signed[:, c0:c1], own, yy, xx - c0, np.asarray(mirror_rows, float))
     skew = 0.5 * math.degrees(math.atan2(2 * mu11, abs(mu20 - mu02) + 1e-12))
     if mu20 < mu02:
         skew = -skew  # principal axis nearest y: its rotation has the opposite sign
@@ -500,29 +500,13 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     # Axial profile along the channel axis (no walls: the centroid's row), averaged
     # over the band rows.
     xs = np.arange(max(x0 - 8, 0), min(x1 + 9, cols), dtype=float)
-    line = axis_y(xs) if on_axis else yc + tilt * (xs - xc)
-    prof = _band_profile(signed, np.ascontiguousarray(line, dtype=np.float64), xs, int(band_px))
-    # the mask's extent on the line itself (the outer band rows reach further where
-    # the line crosses the outline obliquely)
-    inm = ndimage.map_coordinates(own.astype(float), [line - r0, xs - c0], order=0, mode="constant")
-    noise = float(np.median(sig_c[y0:y1 + 1, x0:x1 + 1])) / math.sqrt(2 * band_px + 1)
-    on = np.flatnonzero(inm > 0)
-    if on.size and prof[on].max() < max(5.0 * noise, 0.5 * mean_c):
-        # Only the blurred halo of the outline reaches the axis: the cell does not
-        # cross it (nose and tail NaN, as in the truth of ptv.synth).
-        on = on[:0]
+    line = np.ascontiguousarray(axis_y(xs) if on_axis else yc + tilt * (xs - xc), dtype=np.float64)
+    prof = _band_profile(signed, line, xs, int(band_px))
+    noise = _median(sig_c[y0:y1 + 1, x0:x1 + 1]) / math.sqrt(2 * band_px + 1)
+    args = (prof, signed, own, c0, line, xs, int(band_px), noise, mean_c, float(clip[0]), float(clip[1]))
+    prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all() else _axis_python)(*args)
     nose = tail = float("nan")
-    n_rims, rims = 0, np.array([], float)
-    wide = np.zeros_like(prof)
-    if on.size:
-        lo, hi = int(on[0]), int(on[-1])
-        # Keep the profile to this cell: zero beyond 3 px outside its own mask.
-        keep = np.zeros_like(prof, bool)
-        keep[max(lo - 3, 0):hi + 4] = True
-        keep &= (xs >= clip[0]) & (xs <= clip[1])
-        prof = np.where(keep, prof, 0.0)
-        e_hi, s_hi = _outer_edge(prof, lo, hi, +1, noise)
-        e_lo, s_lo = _outer_edge(prof, lo, hi, -1, noise)
+    if lo >= 0:
         # Where the line crosses the outline obliquely, the rim looks wider along it
         # by 1 / cos(angle): the formula's shift from the width along the line is
         # 1 / cos^2 too large across the outline, where it is capped at the step's
@@ -536,22 +520,45 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
         if partial_lo:
             e_lo = float("nan")
         nose_i, tail_i = (e_hi, e_lo) if down > 0 else (e_lo, e_hi)
-        rims = _rim_peaks(prof, lo, hi, noise) + xs[0]
-        n_rims = int(rims.size)
-        # The dimple is a faint feature: a wider band (it moves little across rows),
-        # kept for the track, which averages it over frames (dimple_position).
-        wide = _band_profile(signed, np.ascontiguousarray(line, dtype=np.float64), xs, 3 * int(band_px))
-        wide = np.where(keep, wide, 0.0)
         nose = float(xs[0] + nose_i) if np.isfinite(nose_i) else float("nan")
         tail = float(xs[0] + tail_i) if np.isfinite(tail_i) else float("nan")
     return {
         "x": xc, "y": yc, "nose_x": nose, "rear_x": tail, "tail_x": tail,
         "area": area, "extent_y": int(y1 - y0 + 1), "asymmetry": asym, "offset_y": yc - ay,
         "skew_deg": float(skew), "contrast": mean_c,
-        "partial": bool(partial_lo or partial_hi), "n_rims": n_rims, "rims": rims,
+        "partial": bool(partial_lo or partial_hi), "n_rims": int(rims.size), "rims": rims,
         "profile_x0": float(xs[0]), "profile": wide.astype(np.float32),
         "profile_noise": noise * math.sqrt((2 * band_px + 1) / (6 * band_px + 1)),
     }
+
+
+def _axis_python(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, clip1):
+    """:func:`_axis_edges` in Python and numpy, for a profile that is not finite
+    everywhere (NaN pixels in the frame), whose comparisons and maxima the compiled
+    version does not reproduce."""
+    # the mask's extent on the line itself (the outer band rows reach further where
+    # the line crosses the outline obliquely)
+    inm = ndimage.map_coordinates(own.astype(float), [line, xs - c0], order=0, mode="constant")
+    on = np.flatnonzero(inm > 0)
+    if on.size and prof[on].max() < max(5.0 * noise, 0.5 * mean_c):
+        # Only the blurred halo of the outline reaches the axis: the cell does not
+        # cross it (nose and tail NaN, as in the truth of ptv.synth).
+        on = on[:0]
+    if not on.size:
+        return prof, np.zeros_like(prof), -1, -1, float("nan"), 0.0, float("nan"), 0.0, np.array([], float)
+    lo, hi = int(on[0]), int(on[-1])
+    # Keep the profile to this cell: zero beyond 3 px outside its own mask.
+    keep = np.zeros_like(prof, bool)
+    keep[max(lo - 3, 0):hi + 4] = True
+    keep &= (xs >= clip0) & (xs <= clip1)
+    prof = np.where(keep, prof, 0.0)
+    e_hi, s_hi = _outer_edge(prof, lo, hi, +1, noise)
+    e_lo, s_lo = _outer_edge(prof, lo, hi, -1, noise)
+    rims = _rim_peaks(prof, lo, hi, noise) + xs[0]
+    # The dimple is a faint feature: a wider band (it moves little across rows),
+    # kept for the track, which averages it over frames (dimple_position).
+    wide = np.where(keep, _band_profile(signed, line, xs, 3 * half), 0.0)
+    return prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims
 
 
 def _crossing_cos(image, idx, xs, line):
@@ -593,6 +600,184 @@ def _bilinear(a, py, px):
     fy, fx = py - i, px - j
     i1, j1 = min(i + 1, h - 1), min(j + 1, w - 1)
     return float((1 - fy) * ((1 - fx) * a[i, j] + fx * a[i, j1]) + fy * ((1 - fx) * a[i1, j] + fx * a[i1, j1]))
+
+
+# -- the axial measurement, compiled --------------------------------------------------------
+# The same steps as _outer_edge, _rim_shift, _gauss_vertex and _rim_peaks (which
+# _measure runs instead on a profile that is not finite everywhere), one for one in
+# double precision: those are loops over a few dozen samples, whose Python and numpy
+# scalar overhead was most of a cell's measurement time.  Python's min and max are
+# spelled out (they keep the first argument on ties, -0.0 included).
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pymax(a, b):
+    return b if b > a else a
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pymin(a, b):
+    return b if b < a else a
+
+
+@numba.njit(cache=True, nogil=True)
+def _nb_gauss_vertex(p, i):
+    """:func:`_gauss_vertex`, compiled."""
+    if i <= 0 or i >= p.size - 1:
+        return float(i)
+    a, b, c = p[i - 1], p[i], p[i + 1]
+    if a > 0 and b > 0 and c > 0:
+        a, b, c = math.log(a), math.log(b), math.log(c)
+    den = a - 2 * b + c
+    if den >= 0:
+        return float(i)
+    return float(i + _pymin(_pymax(0.5 * (a - c) / den, -0.5), 0.5))
+
+
+@numba.njit(cache=True, nogil=True)
+def _nb_rim_shift(prof, i, direction):
+    """:func:`_rim_shift`, compiled (for a finite profile)."""
+    k = prof.size
+    inner = np.empty(3)
+    m = 0
+    for s in (3, 4, 5):
+        j = i - s * direction
+        if 0 <= j < k:
+            inner[m] = prof[j]
+            m += 1
+    if m == 0:
+        return 0.0
+    inner = np.sort(inner[:m])
+    h = m // 2
+    med = inner[h] if m % 2 else 0.5 * (inner[h - 1] + inner[h])
+    body = _pymax(med, 0.0)
+    rim = prof[i] - 0.5 * body
+    if rim <= 0:
+        return 0.0
+    level = 0.5 * prof[i]
+    j = i
+    while 0 <= j + direction < k and prof[j + direction] > level:
+        j += direction
+    n = j + direction
+    if not 0 <= n < k or prof[j] == prof[n]:
+        return 0.0
+    half = abs(j - i) + (prof[j] - level) / (prof[j] - prof[n])
+    w = half / 1.1774
+    return float(body * w * w / rim)
+
+
+@numba.njit(cache=True, nogil=True)
+def _nb_outer_edge(prof, lo, hi, direction, noise):
+    """:func:`_outer_edge`, compiled (for a finite profile)."""
+    k = prof.size
+    edge_i = hi if direction > 0 else lo
+    if direction > 0:
+        a, b = _pymax(edge_i - 10, lo), _pymin(edge_i + 2, k - 1)
+    else:
+        a, b = _pymax(edge_i - 2, 0), _pymin(edge_i + 10, hi)
+    if b < a:
+        return np.nan, 0.0
+    top = prof[a]
+    for i in range(a + 1, b + 1):
+        top = _pymax(top, prof[i])
+    n_i = b - a + 1
+    for q in range(n_i):
+        i = b - q if direction > 0 else a + q
+        if not (0 < i < k - 1 and prof[i] > prof[i - 1] and prof[i] >= prof[i + 1] and prof[i] >= 0.6 * top):
+            continue
+        if not (lo < i < hi or a < i < b):
+            continue
+        inner = prof[i - 4 * direction] if 0 <= i - 4 * direction < k else prof[i]
+        if prof[i] - inner > 2.0 * noise:
+            return _nb_gauss_vertex(prof, i), direction * _nb_rim_shift(prof, i, direction)
+        break
+    if direction > 0:
+        a = _pymax(edge_i - 5, lo)
+    else:
+        b = _pymin(edge_i + 5, hi)
+    i = a
+    for j in range(a + 1, b + 1):  # np.argmax: the first of equal maxima
+        if prof[j] > prof[i]:
+            i = j
+    level = 0.5 * prof[i]
+    j = i
+    while 0 <= j + direction < k and prof[j + direction] > level:
+        j += direction
+    n = j + direction
+    if not 0 <= n < k:
+        return np.nan, 0.0
+    y0, y1 = prof[j], prof[n]
+    frac = (y0 - level) / (y0 - y1) if y0 != y1 else 0.5
+    return float(j + direction * frac), 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _nb_rim_peaks(prof, lo, hi, noise):
+    """:func:`_rim_peaks`, compiled (for a finite profile)."""
+    off = _pymax(lo - 1, 0)
+    seg = prof[off:hi + 2].copy()
+    if seg.size < 3:
+        return np.empty(0)
+    top = seg[0]
+    for v in seg[1:]:
+        top = _pymax(top, v)
+    if top <= 3 * noise:
+        return np.empty(0)
+    peaks = _find_peaks(seg, 0.6 * top, _pymax(0.25 * top, 4 * noise), 3)
+    out = np.empty(peaks.size)
+    for q in range(peaks.size):
+        out[q] = _nb_gauss_vertex(prof, off + peaks[q])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _axis_edges(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, clip1):
+    """The axial profile of a cell and its edges (:func:`_measure`'s middle part).
+
+    ``own``: the cell's mask over all rows and the columns from ``c0``; ``line``: the
+    axis row at the columns ``xs``.  Returns ``(prof, wide, lo, hi, e_hi, s_hi, e_lo,
+    s_lo, rims)``: the profiles over ``2 half + 1`` and ``6 half + 1`` rows (zeroed
+    beyond 3 px outside the mask on the line and outside ``clip0..clip1``), the first
+    and last index of the mask on the line (-1, -1 when the cell does not cross it:
+    then the rest is NaN, zero and empty), the outer edges with their rim shifts
+    (indices into the profile; :func:`_outer_edge`) and the strong rim lines (columns).
+    ``prof``: ``_band_profile(signed, line, xs, half)``, finite (zeroed here in place).
+    """
+    k = xs.size
+    rows, w = own.shape
+    # the mask's extent on the line itself: own at the nearest pixel (map_coordinates,
+    # order 0, mode "constant": 0 outside [0, n - 1])
+    lo = -1
+    hi = -1
+    pmax = -np.inf
+    for j in range(k):
+        r = line[j]
+        c = xs[j] - c0
+        if 0.0 <= r <= rows - 1.0 and 0.0 <= c <= w - 1.0:
+            if own[int(math.floor(r + 0.5)), int(math.floor(c + 0.5))]:
+                if lo < 0:
+                    lo = j
+                    pmax = prof[j]
+                else:
+                    pmax = _pymax(pmax, prof[j])
+                hi = j
+    if lo >= 0 and pmax < _pymax(5.0 * noise, 0.5 * mean_c):
+        # only the blurred halo of the outline reaches the axis: the cell does not cross it
+        lo = -1
+        hi = -1
+    if lo < 0:
+        return prof, np.zeros(k), -1, -1, np.nan, 0.0, np.nan, 0.0, np.empty(0)
+    for j in range(k):
+        if not (_pymax(lo - 3, 0) <= j < hi + 4 and xs[j] >= clip0 and xs[j] <= clip1):
+            prof[j] = 0.0
+    e_hi, s_hi = _nb_outer_edge(prof, lo, hi, 1, noise)
+    e_lo, s_lo = _nb_outer_edge(prof, lo, hi, -1, noise)
+    rims = _nb_rim_peaks(prof, lo, hi, noise) + xs[0]
+    wide = _band_profile(signed, line, xs, 3 * half)
+    for j in range(k):
+        if not (_pymax(lo - 3, 0) <= j < hi + 4 and xs[j] >= clip0 and xs[j] <= clip1):
+            wide[j] = 0.0
+    return prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims
 
 
 def _split_columns(m):
@@ -963,22 +1148,26 @@ def _flatfield(raw, bg, sig_z, gain, p0, p1, mode, contrast, z):
 
     numpy's steps fused: ``f = I.astype(float32); f /= g; d = B - f`` (stored as
     float32), then ``d / B`` (stored as float32) and ``d / sigma`` (in the promotion
-    of float32 and sigma's dtype, as ``z``).
+    of float32 and sigma's dtype, as ``z``).  Branch-free inner loops (vectorized).
     """
     rows, cols = raw.shape
+    d = np.empty(cols, np.float32)
     for i in range(rows):
-        zr = p0 <= i < p1
         for j in range(cols):
-            f = np.float32(raw[i, j]) / gain
-            d = np.float32(bg[i, j] - f)
-            contrast[i, j] = d / bg[i, j]
-            if zr:
-                v = d / sig_z[i, j]
-                if mode == 1:
-                    v = -v
-                elif mode == 2:
-                    v = abs(v)
-                z[i - p0, j] = v
+            d[j] = bg[i, j] - np.float32(raw[i, j]) / gain
+        for j in range(cols):
+            contrast[i, j] = d[j] / bg[i, j]
+        if p0 <= i < p1:
+            q = i - p0
+            if mode == 0:
+                for j in range(cols):
+                    z[q, j] = d[j] / sig_z[i, j]
+            elif mode == 1:
+                for j in range(cols):
+                    z[q, j] = -(d[j] / sig_z[i, j])
+            else:
+                for j in range(cols):
+                    z[q, j] = abs(d[j] / sig_z[i, j])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1091,7 +1280,9 @@ def _fill_holes(mask):
     return (pad[1:-1, 1:-1] != 2).view(np.uint8)
 
 
+@functools.lru_cache(maxsize=8)
 def _disc(r):
+    """The disc of radius r (px) that opens a cell's mask (OpenCV's ellipse element)."""
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
@@ -1124,12 +1315,15 @@ def _image_parts(lab):
     return out
 
 
+@functools.lru_cache(maxsize=8)
 def _margin_disc(margin_px):
     """The offsets within ``margin_px`` (Euclidean, as distance_transform_edt's
     ``sqrt(dy^2 + dx^2)`` in double precision) as a 0/1 structuring element."""
     R = int(math.floor(margin_px))
     dy, dx = np.mgrid[-R:R + 1, -R:R + 1]
-    return (np.sqrt((dy * dy + dx * dx).astype(float)) <= margin_px).astype(np.uint8)
+    disc = (np.sqrt((dy * dy + dx * dx).astype(float)) <= margin_px).astype(np.uint8)
+    disc.flags.writeable = False
+    return disc
 
 
 def _near_write(bodies, margin_px, out):
