@@ -1,14 +1,22 @@
 """Cell detection and tracking against the ground truth of the sample videos.
 
 Run:  python benchmarks/bench_cells.py [VIDEO.avi ...]   (default: sample_videos/*.avi)
-      python benchmarks/bench_cells.py --against DIR [VIDEO.avi ...]
+      python benchmarks/bench_cells.py --against DIR [--scene] [VIDEO.avi ...]
 
 With ``--against DIR`` (a directory holding an older ``ptv`` package, e.g. from
 ``git archive <commit> ptv``) it prints instead, for each video, the ms per frame of
-the two table stages -- ``detect_cells_block`` on all the frames and
-``finish_tracks`` on its detections -- for that package and for this one, each in its
-own child process of the same run (median of 3 repeats in a child; the children of
-the two packages alternate, 3 rounds, and the fastest round counts), and their ratio.
+the cell stage's two steps as ``ptv.analyze_video`` runs them -- ``detect_cells_block``
+on blocks of 64 frames with the pipeline's margin for the near-label images, and
+``finish_tracks`` on the detections -- for that package and for this one, and their
+ratio (before / now).  Each package runs in its own child process (one core: OpenCV's
+threads off; best of 3 repeats in a child); the children of the two packages
+alternate, 3 rounds, and the fastest round counts (the machine is shared).  The
+``same`` column says whether the two packages gave the same output, bit for bit: a
+digest of the cell table (every column, the profiles too) and of the label and
+near-label images for ``detect``, of the tracks' cells, summary, gaps and pairs for
+``finish``.  ``--scene`` adds the 80 x 1024 px croissant scene of
+benchmarks/bench_pipeline.py (500 frames, ~30 tracers per frame, seed 5), written to a
+temporary directory.
 
 For each synthetic video (with ``<stem>.cells.parquet`` and the sidecar TOML beside
 it) prints one row: frames/s of the whole pass (background, detection, tracking),
@@ -21,6 +29,7 @@ gap d_RBC against the scene's value.  The goals of issue 4: nose and rear within
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -28,6 +37,7 @@ import numpy as np
 import pandas as pd
 
 import ptv
+import ptv.pipeline
 from ptv.io import read_sidecar
 from ptv.track import cell_edge_errors
 from ptv.track._cells import track_cells
@@ -70,28 +80,67 @@ def bench(path):
 
 
 CHILD = r"""
-import json, sys, time
+import hashlib, json, sys, time
 sys.path.insert(0, sys.argv[1]) if sys.argv[1] else None
+import cv2
 import numpy as np
+import pandas as pd
 import ptv
+import ptv.pipeline
 from ptv.detect import estimate_background, find_walls
 from ptv.detect._cells import detect_cells_block
 from ptv.track._cells import finish_tracks
+cv2.setNumThreads(1)
 video = ptv.open_video(sys.argv[2])
+acq = video.acquisition
+# the cell stage as ptv.pipeline._CellStage runs it
+bg = estimate_background(video, n_frames=200)
+walls = find_walls(bg, um_per_px=acq.um_per_px, channel_width_um=acq.channel_width_um, warn=False)
+margin = getattr(getattr(ptv.pipeline, "_CellStage", None), "margin_px", 1.0)
 frames = np.stack(list(video))
-bg = estimate_background(frames)
-walls = find_walls(bg, um_per_px=video.um_per_px)
+blocks = [(s, frames[s:s + 64]) for s in range(0, len(frames), 64)]
+
+
+def digest(h, obj):
+    if isinstance(obj, pd.DataFrame):
+        for c in obj.columns:
+            h.update(str(c).encode())
+            digest(h, obj[c].to_numpy())
+    elif isinstance(obj, np.ndarray) and obj.dtype == object:
+        for x in obj:
+            digest(h, x)
+    elif isinstance(obj, np.ndarray):
+        h.update(str(obj.dtype).encode() + np.ascontiguousarray(obj).tobytes())
+    else:
+        h.update(repr(obj).encode())
+
+
 td, tf = [], []
 for _ in range(3):
+    hd, hf = hashlib.sha1(), hashlib.sha1()
+    t_detect, dets = 0.0, []
+    for s, b in blocks:
+        t0 = time.perf_counter()
+        det, lab, near = detect_cells_block(b, bg, walls, start=s, margin_px=margin, um_per_px=acq.um_per_px,
+                                            flow_direction="+x")
+        t_detect += time.perf_counter() - t0
+        dets.append(det)
+        for a in (lab, near):
+            nz = np.nonzero(a)
+            digest(hd, np.stack(nz))
+            digest(hd, a[nz])
+    det = pd.concat([d for d in dets if len(d)], ignore_index=True)
+    digest(hd, det)
     t0 = time.perf_counter()
-    det, _, _ = detect_cells_block(frames, bg, walls, um_per_px=video.um_per_px)
-    t1 = time.perf_counter()
-    finish_tracks(det, um_per_px=video.um_per_px, fps=video.fps)
-    tf.append(time.perf_counter() - t1)
-    td.append(t1 - t0)
+    tracks = finish_tracks(det, um_per_px=acq.um_per_px, fps=acq.fps, flow_direction="+x", background=bg,
+                           walls=walls)
+    tf.append(time.perf_counter() - t0)
+    td.append(t_detect)
+    for t in (tracks.cells, tracks.summary, tracks.gaps, tracks.pairs):
+        digest(hf, t)
 n = len(frames)
-print(json.dumps({"detect": 1e3 * float(np.median(td)) / n, "finish": 1e3 * float(np.median(tf)) / n,
-                  "cells": len(det) / n, "pkg": ptv.__file__}))
+print(json.dumps({"detect": 1e3 * min(td) / n, "finish": 1e3 * min(tf) / n, "cells": len(det) / n,
+                  "detect_digest": hd.hexdigest(), "finish_digest": hf.hexdigest(), "pkg": ptv.__file__}))
 """
 
 
@@ -102,23 +151,45 @@ def stages(pkg, path):
 
 def compare(against, paths, rounds=3):
     rows = []
+    total = {"before": {"detect": 0.0, "finish": 0.0}, "now": {"detect": 0.0, "finish": 0.0}}
     for p in paths:
         # before and now alternate, and the fastest of the rounds counts: the machine
         # is shared, and load comes and goes during a run
         runs = [(stages(against, p), stages("", p)) for _ in range(rounds)]
-        old = {k: min(r[0][k] for r in runs) if k in ("detect", "finish") else runs[0][0][k] for k in runs[0][0]}
-        new = {k: min(r[1][k] for r in runs) if k in ("detect", "finish") else runs[0][1][k] for k in runs[0][1]}
+        old, new = ({k: min(r[i][k] for r in runs) if k in ("detect", "finish") else runs[0][i][k] for k in runs[0][i]}
+                    for i in (0, 1))
         for step in ("detect", "finish"):
             rows.append({"video": Path(p).name, "step": f"{step} ms/frame", "before": old[step], "now": new[step],
-                         "ratio": old[step] / new[step], "cells/frame": new["cells"]})
+                         "ratio": old[step] / new[step], "same": old[f"{step}_digest"] == new[f"{step}_digest"],
+                         "cells/frame": new["cells"]})
+    pd.set_option("display.width", 200)
     print(pd.DataFrame(rows).to_string(index=False, float_format=lambda x: f"{x:.3f}"))
+    for p in paths:
+        r = [x for x in rows if x["video"] == Path(p).name]
+        print(f"  {Path(p).name}: cell stage (detect + finish) before / now = "
+              f"{sum(x['before'] for x in r) / sum(x['now'] for x in r):.2f}")
     print(f"  before: {old['pkg']}\n  now:    {new['pkg']}")
+
+
+def _scene(tmp):
+    """The 80 x 1024 croissant scene of benchmarks/bench_pipeline.py, written into ``tmp``."""
+    from ptv.synth import make_scene, write_synthetic
+
+    path = Path(tmp) / "scene.avi"
+    write_synthetic(path, make_scene("croissant", frame_shape=(80, 1024), tracers_in_view=30), 500, seed=5)
+    return str(path)
 
 
 def main(argv):
     if argv[:1] == ["--against"]:
         against, argv = argv[1], argv[2:]
-        return compare(against, argv or sorted(str(p) for p in (ROOT / "sample_videos").glob("*.avi")))
+        scene = "--scene" in argv
+        argv = [a for a in argv if a != "--scene"]
+        paths = argv or sorted(str(p) for p in (ROOT / "sample_videos").glob("*.avi"))
+        if not scene:
+            return compare(against, paths)
+        with tempfile.TemporaryDirectory() as tmp:
+            return compare(against, paths + [_scene(tmp)])
     paths = argv or sorted(str(p) for p in (ROOT / "sample_videos").glob("*.avi"))
     rows = [bench(p) for p in paths]
     pd.set_option("display.width", 250)

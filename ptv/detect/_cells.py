@@ -997,22 +997,13 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     mask = _fill_holes(mask)
     if min_area_px is None:
         min_area_px = 6.0 / um_per_px**2 if um_per_px else 100.0
-    # label only the box around the mask's pixels (their coordinates: + (q0, c0))
-    c0, q0, bw, bh = cv2.boundingRect(mask)
-    if bw == 0 or bh == 0:
+    # the components big enough to be cells, in raster order of their first pixel (as
+    # ndimage.label numbers them), each one's pixels in raster order
+    words = mask.view(np.uint64) if mask.shape[1] % 8 == 0 and mask.flags.c_contiguous else _NO_WORDS
+    yy_all, xx_all, offs = _big_components(mask, words, float(min_area_px))
+    if offs.size == 1:
         return [], [], labels
-    n, lab = cv2.connectedComponents(mask[q0:q0 + bh, c0:c0 + bw], connectivity=4, ltype=cv2.CV_32S)
-    areas, box = _components(lab, n)
-    keep = np.flatnonzero(areas[1:] >= min_area_px) + 1
-    if keep.size == 0:
-        return [], [], labels
-    comps = []
-    for old in keep:
-        ya, yb, xa, xb = box[old]
-        yy, xx = np.nonzero(lab[ya:yb + 1, xa:xb + 1] == old)  # raster order
-        comps.append((yy + ya, xx + xa))
-    # the components in raster order of their first pixel, as ndimage.label numbers them
-    comps.sort(key=lambda c: (int(c[0][0]), int(c[1][0])))
+    comps = [(yy_all[offs[q]:offs[q + 1]], xx_all[offs[q]:offs[q + 1]]) for q in range(offs.size - 1)]
     # Profiles of the cells' contrast use the polarity's sign (bright cells: -c).
     signed = contrast if polarity != "bright" else np.negative(contrast, out=contrast)
     geom = dict(signed=signed, sig_c=sig_c, axis_y=axis_y, tilt=tilt, band_px=band_px, down=down, cols=cols,
@@ -1021,8 +1012,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     parts_out = []
     next_label = 1
     for yy, xx in comps:
-        yy = yy + (p0 + q0)
-        xx = xx + c0
+        yy = yy + p0
         parts = [(yy, xx)]
         whole = _measure(yy, xx, **geom)
         cuts, shared = _split_columns(whole) if whole["n_rims"] >= 3 else ([], False)
@@ -1048,6 +1038,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
 
 
 _SQUARE3 = np.ones((3, 3), np.uint8)
+_NO_WORDS = np.empty((0, 0), np.uint64)
 _TRUE_CACHE = {}
 
 
@@ -1091,12 +1082,20 @@ def _gain(raw_b, bg_b, ins_b, saturation, integer, bg_finite):
     NaN when more than half of the channel's pixels are clipped or none is usable.
     """
     if integer:
-        # one compiled pass for the clipped count and the gathered ratios (the same
-        # values as the numpy expression below: float32 pixel / B in B's promotion)
         ins = ins_b if ins_b is not None else _all_true(raw_b.shape)
-        sat = float(saturation) if saturation is not None else float("inf")
-        n_clip, ratio = _clipped_ratio(raw_b, bg_b, ins, sat)
-        n_in = int(np.count_nonzero(ins))
+        # for an integer pixel v, v >= s exactly when v >= ceil(s)
+        sat = float(saturation)
+        sat = int(math.ceil(sat)) if math.isfinite(sat) and abs(sat) < 2.0**62 else (-2**62 if sat < 0 else 2**62)
+        n_clip = _clip_count(raw_b, ins, sat)
+        n_in, idx, bg_at = _usable(ins, bg_b)
+        if n_clip == 0:
+            # nothing clipped (the rule): the usable pixels are the channel's, whose
+            # indices and background are the same in every frame
+            ratio = _ratio_at(raw_b.reshape(-1), idx, bg_at)
+        else:
+            # one compiled pass for the gathered ratios (the same values as the numpy
+            # expression below: float32 pixel / B in B's promotion)
+            n_clip, ratio = _clipped_ratio(raw_b, bg_b, ins, float(saturation))
     else:
         clipped = (raw_b >= saturation) if saturation is not None else np.zeros(raw_b.shape, bool)
         n_in = int(np.count_nonzero(ins_b)) if ins_b is not None else clipped.size
@@ -1115,6 +1114,48 @@ def _gain(raw_b, bg_b, ins_b, saturation, integer, bg_finite):
         p = np.partition(ratio, k)
         return float(p[k]) if n % 2 else float((p[:k].max() + p[k]) / 2)
     return _median(ratio)
+
+
+_USABLE_CACHE = {}
+
+
+def _usable(ins, bg_b):
+    """The channel's pixel count, every 5th of its pixels (raster order, flat indices)
+    and the background there.
+
+    Cached per pair of (read-only, cached) arrays, keyed by their memory and layout;
+    the cache holds the arrays that own the memory, so that it cannot be reused.
+    """
+    owners = tuple(a if a.base is None else a.base for a in (ins, bg_b))
+    key = tuple((a.__array_interface__["data"][0], a.shape, a.strides, a.dtype.str) for a in (ins, bg_b))
+    hit = _USABLE_CACHE.get(key)
+    if hit is None or hit[0][0] is not owners[0] or hit[0][1] is not owners[1]:
+        idx = np.flatnonzero(ins)[::5]
+        bg_at = np.ascontiguousarray(bg_b.reshape(-1)[idx])
+        if len(_USABLE_CACHE) >= 8:
+            _USABLE_CACHE.pop(next(iter(_USABLE_CACHE)))
+        hit = _USABLE_CACHE[key] = (owners, int(np.count_nonzero(ins)), idx, bg_at)
+    return hit[1:]
+
+
+@numba.njit(cache=True, nogil=True)
+def _clip_count(raw, ins, sat):
+    """Channel pixels (``ins``) of an integer frame at ``sat`` or above, or at 0 or below."""
+    n = 0
+    for i in range(raw.shape[0]):
+        for j in range(raw.shape[1]):
+            v = raw[i, j]
+            n += ins[i, j] & ((v >= sat) | (v <= 0))
+    return n
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ratio_at(raw, idx, bg_at):
+    """``raw[idx].astype(float32) / bg_at`` (flat ``raw``)."""
+    out = np.empty(idx.size, bg_at.dtype)
+    for q in range(idx.size):
+        out[q] = np.float32(raw[idx[q]]) / bg_at[q]
+    return out
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -1243,32 +1284,146 @@ def _channel(walls, shape):
 
 
 @numba.njit(cache=True, nogil=True)
-def _components(lab, n):
-    """Pixel count and bounding box (row0, row1, col0, col1, inclusive) of labels 1..n-1.
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
 
-    One pass over the label image (np.bincount and a box per label were most of the
-    labelling time); background pixels (label 0) are skipped, and its row is not filled.
+
+@numba.njit(cache=True, nogil=True)
+def _big_components(mask, words, min_area):
+    """The 4-connected components of a 0/1 image with at least ``min_area`` pixels.
+
+    Returns ``(yy, xx, offsets)``: the pixels of component q are ``yy[offsets[q]:
+    offsets[q + 1]]`` (rows) and ``xx[...]`` (columns), in raster order, and the
+    components are in raster order of their first pixel: the order and the pixels of
+    ``np.nonzero(labels == k)`` over cv2.connectedComponents' labels (connectivity 4)
+    sorted by first pixel, which this replaces with no label image.  By runs: the
+    horizontal runs of each row, joined (union-find) to the runs of the row above that
+    share a column.  ``words``: the image's rows as uint64 words (8 pixels), to skip
+    empty stretches quickly; an empty (0, 0) array when the width is not a multiple of 8.
     """
-    areas = np.zeros(n, np.int64)
-    box = np.empty((n, 4), np.int64)
-    box[:, 0] = lab.shape[0]
-    box[:, 1] = -1
-    box[:, 2] = lab.shape[1]
-    box[:, 3] = -1
-    for i in range(lab.shape[0]):
-        for j in range(lab.shape[1]):
-            k = lab[i, j]
-            if k == 0:
-                continue
-            areas[k] += 1
-            if i < box[k, 0]:
-                box[k, 0] = i
-            box[k, 1] = i  # rows are visited in increasing order
-            if j < box[k, 2]:
-                box[k, 2] = j
-            if j > box[k, 3]:
-                box[k, 3] = j
-    return areas, box
+    h, w = mask.shape
+    nw = words.shape[1] if words.shape[0] == h else 0
+    # pass 1: count the runs
+    n_runs = 0
+    for i in range(h):
+        prev = 0
+        if nw:
+            for q in range(nw):
+                if words[i, q] == 0:
+                    prev = 0
+                    continue
+                for j in range(8 * q, 8 * q + 8):
+                    v = mask[i, j]
+                    if v and not prev:
+                        n_runs += 1
+                    prev = v
+        else:
+            for j in range(w):
+                v = mask[i, j]
+                if v and not prev:
+                    n_runs += 1
+                prev = v
+    row = np.empty(n_runs, np.int64)
+    c0 = np.empty(n_runs, np.int64)
+    c1 = np.empty(n_runs, np.int64)  # last column of the run
+    # pass 2: the runs, in raster order
+    r = 0
+    for i in range(h):
+        prev = 0
+        if nw:
+            for q in range(nw):
+                if words[i, q] == 0:
+                    if prev:
+                        c1[r - 1] = 8 * q - 1
+                    prev = 0
+                    continue
+                for j in range(8 * q, 8 * q + 8):
+                    v = mask[i, j]
+                    if v and not prev:
+                        row[r] = i
+                        c0[r] = j
+                        r += 1
+                    elif prev and not v:
+                        c1[r - 1] = j - 1
+                    prev = v
+        else:
+            for j in range(w):
+                v = mask[i, j]
+                if v and not prev:
+                    row[r] = i
+                    c0[r] = j
+                    r += 1
+                elif prev and not v:
+                    c1[r - 1] = j - 1
+                prev = v
+        if prev:
+            c1[r - 1] = w - 1
+    # union-find: a run joins each run of the row above whose columns overlap its own
+    parent = np.arange(n_runs)
+    a = 0  # first run of the row above
+    b = 0  # first run of this row
+    while b < n_runs:
+        i = row[b]
+        e = b
+        while e < n_runs and row[e] == i:
+            e += 1
+        # the runs of the row above: from a, those with row i - 1
+        while a < b and row[a] < i - 1:
+            a += 1
+        p = a
+        for k in range(b, e):
+            while p < b and c1[p] < c0[k]:
+                p += 1
+            t = p
+            while t < b and c0[t] <= c1[k]:
+                ra, rb = _find(parent, t), _find(parent, k)
+                if ra != rb:
+                    if ra < rb:
+                        parent[rb] = ra
+                    else:
+                        parent[ra] = rb
+                t += 1
+            if t > p:
+                p = t - 1  # the last overlapping run may overlap the next run too
+        a = b
+        b = e
+    # the components: the root (the first run in raster order, as roots are the
+    # smallest index), the area, then the big ones' pixels
+    area = np.zeros(n_runs, np.int64)
+    for k in range(n_runs):
+        parent[k] = _find(parent, k)
+        area[parent[k]] += c1[k] - c0[k] + 1
+    slot = np.full(n_runs, -1, np.int64)
+    n_big = 0
+    total = 0
+    for k in range(n_runs):
+        if parent[k] == k and area[k] >= min_area:
+            slot[k] = n_big
+            n_big += 1
+            total += area[k]
+    offsets = np.zeros(n_big + 1, np.int64)
+    for k in range(n_runs):
+        if slot[k] >= 0:
+            offsets[slot[k] + 1] = area[k]
+    for q in range(n_big):
+        offsets[q + 1] += offsets[q]
+    fill = offsets[:-1].copy()
+    yy = np.empty(total, np.int64)
+    xx = np.empty(total, np.int64)
+    for k in range(n_runs):
+        s = slot[parent[k]]
+        if s < 0:
+            continue
+        f = fill[s]
+        for j in range(c0[k], c1[k] + 1):
+            yy[f] = row[k]
+            xx[f] = j
+            f += 1
+        fill[s] = f
+    return yy, xx, offsets
 
 
 def _fill_holes(mask):
