@@ -60,38 +60,53 @@ def link_cells(cells, *, max_disp_px=25.0, memory=3):
     df["cell"] = pd.Series(np.full(len(df), -1, np.int64), index=df.index)
     if len(df) == 0:
         return df
-    tracks = []  # dicts: id, last_frame, pos (2,), vel (2,)
+    # tracks: [id, last frame, x, y, vx, vy] (Python floats: a frame holds a few cells,
+    # and numpy's per-call cost on arrays of two was most of the linking time)
+    tracks = []
     next_id = 0
     ids = np.full(len(df), -1, np.int64)
     order = np.argsort(df["frame"].to_numpy(), kind="stable")
     frames = df["frame"].to_numpy()[order]
     pos = df[["x", "y"]].to_numpy(float)[order]
-    bounds = np.flatnonzero(np.diff(frames)) + 1
-    for grp in np.split(np.arange(len(order)), bounds):
-        f = int(frames[grp[0]])
-        tracks = [t for t in tracks if f - t["last"] <= memory + 1]
-        p = pos[grp]
-        assigned = np.full(len(grp), -1)
+    xs, ys = pos[:, 0].tolist(), pos[:, 1].tolist()
+    frames_l = frames.tolist()
+    order_l = order.tolist()
+    bounds = [0, *(np.flatnonzero(np.diff(frames)) + 1).tolist(), len(order)]
+    big = 1e6
+    for g0, g1 in zip(bounds[:-1], bounds[1:]):
+        f = int(frames_l[g0])
+        tracks = [t for t in tracks if f - t[1] <= memory + 1]
+        n = g1 - g0
+        assigned = [-1] * n
         if tracks:
-            pred = np.array([t["pos"] + t["vel"] * (f - t["last"]) for t in tracks])
-            cost = np.linalg.norm(p[:, None, :] - pred[None, :, :], axis=-1)
-            big = 1e6
-            c = np.where(cost <= max_disp_px, cost, big)
-            r, k = optimize.linear_sum_assignment(c)
-            for i, j in zip(r, k):
-                if c[i, j] < big:
-                    assigned[i] = j
-        for i in range(len(grp)):
+            # the position predicted for each track, and the distances to it: the same
+            # operations, in the same order, as numpy's on the (n, m, 2) arrays
+            pred = [(t[2] + t[4] * (f - t[1]), t[3] + t[5] * (f - t[1])) for t in tracks]
+            if n == 1 and len(pred) == 1:
+                dx, dy = xs[g0] - pred[0][0], ys[g0] - pred[0][1]
+                cost = math.sqrt(dx * dx + dy * dy)
+                if (cost if cost <= max_disp_px else big) < big:
+                    assigned[0] = 0
+            else:
+                p = pos[g0:g1]
+                cost = np.linalg.norm(p[:, None, :] - np.array(pred)[None, :, :], axis=-1)
+                c = np.where(cost <= max_disp_px, cost, big)
+                r, k = optimize.linear_sum_assignment(c)
+                for i, j in zip(r.tolist(), k.tolist()):
+                    if c[i, j] < big:
+                        assigned[i] = j
+        for i in range(n):
             j = assigned[i]
+            x, y = xs[g0 + i], ys[g0 + i]
             if j >= 0:
                 t = tracks[j]
-                dt = f - t["last"]
-                t["vel"] = (p[i] - t["pos"]) / dt
-                t["pos"], t["last"] = p[i], f
-                ids[order[grp[i]]] = t["id"]
+                dt = f - t[1]
+                t[4], t[5] = (x - t[2]) / dt, (y - t[3]) / dt
+                t[1], t[2], t[3] = f, x, y
+                ids[order_l[g0 + i]] = t[0]
             else:
-                tracks.append({"id": next_id, "last": f, "pos": p[i], "vel": np.zeros(2)})
-                ids[order[grp[i]]] = next_id
+                tracks.append([next_id, f, x, y, 0.0, 0.0])
+                ids[order_l[g0 + i]] = next_id
                 next_id += 1
     df["cell"] = ids
     return df
