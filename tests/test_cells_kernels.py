@@ -1,0 +1,207 @@
+"""The compiled steps of the cell segmentation against their definitions.
+
+Each fast path of ``ptv.detect._cells`` replaces numpy, scipy or OpenCV calls; here it
+is compared with those calls (or with the definition in the docstring) on random
+inputs, bit for bit: the segmentation's output must not change with its speed.
+"""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from ptv.detect._cells import (
+    _NO_WORDS,
+    _axis_edges,
+    _axis_python,
+    _band_profile,
+    _big_components,
+    _flatfield,
+    _gain,
+    _median,
+    _near_from_parts,
+    _threshold,
+    cell_bodies,
+    near_labels,
+)
+
+
+def _blobs(rng, shape, n, *, rmax=9.0):
+    """A 0/1 image of n random ellipses (some with holes: rings), uint8."""
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    m = np.zeros(shape, bool)
+    for _ in range(n):
+        yc, xc = rng.uniform(-3, shape[0] + 3), rng.uniform(-3, shape[1] + 3)
+        a, b = rng.uniform(0.5, rmax, 2)
+        e = ((xx - xc) / a) ** 2 + ((yy - yc) / b) ** 2
+        m |= (e <= 1) & ((e >= 0.3) if rng.random() < 0.3 else True)
+    return m.astype(np.uint8)
+
+
+def test_big_components_are_opencvs_4_connected_components():
+    # the components with at least min_area pixels, in raster order of their first
+    # pixel, each one's pixels in raster order: np.nonzero over OpenCV's labels
+    rng = np.random.default_rng(1)
+    for t in range(150):
+        shape = (int(rng.integers(1, 40)), int(rng.choice([8, 16, 64, 13, 1, 37])))
+        mask = _blobs(rng, shape, int(rng.integers(0, 12)))
+        if t % 7 == 0:
+            mask = (rng.random(shape) < 0.5).astype(np.uint8)  # noise: many runs, diagonal contacts
+        min_area = float(rng.choice([1, 5, 20.5, 60]))
+        n, lab = cv2.connectedComponents(mask, connectivity=4, ltype=cv2.CV_32S)
+        ref = []
+        for k in range(1, n):
+            yy, xx = np.nonzero(lab == k)
+            if yy.size >= min_area:
+                ref.append((yy, xx))
+        ref.sort(key=lambda c: (int(c[0][0]), int(c[1][0])))
+        for words in ((mask.view(np.uint64) if shape[1] % 8 == 0 else _NO_WORDS), _NO_WORDS):
+            yy, xx, offs = _big_components(mask, words, min_area)
+            assert offs.size - 1 == len(ref)
+            for q, (ry, rx) in enumerate(ref):
+                np.testing.assert_array_equal(yy[offs[q]:offs[q + 1]], ry)
+                np.testing.assert_array_equal(xx[offs[q]:offs[q + 1]], rx)
+
+
+def _labels(rng, shape, n):
+    lab = np.zeros(shape, np.int32)
+    for k in range(1, n + 1):
+        lab[_blobs(rng, shape, 1, rmax=14.0).astype(bool) & (lab == 0)] = k
+    return lab
+
+
+def _bodies_reference(lab, r):
+    """Each label opened on its own by OpenCV's disc of radius r, the image's edge
+    replicated beyond its border (the definition in cell_bodies' docstring)."""
+    out = lab.copy()
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    for k in np.unique(lab[lab > 0]):
+        m = np.pad((lab == k).astype(np.uint8), r + 1, mode="edge")
+        opened = cv2.morphologyEx(m, cv2.MORPH_OPEN, disc)[r + 1:-r - 1, r + 1:-r - 1]
+        out[(lab == k) & (opened == 0)] = 0
+    return out
+
+
+def test_near_labels_and_bodies_against_the_distance_transform():
+    # near_labels dilates each body on its own box; the definition is the label of
+    # the nearest body pixel (distance_transform_edt on the whole image) where it is
+    # within the margin.  Where two cells are equally near a pixel either may be given.
+    rng = np.random.default_rng(2)
+    for t in range(60):
+        shape = (int(rng.integers(20, 60)), int(rng.integers(20, 90)))
+        lab = _labels(rng, shape, int(rng.integers(0, 5)))
+        body_px = float(rng.choice([0.0, 2.0, 4.0]))
+        margin = float(rng.choice([0.0, 0.7, 1.0, 1.5, 2.5, 4.0]))
+        bodies = _bodies_reference(lab, round(body_px)) if body_px > 0 else lab
+        np.testing.assert_array_equal(cell_bodies(lab, body_px), bodies)
+        got = near_labels(lab, margin, body_px=body_px)
+        # the same image from the cells' pixels, as detect_cells_block makes it
+        parts = [(k, *np.nonzero(lab == k)) for k in np.unique(lab[lab > 0])]
+        out = np.zeros(shape, np.int32)
+        _near_from_parts(parts, margin, body_px, out)
+        np.testing.assert_array_equal(out, got)
+        if not bodies.any():
+            assert not got.any()
+            continue
+        d, (iy, ix) = ndimage.distance_transform_edt(bodies == 0, return_indices=True)
+        ref = np.where(d <= margin, bodies[iy, ix], 0)
+        # pixels with one nearest label: exactly the reference
+        dists = np.stack([ndimage.distance_transform_edt(bodies != k) for k in range(1, bodies.max() + 1)])
+        ties = ((dists == d[None]) & (d[None] <= margin)).sum(axis=0) > 1
+        np.testing.assert_array_equal(got[~ties], ref[~ties])
+        if ties.any():  # a tie: one of the equally near labels
+            assert (dists[got[ties] - 1, np.nonzero(ties)[0], np.nonzero(ties)[1]] == d[ties]).all()
+    assert not near_labels(lab, -1.0).any()
+
+
+def test_axis_edges_compiled_equal_the_python_steps():
+    # the compiled edges, rim shifts and rim peaks of a cell's axial profile against
+    # _outer_edge, _rim_shift, _gauss_vertex, _rim_peaks and map_coordinates (order 0),
+    # bit for bit, on cells drawn as a dark rim over a grey body with noise
+    rng = np.random.default_rng(3)
+    rows, cols = 40, 90
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    for t in range(300):
+        xc, yc = rng.uniform(20, 70), rng.uniform(12, 28)
+        a, b = rng.uniform(5, 18), rng.uniform(4, 12)
+        e = np.sqrt(((xx - xc) / a) ** 2 + ((yy - yc) / b) ** 2)
+        signed = (rng.uniform(0, 0.3) * (e <= 1) + rng.uniform(0, 0.5) * np.exp(-0.5 * ((e - 1) * a / 1.2) ** 2)
+                  + rng.normal(0, rng.uniform(0.002, 0.05), e.shape)).astype(np.float32)
+        own_full = e <= 1.0 + rng.uniform(0, 0.15)
+        x0, x1 = int(xx[own_full].min()), int(xx[own_full].max())
+        c0, c1 = max(x0 - 10, 0), min(x1 + 11, cols)
+        own = own_full[:, c0:c1]
+        xs = np.arange(max(x0 - 8, 0), min(x1 + 9, cols), dtype=float)
+        line = np.ascontiguousarray(yc + rng.uniform(-3, 3) + rng.normal(0, 0.03) * (xs - xc))
+        half = int(rng.integers(0, 3))
+        noise, mean_c = rng.uniform(0.001, 0.03), float(rng.uniform(0.0, 0.3))
+        clip = (-np.inf, np.inf) if t % 3 else tuple(np.sort(rng.uniform(x0 - 5, x1 + 5, 2)))
+        args = (own, c0, line, xs, half, noise, mean_c, float(clip[0]), float(clip[1]))
+        fast = _axis_edges(_band_profile(signed, line, xs, half), signed, *args)
+        ref = _axis_python(_band_profile(signed, line, xs, half), signed, *args)
+        for f, r in zip(fast, ref):
+            np.testing.assert_array_equal(np.asarray(f, float), np.asarray(r, float))
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+def test_gain_and_flat_field_are_numpys(dtype):
+    # the frame's gain (median ratio to the background over every 5th usable channel
+    # pixel) and the contrast and residual images, as the numpy expressions have them
+    rng = np.random.default_rng(4)
+    top = 255 if dtype == np.uint8 else 4000
+    for t in range(40):
+        shape = (int(rng.integers(5, 40)), int(rng.integers(8, 70)))
+        bg = rng.uniform(0.3, 0.9, shape).astype(rng.choice([np.float32, np.float64])) * top
+        sigma = np.maximum(rng.uniform(0.5, 3.0, shape).astype(bg.dtype), 1e-3)
+        raw = bg * rng.uniform(0.8, 1.2) + rng.normal(0, 3, shape)
+        if t % 2:
+            raw[rng.random(shape) < rng.uniform(0, 0.7)] = top  # clipped pixels
+        raw = np.clip(raw, 0, top).astype(dtype) if dtype != np.float32 else raw.astype(np.float32)
+        ins = rng.random(shape) < 0.8 if t % 3 else None
+        integer = np.issubdtype(raw.dtype, np.integer)
+        sat = top if integer else (float(top) if t % 4 else None)
+        clipped = (raw >= sat) if sat is not None else np.zeros(shape, bool)
+        if integer:
+            clipped |= raw <= 0
+        usable = ~clipped if ins is None else ins & ~clipped
+        ratio = raw.ravel()[np.flatnonzero(usable)[::5]].astype(np.float32) / bg.ravel()[np.flatnonzero(usable)[::5]]
+        n_in = ins.sum() if ins is not None else raw.size
+        want = (float("nan") if np.count_nonzero(clipped if ins is None else clipped & ins) > 0.5 * n_in
+                else float(np.median(ratio)) if ratio.size else 1.0)
+        got = _gain(raw, bg, ins, sat, integer, True)
+        assert got == want or (math.isnan(got) and math.isnan(want))
+        gain = float(np.median(bg.ravel()[::3] / np.maximum(bg.ravel()[::3], 1))) + rng.uniform(0.5, 1.5)
+        p0, p1 = sorted(int(v) for v in rng.integers(0, shape[0] + 1, 2))
+        f = raw.astype(np.float32)
+        f /= gain
+        diff = np.subtract(bg, f, out=f)
+        z_ref = diff[p0:p1] / sigma[p0:p1]
+        c_ref = np.divide(diff, bg, out=diff)
+        for mode, sign in enumerate((lambda z: z, np.negative, np.abs)):
+            contrast = np.empty(shape, np.float32)
+            z = np.empty((p1 - p0, shape[1]), np.result_type(np.float32, sigma.dtype))
+            _flatfield(raw, bg, sigma, np.float32(gain), p0, p1, mode, contrast, z)
+            np.testing.assert_array_equal(contrast, c_ref)
+            np.testing.assert_array_equal(z, sign(z_ref))
+        # the threshold compares in numpy's type for zs > thr (a Python float takes
+        # zs's dtype): thresholds between neighbouring float32 values decide alike
+        zs = z_ref.astype(np.float32)
+        inside = rng.random(zs.shape) < 0.9
+        for thr in (1.4104739588693906, float(np.nextafter(np.float32(0.2), np.float32(1))) - 2.0**-30):
+            out = np.empty(zs.shape, np.uint8)
+            _threshold(zs, np.result_type(zs, thr).type(thr), inside, out)
+            np.testing.assert_array_equal(out, ((zs > thr) & inside).view(np.uint8))
+
+
+def test_median_by_one_partition_is_numpys():
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 4, 7, 10, 101, 1000):
+        for dtype in (np.float32, np.float64):
+            a = rng.normal(size=(n,)).astype(dtype)
+            assert _median(a) == float(np.median(a))
+            a[rng.integers(n)] = np.nan
+            assert math.isnan(_median(a))
+    box = rng.random((13, 17)).astype(np.float32)[2:9, 3:11]  # a strided view, as a cell's box
+    assert _median(box) == float(np.median(box))
