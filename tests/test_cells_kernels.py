@@ -205,3 +205,20 @@ def test_median_by_one_partition_is_numpys():
             assert math.isnan(_median(a))
     box = rng.random((13, 17)).astype(np.float32)[2:9, 3:11]  # a strided view, as a cell's box
     assert _median(box) == float(np.median(box))
+
+
+def test_cusp_model_compiled_is_numpy_and_scipys():
+    # the dimple's blurred cusp (gaussian_filter1d, mode "nearest", then np.interp),
+    # bit for bit: its least-squares fit must take the same steps; the kink on a
+    # sample of the fine grid too (sqrt of an exact 0)
+    from ptv.detect._cells import _cusp_model, _cusp_model_numpy, _gauss_weights
+
+    rng = np.random.default_rng(7)
+    for t in range(400):
+        u = np.sort(rng.uniform(-20, 0, int(rng.integers(5, 120))))
+        fine = np.arange(u[0] - 4.0, u[-1] + 4.0, 0.05)
+        p = [rng.uniform(-1, 2), rng.uniform(0, 2), rng.uniform(-1, 1), rng.uniform(u[0], u[-1]), rng.uniform(0.2, 3)]
+        if t % 5 == 0:
+            p[3] = fine[int(rng.integers(fine.size))]
+        got = _cusp_model(u, fine, *[float(v) for v in p[:4]], _gauss_weights(p[4] / 0.05))
+        np.testing.assert_array_equal(got, _cusp_model_numpy(u, fine, p))

@@ -301,11 +301,11 @@ def _cusp_fit(u, y, k0):
     one blur width, because the steep side of the cusp is behind it.
     """
     fine = np.arange(u[0] - 4.0, u[-1] + 4.0, 0.05)
+    u = np.ascontiguousarray(u, dtype=np.float64)
 
     def model(p):
-        c0, a, b, k, s = p
-        f = c0 - a * np.sqrt(np.clip(k - fine, 0.0, None)) - b * np.clip(fine - k, 0.0, None)
-        return np.interp(u, fine, ndimage.gaussian_filter1d(f, s / 0.05, mode="nearest"))
+        c0, a, b, k, s = (float(v) for v in p)
+        return _cusp_model(u, fine, c0, a, b, k, _gauss_weights(s / 0.05))
 
     p0 = [float(y.max()), max(float(np.ptp(y)) / 2.0, 1e-4), 0.0, k0, 0.7]
     lo = [-1.0, 0.0, -1.0, u[0], 0.2]
@@ -318,6 +318,77 @@ def _cusp_fit(u, y, k0):
     if not r.success or not (u[0] + 0.5 < k < u[-1] - 0.5) or abs(k - k0) > 2.0:
         return k0
     return k
+
+
+def _cusp_model_numpy(u, fine, p):
+    """The blurred cusp of :func:`_cusp_fit` at ``u``, as numpy and scipy compute it
+    (what :func:`_cusp_model` computes, compiled, in the same operations and order)."""
+    c0, a, b, k, s = p
+    f = c0 - a * np.sqrt(np.clip(k - fine, 0.0, None)) - b * np.clip(fine - k, 0.0, None)
+    return np.interp(u, fine, ndimage.gaussian_filter1d(f, s / 0.05, mode="nearest"))
+
+
+@functools.lru_cache(maxsize=64)
+def _gauss_weights(sigma):
+    """``gaussian_filter1d``'s weights for ``sigma`` (radius 4 sigma), as scipy makes them."""
+    lw = int(4.0 * float(sigma) + 0.5)
+    x = np.arange(-lw, lw + 1)
+    phi = np.exp(-0.5 / (sigma * sigma) * x**2)
+    w = np.ascontiguousarray((phi / phi.sum())[::-1])
+    w.flags.writeable = False
+    return w
+
+
+@numba.njit(cache=True, nogil=True)
+def _cusp_model(u, fine, c0, a, b, k, w):
+    """``np.interp(u, fine, gaussian_filter1d(f, sigma, mode="nearest"))`` of the cusp
+    ``f = c0 - a sqrt(max(k - fine, 0)) - b max(fine - k, 0)``, with the filter's
+    weights ``w``: scipy's correlation for a symmetric kernel (the centre times its
+    weight, then each pair of samples summed and times its weight, outermost last)
+    and numpy's interpolation, operation for operation.  The model is evaluated some
+    fifty times per fit, and numpy's and scipy's per-call costs were most of it."""
+    n = fine.size
+    r = (w.size - 1) // 2
+    g = np.empty(n + 2 * r)  # the cusp, extended by its edge values (mode "nearest")
+    for i in range(n):
+        g[r + i] = c0 - a * math.sqrt(max(k - fine[i], 0.0)) - b * max(fine[i] - k, 0.0)
+    for i in range(r):
+        g[i] = g[r]
+        g[n + r + i] = g[n + r - 1]
+    sm = np.empty(n)
+    for i in range(n):
+        sm[i] = g[i + r] * w[r]
+    for d in range(r, 0, -1):
+        wd = w[r + d]
+        for i in range(n):
+            sm[i] += (g[i + r - d] + g[i + r + d]) * wd
+    out = np.empty(u.size)
+    for q in range(u.size):
+        v = u[q]
+        if v < fine[0]:
+            out[q] = sm[0]
+            continue
+        if v >= fine[n - 1]:
+            out[q] = sm[n - 1]
+            continue
+        lo, hi = 0, n - 1
+        while hi - lo > 1:
+            m = (lo + hi) // 2
+            if fine[m] <= v:
+                lo = m
+            else:
+                hi = m
+        if fine[lo] == v:
+            out[q] = sm[lo]
+            continue
+        slope = (sm[lo + 1] - sm[lo]) / (fine[lo + 1] - fine[lo])
+        res = slope * (v - fine[lo]) + sm[lo]
+        if np.isnan(res):
+            res = slope * (v - fine[lo + 1]) + sm[lo + 1]
+            if np.isnan(res) and sm[lo] == sm[lo + 1]:
+                res = sm[lo]
+        out[q] = res
+    return out
 
 
 def _parabola(p, i):
