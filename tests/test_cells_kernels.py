@@ -222,3 +222,18 @@ def test_cusp_model_compiled_is_numpy_and_scipys():
             p[3] = fine[int(rng.integers(fine.size))]
         got = _cusp_model(u, fine, *[float(v) for v in p[:4]], _gauss_weights(p[4] / 0.05))
         np.testing.assert_array_equal(got, _cusp_model_numpy(u, fine, p))
+
+
+def test_bilinear_pair_is_map_coordinates_order_1_nearest():
+    # the gradient read at an edge point: bilinear, clamped to the patch (float
+    # rounding only: a sum of four products in another order, 1e-15 on values ~1)
+    from ptv.detect._cells import _bilinear2
+
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        a, b = rng.normal(size=(2, int(rng.integers(2, 12)), int(rng.integers(2, 12))))
+        py, px = rng.uniform(-1, a.shape[0]), rng.uniform(-1, a.shape[1])
+        got = _bilinear2(a, b, py, px)
+        for g, img in zip(got, (a, b)):
+            assert g == pytest.approx(float(ndimage.map_coordinates(img, [[py], [px]], order=1, mode="nearest")[0]),
+                                      abs=1e-12)

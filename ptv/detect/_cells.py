@@ -544,11 +544,12 @@ def _band_profile(image, line, xs, half):
     return out
 
 
-def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axis=True, clip=(-np.inf, np.inf)):
+def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axis=True, clip=(-np.inf, np.inf),
+             noise_finite=False):
     """Measurements of one cell given its pixels (rows yy, columns xx).
 
     ``clip``: columns beyond which the axial profile is zeroed (the neighbours of a
-    cell cut out of a train).
+    cell cut out of a train).  ``noise_finite``: ``sig_c`` has no NaN.
     """
     rows = signed.shape[0]
     area = int(yy.size)
@@ -573,7 +574,7 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     xs = np.arange(max(x0 - 8, 0), min(x1 + 9, cols), dtype=float)
     line = np.ascontiguousarray(axis_y(xs) if on_axis else yc + tilt * (xs - xc), dtype=np.float64)
     prof = _band_profile(signed, line, xs, int(band_px))
-    noise = _median(sig_c[y0:y1 + 1, x0:x1 + 1]) / math.sqrt(2 * band_px + 1)
+    noise = _median(sig_c[y0:y1 + 1, x0:x1 + 1], noise_finite) / math.sqrt(2 * band_px + 1)
     args = (prof, signed, own, c0, line, xs, int(band_px), noise, mean_c, float(clip[0]), float(clip[1]))
     prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all() else _axis_python)(*args)
     nose = tail = float("nan")
@@ -583,7 +584,11 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
         # 1 / cos^2 too large across the outline, where it is capped at the step's
         # half-width (0.5 px), and the shift across the outline is 1 / cos larger along
         # the line (see _rim_shift).
-        cos_hi, cos_lo = _crossing_cos(signed, [e_hi, e_lo], xs, line)
+        # (only where it changes the edge: not for a step edge, shift 0, nor for an
+        # edge cut by the border, which is NaN)
+        nan = float("nan")
+        cos_hi, cos_lo = _crossing_cos(signed, [e_hi if s_hi != 0 and not partial_hi else nan,
+                                                e_lo if s_lo != 0 and not partial_lo else nan], xs, line)
         e_hi += math.copysign(min(abs(s_hi) * cos_hi**2, 0.5), s_hi) / cos_hi
         e_lo += math.copysign(min(abs(s_lo) * cos_lo**2, 0.5), s_lo) / cos_lo
         if partial_hi:
@@ -657,20 +662,25 @@ def _crossing_cos(image, idx, xs, line):
         sm = cv2.GaussianBlur(patch, (9, 9), 1.0, borderType=cv2.BORDER_REFLECT)
         gx = cv2.Sobel(sm, cv2.CV_64F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
         gy = cv2.Sobel(sm, cv2.CV_64F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)
-        vx, vy = _bilinear(gx, y - r0, x - c0), _bilinear(gy, y - r0, x - c0)
+        vx, vy = _bilinear2(gx, gy, y - r0, x - c0)
         norm = math.hypot(vx, vy)
         out.append(abs(vx) / norm if norm > 0 else 1.0)
     return out
 
 
-def _bilinear(a, py, px):
-    """``a`` at (py, px) by bilinear interpolation, clamped to the array (mode "nearest")."""
+@numba.njit(cache=True, nogil=True)
+def _bilinear2(a, b, py, px):
+    """``a`` and ``b`` (same shape) at (py, px) by bilinear interpolation, clamped to
+    the array (mode "nearest")."""
     h, w = a.shape
-    py, px = min(max(py, 0.0), h - 1.0), min(max(px, 0.0), w - 1.0)
-    i, j = min(int(py), h - 2) if h > 1 else 0, min(int(px), w - 2) if w > 1 else 0
+    py, px = _pymin(_pymax(py, 0.0), h - 1.0), _pymin(_pymax(px, 0.0), w - 1.0)
+    i = min(int(py), h - 2) if h > 1 else 0
+    j = min(int(px), w - 2) if w > 1 else 0
     fy, fx = py - i, px - j
     i1, j1 = min(i + 1, h - 1), min(j + 1, w - 1)
-    return float((1 - fy) * ((1 - fx) * a[i, j] + fx * a[i, j1]) + fy * ((1 - fx) * a[i1, j] + fx * a[i1, j1]))
+    va = (1 - fy) * ((1 - fx) * a[i, j] + fx * a[i, j1]) + fy * ((1 - fx) * a[i1, j] + fx * a[i1, j1])
+    vb = (1 - fy) * ((1 - fx) * b[i, j] + fx * b[i, j1]) + fy * ((1 - fx) * b[i1, j] + fx * b[i1, j1])
+    return float(va), float(vb)
 
 
 # -- the axial measurement, compiled --------------------------------------------------------
@@ -1021,7 +1031,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     integer = np.issubdtype(raw.dtype, np.integer)
     if saturation is None and integer:
         saturation = np.iinfo(raw.dtype).max
-    bg, sig_c, sig_z, bg_finite = _background_arrays(background)
+    bg, sig_c, sig_z, (bg_finite, sig_c_finite) = _background_arrays(background)
     if walls is not None and walls:
         inside, band = _channel(walls, raw.shape)
         tilt = walls.tilt
@@ -1078,7 +1088,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     # Profiles of the cells' contrast use the polarity's sign (bright cells: -c).
     signed = contrast if polarity != "bright" else np.negative(contrast, out=contrast)
     geom = dict(signed=signed, sig_c=sig_c, axis_y=axis_y, tilt=tilt, band_px=band_px, down=down, cols=cols,
-                on_axis=inside is not None)
+                on_axis=inside is not None, noise_finite=sig_c_finite)
     res = []
     parts_out = []
     next_label = 1
@@ -1124,19 +1134,19 @@ def _all_true(shape):
     return hit
 
 
-def _median(a):
+def _median(a, finite=False):
     """``float(np.median(a))`` of a non-empty array, by one partition.
 
     np.median partitions at the two middle positions and at the end (for its NaN
     check), which costs several times one partition; the lower middle of an even
     count is the largest value below the upper one.  The mean of the two is taken in
-    the array's dtype, as np.median does.
+    the array's dtype, as np.median does.  ``finite``: the caller knows there is no
+    NaN (the check is skipped).
     """
-    a = np.ravel(a)
     n = a.size
     k = n // 2
-    p = np.partition(a, k)
-    if np.isnan(p[k:]).any():  # NaNs sort last: np.median gives NaN
+    p = np.partition(a, k, axis=None)
+    if not finite and np.isnan(p[k:]).any():  # NaNs sort last: np.median gives NaN
         return float("nan")
     hi = p[k]
     if n % 2:
@@ -1317,7 +1327,7 @@ _CHANNEL_CACHE = {}
 
 def _background_arrays(background):
     """``max(B, 1e-3)``, the contrast noise ``sigma / B``, ``max(sigma, 1e-3)`` and whether
-    the first is finite everywhere, cached.
+    the first two are finite everywhere, cached.
 
     A video's frames share one background: these are computed once per background
     (the cache holds the last few, keyed by the identity of its arrays, which it keeps
@@ -1334,7 +1344,7 @@ def _background_arrays(background):
         a.flags.writeable = False
     if len(_BG_CACHE) >= 4:
         _BG_CACHE.pop(next(iter(_BG_CACHE)))
-    finite = bool(np.isfinite(bg).all())
+    finite = (bool(np.isfinite(bg).all()), bool(np.isfinite(sig_c).all()))
     _BG_CACHE[key] = (background.image, background.sigma, bg, sig_c, sig_z, finite)
     return bg, sig_c, sig_z, finite
 
