@@ -37,7 +37,6 @@ import numpy as np
 import pandas as pd
 
 import ptv
-import ptv.pipeline
 from ptv.io import read_sidecar
 from ptv.track import cell_edge_errors
 from ptv.track._cells import track_cells
