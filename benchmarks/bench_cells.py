@@ -150,7 +150,6 @@ def stages(pkg, path):
 
 def compare(against, paths, rounds=3):
     rows = []
-    total = {"before": {"detect": 0.0, "finish": 0.0}, "now": {"detect": 0.0, "finish": 0.0}}
     for p in paths:
         # before and now alternate, and the fastest of the rounds counts: the machine
         # is shared, and load comes and goes during a run

@@ -576,7 +576,7 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     prof = _band_profile(signed, line, xs, int(band_px))
     noise = _median(sig_c[y0:y1 + 1, x0:x1 + 1], noise_finite) / math.sqrt(2 * band_px + 1)
     args = (prof, signed, own, c0, line, xs, int(band_px), noise, mean_c, float(clip[0]), float(clip[1]))
-    prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all() else _axis_python)(*args)
+    _, wide, lo, _, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all() else _axis_python)(*args)
     nose = tail = float("nan")
     if lo >= 0:
         # Where the line crosses the outline obliquely, the rim looks wider along it
@@ -1510,7 +1510,6 @@ def _big_components(mask, words, min_area):
 def _fill_holes(mask):
     """``ndimage.binary_fill_holes`` (4-connected background) of a 0/1 uint8 image, by a
     flood fill of the background from a one-pixel frame around the image."""
-    h, w = mask.shape
     pad = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     cv2.floodFill(pad, None, (0, 0), 2, flags=4)
     return (pad[1:-1, 1:-1] != 2).view(np.uint8)
