@@ -237,3 +237,37 @@ def test_bilinear_pair_is_map_coordinates_order_1_nearest():
         for g, img in zip(got, (a, b)):
             assert g == pytest.approx(float(ndimage.map_coordinates(img, [[py], [px]], order=1, mode="nearest")[0]),
                                       abs=1e-12)
+
+
+def test_blocks_segmented_in_threads_equal_one_by_one():
+    # the compiled steps release the GIL and the caches are shared: two blocks of the
+    # cluster sample (two cells per frame, touching at times) segmented by two threads
+    # at once give the tables and near-label images of one thread, block after block
+    from concurrent.futures import ThreadPoolExecutor
+    from pathlib import Path
+
+    import ptv
+    from ptv.detect import estimate_background, find_walls
+    from ptv.detect._cells import detect_cells_block
+
+    path = Path(__file__).resolve().parents[1] / "sample_videos" / "cluster.avi"
+    if not path.exists():
+        pytest.skip(f"sample video {path.name} not present")
+    video = ptv.open_video(path)
+    frames = np.stack(list(video[:96]))
+    bg = estimate_background(frames)
+    walls = find_walls(bg, um_per_px=video.um_per_px, warn=False)
+
+    def run(s):
+        return detect_cells_block(frames[s:s + 24], bg, walls, start=s, margin_px=1.0, um_per_px=video.um_per_px)
+
+    starts = [0, 24, 48, 72]
+    one = [run(s) for s in starts]
+    with ThreadPoolExecutor(2) as pool:
+        two = list(pool.map(run, starts))
+    assert sum(len(c) for c, _, _ in one) >= 150  # two cells in most frames: the test sees cells
+    for (c1, l1, n1), (c2, l2, n2) in zip(one, two):
+        pd_equal = c1.drop(columns="profile").equals(c2.drop(columns="profile"))
+        assert pd_equal and all(np.array_equal(a, b) for a, b in zip(c1["profile"], c2["profile"]))
+        np.testing.assert_array_equal(l1, l2)
+        np.testing.assert_array_equal(n1, n2)

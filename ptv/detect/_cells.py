@@ -691,12 +691,12 @@ def _bilinear2(a, b, py, px):
 # spelled out (they keep the first argument on ties, -0.0 included).
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _pymax(a, b):
     return b if b > a else a
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _pymin(a, b):
     return b if b < a else a
 
@@ -728,7 +728,10 @@ def _nb_rim_shift(prof, i, direction):
             m += 1
     if m == 0:
         return 0.0
-    inner = np.sort(inner[:m])
+    for _ in range(m - 1):  # sorted(): a stable bubble sort of at most 3 values (np.sort compiles slowly)
+        for q in range(m - 1):
+            if inner[q] > inner[q + 1]:
+                inner[q], inner[q + 1] = inner[q + 1], inner[q]
     h = m // 2
     med = inner[h] if m % 2 else 0.5 * (inner[h - 1] + inner[h])
     body = _pymax(med, 0.0)
@@ -1001,8 +1004,10 @@ def detect_cells_block(frames, background, walls=None, *, start=0, margin_px=Non
     labels = np.zeros(block.shape, np.int32)
     near = np.zeros(block.shape, np.int32) if margin_px is not None else None
     rows = []
+    work = _Buffers()  # the per-frame scratch images, allocated once per block
     for k in range(block.shape[0]):
-        r, parts, _ = _detect(block[k], background, walls, frame_index=int(start) + k, out=labels[k], **options)
+        r, parts, _ = _detect(block[k], background, walls, frame_index=int(start) + k, out=labels[k], work=work,
+                              **options)
         rows.extend(r)
         if near is not None and r:
             _near_from_parts(parts, margin_px, body_px, near[k])
@@ -1011,12 +1016,15 @@ def detect_cells_block(frames, background, walls=None, *, start=0, margin_px=Non
 
 def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", threshold=5.0,
             smooth_px=1.0, min_area_px=None, um_per_px=None, band_px=1, flow_direction="+x",
-            saturation=None, out=None):
+            saturation=None, out=None, work=None):
     """Body of :func:`detect_cells`: the rows (dicts), the cells' pixels and the label image.
 
     ``parts``: ``(label, rows, columns)`` of each cell's pixels.  The label image is
     written into ``out`` (zeros, the frame's shape) when given, else into a new one.
+    ``work``: the :class:`_Buffers` of the scratch images (reused across the frames of
+    a block; nothing in the results refers to them).
     """
+    work = _Buffers() if work is None else work
     if polarity not in _POLARITIES:
         raise InputError(f"polarity must be one of {_POLARITIES}, not {polarity!r}")
     if flow_direction not in ("+x", "-x"):
@@ -1058,24 +1066,24 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     # The flat-fielded contrast (B - I) / B and the residual (B - I) / sigma of the
     # rows p0:p1 (its sign by the polarity) in one compiled pass, with numpy's dtypes
     # and roundings (float32 frame / float32 gain; the arrays' own promotions).
-    contrast = np.empty(raw.shape, np.float32)
-    z = np.empty((p1 - p0, cols), np.result_type(np.float32, sig_z.dtype))
+    contrast = work.get("contrast", raw.shape, np.float32)
+    z = work.get("z", (p1 - p0, cols), np.result_type(np.float32, sig_z.dtype))
     _flatfield(raw, bg, sig_z, np.float32(gain), p0, p1, _POLARITIES.index(polarity), contrast, z)
     # OpenCV's separable filters, morphology, flood fill and labelling are several
     # times faster than scipy.ndimage's here.
     if smooth_px > 0:
         zs = cv2.GaussianBlur(z if z.dtype == np.float32 else z.astype(np.float32), (0, 0), smooth_px,
-                              borderType=cv2.BORDER_REFLECT)
+                              dst=work.get("zs", z.shape, np.float32), borderType=cv2.BORDER_REFLECT)
     else:
         zs = z
     zs_noise = 1.0 / (2.0 * math.sqrt(math.pi) * smooth_px) if smooth_px > 0 else 1.0
     thr = threshold * zs_noise
     # the comparison in numpy's type for ``zs > thr`` (a Python float takes zs's dtype)
     thr = np.result_type(zs, thr).type(thr)
-    mask = np.empty(zs.shape, np.uint8)
+    mask = work.get("mask", zs.shape, np.uint8)
     _threshold(zs, thr, inside[p0:p1] if inside is not None else _all_true(zs.shape), mask)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _SQUARE3)
-    mask = _fill_holes(mask)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _SQUARE3, dst=work.get("opened", mask.shape, np.uint8))
+    mask = _fill_holes(mask, work)
     if min_area_px is None:
         min_area_px = 6.0 / um_per_px**2 if um_per_px else 100.0
     # the components big enough to be cells, in raster order of their first pixel (as
@@ -1118,6 +1126,15 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     return res, parts_out, labels
 
 
+def _evict(cache):
+    """Drop the oldest entry of a small cache dict (none if another thread just did:
+    the caches are shared by the threads that segment blocks at once)."""
+    try:
+        cache.pop(next(iter(cache)), None)
+    except (StopIteration, RuntimeError):
+        pass
+
+
 _SQUARE3 = np.ones((3, 3), np.uint8)
 _NO_WORDS = np.empty((0, 0), np.uint64)
 _TRUE_CACHE = {}
@@ -1128,7 +1145,7 @@ def _all_true(shape):
     hit = _TRUE_CACHE.get(shape)
     if hit is None:
         if len(_TRUE_CACHE) >= 8:
-            _TRUE_CACHE.pop(next(iter(_TRUE_CACHE)))
+            _evict(_TRUE_CACHE)
         hit = _TRUE_CACHE[shape] = np.ones(shape, bool)
         hit.flags.writeable = False
     return hit
@@ -1214,7 +1231,7 @@ def _usable(ins, bg_b):
         idx = np.flatnonzero(ins)[::5]
         bg_at = np.ascontiguousarray(bg_b.reshape(-1)[idx])
         if len(_USABLE_CACHE) >= 8:
-            _USABLE_CACHE.pop(next(iter(_USABLE_CACHE)))
+            _evict(_USABLE_CACHE)
         hit = _USABLE_CACHE[key] = (owners, int(np.count_nonzero(ins)), idx, bg_at)
     return hit[1:]
 
@@ -1343,7 +1360,7 @@ def _background_arrays(background):
     for a in (bg, sig_c, sig_z):
         a.flags.writeable = False
     if len(_BG_CACHE) >= 4:
-        _BG_CACHE.pop(next(iter(_BG_CACHE)))
+        _evict(_BG_CACHE)
     finite = (bool(np.isfinite(bg).all()), bool(np.isfinite(sig_c).all()))
     _BG_CACHE[key] = (background.image, background.sigma, bg, sig_c, sig_z, finite)
     return bg, sig_c, sig_z, finite
@@ -1359,7 +1376,7 @@ def _channel(walls, shape):
         rows = np.flatnonzero(inside.any(axis=1))
         band = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 0)
         if len(_CHANNEL_CACHE) >= 8:
-            _CHANNEL_CACHE.pop(next(iter(_CHANNEL_CACHE)))
+            _evict(_CHANNEL_CACHE)
         hit = _CHANNEL_CACHE[key] = (inside, band)
     return hit
 
@@ -1507,12 +1524,30 @@ def _big_components(mask, words, min_area):
     return yy, xx, offsets
 
 
-def _fill_holes(mask):
+def _fill_holes(mask, work=None):
     """``ndimage.binary_fill_holes`` (4-connected background) of a 0/1 uint8 image, by a
-    flood fill of the background from a one-pixel frame around the image."""
-    pad = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    flood fill of the background from a one-pixel frame around the image (into the
+    scratch images of ``work``, a :class:`_Buffers`, when given)."""
+    h, w = mask.shape
+    work = _Buffers() if work is None else work
+    pad = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, dst=work.get("pad", (h + 2, w + 2), np.uint8),
+                             value=0)
     cv2.floodFill(pad, None, (0, 0), 2, flags=4)
-    return (pad[1:-1, 1:-1] != 2).view(np.uint8)
+    return np.not_equal(pad[1:-1, 1:-1], 2, out=work.get("filled", mask.shape, bool)).view(np.uint8)
+
+
+class _Buffers:
+    """Scratch arrays by name, reused while their shape and dtype stay the same (the
+    frames of a block): fresh memory for each image of each frame costs page faults."""
+
+    def __init__(self):
+        self._arrays = {}
+
+    def get(self, name, shape, dtype):
+        a = self._arrays.get(name)
+        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+            a = self._arrays[name] = np.empty(shape, dtype)
+        return a
 
 
 @functools.lru_cache(maxsize=8)
