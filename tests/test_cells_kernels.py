@@ -42,7 +42,8 @@ def _blobs(rng, shape, n, *, rmax=9.0):
 
 def test_big_components_are_opencvs_4_connected_components():
     # the components with at least min_area pixels, in raster order of their first
-    # pixel, each one's pixels in raster order: np.nonzero over OpenCV's labels
+    # pixel, each one's pixels in raster order: np.nonzero over OpenCV's labels; with
+    # fill, of the image with its holes filled (ndimage.binary_fill_holes)
     rng = np.random.default_rng(1)
     for t in range(150):
         shape = (int(rng.integers(1, 40)), int(rng.choice([8, 16, 64, 13, 1, 37])))
@@ -50,19 +51,21 @@ def test_big_components_are_opencvs_4_connected_components():
         if t % 7 == 0:
             mask = (rng.random(shape) < 0.5).astype(np.uint8)  # noise: many runs, diagonal contacts
         min_area = float(rng.choice([1, 5, 20.5, 60]))
-        n, lab = cv2.connectedComponents(mask, connectivity=4, ltype=cv2.CV_32S)
-        ref = []
-        for k in range(1, n):
-            yy, xx = np.nonzero(lab == k)
-            if yy.size >= min_area:
-                ref.append((yy, xx))
-        ref.sort(key=lambda c: (int(c[0][0]), int(c[1][0])))
-        for words in ((mask.view(np.uint64) if shape[1] % 8 == 0 else _NO_WORDS), _NO_WORDS):
-            yy, xx, offs = _big_components(mask, words, min_area)
-            assert offs.size - 1 == len(ref)
-            for q, (ry, rx) in enumerate(ref):
-                np.testing.assert_array_equal(yy[offs[q]:offs[q + 1]], ry)
-                np.testing.assert_array_equal(xx[offs[q]:offs[q + 1]], rx)
+        for fill in (False, True):
+            img = ndimage.binary_fill_holes(mask).astype(np.uint8) if fill else mask
+            n, lab = cv2.connectedComponents(img, connectivity=4, ltype=cv2.CV_32S)
+            ref = []
+            for k in range(1, n):
+                yy, xx = np.nonzero(lab == k)
+                if yy.size >= min_area:
+                    ref.append((yy, xx))
+            ref.sort(key=lambda c: (int(c[0][0]), int(c[1][0])))
+            for words in ((mask.view(np.uint64) if shape[1] % 8 == 0 else _NO_WORDS), _NO_WORDS):
+                yy, xx, offs = _big_components(mask, words, min_area, fill)
+                assert offs.size - 1 == len(ref)
+                for q, (ry, rx) in enumerate(ref):
+                    np.testing.assert_array_equal(yy[offs[q]:offs[q + 1]], ry)
+                    np.testing.assert_array_equal(xx[offs[q]:offs[q + 1]], rx)
 
 
 def _labels(rng, shape, n):

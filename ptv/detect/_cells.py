@@ -1083,13 +1083,13 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     mask = work.get("mask", zs.shape, np.uint8)
     _threshold(zs, thr, inside[p0:p1] if inside is not None else _all_true(zs.shape), mask)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _SQUARE3, dst=work.get("opened", mask.shape, np.uint8))
-    mask = _fill_holes(mask, work)
     if min_area_px is None:
         min_area_px = 6.0 / um_per_px**2 if um_per_px else 100.0
-    # the components big enough to be cells, in raster order of their first pixel (as
-    # ndimage.label numbers them), each one's pixels in raster order
+    # the components big enough to be cells once their holes are filled, in raster
+    # order of their first pixel (as ndimage.label numbers them), each one's pixels in
+    # raster order
     words = mask.view(np.uint64) if mask.shape[1] % 8 == 0 and mask.flags.c_contiguous else _NO_WORDS
-    yy_all, xx_all, offs = _big_components(mask, words, float(min_area_px))
+    yy_all, xx_all, offs = _big_components(mask, words, float(min_area_px), True)
     if offs.size == 1:
         return [], [], labels
     comps = [(yy_all[offs[q]:offs[q + 1]], xx_all[offs[q]:offs[q + 1]]) for q in range(offs.size - 1)]
@@ -1390,22 +1390,14 @@ def _find(parent, a):
 
 
 @numba.njit(cache=True, nogil=True)
-def _big_components(mask, words, min_area):
-    """The 4-connected components of a 0/1 image with at least ``min_area`` pixels.
-
-    Returns ``(yy, xx, offsets)``: the pixels of component q are ``yy[offsets[q]:
-    offsets[q + 1]]`` (rows) and ``xx[...]`` (columns), in raster order, and the
-    components are in raster order of their first pixel: the order and the pixels of
-    ``np.nonzero(labels == k)`` over cv2.connectedComponents' labels (connectivity 4)
-    sorted by first pixel, which this replaces with no label image.  By runs: the
-    horizontal runs of each row, joined (union-find) to the runs of the row above that
-    share a column.  ``words``: the image's rows as uint64 words (8 pixels), to skip
-    empty stretches quickly; an empty (0, 0) array when the width is not a multiple of 8.
-    """
+def _runs(mask, words):
+    """The horizontal runs of nonzero pixels of an image, in raster order: their rows,
+    first and last columns.  ``words``: the image's rows as uint64 words (8 pixels), to
+    skip empty stretches quickly; an empty (0, 0) array when the width is not a
+    multiple of 8."""
     h, w = mask.shape
     nw = words.shape[1] if words.shape[0] == h else 0
-    # pass 1: count the runs
-    n_runs = 0
+    n_runs = 0  # pass 1: count the runs
     for i in range(h):
         prev = 0
         if nw:
@@ -1426,9 +1418,8 @@ def _big_components(mask, words, min_area):
                 prev = v
     row = np.empty(n_runs, np.int64)
     c0 = np.empty(n_runs, np.int64)
-    c1 = np.empty(n_runs, np.int64)  # last column of the run
-    # pass 2: the runs, in raster order
-    r = 0
+    c1 = np.empty(n_runs, np.int64)
+    r = 0  # pass 2: the runs
     for i in range(h):
         prev = 0
         if nw:
@@ -1459,7 +1450,15 @@ def _big_components(mask, words, min_area):
                 prev = v
         if prev:
             c1[r - 1] = w - 1
-    # union-find: a run joins each run of the row above whose columns overlap its own
+    return row, c0, c1
+
+
+@numba.njit(cache=True, nogil=True)
+def _join_runs(row, c0, c1):
+    """Union-find of runs (raster order) into 4-connected components: a run joins each
+    run of the row above that shares a column.  Returns each run's root, the first run
+    of its component in raster order."""
+    n_runs = row.size
     parent = np.arange(n_runs)
     a = 0  # first run of the row above
     b = 0  # first run of this row
@@ -1468,7 +1467,6 @@ def _big_components(mask, words, min_area):
         e = b
         while e < n_runs and row[e] == i:
             e += 1
-        # the runs of the row above: from a, those with row i - 1
         while a < b and row[a] < i - 1:
             a += 1
         p = a
@@ -1478,7 +1476,7 @@ def _big_components(mask, words, min_area):
             t = p
             while t < b and c0[t] <= c1[k]:
                 ra, rb = _find(parent, t), _find(parent, k)
-                if ra != rb:
+                if ra != rb:  # the smaller index is the root: roots are first runs
                     if ra < rb:
                         parent[rb] = ra
                     else:
@@ -1488,52 +1486,112 @@ def _big_components(mask, words, min_area):
                 p = t - 1  # the last overlapping run may overlap the next run too
         a = b
         b = e
-    # the components: the root (the first run in raster order, as roots are the
-    # smallest index), the area, then the big ones' pixels
-    area = np.zeros(n_runs, np.int64)
     for k in range(n_runs):
         parent[k] = _find(parent, k)
+    return parent
+
+
+@numba.njit(cache=True, nogil=True)
+def _big_components(mask, words, min_area, fill):
+    """The 4-connected components of a 0/1 image with at least ``min_area`` pixels,
+    after filling its holes when ``fill``.
+
+    Returns ``(yy, xx, offsets)``: the pixels of component q are ``yy[offsets[q]:
+    offsets[q + 1]]`` (rows) and ``xx[...]`` (columns), in raster order, and the
+    components are in raster order of their first pixel: the order and the pixels of
+    ``np.nonzero(labels == k)`` over cv2.connectedComponents' labels (connectivity 4)
+    sorted by first pixel, which this replaces with no label image.  By runs: the
+    horizontal runs of each row, joined (union-find) to the runs of the row above that
+    share a column.  The holes (``ndimage.binary_fill_holes``: the background not
+    4-connected to the image's border) are the gaps between runs whose background
+    component, joined the same way, touches no border; each fills the gap between
+    two runs of its row, which then make one run.  ``words``: see :func:`_runs`.
+    """
+    h, w = mask.shape
+    row, c0, c1 = _runs(mask, words)
+    n = row.size
+    if fill and n:
+        # the background runs: the gaps of each row (before, between, after its runs)
+        starts = np.zeros(h + 1, np.int64)  # runs of row i: starts[i]..starts[i + 1]
+        for k in range(n):
+            starts[row[k] + 1] += 1
+        for i in range(h):
+            starts[i + 1] += starts[i]
+        m = 0
+        for i in range(h):
+            k0, k1 = starts[i], starts[i + 1]
+            m += 1 if k1 == k0 else (k1 - k0 - 1) + (c0[k0] > 0) + (c1[k1 - 1] < w - 1)
+        brow = np.empty(m, np.int64)
+        b0 = np.empty(m, np.int64)
+        b1 = np.empty(m, np.int64)
+        after = np.full(n, -1, np.int64)  # the background run right of each run (-1: none)
+        q = 0
+        for i in range(h):
+            k0, k1 = starts[i], starts[i + 1]
+            if k1 == k0:
+                brow[q], b0[q], b1[q] = i, 0, w - 1
+                q += 1
+                continue
+            if c0[k0] > 0:
+                brow[q], b0[q], b1[q] = i, 0, c0[k0] - 1
+                q += 1
+            for k in range(k0, k1):
+                if k + 1 < k1 or c1[k] < w - 1:
+                    brow[q], b0[q], b1[q] = i, c1[k] + 1, (c0[k + 1] - 1 if k + 1 < k1 else w - 1)
+                    after[k] = q
+                    q += 1
+        broot = _join_runs(brow, b0, b1)
+        border = np.zeros(m, np.bool_)
+        for q in range(m):
+            if brow[q] == 0 or brow[q] == h - 1 or b0[q] == 0 or b1[q] == w - 1:
+                border[broot[q]] = True
+        # the filled runs: a run and the next ones of its row across hole gaps
+        frow = np.empty(n, np.int64)
+        f0 = np.empty(n, np.int64)
+        f1 = np.empty(n, np.int64)
+        nf = 0
+        k = 0
+        while k < n:
+            start = c0[k]
+            while after[k] >= 0 and not border[broot[after[k]]]:
+                k += 1  # a hole lies between run k - 1 and run k (the same row)
+            frow[nf], f0[nf], f1[nf] = row[k], start, c1[k]
+            nf += 1
+            k += 1
+        row, c0, c1 = frow[:nf], f0[:nf], f1[:nf]
+        n = nf
+    parent = _join_runs(row, c0, c1)
+    area = np.zeros(n, np.int64)
+    for k in range(n):
         area[parent[k]] += c1[k] - c0[k] + 1
-    slot = np.full(n_runs, -1, np.int64)
+    slot = np.full(n, -1, np.int64)
     n_big = 0
     total = 0
-    for k in range(n_runs):
+    for k in range(n):
         if parent[k] == k and area[k] >= min_area:
             slot[k] = n_big
             n_big += 1
             total += area[k]
     offsets = np.zeros(n_big + 1, np.int64)
-    for k in range(n_runs):
+    for k in range(n):
         if slot[k] >= 0:
             offsets[slot[k] + 1] = area[k]
     for q in range(n_big):
         offsets[q + 1] += offsets[q]
-    fill = offsets[:-1].copy()
+    fill_at = offsets[:-1].copy()
     yy = np.empty(total, np.int64)
     xx = np.empty(total, np.int64)
-    for k in range(n_runs):
+    for k in range(n):
         s = slot[parent[k]]
         if s < 0:
             continue
-        f = fill[s]
+        f = fill_at[s]
         for j in range(c0[k], c1[k] + 1):
             yy[f] = row[k]
             xx[f] = j
             f += 1
-        fill[s] = f
+        fill_at[s] = f
     return yy, xx, offsets
-
-
-def _fill_holes(mask, work=None):
-    """``ndimage.binary_fill_holes`` (4-connected background) of a 0/1 uint8 image, by a
-    flood fill of the background from a one-pixel frame around the image (into the
-    scratch images of ``work``, a :class:`_Buffers`, when given)."""
-    h, w = mask.shape
-    work = _Buffers() if work is None else work
-    pad = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, dst=work.get("pad", (h + 2, w + 2), np.uint8),
-                             value=0)
-    cv2.floodFill(pad, None, (0, 0), 2, flags=4)
-    return np.not_equal(pad[1:-1, 1:-1], 2, out=work.get("filled", mask.shape, bool)).view(np.uint8)
 
 
 class _Buffers:
