@@ -183,7 +183,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     -------
     Analysis
     """
-    from ptv.track import comoving, link
+    from ptv.track import comoving, link_arrays
 
     t_start = time.perf_counter()
     video = open_video(path_or_video, fps=fps, um_per_px=um_per_px)
@@ -250,30 +250,11 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     cell_table, cell_summary = cell_stage.finish() if cell_stage else (_empty_cells(), [])
     notes.extend(cell_stage.notes if cell_stage else [])
     # drop detections on or within margin_px of an accepted cell (rim and body features;
-    # blobs that were not accepted as cells, beads or dirt, mask nothing), chunk by chunk
-    # and each chunk's table let go once filtered: the features are held about twice at
-    # most (a long video's tables are its memory), not four times
-    accepted = _accepted_labels(cell_table)
-    kept, empty = [], None
-    for i, f in enumerate(features):
-        features[i] = None
-        if len(f) == 0:
-            continue
-        if "near_label" in f:
-            f = f[~_on_accepted_cell(f, accepted)].drop(columns="near_label")
-        if len(f):
-            kept.append(f)
-        elif empty is None:
-            empty = f
-    features.clear()
-    if kept:
-        feats = pd.concat(kept, ignore_index=True)
-    else:
-        feats = (empty.reset_index(drop=True) if empty is not None
-                 else pd.DataFrame(columns=["frame", "x", "y", "mass", "ep"]))
-    del kept, empty
-    n_features = len(feats)
-    if len(feats) == 0 and len(cell_table) == 0:
+    # blobs that were not accepted as cells, beads or dirt, mask nothing): a row mask per
+    # chunk, the chunks' tables kept as they are until the tracks are gathered from them
+    parts, empty = _off_cell_parts(features, _accepted_labels(cell_table))
+    n_features = sum(int(keep.sum()) for _, keep in parts)
+    if n_features == 0 and len(cell_table) == 0:
         raise InputError(f"nothing to analyze: no cells and no tracers found in {n} frames "
                          f"(polarity {polarity}, diameter {diameter:g} px; check --polarity and --diameter)")
 
@@ -284,12 +265,26 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     if search_range is None:
         fastest = float(np.max(np.abs(motion["vx"]))) if len(motion) else 0.0
         search_range = 3.0 + 0.5 * fastest
-    tracks = link(feats, search_range, memory=memory, prior=prior) if len(feats) else \
-        feats.assign(particle=pd.Series(dtype=np.int64))
-    del feats
-    lengths = tracks.groupby("particle")["frame"].transform("size") if len(tracks) else pd.Series(dtype=int)
-    tracks = tracks[lengths >= min_track_length].copy()
+    if n_features:
+        # linked on the positions alone (what ptv.track.link reads), and only the rows
+        # of tracks long enough are then copied out of the chunks, once: the one table
+        # of that size that the analysis holds (tracks grows with the video's length)
+        frames = np.concatenate([f["frame"].to_numpy()[keep] for f, keep in parts])
+        coords = np.concatenate([f[["x", "y"]].to_numpy(float)[keep] for f, keep in parts])
+        ids = link_arrays(frames, coords, search_range, memory=memory, prior=prior)
+        del frames, coords
+        long = np.bincount(ids)[ids] >= min_track_length
+        tracks = _gather(parts, long)
+        tracks["particle"] = ids[long]
+        del ids, long
+    else:
+        feats = (empty.reset_index(drop=True) if empty is not None
+                 else pd.DataFrame(columns=["frame", "x", "y", "mass", "ep"]))
+        tracks = feats.assign(particle=pd.Series(dtype=np.int64))
+    del parts, empty
+    _release_free_memory()
     tracks = comoving(tracks, cell_table, fps=acq.fps, um_per_px=acq.um_per_px)
+    _release_free_memory()
     timings["link_s"] = time.perf_counter() - t0
 
     # --- analyses the scene calls for
@@ -513,6 +508,63 @@ def _on_accepted_cell(feats, cells):
     return np.fromiter(((f, l) in accepted for f, l in zip(frames.tolist(), near.tolist())), bool, len(feats)) & (near > 0)
 
 
+def _off_cell_parts(features, accepted):
+    """The chunks' feature tables with rows to keep, ``[(table, keep)]``, and an empty table.
+
+    ``keep`` is False for the features on an accepted cell (:func:`_on_accepted_cell`).
+    Chunks without a kept row are let go; the empty table (zero rows, the columns
+    without ``near_label``) is the first such chunk's, or None.  ``features`` is
+    emptied.
+    """
+    parts, empty = [], None
+    for i, f in enumerate(features):
+        features[i] = None
+        if len(f) == 0:
+            continue
+        keep = ~_on_accepted_cell(f, accepted) if "near_label" in f else np.ones(len(f), bool)
+        if keep.any():
+            parts.append((f, keep))
+        elif empty is None:
+            empty = f.iloc[:0].drop(columns="near_label", errors="ignore")
+    features.clear()
+    return parts, empty
+
+
+def _gather(parts, rows):
+    """One table of the rows ``rows`` (a mask over the parts' kept rows, in order) of ``parts``.
+
+    As ``pd.concat`` of the kept rows (without ``near_label``) then ``[rows]``, the
+    index counting the kept rows (as ``ignore_index``), but each column is allocated
+    once at its final size and filled chunk by chunk, each chunk's table let go once
+    copied (``parts`` is emptied): no full-size intermediate table.  Chunks whose
+    columns or dtypes differ go through ``pd.concat``.
+    """
+    columns = [c for c in parts[0][0].columns if c != "near_label"]
+    dtypes = [parts[0][0][c].dtype for c in columns]
+    same = all(isinstance(d, np.dtype) for d in dtypes) and all(
+        [c for c in f.columns if c != "near_label"] == columns and
+        all(f[c].dtype == d for c, d in zip(columns, dtypes)) for f, _ in parts)
+    if not same:
+        merged = pd.concat([f[keep] for f, keep in parts], ignore_index=True)
+        parts.clear()
+        return merged.drop(columns="near_label", errors="ignore")[rows]
+    out = {c: np.empty(int(rows.sum()), d) for c, d in zip(columns, dtypes)}
+    at = done = 0
+    for i, (f, keep) in enumerate(parts):
+        parts[i] = None
+        take = keep.copy()
+        k = int(keep.sum())
+        take[keep] = rows[done:done + k]
+        done += k
+        m = int(take.sum())
+        for c in columns:
+            out[c][at:at + m] = f[c].to_numpy()[take]
+        at += m
+        del f, take
+    parts.clear()
+    return pd.DataFrame(out, index=pd.Index(np.flatnonzero(rows)), copy=False)
+
+
 def _empty_cells():
     return pd.DataFrame({"frame": pd.Series(dtype=np.int64), "cell": pd.Series(dtype=np.int64),
                          "x": pd.Series(dtype=float), "y": pd.Series(dtype=float)})
@@ -554,7 +606,11 @@ def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
     from ptv.analysis import SigmoidFit, bin_flow, reversal_region, sigmoid_fits
 
     out = {}
-    rel = tracks.dropna(subset=["x_rel_um", "vx_rel_mm_s"])
+    # only the columns read below (as views of the tracks'): the rows kept are copied,
+    # not the whole table
+    cols = [c for c in ("particle", "t_s", "x_rel_um", "y_rel_um", "vx_rel_mm_s", "vy_rel_mm_s", "ep")
+            if c in tracks]
+    rel = tracks[cols].dropna(subset=["x_rel_um", "vx_rel_mm_s"])
     if len(rel) == 0:
         return out
     # Every co-moving track long enough for a four-parameter fit is a candidate: the
@@ -562,7 +618,7 @@ def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
     # towards the axis: v_r,x changes sign) or beside it.  A transition sharper than one
     # frame is a jump (a linking error or a track's edge), not a resolved flow: refused.
     counts = rel.groupby("particle")["t_s"].transform("size")
-    candidates = rel[counts >= _MIN_SIGMOID_POINTS]
+    candidates = rel[["particle", "t_s", "vx_rel_mm_s"]][counts >= _MIN_SIGMOID_POINTS]
     if len(candidates):
         table = sigmoid_fits(candidates, t="t_s", v="vx_rel_mm_s", id="particle")
         sharp = table["success"] & (table["width_s"] < 1.0 / fps)
@@ -623,7 +679,9 @@ def _pair_analyses(tracks, d_rbc):
     from ptv.analysis import orbit_periods, trapped_tracers
     from ptv.track._link import close_gaps, split_at_jumps
 
-    gap = tracks[tracks["pair"] >= 0].dropna(subset=["x_gap_um"])
+    # the columns read below only (close_gaps and split_at_jumps copy their input)
+    cols = [c for c in ("particle", "frame", "t_s", "x_gap_um", "y_gap_um") if c in tracks]
+    gap = tracks[cols][tracks["pair"] >= 0].dropna(subset=["x_gap_um"])
     half = None if d_rbc is None else 0.5 * d_rbc
     # Trapped tracers are lost for 5-20 frames next to the cells' rims, which breaks
     # their tracks; in the gap's frame they move ~0.03 um/frame, so fragments of the

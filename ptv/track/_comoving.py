@@ -138,55 +138,65 @@ def comoving(tracks, cells, *, fps, um_per_px, window=7, order=2):
     missing = [c for c in need if c not in tracks.columns]
     if missing:
         raise InputError(f"tracks lack column {missing[0]!r}")
-    out = tracks.sort_values(["particle", "frame"]).copy()
-    out["t_s"] = out["frame"] / fps
-    out["x_um"] = out["x"] * um_per_px
-    out["y_um"] = out["y"] * um_per_px
-    vx = np.full(len(out), np.nan)
-    vy = np.full(len(out), np.nan)
-    pid = out["particle"].to_numpy()
-    t = out["t_s"].to_numpy()
-    xu, yu = out["x_um"].to_numpy(), out["y_um"].to_numpy()
+    # The new columns are computed on arrays and added to a shallow copy of ``tracks``
+    # (copy-on-write: its columns are shared, not copied), in the order of its index;
+    # only the few columns the velocities need are sorted by track: a long video's
+    # tracks are held once, plus their new columns, not three times.
+    if not tracks.index.is_monotonic_increasing:
+        tracks = tracks.sort_index(kind="stable")
+    n = len(tracks)
+    new = {"t_s": tracks["frame"] / fps, "x_um": tracks["x"] * um_per_px, "y_um": tracks["y"] * um_per_px}
+    vx, vy = np.full(n, np.nan), np.full(n, np.nan)
+    pid = tracks["particle"].to_numpy()
+    perm = np.lexsort((tracks["frame"].to_numpy(), pid))  # stable: as sort_values(["particle", "frame"])
+    pid = pid[perm]
+    t, xu, yu = (new[c].to_numpy()[perm] for c in ("t_s", "x_um", "y_um"))
+    vxs, vys = np.full(n, np.nan), np.full(n, np.nan)
     bounds = np.flatnonzero(np.diff(pid)) + 1
-    for sl in np.split(np.arange(len(out)), bounds):
-        if len(sl) >= order + 2:
-            vx[sl] = velocity(t[sl], xu[sl], window=window, order=order)
-            vy[sl] = velocity(t[sl], yu[sl], window=window, order=order)
-    out["vx_mm_s"], out["vy_mm_s"] = vx, vy
+    for a, b in zip(np.r_[0, bounds], np.r_[bounds, n]) if n else ():
+        if b - a >= order + 2:
+            vxs[a:b] = velocity(t[a:b], xu[a:b], window=window, order=order)
+            vys[a:b] = velocity(t[a:b], yu[a:b], window=window, order=order)
+    vx[perm], vy[perm] = vxs, vys
+    del pid, perm, t, xu, yu, vxs, vys
+    new["vx_mm_s"], new["vy_mm_s"] = vx, vy
     if cells is None or len(cells) == 0:
-        return out.sort_index()
+        return tracks.assign(**new)
 
     motion = cell_motion(cells, fps=fps, um_per_px=um_per_px)
-    f = out["frame"].to_numpy(float)
-    x, y = out["x"].to_numpy(float), out["y"].to_numpy(float)
-    best = np.full(len(out), -1, np.int64)
-    best_d = np.full(len(out), np.inf)
+    f = tracks["frame"].to_numpy(float)
+    x, y = tracks["x"].to_numpy(float), tracks["y"].to_numpy(float)
+    best = np.full(n, -1, np.int64)
+    best_d = np.full(n, np.inf)
     for cid, m in motion.iterrows():
         inview = (f >= m.first_frame) & (f <= m.last_frame)
         d = np.abs(x - (m.x0 + m.vx * f))
         closer = inview & (d < best_d)
         best[closer], best_d[closer] = cid, d[closer]
-    out["cell"] = best
+    del best_d
+    new["cell"] = best
     has = best >= 0
-    ref = motion.reindex(best[has])
+    row = motion.index.get_indexer(best[has])  # every id in best[has] is a row of motion
+    x0, cvx, y0, cvy = (motion[c].to_numpy()[row] for c in ("x0", "vx", "y0", "vy"))
     fx = f[has]
     scale = um_per_px * fps * _UM_PER_S_TO_MM_S
-    xr = np.full(len(out), np.nan)
-    yr = np.full(len(out), np.nan)
-    xr[has] = (x[has] - (ref.x0.to_numpy() + ref.vx.to_numpy() * fx)) * um_per_px
-    yr[has] = (y[has] - (ref.y0.to_numpy() + ref.vy.to_numpy() * fx)) * um_per_px
-    out["x_rel_um"], out["y_rel_um"] = xr, yr
-    cvx = np.full(len(out), np.nan)
-    cvy = np.full(len(out), np.nan)
-    cvx[has], cvy[has] = ref.vx.to_numpy() * scale, ref.vy.to_numpy() * scale
-    out["vx_rel_mm_s"] = vx - cvx
-    out["vy_rel_mm_s"] = vy - cvy
+    xr = np.full(n, np.nan)
+    yr = np.full(n, np.nan)
+    xr[has] = (x[has] - (x0 + cvx * fx)) * um_per_px
+    yr[has] = (y[has] - (y0 + cvy * fx)) * um_per_px
+    new["x_rel_um"], new["y_rel_um"] = xr, yr
+    vxr = np.full(n, np.nan)
+    vyr = np.full(n, np.nan)
+    vxr[has] = vx[has] - cvx * scale
+    vyr[has] = vy[has] - cvy * scale
+    new["vx_rel_mm_s"], new["vy_rel_mm_s"] = vxr, vyr
+    del x0, cvx, y0, cvy, fx, row
 
     pairs = pair_gaps(motion)
     if len(pairs) and {"nose_dx", "rear_dx"} <= set(motion.columns):
-        pair = np.full(len(out), -1, np.int64)
-        xg = np.full(len(out), np.nan)
-        yg = np.full(len(out), np.nan)
+        pair = np.full(n, -1, np.int64)
+        xg = np.full(n, np.nan)
+        yg = np.full(n, np.nan)
         for k, p in pairs.iterrows():
             lead, trail = motion.loc[p.leading], motion.loc[p.trailing]
             inview = (f >= p.first_frame) & (f <= p.last_frame)
@@ -198,5 +208,5 @@ def comoving(tracks, cells, *, fps, um_per_px, window=7, order=2):
             pair[inside] = k
             xg[inside] = (x[inside] - centre_x[inside]) * um_per_px
             yg[inside] = (y[inside] - centre_y[inside]) * um_per_px
-        out["pair"], out["x_gap_um"], out["y_gap_um"] = pair, xg, yg
-    return out.sort_index()
+        new["pair"], new["x_gap_um"], new["y_gap_um"] = pair, xg, yg
+    return tracks.assign(**new)

@@ -233,7 +233,9 @@ def link(features, search_range, *, memory=3, prior=None, pos_columns=("x", "y")
     if prior is not None and not callable(prior):
         step = np.asarray(prior, dtype=float).reshape(2)
         prior = lambda xy, frame: np.broadcast_to(step, xy.shape)  # noqa: E731
-    out = features.copy()
+    # a shallow copy (copy-on-write: the columns are shared until one is written),
+    # not a second copy of a long video's features
+    out = features.copy(deep=False)
     if len(out) == 0:
         out["particle"] = pd.Series(dtype=np.int64)
         return out
