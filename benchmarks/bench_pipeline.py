@@ -20,8 +20,9 @@ own decoder threads are not limited), methods taking turns, best of ``--repeats`
 
 Printed: frames/s (wall clock and CPU time of the child), the ratios ptv / trackpy
 and ptv / decode on the same file, and peak resident memory; with ``--long`` also
-ptv's peak memory on 2,000 and 20,000 frames (the rendered frames repeated), which
-must not grow with the number of frames beyond the result tables themselves.
+ptv's peak memory on 2,000 and 20,000 frames (the rendered frames repeated, one
+process), which must not grow with the number of frames beyond the result tables
+themselves (+10 %); ``--long-only`` runs only those.
 
 What is met and what is not (the 2-core machine shared with other jobs, December
 2026; ratios from one run; the wall-clock and CPU columns agree when it is quiet):
@@ -40,14 +41,16 @@ What is met and what is not (the 2-core machine shared with other jobs, December
   (~22,000 frames/s), at about 1 %, which would need ~4,500 frames/s end to end.
   The FFV1 file also costs ptv ~1 s more than the raw one in the background model,
   which reads 200 frames spread over the video (seeks in FFmpeg).
-- Peak memory of long videos: NOT flat.  About 430 MB at 2,000 frames and 740 MB
-  at 20,000.  The per-chunk state is flat (the
-  Python heap's peak, ``--heap``, is the same ~200 MB at 2,000 and 6,000 frames;
-  freed chunk buffers are handed back with malloc_trim); what grows are the result
-  tables (20,000 frames: 400,000 tracer positions, ~80 MB of tracks) and their
-  copies in linking, the co-moving frame and the analyses.
+- Peak memory of long videos (one process): met.  426 MB at 2,000 frames and 476 MB
+  at 20,000 (December 2026), +50 MB against 79 MB of result tables (tracks and
+  cells as returned; 400,000 tracer positions); it was 426 and 739 MB (+313 MB).
+  The peak at 2,000 frames is the background model's; at 20,000 the per-chunk
+  feature tables held until the cells are known (~60 MB), then the tracks (one
+  copy, gathered from the chunks once linked) and their co-moving columns.  What
+  grew before were whole-table copies: the concatenated features and link's copy,
+  the co-moving frame's sort, copy and sort back, and the analyses' ``dropna``.
 
-    python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long [--heap]]
+    python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long | --long-only [--heap]]
 """
 
 import argparse
@@ -107,6 +110,8 @@ else:
 # CPU time of this process and of its worker processes (reaped by then: trackpy's pool
 # and ptv's are shut down before they return)
 dt, dc = time.perf_counter() - t, cpu(resource.RUSAGE_SELF) + cpu(resource.RUSAGE_CHILDREN) - c
+if mode == "ptv":  # the result tables as returned (what a long video's memory may grow by)
+    extra["tables_mb"] = sum(float(df.memory_usage(deep=True).sum()) for df in (result.tracks, result.cells)) / 2**20
 print(json.dumps({"fps": len(video) / dt, "cpu_fps": len(video) / dc,
                   "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "child_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, **extra}))
@@ -154,20 +159,52 @@ def reencode(src, dst, fourcc):
     return dst
 
 
-def main():
+def long_runs(path, tmp, *, heap=False):
+    """ptv's peak memory on 2,000 and 20,000 frames (``path``'s frames repeated), printed."""
     from ptv.io import open_video, write_avi, write_sidecar
+
+    video = open_video(path)
+    frames = [video[i] for i in range(len(video))]
+
+    def cycle(n):
+        for i in range(n):
+            yield frames[i % len(frames)]
+
+    print()
+    rows = {}
+    for n in (2000, 20000):
+        long = tmp / f"long{n}.avi"
+        write_avi(long, cycle(n), fps=video.fps)
+        write_sidecar(long, video.acquisition)
+        r = rows[n] = measure("ptvmem" if heap else "ptv", long)
+        long.unlink()
+        traced = f", peak Python heap {r['heap_mb']:.0f} MB (tracemalloc)" if heap else ""
+        print(f"ptv on {n:>6} frames: {r['fps']:,.1f} frames/s, peak RSS {r['rss_mb']:.0f} MB{traced}, "
+              f"{r['features']} features, {r['tracks']} tracks, result tables {r['tables_mb']:.0f} MB")
+    grown = rows[20000]["rss_mb"] - rows[2000]["rss_mb"]
+    allowed = 1.1 * rows[20000]["tables_mb"]
+    print(f"peak RSS grew {grown:.0f} MB from 2,000 to 20,000 frames; the result tables at 20,000 "
+          f"frames are {rows[20000]['tables_mb']:.0f} MB (goal: growth <= tables + 10 % = {allowed:.0f} MB: "
+          f"{'met' if grown <= allowed else 'NOT met'})")
+
+
+def main():
     from ptv.synth import make_scene, write_synthetic
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--long", action="store_true", help="also the 2,000 and 20,000-frame memory runs")
+    ap.add_argument("--long-only", action="store_true", help="only the --long memory runs (no speed comparison)")
     ap.add_argument("--heap", action="store_true", help="with --long: trace the Python heap (several times slower)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         path = tmp / "scene.avi"
         write_synthetic(path, make_scene("croissant", frame_shape=(80, 1024), tracers_in_view=30), args.frames, seed=5)
+        if args.long_only:
+            long_runs(path, tmp, heap=args.heap)
+            return
         files = {"raw AVI": path, "FFV1 MKV": reencode(path, tmp / "scene_ffv1.mkv", "FFV1"),
                  "MJPEG AVI": reencode(path, tmp / "scene_mjpg.avi", "MJPG")}
         runs = [("trackpy", "trackpy", path, 1), ("trackpy 2", "trackpy", path, 2)]
@@ -207,23 +244,7 @@ def main():
                 print(f"{name:<10} ptv ({label:<11}) / decode: {100 * p['fps'] / d['fps']:5.1f} % wall, "
                       f"{100 * p['cpu_fps'] / d['cpu_fps']:5.1f} % CPU   (goal 20 %)")
         if args.long:
-            video = open_video(path)
-            frames = [video[i] for i in range(len(video))]
-
-            def cycle(n):
-                for i in range(n):
-                    yield frames[i % len(frames)]
-
-            print()
-            for n in (2000, 20000):
-                long = tmp / f"long{n}.avi"
-                write_avi(long, cycle(n), fps=video.fps)
-                write_sidecar(long, video.acquisition)
-                r = measure("ptvmem" if args.heap else "ptv", long)
-                long.unlink()
-                heap = f", peak Python heap {r['heap_mb']:.0f} MB (tracemalloc)" if args.heap else ""
-                print(f"ptv on {n:>6} frames: {r['fps']:,.1f} frames/s, peak RSS {r['rss_mb']:.0f} MB{heap}, "
-                      f"{r['features']} features, {r['tracks']} tracks")
+            long_runs(path, tmp, heap=args.heap)
 
 
 if __name__ == "__main__":

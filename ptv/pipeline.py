@@ -606,19 +606,21 @@ def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
     from ptv.analysis import SigmoidFit, bin_flow, reversal_region, sigmoid_fits
 
     out = {}
-    # only the columns read below (as views of the tracks'): the rows kept are copied,
-    # not the whole table
-    cols = [c for c in ("particle", "t_s", "x_rel_um", "y_rel_um", "vx_rel_mm_s", "vy_rel_mm_s", "ep")
-            if c in tracks]
-    rel = tracks[cols].dropna(subset=["x_rel_um", "vx_rel_mm_s"])
-    if len(rel) == 0:
+    # the co-moving rows (``rel``) as a mask; each step copies out only the columns and
+    # rows it reads (a long video's tracks are not copied whole)
+    rel = (tracks["x_rel_um"].notna() & tracks["vx_rel_mm_s"].notna()).to_numpy()
+    if not rel.any():
         return out
     # Every co-moving track long enough for a four-parameter fit is a candidate: the
     # tracers of Fig. 2b pass the cell on a hairpin (approach along a wall, turn, leave
     # towards the axis: v_r,x changes sign) or beside it.  A transition sharper than one
     # frame is a jump (a linking error or a track's edge), not a resolved flow: refused.
-    counts = rel.groupby("particle")["t_s"].transform("size")
-    candidates = rel[["particle", "t_s", "vx_rel_mm_s"]][counts >= _MIN_SIGMOID_POINTS]
+    _, track_of, counts = np.unique(tracks["particle"].to_numpy()[rel], return_inverse=True, return_counts=True)
+    long = rel.copy()
+    long[rel] = counts[track_of] >= _MIN_SIGMOID_POINTS
+    del track_of, counts
+    candidates = tracks[["particle", "t_s", "vx_rel_mm_s"]][long]
+    del long
     if len(candidates):
         table = sigmoid_fits(candidates, t="t_s", v="vx_rel_mm_s", id="particle")
         sharp = table["success"] & (table["width_s"] < 1.0 / fps)
@@ -640,12 +642,16 @@ def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
             "n_turning": int(len(turning)),
             "median_amplitude_mm_s": float(ok["amplitude_mm_s"].abs().median()) if len(ok) else None,
         }
-    xr, yr = rel["x_rel_um"].to_numpy(), rel["y_rel_um"].to_numpy()
+    del candidates
+    xr, yr = tracks["x_rel_um"].to_numpy()[rel], tracks["y_rel_um"].to_numpy()[rel]
     span = (np.nanpercentile(xr, 1), np.nanpercentile(xr, 99)), (np.nanpercentile(yr, 1), np.nanpercentile(yr, 99))
     if np.all(np.isfinite(span)) and span[0][1] > span[0][0] and span[1][1] > span[1][0]:
-        out["flow_map"] = bin_flow(xr, yr, rel["vx_rel_mm_s"].to_numpy(), rel["vy_rel_mm_s"].to_numpy(),
-                                   bins=(40, 12), range=span)
+        out["flow_map"] = bin_flow(xr, yr, tracks["vx_rel_mm_s"].to_numpy()[rel],
+                                   tracks["vy_rel_mm_s"].to_numpy()[rel], bins=(40, 12), range=span)
+    del xr, yr
     if any(c.get("shape") == "slipper" for c in cell_summary):
+        cols = [c for c in ("particle", "t_s", "x_rel_um", "y_rel_um", "vx_rel_mm_s", "ep") if c in tracks]
+        rel = tracks[cols][rel]
         # a reversal must stand out of the velocity noise: 3 x (position noise / dt x the
         # noise gain of the smoothing derivative used by ptv.track.comoving)
         noise = _velocity_noise_mm_s(rel, fps, um_per_px)

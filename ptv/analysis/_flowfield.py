@@ -92,21 +92,39 @@ def bin_flow(x_um, y_um, vx, vy, *, bins, range=None):
         raise InputError("x_um, y_um, vx and vy must have the same length.")
     x, y, u, v = arrs
     ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(u) & np.isfinite(v)
-    x, y, u, v = x[ok], y[ok], u[ok], v[ok]
+    if not ok.all():
+        x, y, u, v = x[ok], y[ok], u[ok], v[ok]
+    del ok
     if x.size == 0 and range is None:
         raise InputError("no finite samples to bin and no range given.")
     count, xe, ye = np.histogram2d(x, y, bins=bins, range=range)
+    # The weighted sums are bincounts over each sample's flat bin index, computed once as
+    # numpy.histogramdd computes it (searchsorted to the right, a sample on the last edge
+    # in the last bin, outliers in a padding row and column): the same sums as four more
+    # histogram2d calls, without their per-call (n, 2) sample copy and index arrays.
+    shape = (xe.size + 1, ye.size + 1)
+    cx = np.searchsorted(xe, x, side="right")
+    cx[x == xe[-1]] -= 1
+    cy = np.searchsorted(ye, y, side="right")
+    cy[y == ye[-1]] -= 1
+    flat = np.ravel_multi_index((cx, cy), shape)
+    del cx, cy
+    inside = (x >= xe[0]) & (x <= xe[-1]) & (y >= ye[0]) & (y <= ye[-1])
+
+    def binned(weights):
+        return np.bincount(flat, weights, minlength=shape[0] * shape[1]).reshape(shape)[1:-1, 1:-1]
+
     stats = {}
+    padded = np.zeros(shape)
     for name, val in (("vx", u), ("vy", v)):
-        s1, _, _ = np.histogram2d(x, y, bins=(xe, ye), weights=val)
+        s1 = binned(val)
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = s1 / count
         # second pass about each bin's mean (numerically safer than sum of squares)
-        ix = np.clip(np.searchsorted(xe, x, side="right") - 1, 0, xe.size - 2)
-        iy = np.clip(np.searchsorted(ye, y, side="right") - 1, 0, ye.size - 2)
-        inside = (x >= xe[0]) & (x <= xe[-1]) & (y >= ye[0]) & (y <= ye[-1])
-        dev = np.where(inside, val - np.nan_to_num(mean)[ix, iy], 0.0)
-        s2, _, _ = np.histogram2d(x, y, bins=(xe, ye), weights=dev**2)
+        padded[1:-1, 1:-1] = np.nan_to_num(mean)
+        dev = np.where(inside, val - padded.ravel()[flat], 0.0)
+        s2 = binned(dev**2)
+        del dev
         with np.errstate(invalid="ignore", divide="ignore"):
             std = np.sqrt(s2 / (count - 1))
         std[count < 2] = np.nan
