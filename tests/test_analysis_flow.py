@@ -68,3 +68,27 @@ def test_small_exact_example():
     assert m.vx_std[0, 0] == pytest.approx(1.0) and np.isnan(m.vx_std[0, 1])
     with pytest.raises(InputError):
         bin_flow(x, y[:-1], vx, vy, bins=2)
+
+
+def test_samples_on_bin_edges_and_outside():
+    # bins [0,1), [1,2), [2,3] in x and [0,2), [2,4] in y (numpy.histogram2d's rule: the
+    # last bin closed); samples on inner edges go right, on the last edge into the last
+    # bin, beyond the range nowhere: per bin, the mean and sample std of exactly the
+    # values assigned by hand below
+    x = np.array([0.0, 1.0, 1.0, 2.5, 3.0, 3.0, 0.5, 0.5, -0.1, 3.1, 1.5])
+    y = np.array([0.0, 2.0, 2.0, 4.0, 4.0, 1.0, 1.0, 1.0, 1.0, 1.0, 4.1])
+    vx = np.array([1.0, 2.0, 4.0, 3.0, 5.0, 6.0, 2.0, 3.0, 50.0, 60.0, 70.0])
+    vy = -vx
+    m = bin_flow(x, y, vx, vy, bins=(3, 2), range=((0, 3), (0, 4)))
+    groups = {(0, 0): [0, 6, 7], (1, 1): [1, 2], (2, 1): [3, 4], (2, 0): [5]}  # (ix, iy): samples
+    count = np.zeros((2, 3), int)
+    for (ix, iy), rows in groups.items():
+        count[iy, ix] = len(rows)
+        assert m.vx_mean[iy, ix] == pytest.approx(np.mean(vx[rows]), rel=1e-12)
+        assert m.vy_mean[iy, ix] == pytest.approx(np.mean(vy[rows]), rel=1e-12)
+        if len(rows) > 1:
+            assert m.vx_std[iy, ix] == pytest.approx(np.std(vx[rows], ddof=1), rel=1e-12)
+        else:
+            assert np.isnan(m.vx_std[iy, ix])
+    np.testing.assert_array_equal(m.count, count)
+    assert np.isnan(m.vx_mean[count == 0]).all()

@@ -67,3 +67,25 @@ def test_no_cells_gives_lab_frame_only():
     tracks = pd.DataFrame({"frame": np.arange(10), "x": np.arange(10.0), "y": 3.0, "particle": 0})
     out = comoving(tracks, pd.DataFrame(columns=["frame", "cell", "x", "y"]), fps=FPS, um_per_px=UM_PER_PX)
     assert "x_rel_um" not in out and np.allclose(out["vx_mm_s"], UM_PER_PX * FPS * 1e-3)
+
+
+def test_rows_in_any_order_and_input_untouched():
+    # two tracers at 1 and 3 px/frame, their rows shuffled under a shuffled index: the
+    # velocities come from each track in frame order, whatever the rows' order; the
+    # result is in index order (as sort_index) and the input is left as it was
+    frames = np.arange(30)
+    tracks = pd.DataFrame({"frame": np.r_[frames, frames], "particle": np.repeat([4, 9], 30),
+                           "x": np.r_[10.0 + 1.0 * frames, 50.0 + 3.0 * frames], "y": 20.0})
+    rng = np.random.default_rng(3)
+    shuffled = tracks.iloc[rng.permutation(60)].set_axis(rng.permutation(60) + 100)
+    before = shuffled.copy()
+    cells = _cells(frames, {0: (300.0, 2.0, 40.0, 16.0)})
+    out = comoving(shuffled, cells, fps=FPS, um_per_px=UM_PER_PX)
+    pd.testing.assert_frame_equal(shuffled, before)
+    assert out.index.is_monotonic_increasing and sorted(out.index) == sorted(shuffled.index)
+    pd.testing.assert_frame_equal(out[list(tracks.columns)], shuffled.sort_index())
+    speed = out["particle"].map({4: 1.0, 9: 3.0}) * UM_PER_PX * FPS * 1e-3  # mm/s
+    # linear motion: the local polynomial derivative is exact up to rounding
+    np.testing.assert_allclose(out["vx_mm_s"], speed, rtol=1e-9)
+    np.testing.assert_allclose(out["vx_rel_mm_s"], speed - 2.0 * UM_PER_PX * FPS * 1e-3, rtol=1e-9)
+    np.testing.assert_allclose(out["vy_mm_s"], 0.0, atol=1e-9)
