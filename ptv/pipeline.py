@@ -273,6 +273,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         coords = np.concatenate([f[["x", "y"]].to_numpy(float)[keep] for f, keep in parts])
         ids = link_arrays(frames, coords, search_range, memory=memory, prior=prior)
         del frames, coords
+        _release_free_memory()
         long = np.bincount(ids)[ids] >= min_track_length
         tracks = _gather(parts, long)
         tracks["particle"] = ids[long]
@@ -561,6 +562,8 @@ def _gather(parts, rows):
             out[c][at:at + m] = f[c].to_numpy()[take]
         at += m
         del f, take
+        if i % 32 == 31:
+            _release_free_memory()  # the chunks copied so far, while the columns fill
     parts.clear()
     return pd.DataFrame(out, index=pd.Index(np.flatnonzero(rows)), copy=False)
 
@@ -603,7 +606,7 @@ _MIN_SIGMOID_POINTS = 15  # frames: four parameters and their errors need a marg
 
 
 def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
-    from ptv.analysis import SigmoidFit, bin_flow, reversal_region, sigmoid_fits
+    from ptv.analysis import SigmoidFit, bin_flow, reversal_region
 
     out = {}
     # the co-moving rows (``rel``) as a mask; each step copies out only the columns and
@@ -616,13 +619,11 @@ def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
     # towards the axis: v_r,x changes sign) or beside it.  A transition sharper than one
     # frame is a jump (a linking error or a track's edge), not a resolved flow: refused.
     _, track_of, counts = np.unique(tracks["particle"].to_numpy()[rel], return_inverse=True, return_counts=True)
-    long = rel.copy()
-    long[rel] = counts[track_of] >= _MIN_SIGMOID_POINTS
+    candidates = rel.copy()
+    candidates[rel] = counts[track_of] >= _MIN_SIGMOID_POINTS
     del track_of, counts
-    candidates = tracks[["particle", "t_s", "vx_rel_mm_s"]][long]
-    del long
-    if len(candidates):
-        table = sigmoid_fits(candidates, t="t_s", v="vx_rel_mm_s", id="particle")
+    if candidates.any():
+        table = _sigmoid_table(tracks, candidates)
         sharp = table["success"] & (table["width_s"] < 1.0 / fps)
         table.loc[sharp, "success"] = False
         table.loc[sharp, "reason"] = "transition sharper than one frame (a jump, not a resolved flow)"
@@ -660,6 +661,34 @@ def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
         out["reversal"] = region
         out["reversal_summary"] = _fit_dict(region)
     return out
+
+
+def _sigmoid_table(tracks, rows, *, batch_rows=1 << 16):
+    """:func:`ptv.analysis.sigmoid_fits` of the rows ``rows`` (a mask) of ``tracks``.
+
+    Each track is fitted on its own, so the table is the one a single call on
+    ``tracks[rows]`` gives (one row per track, in the order of first appearance); the
+    call is made on batches of whole tracks of about ``batch_rows`` rows, in that order,
+    so that the copies its grouping makes are of a batch, not of all the tracks.
+    """
+    from ptv.analysis import sigmoid_fits
+
+    cols = ["particle", "t_s", "vx_rel_mm_s"]
+    idx = np.flatnonzero(rows)
+    if len(idx) <= batch_rows:
+        return sigmoid_fits(tracks[cols].take(idx), t="t_s", v="vx_rel_mm_s", id="particle")
+    _, first, track_of, counts = np.unique(tracks["particle"].to_numpy()[idx], return_index=True,
+                                           return_inverse=True, return_counts=True)
+    order = np.argsort(first)  # tracks in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    sizes = counts[order]
+    batch_of_rank = (np.cumsum(sizes) - sizes) // batch_rows  # whole tracks, non-decreasing
+    batch = batch_of_rank[rank[track_of]]
+    del first, track_of, counts, order, rank, sizes
+    tables = [sigmoid_fits(tracks[cols].take(idx[batch == b]), t="t_s", v="vx_rel_mm_s", id="particle")
+              for b in range(int(batch_of_rank[-1]) + 1)]
+    return pd.concat(tables, ignore_index=True)
 
 
 def _velocity_noise_mm_s(tracks, fps, um_per_px, window=7, order=2):
@@ -824,7 +853,8 @@ class _CellStage:
             self.notes.append(f"no channel walls found ({self.walls_reason}): tracers only, no cell detection")
         if not self.detections:
             return _empty_cells(), []
-        self.tracks = finish_tracks(pd.concat(self.detections, ignore_index=True), um_per_px=self.acq.um_per_px,
+        detections, self.detections = pd.concat(self.detections, ignore_index=True), []  # the chunks' let go
+        self.tracks = finish_tracks(detections, um_per_px=self.acq.um_per_px,
                                     fps=self.acq.fps, flow_direction="+x",
                                     background=self.bg, walls=self.walls)
         summary = self.tracks.summary

@@ -149,16 +149,14 @@ def comoving(tracks, cells, *, fps, um_per_px, window=7, order=2):
     vx, vy = np.full(n, np.nan), np.full(n, np.nan)
     pid = tracks["particle"].to_numpy()
     perm = np.lexsort((tracks["frame"].to_numpy(), pid))  # stable: as sort_values(["particle", "frame"])
-    pid = pid[perm]
-    t, xu, yu = (new[c].to_numpy()[perm] for c in ("t_s", "x_um", "y_um"))
-    vxs, vys = np.full(n, np.nan), np.full(n, np.nan)
-    bounds = np.flatnonzero(np.diff(pid)) + 1
+    bounds = np.flatnonzero(np.diff(pid[perm])) + 1
+    t, xu, yu = (new[c].to_numpy() for c in ("t_s", "x_um", "y_um"))
     for a, b in zip(np.r_[0, bounds], np.r_[bounds, n]) if n else ():
         if b - a >= order + 2:
-            vxs[a:b] = velocity(t[a:b], xu[a:b], window=window, order=order)
-            vys[a:b] = velocity(t[a:b], yu[a:b], window=window, order=order)
-    vx[perm], vy[perm] = vxs, vys
-    del pid, perm, t, xu, yu, vxs, vys
+            rows = perm[a:b]  # one track, in frame order
+            vx[rows] = velocity(t[rows], xu[rows], window=window, order=order)
+            vy[rows] = velocity(t[rows], yu[rows], window=window, order=order)
+    del pid, perm, bounds
     new["vx_mm_s"], new["vy_mm_s"] = vx, vy
     if cells is None or len(cells) == 0:
         return tracks.assign(**new)
@@ -177,20 +175,21 @@ def comoving(tracks, cells, *, fps, um_per_px, window=7, order=2):
     new["cell"] = best
     has = best >= 0
     row = motion.index.get_indexer(best[has])  # every id in best[has] is a row of motion
-    x0, cvx, y0, cvy = (motion[c].to_numpy()[row] for c in ("x0", "vx", "y0", "vy"))
     fx = f[has]
     scale = um_per_px * fps * _UM_PER_S_TO_MM_S
-    xr = np.full(n, np.nan)
-    yr = np.full(n, np.nan)
-    xr[has] = (x[has] - (x0 + cvx * fx)) * um_per_px
-    yr[has] = (y[has] - (y0 + cvy * fx)) * um_per_px
-    new["x_rel_um"], new["y_rel_um"] = xr, yr
-    vxr = np.full(n, np.nan)
-    vyr = np.full(n, np.nan)
-    vxr[has] = vx[has] - cvx * scale
-    vyr[has] = vy[has] - cvy * scale
-    new["vx_rel_mm_s"], new["vy_rel_mm_s"] = vxr, vyr
-    del x0, cvx, y0, cvy, fx, row
+    # one column at a time, its cell's line gathered for it alone (fewer full-length
+    # temporaries alive at once)
+    for name, pos, lab, origin, slope in (("x", x, vx, "x0", "vx"), ("y", y, vy, "y0", "vy")):
+        c0, cv = motion[origin].to_numpy(), motion[slope].to_numpy()
+        rel = np.full(n, np.nan)
+        rel[has] = (pos[has] - (c0[row] + cv[row] * fx)) * um_per_px
+        new[f"{name}_rel_um"] = rel
+        rel = np.full(n, np.nan)
+        rel[has] = lab[has] - cv[row] * scale
+        new[f"v{name}_rel_mm_s"] = rel
+    del fx, row, rel
+    new = {k: new[k] for k in ("t_s", "x_um", "y_um", "vx_mm_s", "vy_mm_s", "cell", "x_rel_um", "y_rel_um",
+                               "vx_rel_mm_s", "vy_rel_mm_s")}  # the columns' order
 
     pairs = pair_gaps(motion)
     if len(pairs) and {"nose_dx", "rear_dx"} <= set(motion.columns):
