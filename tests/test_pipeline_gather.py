@@ -1,9 +1,14 @@
-"""analyze_video's gathering of the chunks' feature tables: as pandas.concat, without its copies."""
+"""analyze_video's memory-saving steps give what the plain pandas calls give.
+
+The chunks' feature tables gathered as pandas.concat then a row filter; the sigmoid
+fits in batches of whole tracks as one sigmoid_fits call.
+"""
 
 import numpy as np
 import pandas as pd
 
-from ptv.pipeline import _gather, _off_cell_parts
+from ptv.analysis import sigmoid, sigmoid_fits
+from ptv.pipeline import _gather, _off_cell_parts, _sigmoid_table
 
 
 def _chunk(rng, frames, near=True):
@@ -54,3 +59,25 @@ def test_off_cell_parts_keeps_an_empty_table_when_nothing_is_left():
     f["near_label"] = 1
     parts, empty = _off_cell_parts([f.copy()], {(0, 1)})
     assert parts == [] and len(empty) == 0 and list(empty.columns) == ["x", "y", "mass", "frame"]
+
+
+def test_sigmoid_table_in_batches_is_one_call():
+    # 12 tracks of 40-80 frames, interleaved in time as the pipeline's tracks are (rows
+    # in frame order, ids in order of first appearance), velocities a logistic step
+    # plus seeded noise; batches of ~100 rows (2 tracks or so) against one call
+    rng = np.random.default_rng(4)
+    rows = []
+    for pid in range(12):
+        n = int(rng.integers(40, 81))
+        frames = 5 * pid + np.arange(n)
+        t = frames / 9000.0
+        v = sigmoid(t, -1.0, 2.0 + 0.1 * pid, t[n // 2], 8 / 9000.0) + rng.normal(0, 0.05, n)
+        rows.append(pd.DataFrame({"frame": frames, "particle": pid, "t_s": t, "vx_rel_mm_s": v}))
+    tracks = pd.concat(rows).sort_values("frame", kind="stable").reset_index(drop=True)
+    mask = (tracks["particle"] % 5 != 3).to_numpy()  # not every track is a candidate
+    expected = sigmoid_fits(tracks[mask], t="t_s", v="vx_rel_mm_s", id="particle")
+    got = _sigmoid_table(tracks, mask, batch_rows=100)
+    assert expected["success"].all() and len(expected) == 10  # well-determined fits
+    # each track is fitted alone: the same table (the fits of clean steps are
+    # reproducible to rounding; 1e-9 relative leaves MINPACK's last bits free)
+    pd.testing.assert_frame_equal(got, expected, check_exact=False, rtol=1e-9)
