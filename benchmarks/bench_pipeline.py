@@ -41,14 +41,15 @@ What is met and what is not (the 2-core machine shared with other jobs, December
   (~22,000 frames/s), at about 1 %, which would need ~4,500 frames/s end to end.
   The FFV1 file also costs ptv ~1 s more than the raw one in the background model,
   which reads 200 frames spread over the video (seeks in FFmpeg).
-- Peak memory of long videos (one process): met.  426 MB at 2,000 frames and 476 MB
-  at 20,000 (December 2026), +50 MB against 79 MB of result tables (tracks and
-  cells as returned; 400,000 tracer positions); it was 426 and 739 MB (+313 MB).
-  The peak at 2,000 frames is the background model's; at 20,000 the per-chunk
-  feature tables held until the cells are known (~60 MB), then the tracks (one
-  copy, gathered from the chunks once linked) and their co-moving columns.  What
-  grew before were whole-table copies: the concatenated features and link's copy,
-  the co-moving frame's sort, copy and sort back, and the analyses' ``dropna``.
+- Peak memory of long videos (one process): met.  391 MB at 2,000 frames and 455 MB
+  at 20,000 (December 2026), +64 MB against 79 MB of result tables (tracks and
+  cells as returned; 400,000 tracer positions); before, in the same session, 390
+  and 732 MB (+342 MB).  What grows now: the chunks' feature tables, held until the
+  cells are known (~60 MB at 20,000 frames, a third of them on cells and dropped
+  then), and the tracks (gathered once from them, once linked) with their co-moving
+  columns.  What grew before were whole-table copies: the concatenated features and
+  link's copy, the co-moving frame's sort, copy and sort back, the analyses'
+  ``dropna``, the flow map's histograms.
 
     python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long | --long-only [--heap]]
 """
