@@ -179,13 +179,13 @@ def comoving(tracks, cells, *, fps, um_per_px, window=7, order=2):
     scale = um_per_px * fps * _UM_PER_S_TO_MM_S
     # one column at a time, its cell's line gathered for it alone (fewer full-length
     # temporaries alive at once)
-    for name, pos, lab, origin, slope in (("x", x, vx, "x0", "vx"), ("y", y, vy, "y0", "vy")):
+    for name, pos, v_lab, origin, slope in (("x", x, vx, "x0", "vx"), ("y", y, vy, "y0", "vy")):
         c0, cv = motion[origin].to_numpy(), motion[slope].to_numpy()
         rel = np.full(n, np.nan)
         rel[has] = (pos[has] - (c0[row] + cv[row] * fx)) * um_per_px
         new[f"{name}_rel_um"] = rel
         rel = np.full(n, np.nan)
-        rel[has] = lab[has] - cv[row] * scale
+        rel[has] = v_lab[has] - cv[row] * scale
         new[f"v{name}_rel_mm_s"] = rel
     del fx, row, rel
     new = {k: new[k] for k in ("t_s", "x_um", "y_um", "vx_mm_s", "vy_mm_s", "cell", "x_rel_um", "y_rel_um",
