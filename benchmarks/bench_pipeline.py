@@ -41,10 +41,10 @@ What is met and what is not (the 2-core machine shared with other jobs, December
   (~22,000 frames/s), at about 1 %, which would need ~4,500 frames/s end to end.
   The FFV1 file also costs ptv ~1 s more than the raw one in the background model,
   which reads 200 frames spread over the video (seeks in FFmpeg).
-- Peak memory of long videos (one process): met.  391 MB at 2,000 frames and 455 MB
-  at 20,000 (December 2026), +64 MB against 79 MB of result tables (tracks and
-  cells as returned; 400,000 tracer positions); before, in the same session, 390
-  and 732 MB (+342 MB).  What grows now: the chunks' feature tables, held until the
+- Peak memory of long videos (one process): met.  393 MB at 2,000 frames and 460 MB
+  at 20,000 (December 2026), +67 MB against 79 MB of result tables (tracks and
+  cells as returned; 400,000 tracer positions); before, in the same session, 392
+  and 701 MB (+308 MB).  What grows now: the chunks' feature tables, held until the
   cells are known (~60 MB at 20,000 frames, a third of them on cells and dropped
   then), and the tracks (gathered once from them, once linked) with their co-moving
   columns.  What grew before were whole-table copies: the concatenated features and
