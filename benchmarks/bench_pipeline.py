@@ -9,16 +9,18 @@ own decoder threads are not limited), methods taking turns, best of ``--repeats`
 - decode: iterating the frames in chunks of 64, nothing else (the upper bound);
 - ptv: ``ptv.analyze_video`` (background, cells, tracers, linking, co-moving frame,
   analyses; figures and files not written), after one call on the first 100 frames
-  (imports, numba caches: a fixed cost of about 1 s, as trackpy's warm-up call);
-- trackpy: ``trackpy.batch`` (diameter 5, dark features, numba engine, one process,
-  ``minmass=25``) then ``trackpy.link`` (search range 6, memory 3): tracers only, no
+  (imports, numba caches: a fixed cost of about 1 s, as trackpy's warm-up call), with
+  ``processes=1`` and ``processes=2`` (the chunks after the first in two worker
+  processes, the parent decoding; results identical);
+- trackpy: ``trackpy.batch`` (diameter 5, dark features, numba engine, one process
+  or ``processes=2``, ``minmass=25``) then ``trackpy.link`` (search range 6, memory 3): tracers only, no
   cells.  Without ``minmass`` trackpy keeps ~800 maxima per frame (noise, the walls,
   the cells' rims), runs 3 times slower and its linker gives up (subnetwork too
   large); 25 keeps 99 % of the features it matches to true tracers (the 1st
   percentile of their mass is 26).  If the linker still gives up, the run is repeated
   with ``adaptive_stop=0.5`` (trackpy's remedy) and marked so.
 
-Printed: frames/s (wall clock and CPU time of the child), the ratios ptv / trackpy
+Printed: frames/s (wall clock, and CPU time of the child and its workers), the ratios ptv / trackpy
 and ptv / decode on the same file, and peak resident memory; with ``--long`` also
 ptv's peak memory on 2,000 and 20,000 frames (the rendered frames repeated, one
 process), which must not grow with the number of frames beyond the result tables
@@ -27,20 +29,24 @@ themselves (+10 %); ``--long-only`` runs only those.
 What is met and what is not (the 2-core machine shared with other jobs, December
 2026; ratios from one run; the wall-clock and CPU columns agree when it is quiet):
 
-- 5x trackpy: NOT met.  ptv is 2.0-2.6x trackpy.batch + link with one process in
-  three runs (e.g. CPU 196 against 77 frames/s), 1.5-2x trackpy with two processes.  Of ptv's ~5 ms per
-  frame (CPU), the cell stage (ptv.detect._cells segmentation and
-  ptv.track._cells finish_tracks) is about two thirds; the tracer detector
-  (locate_block) 1.2 ms, down from 2.0 ms (MLE stopping rule, compiled candidate
-  set-up, one compiled auto-polarity pass, the pixel noise model once per chunk);
-  linking ~0.3 ms, background model ~0.4 ms (amortized over 500 frames).  Threads
-  do not help: the cell stage holds the GIL (with two threads CPU time = wall time).
-- 20 % of the decode rate: met on no file here.  On the lossless FFV1 file ptv runs
-  at 16-19 % of its decode rate in wall-clock time (19-20 % in CPU time) (~690 frames/s; ptv ~110); on MJPEG at about 5 %
-  (decode ~3,400 frames/s), on the uncompressed AVI, whose decode is a memory copy
-  (~22,000 frames/s), at about 1 %, which would need ~4,500 frames/s end to end.
-  The FFV1 file also costs ptv ~1 s more than the raw one in the background model,
-  which reads 200 frames spread over the video (seeks in FFmpeg).
+- 5x trackpy (December 2026, 500 frames, best of 2, a quiet machine): ptv with one
+  process 427.6 frames/s against trackpy's 86.7 with one, 4.93x (CPU 4.93x); with two
+  processes each 509.3 against 99.5, 5.12x (CPU 5.63x); each tool's default here (ptv
+  two workers, trackpy one process) 5.88x.  So: met with two processes each, a hair
+  under with one.  Before this session's work: 2.0-2.6x.  ptv's ~2.3 ms per frame
+  (one process) is now spread thin: tracer detection ~0.75 ms (MLE kernel, the
+  Gaussian filters), cell segmentation ~0.65 ms, linking 0.3 ms, the background model
+  0.2 ms and the cells' tracks 0.2 ms (both amortized over 500 frames), co-moving frame
+  and analyses 0.2 ms (sigmoid fits 0.1 ms, were 1.6 ms).  Two workers gain 1.2x on
+  500 frames (7 chunks split 4/3, the first chunk and everything after the pass serial)
+  and 1.4x on 2,000 frames (446 -> 627 frames/s).
+- 20 % of the decode rate: met on the lossless FFV1 file (22.0 % wall with one
+  process, 25.4 % with two; decode 848 frames/s), not on MJPEG (10.3 / 11.7 % of
+  3,234 frames/s) and not on the uncompressed AVI, whose decode is a memory copy
+  (~25,000 frames/s: 2 %; 20 % would need 5,000 frames/s end to end, 0.2 ms per frame
+  for everything).  The background model reads 200 frames spread over the video;
+  on a 500-frame compressed file that decodes every frame once more (short skips
+  forward decode through rather than seek, ptv.io), about 0.5 s on FFV1.
 - Peak memory of long videos (one process): met.  393 MB at 2,000 frames and 460 MB
   at 20,000 (December 2026), +67 MB against 79 MB of result tables (tracks and
   cells as returned; 400,000 tracer positions); before, in the same session, 392
