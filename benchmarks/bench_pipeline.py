@@ -55,7 +55,8 @@ What is met and what is not (the 2-core machine shared with other jobs, December
   then), and the tracks (gathered once from them, once linked) with their co-moving
   columns.  What grew before were whole-table copies: the concatenated features and
   link's copy, the co-moving frame's sort, copy and sort back, the analyses'
-  ``dropna``, the flow map's histograms.
+  ``dropna``, the flow map's histograms.  With two processes at 20,000 frames: 474 MB in the parent, 242 MB in the largest
+  worker (its pages shared with the parent counted), 799 against 484 frames/s.
 
     python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long | --long-only [--heap]]
 """
@@ -184,10 +185,14 @@ def long_runs(path, tmp, *, heap=False):
         write_avi(long, cycle(n), fps=video.fps)
         write_sidecar(long, video.acquisition)
         r = rows[n] = measure("ptvmem" if heap else "ptv", long)
+        two = measure("ptv", long, 2) if n == 20000 and not heap else None
         long.unlink()
         traced = f", peak Python heap {r['heap_mb']:.0f} MB (tracemalloc)" if heap else ""
         print(f"ptv on {n:>6} frames: {r['fps']:,.1f} frames/s, peak RSS {r['rss_mb']:.0f} MB{traced}, "
               f"{r['features']} features, {r['tracks']} tracks, result tables {r['tables_mb']:.0f} MB")
+        if two is not None:
+            print(f"  with 2 processes: {two['fps']:,.1f} frames/s, peak RSS {two['rss_mb']:.0f} MB, "
+                  f"the largest worker's {two['child_rss_mb']:.0f} MB (pages shared with the parent counted)")
     grown = rows[20000]["rss_mb"] - rows[2000]["rss_mb"]
     allowed = 1.1 * rows[20000]["tables_mb"]
     print(f"peak RSS grew {grown:.0f} MB from 2,000 to 20,000 frames; the result tables at 20,000 "
