@@ -55,8 +55,9 @@ What is met and what is not (the 2-core machine shared with other jobs, December
   then), and the tracks (gathered once from them, once linked) with their co-moving
   columns.  What grew before were whole-table copies: the concatenated features and
   link's copy, the co-moving frame's sort, copy and sort back, the analyses'
-  ``dropna``, the flow map's histograms.  With two processes at 20,000 frames: 474 MB in the parent, 242 MB in the largest
-  worker (its pages shared with the parent counted), 799 against 484 frames/s.
+  ``dropna``, the flow map's histograms.  With two processes at 20,000 frames: 474 MB
+  in the parent, 242 MB in the largest worker (its pages shared with the parent
+  counted), 799 against 484 frames/s.
 
     python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long | --long-only [--heap]]
 """
