@@ -13,6 +13,7 @@ the background model when cells are detected); nothing holds the whole video.
 
 import json
 import math
+import multiprocessing
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,7 +178,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         Worker processes for the per-frame detection (cells and tracers), once the
         tracers' polarity and spot width are decided on the first chunks; the results do
         not depend on it.  Default: the cores available, at most 4, and 1 for videos of
-        fewer than 4 chunks left.  1: everything in this process.
+        fewer than 4 chunks left.  1: everything in this process (always so in a
+        daemonic process, e.g. a multiprocessing.Pool worker analysing one video).
 
     Returns
     -------
@@ -383,13 +385,21 @@ _MAX_AUTO_PROCESSES = 4
 
 
 def _n_processes(processes, frames_left, chunk_size):
-    """Worker processes for the rest of the pass (1: none, all in this process)."""
+    """Worker processes for the rest of the pass (1: none, all in this process).
+
+    In a daemonic process (a worker of multiprocessing.Pool or of a process-based
+    batch runner, analysing one video of a campaign) no worker processes can be
+    started: everything runs in it.
+    """
+    if processes is not None and (isinstance(processes, bool) or not isinstance(processes, (int, np.integer))
+                                  or processes < 1):
+        raise InputError(f"processes must be a whole number >= 1, not {processes!r}")
+    if multiprocessing.current_process().daemon:
+        return 1
     if processes is None:
         if frames_left < 4 * chunk_size:  # forking and feeding workers would not pay
             return 1
         return max(1, min(available_cores(), _MAX_AUTO_PROCESSES))
-    if isinstance(processes, bool) or not isinstance(processes, (int, np.integer)) or processes < 1:
-        raise InputError(f"processes must be a whole number >= 1, not {processes!r}")
     return int(processes)
 
 

@@ -92,6 +92,27 @@ def test_worker_processes_give_the_same_result():
     assert a == b
 
 
+def _period_in_a_pool_worker(path):
+    r = ptv.analyze_video(path, processes=2)
+    return r.summary["processes"], r.summary["period_s"], len(r.tracks)
+
+
+def test_a_daemonic_worker_runs_everything_itself():
+    # a campaign analysed by a multiprocessing.Pool: its workers are daemonic and may not
+    # start processes (multiprocessing raises AssertionError); the analysis then runs
+    # in the worker itself, with the same result
+    import multiprocessing
+
+    from conftest import DATA
+
+    path = DATA.parent.parent / "sample_videos" / "cluster.avi"
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        n_proc, period, n_rows = pool.apply(_period_in_a_pool_worker, (path,))
+    here = ptv.analyze_video(path, processes=1)
+    assert n_proc == 1
+    assert (period, n_rows) == (here.summary["period_s"], len(here.tracks))
+
+
 def test_bad_process_count_is_refused_before_any_work():
     from conftest import DATA
 
