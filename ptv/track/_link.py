@@ -16,8 +16,11 @@ which is what links tracers in the cells' co-moving frame.  Tracks may skip up t
 ``memory`` frames (gap closing); the search radius grows as sqrt(gap) then.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 import pandas as pd
+from numba import njit
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -32,59 +35,211 @@ _FIRST_STEP = 1.5  # a track's first step is less certain: its search radius is 
 _NEIGHBOURS = 4  # established tracks whose velocities predict a new track's first step
 
 
-def _local_flow(tracks, active, once, fallback, search_range):
-    """Velocity of new tracks from the established tracks around them (the local flow).
+# The per-frame loop is compiled (numba): in a video's few dozen tracers a frame, its
+# cost was the ~20 numpy calls a frame, not the arithmetic.  Python is called back
+# only for what numba cannot do: the ambiguous components (scipy's
+# linear_sum_assignment), the caller's ``prior`` for new tracks, and frames too large
+# for the brute-force pair search (the k-d tree path below, as before).
+_BRUTE_MAX = 250_000  # active tracks x features in a frame above which the k-d tree path is used
 
-    Inverse-distance mean over up to _NEIGHBOURS tracks seen at least twice within
-    10 search ranges; where there are none, ``fallback`` (the prior) stays.
+_NEED_NOTHING, _NEED_ASSIGNMENT, _NEED_PRIOR, _NEED_TREE = 0, 1, 2, 3
+
+
+@njit(nogil=True, cache=True)
+def _predict(t, xs, s, e, act, nact, pos, vel, last, seen, search_range, pred, radius):
+    """Predicted position and search radius of each active track (brute-force local flow)."""
+    n_est = 0
+    est = np.empty(nact, np.int64)
+    for a in range(nact):
+        if seen[act[a]] >= 2:
+            est[n_est] = act[a]
+            n_est += 1
+    k = min(_NEIGHBOURS, n_est)
+    ub2 = (10 * search_range) ** 2
+    bd = np.empty(_NEIGHBOURS)
+    bi = np.empty(_NEIGHBOURS, np.int64)
+    for a in range(nact):
+        i = act[a]
+        gap = float(t - last[i])
+        vx, vy = vel[i, 0], vel[i, 1]
+        factor = 1.0
+        if seen[i] == 1:
+            factor = _FIRST_STEP
+            if n_est:
+                # the k nearest established tracks strictly within 10 search ranges, by
+                # distance (ties: lower track index first), as cKDTree.query gives them
+                nb = 0
+                for q in range(n_est):
+                    j = est[q]
+                    dx = pos[i, 0] - pos[j, 0]
+                    dy = pos[i, 1] - pos[j, 1]
+                    d2 = dx * dx + dy * dy
+                    if not d2 < ub2:
+                        continue
+                    if nb == k and not d2 < bd[k - 1]:
+                        continue
+                    p = nb if nb < k else k - 1
+                    while p > 0 and bd[p - 1] > d2:
+                        bd[p] = bd[p - 1]
+                        bi[p] = bi[p - 1]
+                        p -= 1
+                    bd[p] = d2
+                    bi[p] = j
+                    if nb < k:
+                        nb += 1
+                if nb:
+                    total = 0.0
+                    sx = 0.0
+                    sy = 0.0
+                    for q in range(nb):
+                        w = 1.0 / (np.sqrt(bd[q]) + search_range)
+                        total += w
+                        sx += w * vel[bi[q], 0]
+                        sy += w * vel[bi[q], 1]
+                    total = max(total, 1e-300)
+                    vx, vy = sx / total, sy / total
+        pred[a, 0] = pos[i, 0] + gap * vx
+        pred[a, 1] = pos[i, 1] + gap * vy
+        radius[a] = search_range * np.sqrt(gap) * factor
+
+
+@njit(nogil=True, cache=True)
+def _pairs(xs, s, e, nact, pred, radius, r2, out):
+    """Candidate pairs; links the unambiguous ones into ``out``, returns the others."""
+    m = e - s
+    counts = np.zeros(nact, np.int64)
+    col_counts = np.zeros(m, np.int64)
+    n_pairs = 0
+    cap = 4 * nact + 16
+    prow = np.empty(cap, np.int64)
+    pcol = np.empty(cap, np.int64)
+    for a in range(nact):
+        out[a] = -1
+        rr = radius[a] * radius[a]
+        for j in range(m):
+            dx = pred[a, 0] - xs[s + j, 0]
+            dy = pred[a, 1] - xs[s + j, 1]
+            if dx * dx + dy * dy <= rr:
+                if n_pairs == cap:
+                    cap *= 2
+                    prow2 = np.empty(cap, np.int64)
+                    pcol2 = np.empty(cap, np.int64)
+                    prow2[:n_pairs] = prow[:n_pairs]
+                    pcol2[:n_pairs] = pcol[:n_pairs]
+                    prow, pcol = prow2, pcol2
+                prow[n_pairs] = a
+                pcol[n_pairs] = j
+                n_pairs += 1
+                counts[a] += 1
+                col_counts[j] += 1
+    n_rest = 0
+    for p in range(n_pairs):
+        a, j = prow[p], pcol[p]
+        if counts[a] == 1 and col_counts[j] == 1:
+            out[a] = j
+        else:
+            n_rest += 1
+    rows = np.empty(n_rest, np.int64)
+    cols = np.empty(n_rest, np.int64)
+    cost = np.empty(n_rest)
+    q = 0
+    for p in range(n_pairs):
+        a, j = prow[p], pcol[p]
+        if not (counts[a] == 1 and col_counts[j] == 1):
+            dx = pred[a, 0] - xs[s + j, 0]
+            dy = pred[a, 1] - xs[s + j, 1]
+            rows[q] = a
+            cols[q] = j
+            cost[q] = (dx * dx + dy * dy) / (radius[a] * radius[a]) * r2
+            q += 1
+    return rows, cols, cost
+
+
+@njit(nogil=True, cache=True)
+def _update(t, xs, s, e, act, nact, out, pos, vel, last, seen, assigned):
+    """Move the linked tracks on; returns how many features of the frame are unlinked."""
+    m = e - s
+    for j in range(m):
+        assigned[s + j] = -1
+    for a in range(nact):
+        if out[a] >= 0:
+            assigned[s + out[a]] = act[a]
+    n_new = 0
+    for j in range(m):
+        tid = assigned[s + j]
+        if tid < 0:
+            n_new += 1
+            continue
+        dt = float(t - last[tid])
+        w = 1.0 if seen[tid] == 1 else _SMOOTH
+        for c in range(2):
+            step = (xs[s + j, c] - pos[tid, c]) / dt
+            vel[tid, c] = w * step + (1 - w) * vel[tid, c]
+            pos[tid, c] = xs[s + j, c]
+        last[tid] = t
+        seen[tid] += 1
+    return n_new
+
+
+@njit(nogil=True, cache=True)
+def _add(t, xs, s, e, start, pos, vel, last, seen, assigned, act, state):
+    """New tracks for the unlinked features of the frame, moving by ``start`` (k, 2)."""
+    n, nact = state[0], state[1]
+    q = 0
+    for j in range(e - s):
+        if assigned[s + j] < 0:
+            pos[n, 0], pos[n, 1] = xs[s + j, 0], xs[s + j, 1]
+            vel[n, 0], vel[n, 1] = start[q, 0], start[q, 1]
+            last[n] = t
+            seen[n] = 1
+            assigned[s + j] = n
+            act[nact] = n
+            n += 1
+            nact += 1
+            q += 1
+    state[0], state[1] = n, nact
+
+
+@njit(nogil=True, cache=True)
+def _run(fi, resume, fr, starts, xs, memory, search_range, r2, has_prior, brute_max,
+         pos, vel, last, seen, act, state, pred, radius, out, assigned):
+    """Link frames from chunk ``fi`` on until Python is needed.
+
+    ``resume``: 0 start frame ``fi``; 1 its pairs are assigned (``out``), update.
+    Returns (chunk, need, rows, cols, cost): ``need`` says what Python must do for
+    chunk ``chunk`` (_NEED_NOTHING: all done).
     """
-    established = active[tracks.seen[active] >= 2]
-    if len(established) == 0:
-        return fallback
-    tree = cKDTree(tracks.pos[established])
-    k = min(_NEIGHBOURS, len(established))
-    dist, idx = tree.query(tracks.pos[active[once]], k=k, distance_upper_bound=10 * search_range)
-    dist, idx = dist.reshape(len(idx), k), idx.reshape(len(idx), k)
-    ok = np.isfinite(dist)
-    w = np.where(ok, 1.0 / (dist + search_range), 0.0)
-    safe = np.where(ok, idx, 0)
-    v = tracks.vel[established[safe]]
-    total = w.sum(axis=1)
-    local = (w[..., None] * v).sum(axis=1) / np.maximum(total, 1e-300)[:, None]
-    return np.where((total > 0)[:, None], local, fallback)
-
-
-class _Tracks:
-    """Growing arrays holding the state of every track."""
-
-    def __init__(self):
-        self.n = 0
-        cap = 1024
-        self.pos = np.empty((cap, 2))
-        self.vel = np.zeros((cap, 2))
-        self.last = np.empty(cap, np.int64)
-        self.seen = np.zeros(cap, np.int64)
-
-    def add(self, xy, frame, vel):
-        k = len(xy)
-        if self.n + k > len(self.pos):
-            cap = max(2 * len(self.pos), self.n + k)
-            for name in ("pos", "vel", "last", "seen"):
-                old = getattr(self, name)
-                new = np.zeros((cap, *old.shape[1:]), old.dtype)
-                new[: self.n] = old[: self.n]
-                setattr(self, name, new)
-        ids = np.arange(self.n, self.n + k)
-        self.pos[ids] = xy
-        self.vel[ids] = vel
-        self.last[ids] = frame
-        self.seen[ids] = 1
-        self.n += k
-        return ids
-
-
-def _no_prior(xy, frame):
-    return np.zeros_like(xy)
+    empty_i = np.empty(0, np.int64)
+    empty_f = np.empty(0)
+    n_chunks = len(starts) - 1
+    while fi < n_chunks:
+        s, e = starts[fi], starts[fi + 1]
+        t = fr[s]
+        if resume == 0:
+            # tracks missed for more than memory frames end (they never come back)
+            nact = 0
+            for a in range(state[1]):
+                if t - last[act[a]] <= memory + 1:
+                    act[nact] = act[a]
+                    nact += 1
+            state[1] = nact
+            for a in range(nact):
+                out[a] = -1
+            if nact and e > s:
+                if nact * (e - s) > brute_max:
+                    return fi, _NEED_TREE, empty_i, empty_i, empty_f
+                _predict(t, xs, s, e, act, nact, pos, vel, last, seen, search_range, pred, radius)
+                rows, cols, cost = _pairs(xs, s, e, nact, pred, radius, r2, out)
+                if len(rows):
+                    return fi, _NEED_ASSIGNMENT, rows, cols, cost
+        resume = 0
+        n_new = _update(t, xs, s, e, act, state[1], out, pos, vel, last, seen, assigned)
+        if n_new:
+            if has_prior:
+                return fi, _NEED_PRIOR, empty_i, empty_i, empty_f
+            _add(t, xs, s, e, np.zeros((n_new, 2)), pos, vel, last, seen, assigned, act, state)
+        fi += 1
+    return fi, _NEED_NOTHING, empty_i, empty_i, empty_f
 
 
 def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
@@ -117,48 +272,84 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
         raise InputError("positions must be finite to be linked")
     if not search_range > 0:
         raise InputError(f"search_range must be positive, not {search_range!r}")
-    prior = prior or _no_prior
+    if len(frames) == 0:
+        return np.empty(0, np.int64)
     order = np.argsort(frames, kind="stable")
+    fr = frames[order].astype(np.int64)
+    xs = np.ascontiguousarray(coords[order])
+    starts = np.r_[0, np.flatnonzero(np.diff(fr)) + 1, len(fr)].astype(np.int64)
+    cap = len(fr)  # at most one track per position
+    pos, vel = np.empty((cap, 2)), np.zeros((cap, 2))
+    last, seen = np.empty(cap, np.int64), np.zeros(cap, np.int64)
+    act = np.empty(cap, np.int64)
+    state = np.zeros(2, np.int64)  # tracks, active tracks (their ids: act[:state[1]])
+    pred, radius, out = np.empty((cap, 2)), np.empty(cap), np.empty(cap, np.int64)
+    assigned = np.empty(cap, np.int64)  # track of each position, in frame order
+    search_range = float(search_range)
+    r2 = search_range**2
+    memory = int(memory)
+    tracks = SimpleNamespace(pos=pos, vel=vel, last=last, seen=seen)
+    fi, resume = 0, 0
+    while True:
+        fi, need, rows, cols, cost = _run(
+            fi, resume, fr, starts, xs, memory, search_range, r2, prior is not None, _BRUTE_MAX,
+            pos, vel, last, seen, act, state, pred, radius, out, assigned)
+        resume = 0
+        s, e = starts[fi], starts[fi + 1] if fi + 1 < len(starts) else len(fr)
+        if need == _NEED_NOTHING:
+            break
+        if need == _NEED_TREE:
+            out[: state[1]] = _tree_frame(tracks, act[: state[1]], fr[s], xs[s:e], search_range, r2)
+            need, resume = _NEED_ASSIGNMENT, 1
+        elif need == _NEED_ASSIGNMENT:
+            _solve_components(rows, cols, cost, state[1], e - s, r2, out)
+            resume = 1
+        elif need == _NEED_PRIOR:
+            new = assigned[s:e] < 0
+            start = np.asarray(prior(xs[s:e][new], int(fr[s])), dtype=float).reshape(-1, 2)
+            _add(fr[s], xs, s, e, np.ascontiguousarray(start), pos, vel, last, seen, assigned, act, state)
+            fi += 1
     ids = np.empty(len(frames), np.int64)
-    bounds = np.flatnonzero(np.diff(frames[order])) + 1
-    tracks = _Tracks()
-    r2 = float(search_range) ** 2
-    for chunk in np.split(order, bounds) if len(order) else []:
-        t = int(frames[chunk[0]])
-        xy = coords[chunk]
-        active = np.flatnonzero((t - tracks.last[: tracks.n] <= memory + 1))
-        assigned = np.full(len(chunk), -1, np.int64)
-        if len(active) and len(xy):
-            gap = (t - tracks.last[active]).astype(float)
-            vel = tracks.vel[active].copy()
-            once = tracks.seen[active] == 1
-            if once.any():
-                vel[once] = _local_flow(tracks, active, once, vel[once], search_range)
-            pred = tracks.pos[active] + gap[:, None] * vel
-            radius = search_range * np.sqrt(gap) * np.where(once, _FIRST_STEP, 1.0)
-            assigned_rows = _assign(pred, radius, xy, r2)
-            hit = assigned_rows >= 0
-            assigned[assigned_rows[hit]] = active[hit]
-        linked = assigned >= 0
-        if linked.any():
-            tid = assigned[linked]
-            step = (xy[linked] - tracks.pos[tid]) / (t - tracks.last[tid])[:, None]
-            once = tracks.seen[tid] == 1
-            w = np.where(once, 1.0, _SMOOTH)[:, None]
-            tracks.vel[tid] = w * step + (1 - w) * tracks.vel[tid]
-            tracks.pos[tid] = xy[linked]
-            tracks.last[tid] = t
-            tracks.seen[tid] += 1
-        new = ~linked
-        if new.any():
-            start = np.asarray(prior(xy[new], t), dtype=float).reshape(-1, 2)
-            assigned[new] = tracks.add(xy[new], t, start)
-        ids[chunk] = assigned
+    ids[order] = assigned
     # renumber in order of first appearance
     _, first = np.unique(ids, return_index=True)
-    rank = np.empty(tracks.n, np.int64)
+    rank = np.empty(state[0], np.int64)
     rank[ids[np.sort(first)]] = np.arange(len(first))
     return rank[ids]
+
+
+def _tree_frame(tracks, active, t, xy, search_range, r2):
+    """A large frame's assignment with k-d trees: the row of ``xy`` of each active track, or -1."""
+    gap = (t - tracks.last[active]).astype(float)
+    vel = tracks.vel[active].copy()
+    once = tracks.seen[active] == 1
+    if once.any():
+        vel[once] = _local_flow(tracks, active, once, vel[once], search_range)
+    pred = tracks.pos[active] + gap[:, None] * vel
+    radius = search_range * np.sqrt(gap) * np.where(once, _FIRST_STEP, 1.0)
+    return _assign(pred, radius, xy, r2)
+
+
+def _local_flow(tracks, active, once, fallback, search_range):
+    """Velocity of new tracks from the established tracks around them (the local flow).
+
+    Inverse-distance mean over up to _NEIGHBOURS tracks seen at least twice within
+    10 search ranges; where there are none, ``fallback`` (the prior) stays.
+    """
+    established = active[tracks.seen[active] >= 2]
+    if len(established) == 0:
+        return fallback
+    tree = cKDTree(tracks.pos[established])
+    k = min(_NEIGHBOURS, len(established))
+    dist, idx = tree.query(tracks.pos[active[once]], k=k, distance_upper_bound=10 * search_range)
+    dist, idx = dist.reshape(len(idx), k), idx.reshape(len(idx), k)
+    ok = np.isfinite(dist)
+    w = np.where(ok, 1.0 / (dist + search_range), 0.0)
+    safe = np.where(ok, idx, 0)
+    v = tracks.vel[established[safe]]
+    total = w.sum(axis=1)
+    local = (w[..., None] * v).sum(axis=1) / np.maximum(total, 1e-300)[:, None]
+    return np.where((total > 0)[:, None], local, fallback)
 
 
 def _assign(pred, radius, xy, r2):
@@ -181,6 +372,15 @@ def _assign(pred, radius, xy, r2):
         return out
     rows, cols = rows[rest], cols[rest]
     cost = np.sum((pred[rows] - xy[cols]) ** 2, axis=1) / (radius[rows] ** 2) * r2
+    _solve_components(rows, cols, cost, n, m, r2, out)
+    return out
+
+
+def _solve_components(rows, cols, cost, n, m, r2, out):
+    """Link the ambiguous pairs (``rows`` of n tracks, ``cols`` of m features) into ``out``.
+
+    Each connected component is solved exactly with linear_sum_assignment.
+    """
     graph = coo_matrix((np.ones(len(rows)), (rows, n + cols)), shape=(n + m, n + m))
     _, label = connected_components(graph, directed=False)
     comp = label[rows]
@@ -202,7 +402,6 @@ def _assign(pred, radius, xy, r2):
         for i, j in zip(ii, jj):
             if i < a and j < b and np.isfinite(big[i, j]):
                 out[ur[i]] = uc[j]
-    return out
 
 
 def link(features, search_range, *, memory=3, prior=None, pos_columns=("x", "y"), t_column="frame"):
