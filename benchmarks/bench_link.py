@@ -10,8 +10,11 @@ NearestVelocityPredict predictor), measured in the same run.
 """
 
 import argparse
+import importlib.util
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -31,13 +34,58 @@ def run(name, fn, feats):
     return name, acc["n_found"] / dt, acc, ""
 
 
+def against(old_dir, repeats=5):
+    """link_arrays of ``old_dir``'s ptv against this one on the pipeline's input."""
+    import ptv
+    import ptv.track
+    from ptv.synth import make_scene, write_synthetic
+    from ptv.track import _link as new
+
+    spec = importlib.util.spec_from_file_location("old_link", Path(old_dir) / "ptv/track/_link.py")
+    old = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(old)
+    calls = []
+
+    def capture(frames, coords, search_range, **kw):
+        calls.append((frames.copy(), coords.copy(), search_range, kw))
+        return new.link_arrays(frames, coords, search_range, **kw)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scene.avi"
+        write_synthetic(path, make_scene("croissant", frame_shape=(80, 1024), tracers_in_view=30), 500, seed=5)
+        real, ptv.track.link_arrays = ptv.track.link_arrays, capture
+        try:
+            ptv.analyze_video(path, processes=1)
+        finally:
+            ptv.track.link_arrays = real
+    (frames, coords, search_range, kw), = calls
+    n_frames = len(np.unique(frames))
+    best = {"old": np.inf, "new": np.inf}
+    ids = {}
+    for _ in range(repeats):
+        for name, mod in (("old", old), ("new", new)):
+            t = time.perf_counter()
+            ids[name] = mod.link_arrays(frames, coords, search_range, **kw)
+            best[name] = min(best[name], time.perf_counter() - t)
+    same = np.array_equal(ids["old"], ids["new"])
+    print(f"link_arrays on the pipeline's input: {len(frames)} positions in {n_frames} frames, "
+          f"search range {search_range:.2f} px, memory {kw['memory']}, best of {repeats}")
+    for name in ("old", "new"):
+        print(f"  {name}: {best[name] * 1e3:8.1f} ms  ({best[name] / n_frames * 1e6:6.1f} us/frame)")
+    print(f"  speed-up {best['old'] / best['new']:.2f}x; ids identical: {same}")
+
+
 def main():
     import trackpy as tp
 
     tp.quiet()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=500)
+    ap.add_argument("--against", metavar="OLD_DIR", help="time link_arrays against OLD_DIR/ptv instead")
     args = ap.parse_args()
+    if args.against:
+        against(args.against)
+        return
     methods = [
         ("ptv.link (prior 4 px/frame, r 3)", lambda f: link(f, 3.0, memory=3, prior=(4.0, 0.0))),
         ("trackpy.link (r 9, adaptive)", lambda f: tp.link(f, 9.0, memory=3, adaptive_stop=1.0, adaptive_step=0.9)),
