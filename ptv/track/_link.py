@@ -156,6 +156,91 @@ def _pairs(xs, s, e, nact, pred, radius, r2, out):
 
 
 @njit(nogil=True, cache=True)
+def _components(rows, cols, cost, n, m, r2):
+    """The connected components of the ambiguous pairs, each as its assignment matrix.
+
+    The matrix of a component with tracks ``ur`` and features ``uc`` (each sorted) is
+    [[C, D], [D', 0]]: C the pair costs (1e18 where not a candidate), D "not linked"
+    (r2 on the diagonal, 1e18 elsewhere), as _solve_components builds it.  Returns
+    the matrices (flat), each one's offset, a and b, and ur, uc (flat, offsets by
+    the cumulative a and b).
+    """
+    parent = np.arange(n + m)
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for p in range(len(rows)):
+        ra, rb = find(rows[p]), find(n + cols[p])
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    label = np.full(n + m, -1, np.int64)
+    n_comp = 0
+    root_label = np.full(n + m, -1, np.int64)
+    used = np.zeros(n + m, np.bool_)
+    for p in range(len(rows)):
+        used[rows[p]] = True
+        used[n + cols[p]] = True
+    for x in range(n + m):  # in node order: rows (sorted), then cols (sorted)
+        if used[x]:
+            r = find(x)
+            if root_label[r] < 0:
+                root_label[r] = n_comp
+                n_comp += 1
+            label[x] = root_label[r]
+    na = np.zeros(n_comp, np.int64)
+    nb = np.zeros(n_comp, np.int64)
+    local = np.empty(n + m, np.int64)  # index of a node within its component
+    for x in range(n + m):
+        if label[x] >= 0:
+            c = label[x]
+            if x < n:
+                local[x] = na[c]
+                na[c] += 1
+            else:
+                local[x] = nb[c]
+                nb[c] += 1
+    off = np.zeros(n_comp + 1, np.int64)
+    a_off = np.zeros(n_comp + 1, np.int64)
+    b_off = np.zeros(n_comp + 1, np.int64)
+    for c in range(n_comp):
+        k = na[c] + nb[c]
+        off[c + 1] = off[c] + k * k
+        a_off[c + 1] = a_off[c] + na[c]
+        b_off[c + 1] = b_off[c] + nb[c]
+    mats = np.full(off[n_comp], 1e18)
+    ur = np.empty(a_off[n_comp], np.int64)
+    uc = np.empty(b_off[n_comp], np.int64)
+    for x in range(n + m):
+        if label[x] >= 0:
+            c = label[x]
+            a, b = na[c], nb[c]
+            k = a + b
+            if x < n:
+                i = local[x]
+                ur[a_off[c] + i] = x
+                mats[off[c] + i * k + b + i] = r2  # row i "not linked"
+            else:
+                j = local[x]
+                uc[b_off[c] + j] = x - n
+                mats[off[c] + (a + j) * k + j] = r2  # column j "not linked"
+    for c in range(n_comp):
+        a, b = na[c], nb[c]
+        k = a + b
+        for i in range(a, k):
+            for j in range(b, k):
+                mats[off[c] + i * k + j] = 0.0
+    for p in range(len(rows)):
+        c = label[rows[p]]
+        k = na[c] + nb[c]
+        mats[off[c] + local[rows[p]] * k + local[n + cols[p]]] = cost[p]
+    return mats, off, na, nb, ur, uc, a_off, b_off
+
+
+@njit(nogil=True, cache=True)
 def _update(t, xs, s, e, act, nact, out, pos, vel, last, seen, assigned):
     """Move the linked tracks on; returns how many features of the frame are unlinked."""
     m = e - s
@@ -302,7 +387,7 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
             out[: state[1]] = _tree_frame(tracks, act[: state[1]], fr[s], xs[s:e], search_range, r2)
             need, resume = _NEED_ASSIGNMENT, 1
         elif need == _NEED_ASSIGNMENT:
-            _solve_components(rows, cols, cost, state[1], e - s, r2, out)
+            _solve_compiled(rows, cols, cost, state[1], e - s, r2, out)
             resume = 1
         elif need == _NEED_PRIOR:
             new = assigned[s:e] < 0
@@ -316,6 +401,19 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
     rank = np.empty(state[0], np.int64)
     rank[ids[np.sort(first)]] = np.arange(len(first))
     return rank[ids]
+
+
+def _solve_compiled(rows, cols, cost, n, m, r2, out):
+    """_solve_components with the components and their matrices built by numba."""
+    mats, off, na, nb, ur, uc, a_off, b_off = _components(rows, cols, cost, n, m, r2)
+    for c in range(len(na)):
+        a, b = int(na[c]), int(nb[c])
+        big = mats[off[c]: off[c + 1]].reshape(a + b, a + b)
+        ii, jj = linear_sum_assignment(big)
+        pair = (ii < a) & (jj < b)
+        ii, jj = ii[pair], jj[pair]
+        real = big[ii, jj] < 1e18  # a candidate, not the placeholder of "no pair"
+        out[ur[a_off[c] + ii[real]]] = uc[b_off[c] + jj[real]]
 
 
 def _tree_frame(tracks, active, t, xy, search_range, r2):
