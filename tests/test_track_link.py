@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from ptv.errors import InputError
-from ptv.track import channel_trajectories, link, link_accuracy
+from ptv.track import _link, channel_trajectories, link, link_accuracy
 
 
 @pytest.fixture(scope="module")
@@ -65,9 +65,6 @@ def test_bad_input():
 
 # --- the compiled per-frame loop against the Python loop it replaced ---------------
 
-from ptv.track import _link  # noqa: E402
-
-
 def _reference_link_arrays(frames, coords, search_range, *, memory=3, prior=None):
     """The Python per-frame loop of ptv.track.link_arrays before it was compiled."""
     class Tracks:
@@ -91,7 +88,7 @@ def _reference_link_arrays(frames, coords, search_range, *, memory=3, prior=None
     for chunk in np.split(order, bounds) if len(order) else []:
         t = int(frames[chunk[0]])
         xy = coords[chunk]
-        active = np.flatnonzero((t - tracks.last[: tracks.n] <= memory + 1))
+        active = np.flatnonzero(t - tracks.last[: tracks.n] <= memory + 1)
         assigned = np.full(len(chunk), -1, np.int64)
         if len(active) and len(xy):
             gap = (t - tracks.last[active]).astype(float)

@@ -35,11 +35,15 @@ _FIRST_STEP = 1.5  # a track's first step is less certain: its search radius is 
 _NEIGHBOURS = 4  # established tracks whose velocities predict a new track's first step
 
 
-# The per-frame loop is compiled (numba): in a video's few dozen tracers a frame, its
-# cost was the ~20 numpy calls a frame, not the arithmetic.  Python is called back
-# only for what numba cannot do: the ambiguous components (scipy's
-# linear_sum_assignment), the caller's ``prior`` for new tracks, and frames too large
-# for the brute-force pair search (the k-d tree path below, as before).
+# The per-frame loop is compiled (numba): with a video's few dozen tracers a frame, its
+# cost was the ~20 numpy calls a frame, not the arithmetic (a dense distance matrix in
+# numpy gained 1.2x, this 7x).  It does by hand, in the same order of floating-point
+# operations, what the k-d tree path below does with cKDTree and numpy, so that both
+# give the same ids: brute-force pairs and nearest established tracks (ties, which
+# need two exactly equal float distances, go to the lower track id; cKDTree's order of
+# exact ties is unspecified).  Python is called back only for what numba cannot do:
+# linear_sum_assignment on the ambiguous components, the caller's ``prior`` for new
+# tracks, and frames too large for the brute-force search (the k-d tree path).
 _BRUTE_MAX = 250_000  # active tracks x features in a frame above which the k-d tree path is used
 
 _NEED_NOTHING, _NEED_ASSIGNMENT, _NEED_PRIOR, _NEED_TREE = 0, 1, 2, 3
@@ -392,7 +396,7 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
         elif need == _NEED_PRIOR:
             new = assigned[s:e] < 0
             start = np.asarray(prior(xs[s:e][new], int(fr[s])), dtype=float).reshape(-1, 2)
-            _add(fr[s], xs, s, e, np.ascontiguousarray(start), pos, vel, last, seen, assigned, act, state)
+            _add(fr[s], xs, s, e, np.array(start, order="C"), pos, vel, last, seen, assigned, act, state)
             fi += 1
     ids = np.empty(len(frames), np.int64)
     ids[order] = assigned
@@ -412,7 +416,8 @@ def _solve_compiled(rows, cols, cost, n, m, r2, out):
         ii, jj = linear_sum_assignment(big)
         pair = (ii < a) & (jj < b)
         ii, jj = ii[pair], jj[pair]
-        real = big[ii, jj] < 1e18  # a candidate, not the placeholder of "no pair"
+        # a candidate (cost <= r2), not the placeholder 1e18 of "no pair"
+        real = big[ii, jj] < 1e18
         out[ur[a_off[c] + ii[real]]] = uc[b_off[c] + jj[real]]
 
 
