@@ -29,22 +29,24 @@ themselves (+10 %); ``--long-only`` runs only those.
 What is met and what is not (the 2-core machine shared with other jobs, December
 2026; ratios from one run; the wall-clock and CPU columns agree when it is quiet):
 
-- 5x trackpy (December 2026, 500 frames, best of 2, a quiet machine, two runs): NOT
-  quite met.  ptv with one process 427.6-452.3 frames/s against trackpy's 86.7-92.1
-  with one: 4.91-4.93x (CPU the same); with two processes each 509.3-545.1 against
-  99.5-117.2: 4.65-5.12x wall (CPU 5.06-5.63x); each tool's default here (ptv two
-  workers, trackpy one process) 5.88-5.92x.  So: 5x with ptv's defaults, a hair
-  under with the same process count.  Before this session's work: 2.0-2.6x.  ptv's ~2.3 ms per frame
+- 5x trackpy (December 2026, 500 frames, best of 2, a quiet machine, two runs after
+  the compiled linker): met with one process each, 5.12x and 5.14x (ptv 441.8-455.4
+  frames/s against trackpy's 86.0-88.9; CPU the same); with two processes each
+  4.93x and 5.44x wall (CPU 5.66x, 6.35x; trackpy's two processes vary the most);
+  each tool's default here (ptv two workers, trackpy one process) 5.90x and 6.28x.
+  Two runs before the linker: 4.91x and 4.93x with one process each.  At the start
+  of this session's work: 2.0-2.6x.  ptv's ~2.2 ms per frame
   (one process) is now spread thin: tracer detection ~0.75 ms (MLE kernel, the
-  Gaussian filters), cell segmentation ~0.65 ms, linking 0.3 ms, the background model
+  Gaussian filters), cell segmentation ~0.65 ms, linking 0.3 ms (0.05 ms since it is
+  compiled, benchmarks/bench_link.py --against), the background model
   0.2 ms and the cells' tracks 0.2 ms (both amortized over 500 frames), co-moving frame
   and analyses 0.2 ms (sigmoid fits 0.1 ms, were 1.6 ms).  Two workers gain 1.2x on
   500 frames (7 chunks split 4/3, the first chunk and everything after the pass serial)
   and 1.4x on 2,000 frames (446 -> 627 frames/s).
-- 20 % of the decode rate: met on the lossless FFV1 file (22.0-25.2 % wall with one
-  process, 25.4-29.3 % with two; decode ~800-850 frames/s), not on MJPEG (10.0-10.3 /
-  11.7 % of ~3,250 frames/s) and not on the uncompressed AVI, whose decode is a memory copy
-  (~25,000 frames/s: 2 %; 20 % would need 5,000 frames/s end to end, 0.2 ms per frame
+- 20 % of the decode rate: met on the lossless FFV1 file (22-29 % wall with one
+  process, 25-35 % with two, four runs; decode ~700-850 frames/s), not on MJPEG (10-15 %
+  with one, 12-16 % with two, of 2,350-3,250 frames/s) and not on the uncompressed
+  AVI, whose decode is a memory copy (~25,000 frames/s: 2 %; 20 % would need 5,000 frames/s end to end, 0.2 ms per frame
   for everything).  The background model reads 200 frames spread over the video;
   on a 500-frame compressed file that decodes every frame once more (short skips
   forward decode through rather than seek, ptv.io), about 0.5 s on FFV1.
