@@ -60,7 +60,9 @@ What is met and what is not (the 2-core machine shared with other jobs, December
   link's copy, the co-moving frame's sort, copy and sort back, the analyses'
   ``dropna``, the flow map's histograms.  With two processes at 20,000 frames: 474 MB
   in the parent, 242 MB in the largest worker (its pages shared with the parent
-  counted), 799 against 484 frames/s.
+  counted), 799 against 484 frames/s.  Again after the compiled linker: 405 and 461 MB
+  (+57 MB) with one process; with two at 20,000 frames 489 MB in the parent, 243 MB in
+  the largest worker, 908 against 536 frames/s.
 
     python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long | --long-only [--heap]]
 """
