@@ -728,15 +728,20 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
     attrs["n_rejected"] = int(len(p.cy) - len(idx))
     size, ecc = shape_moments(win[idx], wt[idx], params[idx, 0], params[idx, 1], params[idx, 3],
                               p.sign, float(diameter) / 2.0)
+    return _spot_columns(idx, x, y, params, ep_x, ep_y, p.signif, size, ecc), attrs
+
+
+def _spot_columns(idx, x, y, params, ep_x, ep_y, signif, size, ecc):
+    """The output columns of the refined spots ``idx`` (fits ``params``: x, y, amplitude,
+    background, sigma), with their shape moments ``size`` and ``ecc``."""
     s_used = params[idx, 4]
     A = np.abs(params[idx, 2])
-    cols = {
+    return {
         "x": x[idx], "y": y[idx], "mass": A, "size": size, "ecc": ecc,
         "signal": A / (2 * np.pi * s_used**2),
         "ep": np.sqrt(0.5 * (ep_x[idx] ** 2 + ep_y[idx] ** 2)), "ep_x": ep_x[idx], "ep_y": ep_y[idx],
-        "background": params[idx, 3], "sigma": s_used, "significance": p.signif[idx],
+        "background": params[idx, 3], "sigma": s_used, "significance": signif[idx],
     }
-    return cols, attrs
 
 
 def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0, refine="mle",
@@ -1105,14 +1110,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         j = idx[sel]
         size[sel], ecc[sel] = shape_moments(win[j], wt[j], params[j, 0], params[j, 1], params[j, 3],
                                             float(sign), float(diameter) / 2.0)
-    s_used = params[idx, 4]
-    A = np.abs(params[idx, 2])
-    cols = {
-        "x": x[idx], "y": y[idx], "mass": A, "size": size, "ecc": ecc,
-        "signal": A / (2 * np.pi * s_used**2),
-        "ep": np.sqrt(0.5 * (ep_x[idx] ** 2 + ep_y[idx] ** 2)), "ep_x": ep_x[idx], "ep_y": ep_y[idx],
-        "background": params[idx, 3], "sigma": s_used, "significance": signif[idx],
-    }
+    cols = _spot_columns(idx, x, y, params, ep_x, ep_y, signif, size, ecc)
     return cols, np.bincount(fi[idx], minlength=n_fr)
 
 
