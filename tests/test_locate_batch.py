@@ -62,6 +62,11 @@ def test_segment_pairs_are_close_pairs_per_segment():
     x = rng.integers(0, 60, seg[-1]).astype(float)
     y = rng.integers(0, 20, seg[-1]).astype(float)
     for both in (False, True):
+        # close_pairs against numpy's all-pairs distances (rows sorted by i, then j)
+        d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
+        i, j = np.nonzero((d2 <= 36.0) & ((np.arange(len(x))[:, None] != np.arange(len(x))) if both
+                                          else np.triu(np.ones(d2.shape, bool), 1)))
+        np.testing.assert_array_equal(close_pairs(x, y, 6.0, both=both), np.stack([i, j], axis=1))
         want = np.concatenate([close_pairs(x[a:b], y[a:b], 6.0, both=both) + a for a, b in zip(seg[:-1], seg[1:])])
         assert len(want) > 20
         np.testing.assert_array_equal(segment_close_pairs(x, y, seg, 6.0, both=both), want)

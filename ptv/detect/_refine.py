@@ -106,33 +106,13 @@ def windows_and_start(image, f, cy, cx, r, saturation=None, sign=1.0, *, frame=N
     return win, wt, x0, y0, A0, b0
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _close_kernel(x, y, d2max, both, out):
-    n = x.shape[0]
-    m = 0
-    for i in range(n):
-        for j in range(0 if both else i + 1, n):
-            if j == i:
-                continue
-            dx = x[i] - x[j]
-            dy = y[i] - y[j]
-            if dx * dx + dy * dy <= d2max:
-                out[m, 0] = i
-                out[m, 1] = j
-                m += 1
-    return m
-
-
 def close_pairs(x, y, dist, *, both=False):
     """Pairs ``(i, j)`` of points at most ``dist`` apart, ``i < j`` (``both``: each order).
 
     Rows sorted by ``i`` then ``j``. Brute force, compiled: for the few dozen
     candidates of a frame it beats building a k-d tree by an order of magnitude.
     """
-    n = len(x)
-    out = np.empty((n * (n - 1), 2), dtype=np.int64)
-    m = _close_kernel(np.asarray(x, np.float64), np.asarray(y, np.float64), float(dist) ** 2, bool(both), out)
-    return out[:m]
+    return segment_close_pairs(x, y, [0, len(x)], dist, both=both)  # all points: one segment
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
