@@ -1,0 +1,246 @@
+"""Footage ptv did not render: a small, independent renderer for end-to-end checks.
+
+``ptv.synth`` is the project's own renderer; a detector tuned on it can learn its
+look.  This module draws the same physics (a 12 x 10 um duct at 0.23 um/px and 9000
+frames/s, a pair of croissant-like cells at constant speed, dark 250 nm tracers with
+defocus and motion blur, shot and read noise) by other means on purpose: its own
+cell outline (a rounded rectangle with a concave rear, darker body and a darker
+rim), its own wall styles (steps without any line, lines, halos), its own camera
+model (8-bit with a gain, or 12-bit data in a 16-bit TIFF with a bias), its own
+illumination faults (flicker, vignetting, a gradient along x).  Nothing here imports
+``ptv.synth``.
+
+The trapped tracers run on ellipses in the gap between the cells with one prescribed
+period (the two counter-rotating halves of the toroidal vortex), so the period, the
+gap d_RBC (on the axis, from the trailing cell's nose to the leading cell's rear
+surface, which is the bottom of its concave rear) and the walls are known exactly.
+"""
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+
+UM_PER_PX = 0.23
+FPS = 9000.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ForeignScene:
+    rows: int = 72
+    cols: int = 640
+    n_frames: int = 540
+    width_um: float = 12.0
+    depth_um: float = 10.0
+    v_rbc_mm_s: float = 1.0
+    d_um: float = 10.0            # gap on the axis (nose of the trailing cell to the rear of the leading cell)
+    cells: int = 2                # 0, 1 or 2
+    cell_length_um: float = 5.6   # axial extent on the rim (outer), rear dimple excluded
+    cell_width_um: float = 8.4
+    dimple_um: float = 1.2        # depth of the concave rear on the axis
+    period_s: float = 0.040       # orbit period of the trapped tracers
+    n_trapped: int = 12
+    n_free: int = 40
+    wall: str = "step_dark"       # step_dark, step_bright, line, halo, none
+    cell_look: str = "filled"     # filled, rim, faint
+    flicker: float = 0.0          # relative amplitude, random per frame plus 100 Hz
+    vignetting: float = 0.0
+    gradient_x: float = 0.0       # relative change of the lamp across the frame
+    bits: int = 8                 # 8 (AVI) or 16 (TIFF, 12-bit data, bias 100)
+    photons: float = 1800.0       # background photo-electrons per pixel
+    read_noise_e: float = 6.0
+    tracer_contrast: float = 0.55
+    seed: int = 0
+
+    @property
+    def axis_row(self):
+        return (self.rows - 1) / 2.0
+
+    @property
+    def walls_px(self):
+        half = self.width_um / 2 / UM_PER_PX
+        return (self.axis_row - half, self.axis_row + half)
+
+
+def _cell_darkening(xx_um, yy_um, nose_um, s):
+    """Darkening (0-1) of one cell whose nose on the axis is at ``nose_um``."""
+    L, W, dimple = s.cell_length_um, s.cell_width_um, s.dimple_um
+    cx = nose_um - L / 2
+    u = (xx_um - cx) / (L / 2)
+    v = yy_um / (W / 2)
+    # the rear edge pushed forwards by dimple * (1 - v^2): the concave rear of a croissant
+    shift = dimple * np.clip(1 - v ** 2, 0, None) / (L / 2)
+    u = np.where(u < 0, u / (1 - shift), u)
+    r = (np.abs(u) ** 3.0 + np.abs(v) ** 3.0) ** (1 / 3.0)  # a rounded rectangle
+    inside = np.clip((1.0 - r) / 0.08 + 0.5, 0, 1)  # ~0.25 um soft edge
+    rim = np.exp(-0.5 * ((1.0 - r) / 0.12) ** 2)
+    if s.cell_look == "filled":
+        return 0.22 * inside + 0.30 * rim
+    if s.cell_look == "rim":
+        return 0.03 * inside + 0.40 * rim
+    if s.cell_look == "faint":
+        return 0.08 * inside + 0.12 * rim
+    raise ValueError(s.cell_look)
+
+
+def _background(s):
+    y = (np.arange(s.rows) - s.axis_row) * UM_PER_PX
+    d = np.abs(y) - s.width_um / 2  # > 0 outside
+    # a wall edge softened over ~0.2 um, integrated over the pixel
+    step = 0.5 * (1 + np.tanh(d / 0.12))
+    if s.wall == "step_dark":
+        b = 1.0 - 0.35 * step
+    elif s.wall == "step_bright":
+        b = 1.0 + 0.30 * step
+    elif s.wall == "line":
+        b = (1.0 - 0.10 * step) * (1 - 0.45 * np.exp(-0.5 * (d / 0.35) ** 2))
+    elif s.wall == "halo":
+        b = (1.0 - 0.20 * step) * (1 + 0.35 * np.exp(-0.5 * ((d + 0.3) / 0.3) ** 2))
+    elif s.wall == "none":
+        b = np.ones_like(y)
+    else:
+        raise ValueError(s.wall)
+    img = np.repeat(b[:, None], s.cols, axis=1)
+    xx = np.linspace(-1, 1, s.cols)[None, :]
+    yy = np.linspace(-1, 1, s.rows)[:, None] * (s.rows / s.cols)
+    img = img * (1 - s.vignetting * (xx ** 2 + yy ** 2) / (1 + (s.rows / s.cols) ** 2))
+    img = img * (1 + s.gradient_x * xx / 2)
+    return img
+
+
+def _nose_positions(s, t):
+    """Axis nose of the trailing cell and rear surface of the leading one (um) at t (s)."""
+    x0 = 18.0  # trailing cell's nose at t = 0 (um)
+    v = s.v_rbc_mm_s * 1000.0
+    nose_trail = x0 + v * t
+    rear_lead = nose_trail + s.d_um           # rear surface on the axis (dimple bottom)
+    nose_lead = rear_lead - s.dimple_um + s.cell_length_um
+    return nose_trail, rear_lead, nose_lead
+
+
+def render(s=ForeignScene()):
+    """Frames (n, rows, cols) and the truth: dict of walls_px, d_um, period_s, cells, tracers."""
+    rng = np.random.default_rng(s.seed)
+    v_um_s = s.v_rbc_mm_s * 1000.0
+    dt = 1.0 / FPS
+    bg = _background(s)
+    xs_um = np.arange(s.cols) * UM_PER_PX
+    ys_um = (np.arange(s.rows) - s.axis_row) * UM_PER_PX
+    XX, YY = np.meshgrid(xs_um, ys_um)
+    half_w = s.width_um / 2
+
+    # trapped tracers: ellipses in the gap, two counter-rotating halves
+    k = np.arange(s.n_trapped)
+    side = np.where(k % 2 == 0, 1.0, -1.0)
+    gap_mid = s.d_um / 2
+    ax_um = (0.22 + 0.18 * rng.random(s.n_trapped)) * s.d_um
+    ay_um = 0.8 + 1.0 * rng.random(s.n_trapped)
+    cy_um = side * 2.4
+    phase = rng.uniform(0, 2 * np.pi, s.n_trapped)
+    z_trap = rng.uniform(-0.4, 0.4, s.n_trapped)
+
+    # free tracers: uniform in the duct, Poiseuille-like lab velocity
+    def new_free(n, x_lo, x_hi):
+        return np.column_stack([rng.uniform(x_lo, x_hi, n), rng.uniform(-half_w + 0.3, half_w - 0.3, n),
+                                rng.uniform(-s.depth_um / 2 + 0.3, s.depth_um / 2 - 0.3, n)])
+
+    frame_um = s.cols * UM_PER_PX
+    free = new_free(s.n_free, 0, frame_um)
+    u_mean = 0.8 * v_um_s
+
+    def u_free(p):
+        return 2.1 * u_mean * (1 - (2 * p[:, 1] / s.width_um) ** 2) * (1 - (2 * p[:, 2] / s.depth_um) ** 2)
+
+    frames = np.empty((s.n_frames, s.rows, s.cols), np.uint8 if s.bits == 8 else np.uint16)
+    truth_rows = []
+    n_sub = 4
+    exposure = 0.5 * dt
+    for f in range(s.n_frames):
+        t = f * dt
+        lamp = 1 + s.flicker * (0.6 * np.sin(2 * np.pi * 100 * t) + 0.4 * rng.uniform(-1, 1))
+        img = bg.copy()
+        nose_trail, rear_lead, nose_lead = _nose_positions(s, t)
+        dark = np.zeros_like(img)
+        for nose in ([nose_trail] if s.cells == 1 else [nose_trail, nose_lead] if s.cells == 2 else []):
+            c0 = max(int((nose - s.cell_length_um - 1.5) / UM_PER_PX), 0)
+            c1 = min(int((nose + 1.5) / UM_PER_PX) + 1, s.cols)
+            if c0 < c1:
+                dark[:, c0:c1] += _cell_darkening(XX[:, c0:c1], YY[:, c0:c1], nose, s)
+        img = img * (1 - np.clip(dark, 0, 0.9))
+        # tracers, motion-blurred over the exposure
+        spots_x, spots_y, spots_z, ids, trapped = [], [], [], [], []
+        for j in range(n_sub):
+            tj = t + (j + 0.5) / n_sub * exposure - exposure / 2
+            pts = []
+            if s.cells == 2 and s.n_trapped:
+                nt = nose_trail - s.v_rbc_mm_s * 1000 * (t - tj)
+                ang = phase + side * 2 * np.pi * tj / s.period_s
+                xr = gap_mid + ax_um * np.cos(ang)
+                yr = cy_um + ay_um * np.sin(ang)
+                pts.append(np.column_stack([nt + xr, yr, z_trap]))
+            fr = free.copy()
+            fr[:, 0] += u_free(free) * (tj - t)
+            pts.append(fr)
+            p = np.vstack(pts)
+            spots_x.append(p[:, 0])
+            spots_y.append(p[:, 1])
+            spots_z.append(p[:, 2])
+        sx = np.stack(spots_x)
+        sy = np.stack(spots_y)
+        sz = np.stack(spots_z)
+        sigma_um = np.hypot(0.17, 0.14 * np.abs(sz))  # in focus ~0.17 um, widening with defocus
+        contrast = s.tracer_contrast * (0.17 / sigma_um) ** 2 / n_sub
+        # hidden inside a cell: a tracer between nose and rear with |y| < width/2 is not drawn
+        visible = np.ones(sx.shape, bool)
+        if s.cells:
+            for nose in ([nose_trail] if s.cells == 1 else [nose_trail, nose_lead]):
+                inside = (sx > nose - s.cell_length_um) & (sx < nose) & (np.abs(sy) < s.cell_width_um / 2)
+                visible &= ~inside
+        # separable Gaussians, all spots of the frame in one product (rows x spots) @ (spots x cols)
+        cxp = (sx / UM_PER_PX).ravel().astype(np.float32)
+        cyp = (sy / UM_PER_PX + s.axis_row).ravel()
+        sgp = (sigma_um / UM_PER_PX).ravel().astype(np.float32)
+        w = np.where(visible, contrast, 0.0).ravel()
+        gx = np.exp(-0.5 * ((np.arange(s.cols, dtype=np.float32)[None, :] - cxp[:, None]) / sgp[:, None]) ** 2)
+        gy = np.exp(-0.5 * ((np.arange(s.rows)[None, :] - cyp[:, None]) / sgp[:, None]) ** 2)
+        spot = (gy * w[:, None]).T @ gx
+        img = img * (1 - np.clip(spot, 0, 0.9)) * lamp
+        electrons = rng.poisson(np.clip(img, 0, None) * s.photons) + rng.normal(0, s.read_noise_e, img.shape)
+        if s.bits == 8:
+            gain = 0.6 * 255 / s.photons
+            adu = np.clip(np.rint(electrons * gain), 0, 255)
+        else:
+            gain = 0.6 * 4095 / s.photons
+            adu = np.clip(np.rint(100 + electrons * gain), 0, 4095)
+        frames[f] = adu.astype(frames.dtype)
+        # truth at the centre of the exposure
+        n_tr = s.n_trapped if s.cells == 2 else 0
+        m = sx.shape[1]
+        truth_rows.append(pd.DataFrame({
+            "frame": np.full(m, f), "particle": np.arange(m), "x": sx.mean(0) / UM_PER_PX,
+            "y": sy.mean(0) / UM_PER_PX + s.axis_row, "z_um": sz.mean(0), "trapped": np.arange(m) < n_tr,
+            "visible": visible.all(0)}))
+        # free tracers advance; those that leave re-enter upstream
+        free[:, 0] += u_free(free) * dt
+        gone = free[:, 0] > frame_um + 1
+        if gone.any():
+            free[gone] = new_free(int(gone.sum()), -1.0, 0.0)
+    tracers = pd.concat(truth_rows, ignore_index=True)
+    truth = {"walls_px": s.walls_px, "d_um": s.d_um if s.cells == 2 else None, "period_s": s.period_s,
+             "v_rbc_mm_s": s.v_rbc_mm_s, "n_cells": s.cells, "tracers": tracers}
+    return frames, truth
+
+
+def write(path, s=ForeignScene()):
+    """Render and write: 8-bit frames as an uncompressed AVI, 16-bit as a multi-page TIFF."""
+    import tifffile
+
+    from ptv.io import write_avi
+
+    frames, truth = render(s)
+    path = str(path)
+    if s.bits == 8:
+        write_avi(path, frames, fps=FPS)
+    else:
+        tifffile.imwrite(path, frames, photometric="minisblack")
+    return truth

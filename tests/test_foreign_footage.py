@@ -1,0 +1,68 @@
+"""The whole chain on footage that ptv.synth did not render (tests/_foreign.py).
+
+Each case is a 540-frame pair video (d = 10 um, T = 40 ms, v_RBC = 1 mm/s, so the
+pair stays in view and its tracers turn 1.35 times) drawn with another look: walls as
+steps without a line (darker or brighter PDMS), as dark lines, as bright halos; 8-bit
+AVI or 12-bit data in a 16-bit TIFF with a bias; lamp flicker, vignetting, a gradient
+along x; cells filled, rim-only or faint.  The goals are issue 15's: walls within
+1 px, tracers dark, two cells, both croissants, d_RBC within 0.3 um, the period
+within 5 %.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from _foreign import FPS, UM_PER_PX, ForeignScene, write
+from ptv.cli import main
+
+CASES = {
+    "step-dark-8bit": ForeignScene(wall="step_dark"),
+    "step-bright-16bit-flicker": ForeignScene(wall="step_bright", bits=16, flicker=0.04, seed=1),
+    "line-vignetting-gradient": ForeignScene(wall="line", vignetting=0.18, gradient_x=0.15, seed=2),
+    "halo-rim-cells": ForeignScene(wall="halo", cell_look="rim", seed=3),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def analysed(request, tmp_path_factory):
+    scene = CASES[request.param]
+    folder = tmp_path_factory.mktemp(request.param)
+    video = folder / ("video.avi" if scene.bits == 8 else "video.tif")
+    truth = write(video, scene)
+    out = folder / "out"
+    code = main(["-q", "analyze", str(video), "--fps", str(FPS), "--um-per-px", str(UM_PER_PX),
+                 "--no-figures", "-o", str(out)])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    return request.param, scene, truth, summary
+
+
+def test_walls_within_a_pixel(analysed):
+    name, scene, truth, s = analysed
+    walls = s.get("walls_px")
+    assert walls is not None, f"{name}: no walls in summary.json ({s['notes']})"
+    top, bottom = walls["top"], walls["bottom"]
+    # the goal of issue 15: within 1 px of the physical wall rows (the frame is untilted)
+    assert abs(top - truth["walls_px"][0]) <= 1.0, name
+    assert abs(bottom - truth["walls_px"][1]) <= 1.0, name
+
+
+def test_two_croissants_and_their_gap(analysed):
+    name, scene, truth, s = analysed
+    assert s["polarity"] == "dark", name
+    assert len(s["cells"]) == 2, f"{name}: {s['cells']} {s['notes']}"
+    assert [c["shape"] for c in s["cells"]] == ["croissant", "croissant"], name
+    # v_RBC is exact in the rendering; 1 % covers the cells' edge noise over 60 ms
+    assert s["v_rbc_mm_s"] == pytest.approx(truth["v_rbc_mm_s"], rel=0.01), name
+    # issue 15's goal: d_RBC within 0.3 um
+    assert abs(s["d_rbc_um"] - truth["d_um"]) <= 0.3, name
+
+
+def test_period_within_five_percent(analysed):
+    name, scene, truth, s = analysed
+    assert s["period_s"] is not None, f"{name}: no period ({s['notes']})"
+    # issue 15's goal: the period within 5 % of the truth from the orbits seen
+    assert s["period_s"] == pytest.approx(truth["period_s"], rel=0.05), name
+    assert np.isfinite(s["period_stderr_s"])
