@@ -27,7 +27,7 @@ _LAZY = {
     "VideoError": "ptv.errors",
     "MetadataError": "ptv.errors",
 }
-_SUBPACKAGES = {"io", "detect", "track", "analysis", "bim", "synth", "plot", "pipeline", "errors", "cli"}
+_SUBPACKAGES = {"io", "detect", "track", "analysis", "bim", "synth", "plot", "pipeline", "errors", "cli", "compare"}
 
 __all__ = sorted(_LAZY) + sorted(_SUBPACKAGES)
 

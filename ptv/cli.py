@@ -21,6 +21,7 @@ SUBCOMMANDS = [
     "ptv._cli_analyze",
     "ptv.synth._cli",
     "ptv.bim._cli",
+    "ptv._cli_compare",
 ]
 
 

@@ -1,0 +1,534 @@
+"""Experiment beside simulation: the boundary-integral scene a video shows, simulated.
+
+:func:`compare` takes what ``ptv analyze`` measured (an :class:`~ptv.pipeline.Analysis`
+or its output directory), builds the :mod:`ptv.bim` scene it shows (model only what
+the scene requires: the channel when walls were seen, one cell or two), solves it with
+free cells, scales the imposed flow so that the simulated cell speed equals the
+measured v_RBC (Stokes flow is linear in it), puts virtual tracers where the real ones
+were, and runs the same analyses on both (:func:`ptv.analysis.orbit_periods`,
+:func:`ptv.analysis.sigmoid_fits`, :func:`ptv.analysis.bin_flow`).
+
+Coordinates: the simulation's frame is the measurement's co-moving frame.  For a pair,
+the centre of the gap (on the axis, halfway between the trailing cell's nose and the
+leading cell's rear surface) is x = 0, as ``x_gap_um``; for one cell, the cell's
+centroid is x = 0, as ``x_rel_um``.  y is across the width (image rows), z through the
+depth; virtual tracers start in the central plane z = 0 (the paper's choice) unless
+``three_d`` asks for the depth too.
+"""
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ptv.errors import InputError
+
+__all__ = ["Comparison", "compare", "scene_from_analysis"]
+
+_MIN_BIN_COUNT = 3  # bins of the measured flow map with fewer samples are not compared
+
+
+@dataclasses.dataclass
+class Comparison:
+    """Experiment and simulation of one video side by side.
+
+    Attributes
+    ----------
+    summary : dict
+        What ``compare.json`` holds: ``scene``, ``experiment``, ``simulation``,
+        ``difference`` and ``notes``.
+    measured : DataFrame
+        The measured co-moving tracks that seeded virtual tracers (``particle, t_s,
+        x_um, y_um``: gap or cell frame, um).
+    simulated : DataFrame
+        The virtual tracers (``particle, t_s, x_um, y_um, z_um``), same frame, traced
+        for the measured track's duration (``run == "track"``) and for full orbits
+        (``run == "orbit"``).
+    plane : DataFrame or None
+        The simulated central-plane field on a grid (``x_um, y_um, vx_mm_s, vy_mm_s,
+        in_cell``), co-moving, scaled to the measured v_RBC.
+    """
+
+    summary: dict
+    measured: pd.DataFrame
+    simulated: pd.DataFrame
+    plane: pd.DataFrame | None = None
+    flow_map: object = None
+
+    def save(self, directory):
+        """Write ``compare.json`` and ``figures/`` into ``directory`` (atomically); the Path."""
+        from ptv.io import atomic_directory
+        from ptv.pipeline import _jsonable
+
+        directory = Path(directory)
+        with atomic_directory(directory) as tmp:
+            with open(tmp / "compare.json", "w") as fh:
+                json.dump(_jsonable(self.summary), fh, indent=2, allow_nan=False)
+                fh.write("\n")
+            self.simulated.to_parquet(tmp / "simulated_tracks.parquet", index=False)
+            _figures(self, tmp / "figures")
+        return directory
+
+
+# --------------------------------------------------------------------------- loading
+def _load(analysis_or_dir):
+    """(summary, tracks, cells) of an Analysis or an analysis directory."""
+    if hasattr(analysis_or_dir, "summary") and hasattr(analysis_or_dir, "tracks"):
+        a = analysis_or_dir
+        return dict(a.summary), a.tracks, a.cells
+    d = Path(analysis_or_dir)
+    need = [d / "summary.json", d / "tracks.parquet", d / "cells.parquet"]
+    missing = [p.name for p in need if not p.is_file()]
+    if missing:
+        raise InputError(f"{d} is not an analysis directory of ptv analyze (missing {', '.join(missing)})")
+    try:
+        summary = json.loads(need[0].read_text())
+        tracks = pd.read_parquet(need[1])
+        cells = pd.read_parquet(need[2])
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{d}: cannot read the analysis ({exc})") from None
+    return summary, tracks, cells
+
+
+def _acquisition_value(summary, key, default):
+    acq = summary.get("acquisition") or {}
+    value = acq.get(key, summary.get(key))
+    return default if value is None else float(value)
+
+
+# --------------------------------------------------------------------------- the scene
+def _stretched(shape, scale):
+    """``shape`` scaled by ``scale`` (3,) about its centroid (and remeshable)."""
+    from ptv.bim import Shape
+
+    c = shape.centroid()
+    scale = np.asarray(scale, float)
+    old = shape._remesh
+
+    def make(s):
+        return Shape(c + (s.vertices - c) * scale, s.triangles, c + (s.midpoints - c) * scale, name=s.name,
+                     remesh=None if old is None else (lambda h: make(old(h))))
+
+    return make(shape)
+
+
+def _measured_outline(cells, um_per_px):
+    """Per cell id: medians over its complete frames of the projected outline (um).
+
+    ``length``: from the nose on the axis to the rearmost point of the outline (the
+    tails of a croissant); ``width``: the outline's extent across the channel;
+    ``axis``: the cell's thickness on the axis (nose to rear surface).
+    """
+    out = {}
+    need = {"nose_x", "rear_x", "tail_x", "extent_y"}
+    if not need <= set(cells.columns) or not len(cells):
+        return out
+    ok = np.ones(len(cells), bool)
+    for col in need:
+        ok &= np.isfinite(cells[col].to_numpy(float))
+    for flag in ("partial", "merged"):
+        if flag in cells:
+            ok &= ~cells[flag].to_numpy(bool)
+    for cid, g in cells[ok].groupby("cell"):
+        out[int(cid)] = {"length": float(np.median(g["nose_x"] - g["tail_x"])) * um_per_px,
+                         "width": float(np.median(g["extent_y"])) * um_per_px,
+                         "axis": float(np.median(g["nose_x"] - g["rear_x"])) * um_per_px}
+    return out
+
+
+def _outline(shape):
+    """The shape's projected length (axis nose to rearmost point), width and axis thickness (um)."""
+    rear, front = shape.axis_extent()
+    lo, hi = shape.extent()
+    return {"length": float(front - lo[0]), "width": float(hi[1] - lo[1]), "axis": float(front - rear)}
+
+
+def _model_shape(kind, measured, notes):
+    """The parametric shape of a class, scaled in x and y to the measured projected outline.
+
+    The class's parametric shape (:func:`ptv.bim.croissant` or :func:`ptv.bim.slipper`)
+    is stretched along the axis so that its projected length (nose on the axis to the
+    rearmost point of the outline) is the measured one, and across so that its width
+    is; the depth is kept (a projection does not show it).  The axial thickness (nose
+    to rear surface on the axis) is not fitted: its model/measured difference is
+    reported as the fit's residual.  Stretches outside 0.75-1.33 are refused (the
+    detection, not the shape, is then in doubt) and the shape is used as it is.
+    """
+    from ptv import bim
+
+    name = "slipper" if kind == "slipper" else "croissant"
+    if kind not in ("croissant", "slipper"):
+        notes.append(f"cell class {kind!r} unknown: modelled as a croissant")
+    shape = bim.slipper() if name == "slipper" else bim.croissant()
+    model = _outline(shape)
+    fit = {"class": name, "model": model, "measured": measured, "stretch": [1.0, 1.0, 1.0]}
+    if not measured:
+        notes.append("no measured outline: the parametric shape as it is")
+        return shape, fit
+    sx = measured["length"] / model["length"]
+    sy = measured["width"] / model["width"]
+    if not (0.75 <= sx <= 1.33 and 0.75 <= sy <= 1.33):
+        notes.append(f"measured outline ({measured['length']:.2f} x {measured['width']:.2f} um) is far from "
+                     f"the {name} model's ({model['length']:.2f} x {model['width']:.2f} um): shape not scaled")
+        return shape, fit
+    shape = _stretched(shape, (sx, sy, 1.0))
+    fitted = _outline(shape)
+    fit.update(stretch=[float(sx), float(sy), 1.0], fitted=fitted,
+               axis_residual_um=float(fitted["axis"] - measured["axis"]))
+    return shape, fit
+
+
+def scene_from_analysis(summary, cells, *, notes=None):
+    """The :class:`ptv.bim.Scene` (at a mean flow of 1 mm/s) that an analysis shows.
+
+    Returns ``(scene, info, gap_centre_x)``: ``info`` (for compare.json) says what was
+    modelled and how the shapes were fitted; the scene's coordinates are the
+    co-moving frame of the measurement (gap centre or the single cell's centroid at
+    x = 0).
+    """
+    from ptv import bim
+
+    notes = [] if notes is None else notes
+    um = summary.get("um_per_px")
+    if um is None or not (isinstance(um, (int, float)) and um > 0):
+        raise InputError("the analysis has no pixel size (um_per_px): cannot build its scene")
+    cell_list = summary.get("cells") or []
+    if not cell_list:
+        raise InputError("the analysis found no cells: there is nothing to simulate")
+    # at most the pair the analysis measured: the two cells of the gap, else the first
+    if len(cell_list) > 2:
+        notes.append(f"{len(cell_list)} cells: the first pair is simulated")
+    cell_list = cell_list[:2] if summary.get("d_rbc_um") is not None else cell_list[:1]
+    outlines = _measured_outline(cells, um)
+    shapes, fits = [], []
+    for c in cell_list:
+        shape, fit = _model_shape(c.get("shape"), outlines.get(int(c["cell"])), notes)
+        fit["cell"] = int(c["cell"])
+        shapes.append(shape)
+        fits.append(fit)
+    # the channel: from the walls and the acquisition's depth; none seen, none modelled
+    walls = summary.get("walls_px")
+    no_walls = any("no channel walls" in str(n) for n in summary.get("notes", [])) and not walls
+    depth = _acquisition_value(summary, "channel_depth_um", 10.0)
+    width = _acquisition_value(summary, "channel_width_um", 12.0)
+    if isinstance(walls, dict) and walls.get("top") is not None and walls.get("bottom") is not None:
+        width = abs(float(walls["bottom"]) - float(walls["top"])) * um
+    channel = None if no_walls else bim.Channel.rectangular(width_um=width, depth_um=depth)
+    if no_walls:
+        notes.append("no channel walls in the video: unbounded flow")
+    if len(shapes) == 2:
+        d = float(summary["d_rbc_um"])
+        # trailing cell's nose and leading cell's rear surface at -d/2 and +d/2 on the axis;
+        # the analysis lists cells by id, so order them by position in the cell table
+        order = _upstream_first(cells, [f["cell"] for f in fits])
+        shapes = [shapes[i] for i in order]
+        fits = [fits[i] for i in order]
+        _, front_t = shapes[0].axis_extent()
+        rear_l, _ = shapes[1].axis_extent()
+        cells_bim = [bim.Cell(shapes[0], position_um=(-0.5 * d - front_t, 0, 0)),
+                     bim.Cell(shapes[1], position_um=(0.5 * d - rear_l, 0, 0))]
+    else:
+        c = shapes[0].centroid()
+        cells_bim = [bim.Cell(shapes[0], position_um=(-c[0], -c[1], -c[2]))]
+    scene = bim.Scene(cells_bim, channel=channel, mean_velocity_mm_s=1.0,
+                      viscosity_mpa_s=_acquisition_value(summary, "viscosity_mpa_s", 1.2))
+    info = {"n_cells": len(cells_bim), "cells": fits, "d_rbc_um": summary.get("d_rbc_um") if len(shapes) == 2 else None,
+            "channel": None if channel is None else {"width_um": width, "depth_um": depth,
+                                                     "width_from": "walls" if walls else "acquisition"},
+            "frame": "gap centre at x = 0" if len(shapes) == 2 else "cell centroid at x = 0"}
+    return scene, info
+
+
+def _upstream_first(cells, ids):
+    """Indices into ``ids`` ordered upstream (trailing) first, by mean x over shared frames."""
+    if len(ids) < 2 or not len(cells):
+        return list(range(len(ids)))
+    means = []
+    shared = set(cells.loc[cells["cell"] == ids[0], "frame"]) & set(cells.loc[cells["cell"] == ids[1], "frame"])
+    for cid in ids:
+        g = cells[(cells["cell"] == cid) & cells["frame"].isin(shared)] if shared else cells[cells["cell"] == cid]
+        means.append(float(g["x"].mean()))
+    return list(np.argsort(means))
+
+
+# --------------------------------------------------------------------------- seeds and traces
+def _measured_seeds(summary, tracks, *, max_seeds):
+    """Measured co-moving tracks to seed from: (table particle, t_s, x_um, y_um; kind)."""
+    if summary.get("d_rbc_um") is not None and "x_gap_um" in tracks:
+        ids = [o["particle"] for o in summary.get("orbits") or []]
+        if not ids:
+            return None, "pair"
+        g = tracks[tracks["particle"].isin(ids)].dropna(subset=["x_gap_um"])
+        g = pd.DataFrame({"particle": g["particle"], "t_s": g["t_s"], "x": g["x_gap_um"], "y": g["y_gap_um"]})
+        kind = "pair"
+    elif "x_rel_um" in tracks:
+        g = tracks.dropna(subset=["x_rel_um", "vx_rel_mm_s"])
+        if not len(g):
+            return None, "single"
+        # the longest co-moving tracks: the tracers that pass the cell
+        n = g.groupby("particle")["t_s"].agg(lambda t: t.max() - t.min())
+        ids = list(n.sort_values(ascending=False).index[:max_seeds])
+        g = g[g["particle"].isin(ids)]
+        g = pd.DataFrame({"particle": g["particle"], "t_s": g["t_s"], "x": g["x_rel_um"], "y": g["y_rel_um"]})
+        kind = "single"
+    else:
+        return None, "none"
+    g = g[["particle", "t_s", "x", "y"]].sort_values(["particle", "t_s"])
+    keep = list(dict.fromkeys(g["particle"]))[:max_seeds]
+    return g[g["particle"].isin(keep)].rename(columns={"x": "x_um", "y": "y_um"}), kind
+
+
+def _trace(sol, seeds, durations, scale, *, three_d, n_samples=120):
+    """Trace seeds (m, 3) for their durations (s, at the measured speed), scaled flow.
+
+    The solution is at a mean flow of 1 mm/s; at ``scale`` times that flow a tracer
+    covers in time t what it covers in ``scale * t`` at the unit flow, so the seeds are
+    traced (all in one integration) for ``scale`` times the longest duration, times
+    are divided by ``scale``, and each tracer is cut at its own duration.
+    """
+    durations = np.maximum(np.asarray(durations, float), 1e-4)
+    tr = sol.trace(seeds, duration_s=float(durations.max()) * scale, frame="comoving", cell=0,
+                   n_samples=n_samples, zero_out_of_plane=None if three_d else "z")
+    tr["t_s"] = tr["t_s"] / scale
+    keep = tr["t_s"].to_numpy() <= durations[tr["seed"].to_numpy()] * (1 + 1e-9) + 1.0 / n_samples * durations.max()
+    return tr[keep].reset_index(drop=True)
+
+
+def _velocities(tr):
+    """vx along each simulated tracer from its sampled positions (mm/s)."""
+    out = []
+    for _, g in tr.groupby("particle", sort=False):
+        t = g["t_s"].to_numpy()
+        x = g["x_um"].to_numpy()
+        v = np.gradient(x, t) * 1e-3 if len(t) > 2 else np.full(len(t), np.nan)
+        out.append(pd.Series(v, index=g.index))
+    return pd.concat(out) if out else pd.Series(dtype=float)
+
+
+# --------------------------------------------------------------------------- compare
+def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=2.0, three_d=False):
+    """Simulate the scene an analysis shows and set the two side by side.
+
+    Parameters
+    ----------
+    analysis_or_dir : Analysis or path
+        What :func:`ptv.analyze_video` returned, or the directory ``ptv analyze`` wrote.
+    element_size_um : float, optional
+        Boundary-element size (um); None: the solver's default (about 1 % accuracy).
+    max_seeds : int
+        At most this many measured tracks seed virtual tracers.
+    orbit_turns : float
+        Full-orbit runs last this many measured (or simulated) periods.
+    three_d : bool
+        Trace the virtual tracers in 3D (z free) instead of in the central plane.
+
+    Returns
+    -------
+    Comparison
+    """
+    from ptv import bim
+    from ptv.analysis import bin_flow, orbit_periods, sigmoid_fits
+
+    summary, tracks, cells = _load(analysis_or_dir)
+    notes = []
+    scene, info = scene_from_analysis(summary, cells, notes=notes)
+    v_rbc = summary.get("v_rbc_mm_s")
+    if v_rbc is None or not math.isfinite(v_rbc) or v_rbc <= 0:
+        raise InputError("the analysis has no cell speed v_RBC: cannot scale the simulated flow")
+    sol = bim.solve(scene, element_size_um=element_size_um)
+    U = np.asarray(sol.cell_velocity_mm_s, float)
+    u_cell = float(U[0, 0])  # the reference cell of the co-moving frame (trailing of a pair)
+    if not math.isfinite(u_cell) or u_cell <= 0:
+        raise InputError("the simulated cell does not move downstream: cannot scale the flow")
+    scale = v_rbc / u_cell  # mean flow (mm/s) that gives the measured cell speed
+    simulation = {"cell_velocity_mm_s": (U * scale).tolist(), "mean_velocity_mm_s": scale,
+                  "d_rbc_um": info["d_rbc_um"], "element_size_um": element_size_um,
+                  "n_unknowns": int(sol.info["unknowns"]), "solve_time_s": float(sol.info["time_total_s"])}
+    if len(U) == 2:
+        rel = abs(U[1, 0] - U[0, 0]) / abs(U[0, 0])
+        simulation["speed_difference_rel"] = float(rel)
+        if rel > 0.01:
+            notes.append(f"the simulated cells move at speeds {100 * rel:.1f} % apart: the frozen pair "
+                         "would not keep its gap")
+
+    measured, kind = _measured_seeds(summary, tracks, max_seeds=max_seeds)
+    experiment = {"v_rbc_mm_s": v_rbc, "d_rbc_um": summary.get("d_rbc_um"),
+                  "period_s": summary.get("period_s"), "period_stderr_s": summary.get("period_stderr_s")}
+    sim_tracks = pd.DataFrame(columns=["particle", "run", "t_s", "x_um", "y_um", "z_um"])
+    difference = {}
+    if measured is None or not len(measured):
+        notes.append("no measured tracks to seed virtual tracers from")
+        measured = pd.DataFrame(columns=["particle", "t_s", "x_um", "y_um"])
+    else:
+        first = measured.groupby("particle", sort=False).first()
+        span = measured.groupby("particle", sort=False)["t_s"].agg(lambda t: float(t.max() - t.min()))
+        seeds = np.column_stack([first["x_um"], first["y_um"], np.zeros(len(first))])
+        if three_d:
+            notes.append("virtual tracers traced in 3D from the central plane (z = 0 at the start)")
+        runs = []
+        tr = _trace(sol, seeds, span.to_numpy(), scale, three_d=three_d)
+        tr["run"] = "track"
+        runs.append(tr)
+        if kind == "pair":
+            T_meas = summary.get("period_s") or float(2 * span.max())
+            tr = _trace(sol, seeds, np.full(len(seeds), orbit_turns * T_meas), scale, three_d=three_d,
+                        n_samples=240)
+            tr["run"] = "orbit"
+            runs.append(tr)
+        sim = pd.concat(runs, ignore_index=True)
+        sim["particle"] = np.asarray(first.index)[sim["seed"].to_numpy()]
+        sim_tracks = sim.drop(columns="seed")[["particle", "run", "t_s", "x_um", "y_um", "z_um"]]
+        t_rel = measured.groupby("particle")["t_s"].transform("min")
+        measured = measured.assign(t_s=measured["t_s"] - t_rel)
+        if kind == "pair":
+            meas_orbits = pd.DataFrame(summary.get("orbits") or []).set_index("particle")
+            sim_orbits = orbit_periods(sim_tracks[sim_tracks["run"] == "orbit"], x="x_um", y="y_um", t="t_s",
+                                       id="particle")
+            ok = sim_orbits[sim_orbits["success"]].set_index("particle")
+            per_seed = []
+            for pid, row in meas_orbits.iterrows():
+                t_sim = float(ok.at[pid, "period_s"]) if pid in ok.index else None
+                per_seed.append({"particle": pid, "period_measured_s": float(row["period_s"]),
+                                 "fraction_observed": float(row["fraction_observed"]),
+                                 "period_simulated_s": t_sim,
+                                 "ratio": None if t_sim is None else float(row["period_s"]) / t_sim})
+            simulation["orbits"] = [{"particle": p, "period_s": float(r.period_s)} for p, r in ok.iterrows()]
+            simulation["period_s"] = float(np.median(ok["period_s"])) if len(ok) else None
+            difference["period_ratio"] = per_seed
+            ratios = [p["ratio"] for p in per_seed if p["ratio"] is not None]
+            difference["period_ratio_median"] = float(np.median(ratios)) if ratios else None
+            if simulation["period_s"] and experiment["period_s"]:
+                difference["summary_period_ratio"] = experiment["period_s"] / simulation["period_s"]
+        else:
+            sim_track_run = sim_tracks[sim_tracks["run"] == "track"].copy()
+            sim_track_run["vx_rel_mm_s"] = _velocities(sim_track_run)
+            fits = sigmoid_fits(sim_track_run.dropna(subset=["vx_rel_mm_s"]), t="t_s", v="vx_rel_mm_s",
+                                id="particle")
+            meas = tracks[tracks["particle"].isin(first.index)].dropna(subset=["vx_rel_mm_s"])
+            meas_fits = sigmoid_fits(meas, t="t_s", v="vx_rel_mm_s", id="particle")
+            simulation["sigmoid"] = _sigmoid_summary(fits)
+            experiment["sigmoid"] = _sigmoid_summary(meas_fits)
+            both = meas_fits[meas_fits["success"]].merge(fits[fits["success"]], on="particle",
+                                                         suffixes=("_meas", "_sim"))
+            if len(both):
+                difference["sigmoid_amplitude_ratio_median"] = float(np.median(
+                    both["amplitude_mm_s_meas"] / both["amplitude_mm_s_sim"]))
+                difference["sigmoid_width_ratio_median"] = float(np.median(both["width_s_meas"] / both["width_s_sim"]))
+
+    # the co-moving field, measured (binned) against simulated, where both have data
+    plane, flow = None, None
+    xcol, ycol = ("x_gap_um", "y_gap_um") if kind == "pair" and "x_gap_um" in tracks else ("x_rel_um", "y_rel_um")
+    vel = tracks.dropna(subset=[xcol, ycol, "vx_rel_mm_s", "vy_rel_mm_s"]) if xcol in tracks else tracks.iloc[:0]
+    if len(vel) >= 10:
+        xr = np.nanpercentile(vel[xcol], [1, 99])
+        yr = np.nanpercentile(vel[ycol], [1, 99])
+        if xr[1] > xr[0] and yr[1] > yr[0]:
+            nx = int(np.clip(np.ceil((xr[1] - xr[0]) / 0.5), 4, 60))
+            ny = int(np.clip(np.ceil((yr[1] - yr[0]) / 0.5), 4, 30))
+            flow = bin_flow(vel[xcol], vel[ycol], vel["vx_rel_mm_s"], vel["vy_rel_mm_s"], bins=(nx, ny),
+                            range=(tuple(xr), tuple(yr)))
+            # the measured co-moving velocity is relative to the nearest cell; the
+            # simulation's to cell 0: for a pair, gap tracers are between both, at one speed
+            xc, yc = np.meshgrid(flow.x_centres_um, flow.y_centres_um)
+            pts = np.column_stack([xc.ravel(), yc.ravel(), np.zeros(xc.size)])
+            v_sim = (sol.velocity(pts) - U[0]) * scale
+            v_sim = v_sim.reshape(xc.shape + (3,))
+            have = flow.count >= _MIN_BIN_COUNT
+            du = np.hypot(flow.vx_mean - v_sim[..., 0], flow.vy_mean - v_sim[..., 1])[have]
+            if du.size:
+                rms = float(np.sqrt(np.mean(du**2)))
+                difference["velocity_rms_mm_s"] = rms
+                difference["velocity_rms_rel"] = rms / v_rbc
+                difference["velocity_bins"] = int(du.size)
+    # the central plane, for the streamline figure
+    ext = _plane_extent(scene, measured)
+    gx = np.arange(ext[0], ext[1] + 1e-9, 0.2)  # 0.2 um: the cells' outlines drawn smoothly
+    gy = np.linspace(ext[2], ext[3], int(np.ceil((ext[3] - ext[2]) / 0.2)) + 1)
+    plane = sol.field(gx, gy, plane="xy", frame="comoving", cell=0, zero_out_of_plane=True)
+    plane[["vx_mm_s", "vy_mm_s", "vz_mm_s"]] *= scale
+
+    summary_out = {"scene": info, "experiment": experiment, "simulation": simulation, "difference": difference,
+                   "notes": notes, "analysis": {"video": summary.get("video"), "n_frames": summary.get("n_frames")}}
+    return Comparison(summary=summary_out, measured=measured, simulated=sim_tracks, plane=plane, flow_map=flow)
+
+
+def _sigmoid_summary(fits):
+    ok = fits[fits["success"]] if len(fits) else fits
+    return {"n_fitted": int(len(ok)), "n_tracks": int(len(fits)),
+            "median_amplitude_mm_s": float(ok["amplitude_mm_s"].abs().median()) if len(ok) else None,
+            "median_width_s": float(ok["width_s"].median()) if len(ok) else None}
+
+
+def _plane_extent(scene, measured):
+    """(x0, x1, y0, y1) of the figure's plane: the cells with 3 um around, the channel width."""
+    lo = np.min([c.shape.extent()[0] + c.position_um for c in scene.cells], axis=0)
+    hi = np.max([c.shape.extent()[1] + c.position_um for c in scene.cells], axis=0)
+    x0, x1 = lo[0] - 3.0, hi[0] + 3.0
+    if len(measured):
+        x0 = min(x0, float(measured["x_um"].min()))
+        x1 = max(x1, float(measured["x_um"].max()))
+    if scene.channel is not None:
+        half = 0.5 * scene.channel.width_um - 0.05
+    else:
+        half = max(abs(lo[1]), abs(hi[1])) + 2.0
+    return x0, x1, -half, half
+
+
+# --------------------------------------------------------------------------- figures
+def _figures(comp, folder):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    folder.mkdir()
+    plane = comp.plane
+    if plane is not None and len(plane):
+        xs = np.unique(plane["x_um"])
+        ys = np.unique(plane["y_um"])
+        shape = (len(ys), len(xs))
+        u = plane["vx_mm_s"].to_numpy().reshape(shape)
+        v = plane["vy_mm_s"].to_numpy().reshape(shape)
+        inside = plane["in_cell"].to_numpy().reshape(shape) >= 0
+        u = np.where(inside, np.nan, u)
+        v = np.where(inside, np.nan, v)
+        width = xs[-1] - xs[0]
+        height = ys[-1] - ys[0]
+        fig, axes = plt.subplots(2, 1, figsize=(min(12, 2 + 0.5 * width), 2 * (1.2 + 0.5 * height)),
+                                 sharex=True, sharey=True, constrained_layout=True)
+        speed = np.hypot(u, v)
+        ax = axes[0]
+        m = ax.pcolormesh(xs, ys, speed, shading="nearest", cmap="viridis")
+        ax.streamplot(xs, ys, u, v, color="w", density=1.2, linewidth=0.6, arrowsize=0.6)
+        ax.contour(xs, ys, inside.astype(float), levels=[0.5], colors="k", linewidths=1.0)
+        ax.set_title("simulated central plane (co-moving): streamlines over the speed")
+        fig.colorbar(m, ax=ax, label="|u - U_cell| (mm/s)")
+        ax = axes[1]
+        ax.contour(xs, ys, inside.astype(float), levels=[0.5], colors="k", linewidths=1.0)
+        for _, g in comp.measured.groupby("particle"):
+            ax.plot(g["x_um"], g["y_um"], lw=0.8)
+        ax.set_title("measured co-moving trajectories (same scale)")
+        for a in axes:
+            a.set_aspect("equal")
+            a.set_xlim(xs[0], xs[-1])
+            a.set_ylim(ys[0], ys[-1])
+            a.set_ylabel("y (um)")
+        axes[1].set_xlabel("x (um)")
+        fig.savefig(folder / "streamlines.png", dpi=120)
+        plt.close(fig)
+    sim = comp.simulated
+    if len(sim) and (sim["run"] == "orbit").any():
+        fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+        for _, g in sim[sim["run"] == "orbit"].groupby("particle"):
+            ax.plot(g["x_um"], g["y_um"], color="0.6", lw=0.8)
+        for _, g in comp.measured.groupby("particle"):
+            ax.plot(g["x_um"], g["y_um"], lw=1.2)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x from the gap centre (um)")
+        ax.set_ylabel("y (um)")
+        ax.set_title("orbits: simulated (grey) and measured (colour)")
+        fig.savefig(folder / "orbits.png", dpi=120)
+        plt.close(fig)

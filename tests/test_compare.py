@@ -1,0 +1,143 @@
+"""ptv.compare: the scene from a measurement, simulated, side by side.
+
+The closed loop here is at the level of tracks: the "measurement" is made by
+``ptv.bim`` itself (a croissant pair at d = 8 um in the 12 x 10 um duct, tracers
+traced in the central plane at a mean flow of 2.5 mm/s), written as an analysis
+would be (cells table, co-moving tracks, summary).  ``compare`` must rebuild the
+same scene from that table, find the mean flow that gives the measured v_RBC, and
+give back the measured periods (ratio 1) and the measured field (RMS difference ~0).
+"""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ptv import bim
+from ptv.analysis import orbit_periods
+from ptv.cli import main
+from ptv.compare import compare, scene_from_analysis
+from ptv.errors import InputError
+from ptv.pipeline import Analysis
+
+UM = 0.23       # um per px of the fake acquisition
+FPS = 9000.0
+H = 1.5         # element size (um): coarse, for speed; both sides use it, so the loop is exact
+MEAN = 2.5      # the "experiment's" mean flow (mm/s); compare must find it from v_RBC
+GAP = 8.0
+
+
+def _outline_px(shape, position):
+    rear, front = shape.axis_extent()
+    lo, hi = shape.extent()
+    x = position[0]
+    return {"nose_x": (x + front) / UM, "rear_x": (x + rear) / UM, "tail_x": (x + lo[0]) / UM,
+            "extent_y": (hi[1] - lo[1]) / UM, "x": (x + shape.centroid()[0]) / UM}
+
+
+@pytest.fixture(scope="module")
+def measured():
+    shape = bim.croissant()
+    scene = bim.pair_scene(shape, GAP, mean_velocity_mm_s=1.0)
+    sol = bim.solve(scene, element_size_um=H)
+    u1 = sol.cell_velocity_mm_s[0, 0]
+    seeds = np.array([[1.5, 2.2, 0.0], [-1.5, -2.2, 0.0], [0.0, 3.0, 0.0], [1.0, -3.2, 0.0]])
+    # at MEAN times the unit flow, the tracers cover in t what they cover in MEAN * t
+    tr = sol.trace(seeds, 0.25, zero_out_of_plane="z", n_samples=400)
+    tr["t_s"] = tr["t_s"] / MEAN
+    tr = tr.rename(columns={"seed": "particle", "x_um": "x_gap_um", "y_um": "y_gap_um"})
+    # the co-moving velocities, as the pipeline gives them (relative to the cells)
+    pts = tr[["x_gap_um", "y_gap_um", "z_um"]].to_numpy()
+    vel = (sol.velocity(pts) - sol.cell_velocity_mm_s[0]) * MEAN
+    tracks = tr.assign(pair=0, frame=np.rint(tr["t_s"] * FPS).astype(int), vx_rel_mm_s=vel[:, 0],
+                       vy_rel_mm_s=vel[:, 1], x_rel_um=tr["x_gap_um"], y_rel_um=tr["y_gap_um"])
+    orbits = orbit_periods(tr, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
+    ok = orbits[orbits["success"]]
+    rows = []
+    for cid, cell in enumerate(scene.cells):
+        o = _outline_px(shape, cell.position_um)
+        rows += [dict(frame=f, cell=cid, y=0.0, partial=False, merged=False, **o) for f in range(50)]
+    cells = pd.DataFrame(rows)
+    summary = {"n_frames": 50, "fps": FPS, "um_per_px": UM, "cells": [
+        {"cell": 0, "v_mm_s": MEAN * u1, "shape": "croissant"}, {"cell": 1, "v_mm_s": MEAN * u1, "shape": "croissant"}],
+        "v_rbc_mm_s": float(MEAN * u1), "d_rbc_um": GAP,
+        "orbits": ok[["particle", "period_s", "fraction_observed"]].to_dict("records"),
+        "period_s": float(np.median(ok["period_s"])), "period_stderr_s": 0.0, "notes": [], "scene": "pair"}
+    return Analysis(cells=cells, tracks=tracks, summary=summary), ok
+
+
+@pytest.fixture(scope="module")
+def compared(measured):
+    analysis, _ = measured
+    return compare(analysis, element_size_um=H, max_seeds=4)
+
+
+def test_scene_rebuilt_from_the_measurement(measured):
+    analysis, _ = measured
+    scene, info = scene_from_analysis(analysis.summary, analysis.cells)
+    assert len(scene.cells) == 2 and all(c.free for c in scene.cells)
+    # the cells' outline is the model's own: no stretch (to float precision of the table)
+    for fit in info["cells"]:
+        assert fit["class"] == "croissant"
+        assert fit["stretch"] == pytest.approx([1, 1, 1], abs=1e-9)
+    # the gap on the axis is the measured one
+    _, front = scene.cells[0].shape.axis_extent()
+    rear, _ = scene.cells[1].shape.axis_extent()
+    gap = (scene.cells[1].position_um[0] + rear) - (scene.cells[0].position_um[0] + front)
+    assert gap == pytest.approx(GAP, abs=1e-9)
+    assert scene.channel is not None and scene.channel.width_um == 12.0
+
+
+def test_the_mean_flow_that_gives_the_measured_cell_speed(compared, measured):
+    analysis, _ = measured
+    sim = compared.summary["simulation"]
+    # Stokes flow is linear: the scaled simulated cell speed is the measured one exactly
+    assert sim["cell_velocity_mm_s"][0][0] == pytest.approx(analysis.summary["v_rbc_mm_s"], rel=1e-9)
+    # the same scene at the same resolution: the mean flow is the one that made the data
+    assert sim["mean_velocity_mm_s"] == pytest.approx(MEAN, rel=1e-6)
+
+
+def test_periods_come_back(compared, measured):
+    _, ok = measured
+    ratios = [p["ratio"] for p in compared.summary["difference"]["period_ratio"]]
+    assert len(ratios) == len(ok) >= 3
+    # the virtual tracers start at the first sample of the measured track and see the
+    # same field: only the orbit fits of two samplings of one loop differ (< 2 %)
+    assert np.allclose(ratios, 1.0, atol=0.02), ratios
+
+
+def test_field_difference_is_small(compared):
+    diff = compared.summary["difference"]
+    assert diff["velocity_bins"] >= 10
+    # measured velocities are the simulation's own at the sample points; binned means
+    # differ from the value at the bin centre by the field's variation over a 0.5 um bin
+    assert diff["velocity_rms_rel"] < 0.05
+
+
+def test_cli_writes_compare_json_and_figures(measured, tmp_path):
+    analysis, _ = measured
+    src = analysis.save(tmp_path / "analysis", figures=False)
+    out = tmp_path / "cmp"
+    assert main(["-q", "compare", str(src), "-o", str(out), "--element-size-um", str(H), "--max-seeds", "2"]) == 0
+    s = json.loads((out / "compare.json").read_text())
+    assert {"scene", "experiment", "simulation", "difference"} <= set(s)
+    for key in ("v_rbc_mm_s", "d_rbc_um", "period_s"):
+        assert key in s["experiment"]
+    for key in ("cell_velocity_mm_s", "mean_velocity_mm_s", "d_rbc_um", "period_s"):
+        assert key in s["simulation"]
+    for name in ("streamlines.png", "orbits.png"):
+        assert (out / "figures" / name).stat().st_size > 10_000
+
+
+def test_bad_input(tmp_path, capsys, measured):
+    assert main(["compare", str(tmp_path), "-o", str(tmp_path / "o")]) == 2
+    assert "not an analysis directory" in capsys.readouterr().err
+    analysis, _ = measured
+    no_cells = dict(analysis.summary, cells=[], d_rbc_um=None)
+    with pytest.raises(InputError, match="no cells"):
+        compare(Analysis(cells=analysis.cells.iloc[:0], tracks=analysis.tracks, summary=no_cells))
+    no_scale = dict(analysis.summary, um_per_px=None)
+    with pytest.raises(InputError, match="pixel size"):
+        compare(Analysis(cells=analysis.cells, tracks=analysis.tracks, summary=no_scale))
+    assert main(["compare", str(tmp_path), "-o", str(tmp_path / "o"), "--element-size-um", "-1"]) == 2
