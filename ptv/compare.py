@@ -26,7 +26,7 @@ import pandas as pd
 
 from ptv.errors import InputError
 
-__all__ = ["Comparison", "compare", "scene_from_analysis"]
+__all__ = ["CampaignComparison", "Comparison", "compare", "scene_from_analysis"]
 
 _MIN_BIN_COUNT = 3  # bins of the measured flow map with fewer samples are not compared
 
@@ -70,6 +70,36 @@ class Comparison:
                 fh.write("\n")
             self.simulated.to_parquet(tmp / "simulated_tracks.parquet", index=False)
             _figures(self, tmp / "figures")
+        return directory
+
+
+@dataclasses.dataclass
+class CampaignComparison:
+    """:func:`compare` of a ``ptv batch`` output: one :class:`Comparison` per pair video.
+
+    ``summary`` (as the campaign's compare.json) holds ``videos`` (per video: its
+    output name, status, the experiment's and the simulation's d_RBC, v_RBC and period
+    or the reason it was not compared) and ``period_law``: the measured and simulated
+    (d_RBC, T) points, for T(d_RBC) measured beside simulated (the paper's Fig. 4).
+    """
+
+    summary: dict
+    videos: dict
+
+    def save(self, directory):
+        """``compare.json``, ``figures/period_law.png`` and one folder per compared video."""
+        from ptv.io import atomic_directory
+        from ptv.pipeline import _jsonable
+
+        directory = Path(directory)
+        with atomic_directory(directory) as tmp:
+            with open(tmp / "compare.json", "w") as fh:
+                json.dump(_jsonable(self.summary), fh, indent=2, allow_nan=False)
+                fh.write("\n")
+            for name, comp in self.videos.items():
+                comp.save(tmp / name)
+            (tmp / "figures").mkdir()
+            _campaign_figure(self.summary, tmp / "figures" / "period_law.png")
         return directory
 
 
@@ -332,6 +362,9 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
     from ptv import bim
     from ptv.analysis import bin_flow, orbit_periods, sigmoid_fits
 
+    if not hasattr(analysis_or_dir, "summary") and (Path(analysis_or_dir) / "campaign.parquet").is_file():
+        return _compare_campaign(Path(analysis_or_dir), element_size_um=element_size_um, max_seeds=max_seeds,
+                                 orbit_turns=orbit_turns, three_d=three_d)
     summary, tracks, cells = _load(analysis_or_dir)
     notes = []
     scene, info = scene_from_analysis(summary, cells, notes=notes)
@@ -453,6 +486,69 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
     summary_out = {"scene": info, "experiment": experiment, "simulation": simulation, "difference": difference,
                    "notes": notes, "analysis": {"video": summary.get("video"), "n_frames": summary.get("n_frames")}}
     return Comparison(summary=summary_out, measured=measured, simulated=sim_tracks, plane=plane, flow_map=flow)
+
+
+def _compare_campaign(folder, **options):
+    """Each ok pair video of a ``ptv batch`` output, compared; the campaign's T(d_RBC) points."""
+    try:
+        table = pd.read_parquet(folder / "campaign.parquet")
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{folder}: cannot read campaign.parquet ({exc})") from None
+    if "output" not in table or "status" not in table:
+        raise InputError(f"{folder}/campaign.parquet is not a ptv batch table (no output/status columns)")
+    videos, rows = {}, []
+    for r in table.itertuples(index=False):
+        row = {"video": getattr(r, "video", None), "output": r.output}
+        if r.status != "ok" or not isinstance(r.output, str):
+            rows.append(dict(row, compared=False, reason=f"video {r.status}"))
+            continue
+        if (getattr(r, "n_cells", 0) or 0) < 1:
+            rows.append(dict(row, compared=False, reason="no cells"))
+            continue
+        try:
+            comp = compare(folder / r.output, **options)
+        except InputError as exc:
+            rows.append(dict(row, compared=False, reason=str(exc)))
+            continue
+        videos[r.output] = comp
+        exp, sim = comp.summary["experiment"], comp.summary["simulation"]
+        rows.append(dict(row, compared=True, reason=None, v_rbc_mm_s=exp["v_rbc_mm_s"], d_rbc_um=exp["d_rbc_um"],
+                         period_measured_s=exp.get("period_s"), period_simulated_s=sim.get("period_s"),
+                         mean_velocity_mm_s=sim["mean_velocity_mm_s"]))
+    if not videos:
+        raise InputError(f"{folder}: no video of the campaign could be compared (no analysed cells)")
+    pairs = [r for r in rows if r.get("compared") and r.get("d_rbc_um") is not None]
+    summary = {"n_videos": len(rows), "n_compared": len(videos), "videos": rows,
+               "period_law": {"d_rbc_um": [r["d_rbc_um"] for r in pairs],
+                              "v_rbc_mm_s": [r["v_rbc_mm_s"] for r in pairs],
+                              "period_measured_s": [r["period_measured_s"] for r in pairs],
+                              "period_simulated_s": [r["period_simulated_s"] for r in pairs]}}
+    return CampaignComparison(summary=summary, videos=videos)
+
+
+def _campaign_figure(summary, path):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    law = summary["period_law"]
+    fig, ax = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
+    d = np.array(law["d_rbc_um"], float)
+    v = np.array(law["v_rbc_mm_s"], float)
+    tm = np.array([np.nan if x is None else x for x in law["period_measured_s"]], float)
+    ts = np.array([np.nan if x is None else x for x in law["period_simulated_s"]], float)
+    sc = ax.scatter(d, 1e3 * tm, c=v, cmap="viridis", marker="o", label="measured")
+    order = np.argsort(d)
+    ax.plot(d[order], 1e3 * ts[order], "k--", marker="x", label="simulated (same scene)")
+    if len(d):
+        fig.colorbar(sc, ax=ax, label="v_RBC (mm/s)")
+    ax.set_xlabel("d_RBC (um)")
+    ax.set_ylabel("T (ms)")
+    ax.set_title("orbit period against the gap: measured and simulated")
+    ax.legend()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def _sigmoid_summary(fits):

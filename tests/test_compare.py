@@ -141,3 +141,27 @@ def test_bad_input(tmp_path, capsys, measured):
     with pytest.raises(InputError, match="pixel size"):
         compare(Analysis(cells=analysis.cells, tracks=analysis.tracks, summary=no_scale))
     assert main(["compare", str(tmp_path), "-o", str(tmp_path / "o"), "--element-size-um", "-1"]) == 2
+
+
+def test_a_campaign_is_compared_video_by_video(measured, tmp_path):
+    analysis, _ = measured
+    out = tmp_path / "campaign"
+    analysis.save(out / "pair_d8", figures=False)
+    # the campaign table as ptv batch writes it (DESIGN.md): one ok pair, one failed video
+    pd.DataFrame({"video": ["pair_d8.avi", "broken.avi"], "status": ["ok", "failed"],
+                  "reason": [None, "truncated"], "cached": [False, False], "output": ["pair_d8", None],
+                  "n_frames": [50, None], "scene": ["pair", None], "n_cells": [2, None],
+                  "v_rbc_mm_s": [analysis.summary["v_rbc_mm_s"], None], "d_rbc_um": [GAP, None],
+                  "period_s": [analysis.summary["period_s"], None]}).to_parquet(out / "campaign.parquet")
+    res = compare(out, element_size_um=H, max_seeds=2)
+    s = res.summary
+    assert s["n_videos"] == 2 and s["n_compared"] == 1
+    assert [v["compared"] for v in s["videos"]] == [True, False]
+    assert s["period_law"]["d_rbc_um"] == [GAP]
+    # the seeded orbits come back with their measured periods (the closed loop above)
+    ratios = [p["ratio"] for p in res.videos["pair_d8"].summary["difference"]["period_ratio"] if p["ratio"]]
+    assert len(ratios) >= 2 and np.allclose(ratios, 1.0, atol=0.02)
+    assert s["period_law"]["period_simulated_s"][0] is not None
+    saved = res.save(tmp_path / "cmp")
+    assert (saved / "pair_d8" / "compare.json").is_file()
+    assert (saved / "figures" / "period_law.png").stat().st_size > 10_000
