@@ -241,11 +241,16 @@ def scene_from_analysis(summary, cells, *, notes=None):
         fits.append(fit)
     # the channel: from the walls and the acquisition's depth; none seen, none modelled
     walls = summary.get("walls_px")
-    no_walls = any("no channel walls" in str(n) for n in summary.get("notes", [])) and not walls
+    found = isinstance(walls, dict) and walls.get("top") is not None and walls.get("bottom") is not None
+    if isinstance(walls, dict):
+        no_walls = not found
+    else:  # an analysis written before summary.json had walls_px: its notes say
+        no_walls = any("no channel walls" in str(n) for n in summary.get("notes", []))
     depth = _acquisition_value(summary, "channel_depth_um", 10.0)
     width = _acquisition_value(summary, "channel_width_um", 12.0)
-    if isinstance(walls, dict) and walls.get("top") is not None and walls.get("bottom") is not None:
-        width = abs(float(walls["bottom"]) - float(walls["top"])) * um
+    if found:
+        tilt = float(walls.get("tilt") or 0.0)
+        width = abs(float(walls["bottom"]) - float(walls["top"])) * um / math.sqrt(1.0 + tilt**2)
     channel = None if no_walls else bim.Channel.rectangular(width_um=width, depth_um=depth)
     if no_walls:
         notes.append("no channel walls in the video: unbounded flow")
@@ -267,7 +272,7 @@ def scene_from_analysis(summary, cells, *, notes=None):
                       viscosity_mpa_s=_acquisition_value(summary, "viscosity_mpa_s", 1.2))
     info = {"n_cells": len(cells_bim), "cells": fits, "d_rbc_um": summary.get("d_rbc_um") if len(shapes) == 2 else None,
             "channel": None if channel is None else {"width_um": width, "depth_um": depth,
-                                                     "width_from": "walls" if walls else "acquisition"},
+                                                     "width_from": "walls" if found else "acquisition"},
             "frame": "gap centre at x = 0" if len(shapes) == 2 else "cell centroid at x = 0"}
     return scene, info
 
