@@ -10,22 +10,27 @@ def register(subparsers):
         "analyze", help="cells, tracer tracks in the co-moving frame, orbits and periods of a video",
         description="Analyze a high-speed video: cell positions, shapes and speeds; sub-pixel tracer "
                     "trajectories in the co-moving frame; sigmoid fits, orbits and periods. Writes "
-                    "DIR/summary.json, DIR/tracks.parquet, DIR/cells.parquet and DIR/figures/.")
+                    "DIR/summary.json, DIR/tracks.parquet, DIR/cells.parquet, DIR/figures/ and DIR/report.html. "
+                    "Lengths in um (px where the option says so), times in s, velocities in mm/s.")
     p.add_argument("video", help="video file, TIFF stack or folder of frames")
     add_acquisition_options(p)
-    p.add_argument("--diameter", type=float, default=None,
-                   help="tracer feature size in px (default: from the sidecar, else about 1 um)")
+    p.add_argument("--diameter", type=float, default=None, metavar="PX",
+                   help="tracer feature size in px (default: the sidecar's tracer_diameter_px, else about 1 um, "
+                        "odd, at least 5 px)")
     p.add_argument("--polarity", choices=("auto", "bright", "dark"), default=None,
-                   help="tracers brighter or darker than the background (default: sidecar, else auto)")
-    p.add_argument("--search-range", type=float, default=None, dest="search_range",
-                   help="linking radius in px around the predicted position (default: automatic)")
-    p.add_argument("--memory", type=int, default=3, help="frames a tracer may be missed (default 3)")
-    p.add_argument("--no-cells", action="store_true", help="tracers only: no cell detection")
-    p.add_argument("--processes", type=int, default=None,
+                   help="tracers brighter or darker than the background (default: the sidecar's, else auto)")
+    p.add_argument("--search-range", type=float, default=None, dest="search_range", metavar="PX",
+                   help="linking radius in px around the predicted position (default: 3 px plus half the "
+                        "fastest cell's step per frame)")
+    p.add_argument("--memory", type=int, default=3, metavar="FRAMES",
+                   help="frames a tracer may be missed and its track continued (default: 3)")
+    p.add_argument("--no-cells", action="store_true", help="tracers only: no cell detection (default: off)")
+    p.add_argument("--processes", type=int, default=None, metavar="N",
                    help="worker processes for the per-frame detection (default: the cores, at most 4; "
                         "1: none). The results do not depend on it")
-    p.add_argument("--no-figures", action="store_true", help="skip DIR/figures/")
-    p.add_argument("-o", "--output", required=True, help="output directory")
+    p.add_argument("--no-figures", action="store_true",
+                   help="skip DIR/figures/ and the figures of DIR/report.html (default: off)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (required)")
     p.set_defaults(func=run)
 
 

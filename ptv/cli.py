@@ -37,12 +37,14 @@ class _Parser(argparse.ArgumentParser):
 
 def add_acquisition_options(parser):
     """Options every video-reading subcommand shares (acquisition overrides)."""
-    parser.add_argument("--fps", type=float, default=None,
-                        help="acquisition frame rate (frames/s); overrides the sidecar and the container")
-    parser.add_argument("--um-per-px", type=float, default=None, dest="um_per_px",
-                        help="pixel size in the object plane (um/px); overrides the sidecar")
+    parser.add_argument("--fps", type=float, default=None, metavar="F",
+                        help="acquisition frame rate in frames/s (default: the sidecar's, else the container's "
+                             "rate with a warning: it may be a playback rate)")
+    parser.add_argument("--um-per-px", type=float, default=None, dest="um_per_px", metavar="S",
+                        help="pixel size in the object plane in um/px (default: the sidecar's; required)")
     parser.add_argument("--channel", type=int, choices=(0, 1, 2), default=None,
-                        help="colour files: use the red (0), green (1) or blue (2) channel instead of luminance")
+                        help="colour files: use the red (0), green (1) or blue (2) channel "
+                             "(default: luminance)")
 
 
 def build_parser():
@@ -54,7 +56,22 @@ def build_parser():
     sub.required = True
     for name in SUBCOMMANDS:
         importlib.import_module(name).register(sub)
+    for command in sub.choices.values():
+        _add_global_options(command)
     return parser
+
+
+def _add_global_options(parser):
+    """-q/--quiet and --debug where users type them, after the subcommand too.
+
+    SUPPRESS as default: the subcommand's parser adds the attribute only when the option
+    is given, so it does not reset one given before the subcommand.
+    """
+    options = parser.add_argument_group("general options")
+    options.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                         help="no progress bars (also: PTV_QUIET=1)")
+    options.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                         help="show the traceback of internal errors")
 
 
 def _version():
