@@ -82,53 +82,10 @@ class Analysis:
         return directory
 
     def _figures(self, folder):
-        import matplotlib
+        """The run's figures as PNG files in ``folder``; returns ``{name: title}`` in reading order."""
+        from ptv._figures import save_figures
 
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-
-        from ptv import plot
-
-        folder.mkdir()
-        s = self.summary
-        um = s["um_per_px"]
-
-        def save(ax, name):
-            ax.figure.savefig(folder / f"{name}.png", dpi=120)
-            plt.close(ax.figure)
-
-        if len(self.tracks):
-            comoving = "x_rel_um" in self.tracks and self.tracks["x_rel_um"].notna().any()
-            if comoving:
-                ax = plot.trajectories(self.tracks.dropna(subset=["x_rel_um"]), x="x_rel_um", y="y_rel_um")
-                ax.set_title("tracer trajectories in the co-moving frame of the nearest cell")
-            else:
-                ax = plot.trajectories(self.tracks, background=self.background, um_per_px=um)
-                ax.set_title("tracer trajectories (lab frame)")
-            save(ax, "trajectories")
-        sig = self.results.get("sigmoid_fits")
-        if sig:
-            ax = plot.relative_velocity(self.tracks, sig)
-            ax.set_title("relative velocity of tracers passing the cell, with sigmoid fits")
-            save(ax, "relative_velocity")
-        orbits = self.results.get("orbits")
-        if orbits is not None and len(orbits):
-            trapped = self.tracks[self.tracks["particle"].isin(orbits["particle"])]
-            ax = plot.orbits(trapped, orbits[orbits["success"]])
-            ax.set_title("tracers trapped between the cells")
-            save(ax, "orbits")
-        law = self.results.get("period_law")
-        if law is not None and law:
-            ax = plot.period_law(law.d_um, law.T_s, law)
-            save(ax, "period_law")
-        flow = self.results.get("flow_map")
-        if flow is not None:
-            ax = plot.flow_map(flow)
-            ax.set_title("co-moving velocity field")
-            save(ax, "flow_map")
-        if len(self.cells):
-            ax = plot.cell_positions(self.cells, fps=s["fps"])
-            save(ax, "cells")
+        return save_figures(self, folder)
 
 
 def _jsonable(obj):
@@ -309,6 +266,9 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     elif len(cell_summary) >= 2:
         notes.append("two cells but no tracers between them: no orbit analysis")
     timings["analysis_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    results["view"] = _view(video, cell_table, cell_stage, acq)
+    timings["view_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
 
     summary = {
@@ -340,6 +300,18 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
             summary[key.replace("_summary", "")] = results.pop(key)
     background = cell_stage.background if cell_stage else None
     return Analysis(cells=cell_table, tracks=tracks, summary=summary, results=results, background=background)
+
+
+def _view(video, cell_table, cell_stage, acq):
+    """The cells as seen in their co-moving frame, for Fig. 1a and the flow maps (or None)."""
+    from ptv._view import comoving_view
+    from ptv.track._comoving import pair_gaps
+
+    if cell_stage is None or len(cell_table) == 0:
+        return None
+    motion = _motion(cell_table, acq)
+    return comoving_view(video, cell_table, motion, background=cell_stage.background, walls=cell_stage.walls,
+                         pairs=pair_gaps(motion), um_per_px=acq.um_per_px, fps=acq.fps)
 
 
 class _ChunkWork:
