@@ -64,7 +64,7 @@ class Analysis:
     background: np.ndarray | None = None
 
     def save(self, directory, *, figures=True):
-        """Write summary.json, tracks.parquet, cells.parquet and figures/ into ``directory``.
+        """Write summary.json, tracks.parquet, cells.parquet, figures/ and report.html into ``directory``.
 
         Everything is written into a temporary sibling first and moved in file by
         file at the end, so a failure leaves what was there before untouched.
@@ -77,8 +77,10 @@ class Analysis:
                 fh.write("\n")
             self.tracks.to_parquet(tmp / "tracks.parquet", index=False)
             self.cells.to_parquet(tmp / "cells.parquet", index=False)
-            if figures:
-                self._figures(tmp / "figures")
+            captions = self._figures(tmp / "figures") if figures else None
+            from ptv.report import write_report
+
+            write_report(tmp, _jsonable(self.summary), captions)
         return directory
 
     def _figures(self, folder):
@@ -294,6 +296,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "scene": "pair" if len(cell_summary) >= 2 else ("single cell" if cell_summary else "no cells"),
         "notes": notes,
         "timings_s": timings,
+        "acquisition": {**acq.to_dict(), "sources": dict(acq.sources)},
     }
     for key in ("sigmoid_summary", "reversal_summary"):
         if key in results:

@@ -18,12 +18,17 @@ def _axes(ax, figsize=(7, 3)):
     return ax
 
 
-def _figsize(width_um, height_um, *, width_in=7.5, extra_in=(0.0, 1.0)):
+def _figsize(width_um, height_um, *, width_in=7.5, extra_in=(0.0, 1.0), max_height_in=5.0):
     """A figure size whose data area keeps the aspect of ``width_um x height_um`` (plus room
-    for labels and a colour bar, ``extra_in`` = (width, height) in inches)."""
+    for labels and a colour bar, ``extra_in`` = (width, height) in inches); a tall map is
+    made narrower rather than taller than ``max_height_in``."""
     aspect = max(height_um, 1e-9) / max(width_um, 1e-9)
     w = width_in - extra_in[0]
-    return (width_in, float(min(max(w * aspect + extra_in[1], 1.8), 9.0)))
+    h = w * aspect + extra_in[1]
+    if h > max_height_in:
+        w = (max_height_in - extra_in[1]) / aspect
+        return (float(w + extra_in[0]), float(max_height_in))
+    return (width_in, float(max(h, 1.8)))
 
 
 def _view_frame(ax, view, *, walls=True, outlines=True, color="w"):
