@@ -81,7 +81,7 @@ def cell_view(view, tracks=None, *, max_tracks=80, min_points=10, ax=None):
         import matplotlib as mpl
 
         colors = mpl.colormaps["turbo"](np.linspace(0.05, 0.95, max(len(keep), 1)))
-        for c, (pid, g) in zip(colors, _tracks(tv[tv["particle"].isin(keep)].sort_values("frame"), "particle")):
+        for c, (_, g) in zip(colors, _tracks(tv[tv["particle"].isin(keep)].sort_values("frame"), "particle")):
             ax.plot(g["x_view_um"], g["y_view_um"], "-", color=c, lw=0.8, alpha=0.9, zorder=2)
     _view_frame(ax, view, outlines=True, color="#ff4040")
     return ax
@@ -173,7 +173,7 @@ def trajectories(tracks, *, background=None, x="x_um", y="y_um", id="particle", 
     sizes = tracks.groupby(id).size().sort_values(ascending=False)
     keep = set(sizes.index[:max_tracks])
     kw = {"lw": 0.8, "alpha": 0.8, **line_kw}
-    for pid, g in _tracks(tracks[tracks[id].isin(keep)], id):
+    for _, g in _tracks(tracks[tracks[id].isin(keep)], id):
         ax.plot(g[x], g[y], **kw)
     if view is not None:
         return _view_frame(ax, view, color="#d62728")
