@@ -158,16 +158,19 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     if polarity not in ("auto", "bright", "dark"):
         raise InputError(f"polarity must be auto, bright or dark, not {polarity!r}")
     _n_processes(processes, n, chunk_size)  # a bad value fails before any work
+    from ptv._compile import ensure_compiled
+
+    compile_s = ensure_compiled()  # the first run's step "compiling kernels (first run only)"
     if acq.flow_direction == "-x":
         # mirror the frames once, so that every stage sees the cells move towards +x
         # (DESIGN: x positive downstream); x columns then count from the right edge
         video = _Mirrored(video)
     notes = []
-    timings = {}
+    timings = {"compile_s": compile_s}
 
     # --- cells: background model, then per-frame segmentation in the streaming pass
     cell_stage = _CellStage(video, acq) if cells else None
-    timings["background_s"] = time.perf_counter() - t_start
+    timings["background_s"] = time.perf_counter() - t_start - compile_s
 
     # --- one pass over the frames: cells and tracers
     features = []

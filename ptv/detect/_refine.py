@@ -100,7 +100,9 @@ def windows_and_start(image, f, cy, cx, r, saturation=None, sign=1.0, *, frame=N
         image, f = np.asarray(image), np.asarray(f)
         if image.ndim == 2:
             image, f, frame = image[None], f[None], np.zeros(n, np.int64)
-        _start_kernel(image, f, np.asarray(frame, np.int64), np.asarray(cy, np.int64), np.asarray(cx, np.int64),
+        # contiguous ids (a column slice is not): one compiled specialisation, not two
+        _start_kernel(image, f, np.ascontiguousarray(frame, np.int64), np.ascontiguousarray(cy, np.int64),
+                      np.ascontiguousarray(cx, np.int64),
                       int(r), np.inf if saturation is None else float(saturation), float(sign),
                       win, wt, x0, y0, A0, b0)
     return win, wt, x0, y0, A0, b0
@@ -630,7 +632,7 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
     if pairs is None or len(pairs) == 0:
         cy = cx = np.zeros(n, dtype=np.int64)
     else:
-        cy, cx = np.asarray(cy, np.int64), np.asarray(cx, np.int64)
+        cy, cx = np.ascontiguousarray(cy, np.int64), np.ascontiguousarray(cx, np.int64)  # one specialisation
     gain, offset, read_var = (float(v) for v in noise)
     sat_cut = np.inf
     if saturation is not None:

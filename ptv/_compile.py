@@ -1,0 +1,165 @@
+"""Compiling the numba kernels of the main job once, in parallel, on the first run.
+
+The kernels (``cache=True``) are compiled on their first call and the machine code is
+cached beside the sources (or in ``NUMBA_CACHE_DIR``): every later run loads them in
+milliseconds.  On a fresh install the first run of ``ptv analyze`` paid that
+compilation, one kernel after the other inside the stages (about 45 s of 50 on the
+cluster sample, 2 cores): nearly all of it numba's own typing and lowering (2/3) and
+LLVM (1/3), in 25 kernels.  :func:`ensure_compiled` does it up front, as its own step
+("compiling kernels (first run only)"), spread over worker processes (one per core),
+each compiling its share into the cache, which this process then loads.  A warm run
+only probes the cache (~0.1 s).
+
+The table below lists the kernels the main job (a pair video, 8-bit) calls and the
+argument types it calls them with; a kernel called with other types (a 16-bit video,
+another scene's kernels) still compiles on its first call, as before.
+tests/test_report_compile.py checks that after :func:`ensure_compiled` the main job
+compiles nothing more (the table and the call sites agree).
+"""
+
+import importlib
+import multiprocessing
+import time
+
+__all__ = ["ensure_compiled", "KERNELS"]
+
+# (module:function, weight (s of compilation on a quiet 2-core machine, for balancing
+# the workers), argument types as numba's repr)
+KERNELS = [
+    ("ptv.track._link:_run", 13.8,
+     "(int64, int64, Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 2, 'C'), int64, float64, float64, bool, int64, Array(float64, 2, 'C'), Array(float64, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 2, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'))"),
+    ("ptv.analysis._sigmoid:_fit_scaled", 11.5,
+     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64)"),
+    ("ptv.detect._cells:_axis_edges", 8.4,
+     "(Array(float64, 1, 'C'), Array(float32, 2, 'C'), Array(bool, 2, 'C'), int64, Array(float64, 1, 'C'), Array(float64, 1, 'C'), int64, float64, float64, float64, float64)"),
+    ("ptv.detect._cells:_big_components", 5.2,
+     "(Array(uint8, 2, 'C'), Array(uint64, 2, 'C'), float64, bool)"),
+    ("ptv.detect._refine:_mle_kernel", 4.9,
+     "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64, float64, float64, bool, int64, float64, float64, int64, Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 3, 'C'), Array(bool, 1, 'C'), Array(int64, 1, 'C'))"),
+    ("ptv.track._link:_components", 3.5,
+     "(Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'), int64, int64, float64)"),
+    ("ptv.detect._cells:_flatfield", 2.6,
+     "(Array(uint8, 2, 'C'), Array(float32, 2, 'C', readonly=True), Array(float32, 2, 'C', readonly=True), float32, int64, int64, int64, Array(float32, 2, 'C'), Array(float32, 2, 'C'))"),
+    ("ptv.detect._background:_sorted_mad", 0.9,
+     "(Array(uint8, 2, 'C'), Array(float32, 1, 'C'))"),
+    ("ptv.detect._cells:_cusp_model", 0.9,
+     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64, float64, Array(float64, 1, 'C', readonly=True))"),
+    ("ptv.detect._refine:_start_kernel", 0.8,
+     "(Array(uint8, 3, 'C'), Array(float32, 3, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), int64, float64, float64, Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
+    ("ptv.detect._cells:_ratio_at", 0.8,
+     "(Array(uint8, 1, 'C'), Array(int64, 1, 'A'), Array(float32, 1, 'C'))"),
+    ("ptv.detect._cells:_clip_count", 0.7,
+     "(Array(uint8, 2, 'C'), Array(bool, 2, 'C', readonly=True), int64)"),
+    ("ptv.track._link:_add", 0.6,
+     "(int64, Array(float64, 2, 'C'), int64, int64, Array(float64, 2, 'C'), Array(float64, 2, 'C'), Array(float64, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'))"),
+    ("ptv.detect._cells:_threshold", 0.6,
+     "(Array(float32, 2, 'C'), float32, Array(bool, 2, 'C', readonly=True), Array(uint8, 2, 'C'))"),
+    ("ptv.detect._background:_count_beyond", 0.6,
+     "(Array(uint8, 2, 'C'), Array(float32, 1, 'C'), Array(float32, 1, 'C'), Array(float32, 1, 'C'), float32, Array(int64, 1, 'C'), Array(int64, 1, 'C'), bool)"),
+    ("ptv.analysis._sigmoid:_jacobian", 0.5,
+     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
+    ("ptv.detect._cells:_band_profile", 0.4,
+     "(Array(float32, 2, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), int64)"),
+    ("ptv.detect._background:_window_median", 0.4,
+     "(Array(uint8, 2, 'C'), Array(float32, 1, 'C'), int64)"),
+    ("ptv.detect._cells:_bilinear2", 0.4,
+     "(Array(float64, 2, 'C'), Array(float64, 2, 'C'), float64, float64)"),
+    ("ptv.detect._refine:_moments_kernel", 0.4,
+     "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
+    ("ptv.detect._locate:_is_extremum", 0.3,
+     "(Array(float32, 2, 'C'), float64, Array(int32, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'))"),
+    ("ptv.detect._cells:_mirror_asymmetry", 0.3,
+     "(Array(float32, 2, 'A'), Array(bool, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'))"),
+    ("ptv.detect._refine:_segment_close_kernel", 0.3,
+     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(bool, 1, 'C'), float64, bool, Array(int64, 2, 'C'))"),
+    ("ptv.detect._cells:_moments", 0.3,
+     "(Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float32, 2, 'C'))"),
+    ("ptv.detect._locate:_minus_mean", 0.2,
+     "(Array(float32, 2, 'C'), Array(int32, 2, 'C'), float64, Array(float32, 2, 'C'))"),
+]
+
+
+def _dispatcher(key):
+    module, name = key.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _signature(text):
+    import numba.core.types as nt
+
+    return eval(text, {"__builtins__": {}}, vars(nt))  # numba's own type reprs, from the table above
+
+
+def _load(key, sig):
+    """Load ``key``'s overload for ``sig`` from the cache into this process; False when not cached."""
+    disp = _dispatcher(key)
+    args = _signature(sig)
+    if tuple(args) in disp.overloads:
+        return True
+    if disp._cache.load_overload(args, disp.targetctx) is None:  # a probe: nothing compiled
+        return False
+    disp.compile(args)  # from the cache, as a call would
+    return True
+
+
+def _compile(keys_and_sigs):
+    """Worker: compile the given kernels (each writes its cache file)."""
+    for key, sig in keys_and_sigs:
+        _dispatcher(key).compile(_signature(sig))
+    return len(keys_and_sigs)
+
+
+def _shares(items, n):
+    """Greedy longest-first split of ``(key, weight, sig)`` over ``n`` workers."""
+    loads = [0.0] * n
+    shares = [[] for _ in range(n)]
+    for key, weight, sig in sorted(items, key=lambda r: -r[1]):
+        k = loads.index(min(loads))
+        loads[k] += weight
+        shares[k].append((key, sig))
+    return [s for s in shares if s]
+
+
+def ensure_compiled(*, processes=None, kernels=None):
+    """Load the main job's kernels from numba's cache, compiling the missing ones first.
+
+    The missing kernels are compiled in ``processes`` worker processes (default: the
+    cores available), shown as the progress step "compiling kernels (first run
+    only)".  In a daemonic process (a batch worker) nothing is started: the kernels
+    compile on their first call, as without this.  Returns the seconds spent
+    compiling (0.0 when everything was cached).
+    """
+    from ptv._pool import _context, available_cores
+    from ptv._progress import progress
+
+    if multiprocessing.current_process().daemon:
+        return 0.0
+    kernels = KERNELS if kernels is None else kernels
+    missing = [(key, w, sig) for key, w, sig in kernels if not _load(key, sig)]
+    if not missing:
+        return 0.0
+    t0 = time.perf_counter()
+    n = min(len(missing), processes or available_cores())
+    bar = progress(total=len(missing), desc="compiling kernels (first run only)", unit="kernel")
+    if n > 1:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        import warnings
+
+        with warnings.catch_warnings():  # forked workers compile only (see ptv._pool._submit)
+            warnings.filterwarnings("ignore", message=".*fork\\(\\) may lead to deadlocks",
+                                    category=DeprecationWarning)
+            with ProcessPoolExecutor(n, mp_context=_context()) as pool:
+                futures = [pool.submit(_compile, share) for share in _shares(missing, n)]
+                for f in as_completed(futures):
+                    bar.update(f.result())
+        # the workers wrote the cache; what could not be cached (an unwritable cache
+        # directory) is compiled here
+        still = [(key, sig) for key, _, sig in missing if not _load(key, sig)]
+        _compile(still)
+    else:
+        for key, _, sig in missing:
+            _compile([(key, sig)])
+            bar.update(1)
+    bar.close()
+    return time.perf_counter() - t0
