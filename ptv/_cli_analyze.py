@@ -1,5 +1,7 @@
 """``ptv analyze VIDEO -o DIR``: the main job."""
 
+import warnings
+
 __all__ = ["register", "run"]
 
 
@@ -38,15 +40,25 @@ def run(args):
     from ptv.io import open_video
     from ptv.pipeline import analyze_video
 
-    video = open_video(args.video, fps=args.fps, um_per_px=args.um_per_px, channel=args.channel)
-    with video:
-        result = analyze_video(video, diameter=args.diameter, polarity=args.polarity,
-                               search_range=args.search_range, memory=args.memory, cells=not args.no_cells,
-                               processes=args.processes)
-        out = result.save(args.output, figures=not args.no_figures)
+    caught = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:  # on stderr, and at the top of report.html
+            warnings.simplefilter("default")
+            video = open_video(args.video, fps=args.fps, um_per_px=args.um_per_px, channel=args.channel)
+            with video:
+                result = analyze_video(video, diameter=args.diameter, polarity=args.polarity,
+                                       search_range=args.search_range, memory=args.memory,
+                                       cells=not args.no_cells, processes=args.processes)
+    finally:
+        for w in caught:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    if caught:
+        result.summary["warnings"] = list(dict.fromkeys(str(w.message) for w in caught))
+    out = result.save(args.output, figures=not args.no_figures)
     s = result.summary
     v = f", v_RBC {s['v_rbc_mm_s']:.3g} mm/s" if s["v_rbc_mm_s"] is not None else ""
     d = f", d_RBC {s['d_rbc_um']:.3g} um" if s["d_rbc_um"] is not None else ""
     p = f", T {1e3 * s['period_s']:.3g} ms" if s["period_s"] is not None else ""
-    print(f"{s['n_frames']} frames, {len(s['cells'])} cells{v}{d}, {s['n_tracks']} tracks{p} -> {out}")
+    print(f"{s['n_frames']} frames, {len(s['cells'])} cells{v}{d}, {s['n_tracks']} tracks{p} -> {out} "
+          f"(open {out / 'report.html'})")
     return 0
