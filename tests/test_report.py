@@ -105,6 +105,13 @@ def test_analysis_report_in_a_browser(saved, tmp_path):
     assert shot.stat().st_size > 10_000
 
 
+def test_warnings_come_first():
+    s = {"n_frames": 10, "scene": "no cells", "notes": ["a note"],
+         "warnings": ["no acquisition frame rate given: using the container's 30 frames/s"]}
+    text = render_report(s)
+    assert text.index("container&#x27;s 30 frames/s") < text.index("a note") < text.index("<h2>Summary</h2>")
+
+
 def test_report_without_figures_still_opens():
     s = {"n_frames": 10, "fps": 100.0, "um_per_px": 0.2, "cells": [], "v_rbc_mm_s": None, "d_rbc_um": None,
          "orbits": [], "period_s": None, "scene": "no cells", "notes": [], "timings_s": {}}
