@@ -17,6 +17,31 @@ and the job's own ``timings_s`` from summary.json (compile, detect, link, analys
 total).  On a shared machine, wall clock grows with the other jobs' load while CPU
 time does not; both are shown, with the load average.
 
+What is met and what is not (December 2026, this 2-core machine shared with six
+other jobs: load average 15-20, so wall clock is 5-7x a quiet machine's; one run):
+
+    variant     wall s   CPU s  compile  detect   link analysis   total  load
+    up-front     496.4    90.6    436.9     8.1    1.6     10.2   461.3  15.4
+    lazy         746.9    84.7      0.0   356.2  144.1    107.3   651.3  19.6
+    warm          99.5    13.2      0.0     8.7    1.6     10.8    34.2  17.1
+
+- Compiling up front in two workers cut the job's time by 1.41x against the lazy
+  compilation at a similar load (461 s against 651 s; CPU 91 s against 85 s: the
+  same work, plus ~6 s of callees compiled in both workers).  Scaled to the issue's
+  quiet-machine figure (49 s lazy) that is ~35 s: the goal of <= 15 s for a first run
+  is NOT met.  Where the rest goes (numba's timers, ``llvm_lock`` per kernel): 25
+  kernels, ~2/3 numba's typing and lowering, ~1/3 LLVM; the largest are
+  track._link._run (23 %), analysis._sigmoid._fit_scaled (19 %), detect._cells._axis_edges
+  (14 %), _big_components, _refine._mle_kernel, _link._components.  Two of them
+  compiled twice (_start_kernel, _mle_kernel: 'A' and 'C' id arrays), now once.
+  error_model="numpy" does not make them cheaper (measured on _fit_scaled: 13.9 s
+  against 14.4 s CPU).  What would: fewer, smaller kernels on the cold path, or a
+  compiled extension built at install time (not with a plain editable install).
+- Warm (<= 3 s): not measurable here at this load (34 s of job time, 13 s CPU for
+  the whole process with its imports, figures and report); the stages after the
+  compilation are unchanged by this work except the co-moving view for the figures
+  (``view_s``, 0.6 s at load ~10, reading 150 frames).
+
 Usage: python benchmarks/bench_first_run.py [--repeats N] [--variants up-front,lazy,warm]
 """
 
@@ -83,7 +108,7 @@ def main(argv=None):
                 print(_line(rows[-1]), flush=True)
     print()
     print(f"{'variant':<10} {'wall s':>7} {'CPU s':>7} {'compile':>8} {'detect':>7} {'link':>6} {'analysis':>8} "
-          f"{'total':>7} {'load':>5}")
+          f"{'view':>5} {'total':>7} {'load':>5}")
     for row in rows:
         print(_line(row))
     return 0
@@ -92,7 +117,8 @@ def main(argv=None):
 def _line(row):
     g = row.get
     return (f"{row['variant']:<10} {row['wall_s']:7.1f} {row['cpu_s']:7.1f} {g('compile_s', 0.0):8.1f} "
-            f"{g('detect_s', 0.0):7.1f} {g('link_s', 0.0):6.1f} {g('analysis_s', 0.0):8.1f} {g('total_s', 0.0):7.1f} "
+            f"{g('detect_s', 0.0):7.1f} {g('link_s', 0.0):6.1f} {g('analysis_s', 0.0):8.1f} {g('view_s', 0.0):5.1f} "
+            f"{g('total_s', 0.0):7.1f} "
             f"{row['load']:5.1f}")
 
 
