@@ -77,10 +77,13 @@ class Analysis:
                 fh.write("\n")
             self.tracks.to_parquet(tmp / "tracks.parquet", index=False)
             self.cells.to_parquet(tmp / "cells.parquet", index=False)
+            t0 = time.perf_counter()
             captions = self._figures(tmp / "figures") if figures else None
             from ptv.report import write_report
 
-            write_report(tmp, _jsonable(self.summary), captions)
+            shown = _jsonable(self.summary)
+            shown["timings_s"] = {**shown.get("timings_s", {}), "figures_s": time.perf_counter() - t0}
+            write_report(tmp, shown, captions)
         return directory
 
     def _figures(self, folder):
