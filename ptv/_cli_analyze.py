@@ -1,5 +1,7 @@
 """``ptv analyze VIDEO -o DIR``: the main job."""
 
+import sys
+
 __all__ = ["register", "run"]
 
 
@@ -20,6 +22,9 @@ def register(subparsers):
     p.add_argument("--search-range", type=float, default=None, dest="search_range",
                    help="linking radius in px around the predicted position (default: automatic)")
     p.add_argument("--memory", type=int, default=3, help="frames a tracer may be missed (default 3)")
+    p.add_argument("--walls", type=float, nargs=2, default=None, metavar=("TOP", "BOTTOM"),
+                   help="the channel walls' rows in px at column 0 (overrides the sidecar's walls_px; "
+                        "default: found in the video)")
     p.add_argument("--no-cells", action="store_true", help="tracers only: no cell detection")
     p.add_argument("--processes", type=int, default=None,
                    help="worker processes for the per-frame detection (default: the cores, at most 4; "
@@ -37,11 +42,13 @@ def run(args):
     with video:
         result = analyze_video(video, diameter=args.diameter, polarity=args.polarity,
                                search_range=args.search_range, memory=args.memory, cells=not args.no_cells,
-                               processes=args.processes)
+                               processes=args.processes, walls=args.walls)
         out = result.save(args.output, figures=not args.no_figures)
     s = result.summary
     v = f", v_RBC {s['v_rbc_mm_s']:.3g} mm/s" if s["v_rbc_mm_s"] is not None else ""
     d = f", d_RBC {s['d_rbc_um']:.3g} um" if s["d_rbc_um"] is not None else ""
     p = f", T {1e3 * s['period_s']:.3g} ms" if s["period_s"] is not None else ""
     print(f"{s['n_frames']} frames, {len(s['cells'])} cells{v}{d}, {s['n_tracks']} tracks{p} -> {out}")
+    for warning in s.get("warnings", []):
+        print(f"ptv: warning: {warning}", file=sys.stderr)
     return 0

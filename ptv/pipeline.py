@@ -62,6 +62,8 @@ class Analysis:
     summary: dict
     results: dict = field(default_factory=dict)
     background: np.ndarray | None = None
+    # what figures/background.png draws (one frame's worth: see _CellStage.snapshot)
+    diagnostics: dict = field(default_factory=dict)
 
     def save(self, directory, *, figures=True):
         """Write summary.json, tracks.parquet, cells.parquet and figures/ into ``directory``.
@@ -129,6 +131,8 @@ class Analysis:
         if len(self.cells):
             ax = plot.cell_positions(self.cells, fps=s["fps"])
             save(ax, "cells")
+        if self.diagnostics.get("image") is not None:
+            save(plot.background(**self.diagnostics), "background")
 
 
 def _jsonable(obj):
@@ -147,7 +151,7 @@ def _jsonable(obj):
 
 def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, polarity=None,
                   search_range=None, memory=3, min_track_length=10, cells=True, chunk_size=64,
-                  locate_options=None, processes=None):
+                  locate_options=None, processes=None, walls=None):
     """Analyze a high-speed video of red blood cells and tracers.
 
     Parameters
@@ -180,6 +184,12 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         not depend on it.  Default: the cores available, at most 4, and 1 for videos of
         fewer than 4 chunks left.  1: everything in this process (always so in a
         daemonic process, e.g. a multiprocessing.Pool worker analysing one video).
+    walls : sequence, optional
+        The channel walls by hand, ``[top, bottom]`` rows (px) at column 0 of the video
+        (optionally ``[top, bottom, tilt]``, tilt in px per px): no wall detection.
+        Default: the acquisition's ``walls_px`` (sidecar), else found in the video.
+        Outside the frame, in the wrong order or more than 25 % from
+        ``channel_width_um / um_per_px`` apart: InputError.
 
     Returns
     -------
@@ -199,6 +209,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     if polarity not in ("auto", "bright", "dark"):
         raise InputError(f"polarity must be auto, bright or dark, not {polarity!r}")
     _n_processes(processes, n, chunk_size)  # a bad value fails before any work
+    given = _given_walls(walls, acq, video.frame_shape)  # checked before any work, too
     if acq.flow_direction == "-x":
         # mirror the frames once, so that every stage sees the cells move towards +x
         # (DESIGN: x positive downstream); x columns then count from the right edge
@@ -207,7 +218,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     timings = {}
 
     # --- cells: background model, then per-frame segmentation in the streaming pass
-    cell_stage = _CellStage(video, acq) if cells else None
+    cell_stage = _CellStage(video, acq, walls=given) if cells else None
     timings["background_s"] = time.perf_counter() - t_start
 
     # --- one pass over the frames: cells and tracers
@@ -250,11 +261,12 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     bar.close()
     timings["detect_s"] = time.perf_counter() - t0
     cell_table, cell_summary = cell_stage.finish() if cell_stage else (_empty_cells(), [])
-    notes.extend(cell_stage.notes if cell_stage else [])
+    notes.extend(cell_stage.notes + cell_stage.warnings if cell_stage else [])
     # drop detections on or within margin_px of an accepted cell (rim and body features;
     # blobs that were not accepted as cells, beads or dirt, mask nothing): a row mask per
     # chunk, the chunks' tables kept as they are until the tracks are gathered from them
     parts, empty = _off_cell_parts(features, _accepted_labels(cell_table))
+    diagnostics = cell_stage.snapshot(video, cell_table, parts) if cell_stage else {}
     n_features = sum(int(keep.sum()) for _, keep in parts)
     if n_features == 0 and len(cell_table) == 0:
         raise InputError(f"nothing to analyze: no cells and no tracers found in {n} frames "
@@ -332,6 +344,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "flow_direction": acq.flow_direction,
         "processes": n_proc,
         "scene": "pair" if len(cell_summary) >= 2 else ("single cell" if cell_summary else "no cells"),
+        "walls_px": cell_stage.walls_summary(video.frame_shape[1], acq.flow_direction) if cell_stage else None,
+        "warnings": list(cell_stage.warnings) if cell_stage else [],
         "notes": notes,
         "timings_s": timings,
     }
@@ -339,7 +353,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         if key in results:
             summary[key.replace("_summary", "")] = results.pop(key)
     background = cell_stage.background if cell_stage else None
-    return Analysis(cells=cell_table, tracks=tracks, summary=summary, results=results, background=background)
+    return Analysis(cells=cell_table, tracks=tracks, summary=summary, results=results, background=background,
+                    diagnostics=diagnostics)
 
 
 class _ChunkWork:
@@ -789,6 +804,18 @@ def _combined_period_stderr(good):
     return out * (1.2533 if len(T) >= 3 else 1.0)
 
 
+def _given_walls(walls, acq, frame_shape):
+    """The user's walls (argument, else the acquisition's walls_px) checked, in the
+    pipeline's columns (mirrored for flow towards -x), or None."""
+    from ptv.detect import user_walls
+
+    given = walls if walls is not None else acq.walls_px
+    if given is None:
+        return None
+    out = user_walls(given, frame_shape, um_per_px=acq.um_per_px, channel_width_um=acq.channel_width_um)
+    return out.mirrored(frame_shape[1]) if acq.flow_direction == "-x" else out
+
+
 class _CellStage:
     """Background model, channel walls and cell segmentation, fed chunk by chunk.
 
@@ -809,29 +836,89 @@ class _CellStage:
     min_travel_um = 2.0
     min_speed_mm_s = 0.2
 
-    def __init__(self, video, acq):
-        from ptv.detect import estimate_background, find_walls
+    def __init__(self, video, acq, walls=None):
+        from ptv.detect import estimate_background, find_walls, motion_map
 
         self.acq = acq
         self.bg = estimate_background(video, n_frames=200)
         self.background = self.bg.image
-        walls = find_walls(self.bg, um_per_px=acq.um_per_px, channel_width_um=acq.channel_width_um, warn=False)
+        self.notes, self.warnings, self.motion = [], [], None
+        kw = dict(um_per_px=acq.um_per_px, channel_width_um=acq.channel_width_um, warn=False)
+        if walls is None:
+            # the background's edges; where two pairs look alike, the band where things
+            # move in the background's frames decides (read only then)
+            walls = find_walls(self.bg, frames=video, **kw)
+            if not self._plausible(walls):
+                # no walls in the background: the motion band, and whether cell-sized dark
+                # blobs move (then the user is told to give the walls)
+                px = 0.5 * self.min_area_um2 / acq.um_per_px**2
+                self.motion = motion_map(video, self.bg, min_blob_px=px)
+                retry = find_walls(self.bg, motion=self.motion, **kw)
+                walls = retry if self._plausible(retry) or not walls else walls
         # walls are used only when they look like a straight channel along x of about the
         # stated width: a tilt of more than 5 degrees or a width 15% off is no channel
-        # (beads on a slide give chance "walls")
-        self.notes = []
+        # (beads on a slide give chance "walls"); the user's walls are taken as given
         self.walls_reason = walls.reason if not walls else (
             f"walls tilted {walls.tilt_deg:.1f} deg, width {walls.width_px:.1f} px")
-        plausible = bool(walls) and abs(walls.tilt_deg) <= 5.0 and (
-            walls.um_per_px_from_width is None
-            or abs(walls.um_per_px_from_width / acq.um_per_px - 1) <= 0.15)
+        plausible = self._plausible(walls)
+        self.found = walls
         self.walls = walls if plausible else None
         self.inside = walls.inside(self.bg.shape, margin_px=1.0) if plausible else None
+        if plausible and walls.source == "motion":
+            self.notes.append(f"channel walls from the band where things move (to about "
+                              f"{walls.uncertainty_px:.0f} px): none seen in the background")
         # red blood cells are analysed in a channel: without one, dark blobs are beads or
         # dirt, and no cell detection runs (the scene is tracers only)
         self.active = plausible
+        if not plausible and self.motion is not None and self.motion.blob_frames:
+            self.warnings.append(f"no channel walls found: {self.walls_reason}; pass --walls TOP BOTTOM "
+                                 f"(cell-sized dark blobs move in {self.motion.blob_frames} of "
+                                 f"{self.motion.n_frames} sampled frames)")
         self.detections = []
         self.tracks = None
+
+    def _plausible(self, walls):
+        um = self.acq.um_per_px
+        return bool(walls) and (walls.source == "user" or (abs(walls.tilt_deg) <= 5.0 and (
+            walls.um_per_px_from_width is None or abs(walls.um_per_px_from_width / um - 1) <= 0.15)))
+
+    def walls_summary(self, n_cols, flow_direction):
+        """``walls_px`` of summary.json, in the video's own columns (x = 0 its first column)."""
+        walls = self.walls if self.walls is not None else self.found
+        if walls and flow_direction == "-x":
+            walls = walls.mirrored(n_cols)
+        out = walls.summary()
+        if self.walls is None and walls:  # found, but not taken
+            out = {**{k: None for k in out}, "reason": f"not used: {self.walls_reason}"}
+        return out
+
+    def snapshot(self, video, cell_table, parts):
+        """What figures/background.png draws: the background, the walls and channel mask,
+        and one frame's cell outlines (its labels, segmented again) and tracer detections.
+
+        The frame is the one with the most accepted cells (the middle one of those);
+        without cells the middle frame.  One frame is read again: nothing of the pass
+        is kept for this.
+        """
+        from ptv.detect import detect_cells
+
+        n = len(video)
+        if n == 0:
+            return {}
+        if len(cell_table):
+            counts = cell_table.groupby("frame").size()
+            best = counts[counts == counts.max()].index.to_numpy()
+            k = int(best[len(best) // 2])
+        else:
+            k = n // 2
+        labels = None
+        if self.active:
+            _, labels = detect_cells(np.asarray(video[k]), self.bg, self.walls, frame_index=k,
+                                     um_per_px=self.acq.um_per_px, flow_direction="+x")
+        det = [f.loc[keep & (f["frame"].to_numpy() == k), ["x", "y"]] for f, keep in parts]
+        det = pd.concat(det, ignore_index=True) if det else pd.DataFrame(columns=["x", "y"])
+        return {"image": self.background, "walls": self.walls, "labels": labels, "detections": det,
+                "frame": k, "mirrored": self.acq.flow_direction == "-x"}
 
     def segment(self, start, block):
         """Segment the cells of a block: its cell detections, detection masks and near-label images.
@@ -879,7 +966,13 @@ class _CellStage:
         travel_um = np.abs(good["v_mm_s"].to_numpy()) * 1e3 * (good["last_frame"] - good["first_frame"]).to_numpy() / fps
         speed = np.abs(good["v_mm_s"].to_numpy())
         moving = (speed >= self.min_speed_mm_s) & (speed > 5 * good["v_stderr_mm_s"].to_numpy())
+        blobs = int(np.count_nonzero(area_um2 >= 0.5 * self.min_area_um2))  # cell-sized, if small
         good = good[(area_um2 >= self.min_area_um2) & (travel_um >= self.min_travel_um) & moving]
+        if blobs and not len(good):
+            self.warnings.append(f"no cells found: {blobs} cell-sized dark blobs tracked in the channel, none big "
+                                 "and moving "
+                                 f"like a red cell (>= {self.min_area_um2:g} um^2, >= {self.min_speed_mm_s:g} mm/s, "
+                                 f">= {self.min_travel_um:g} um in view)")
         records = [{"cell": int(r.cell), "v_mm_s": float(r.v_mm_s), "shape": str(r.shape),
                     "confidence": float(r.confidence), "v_stderr_mm_s": float(r.v_stderr_mm_s)}
                    for r in good.itertuples()]

@@ -144,3 +144,57 @@ def cell_positions(cells, *, fps=None, x="x", t="frame", id="cell", ax=None):
     ax.set_ylabel(f"{x} (px)")
     ax.legend(fontsize="small")
     return ax
+
+
+def background(image, *, walls=None, labels=None, detections=None, frame=None, mirrored=False, ax=None):
+    """What ptv found in the background: the image, the channel walls and mask, one
+    frame's cell outlines and tracer detections (``figures/background.png``).
+
+    Parameters
+    ----------
+    image : (M, N) ndarray
+        The background image (px).
+    walls : ChannelWalls, optional
+        Drawn as two lines; the pixels outside the channel are tinted.  None: no walls
+        were found (said in the title).
+    labels : (M, N) int ndarray, optional
+        One frame's cell labels: their outlines are drawn.
+    detections : DataFrame, optional
+        That frame's tracer detections (``x, y`` px): small circles.
+    frame : int, optional
+        The frame's index, for the title.
+    mirrored : bool
+        The pipeline saw the video mirrored left-right (flow towards -x): said in the title.
+
+    Pixel (0, 0) is at the top left; equal aspect.
+    """
+    ax = _axes(ax, figsize=(8, max(2.0, 8 * image.shape[0] / image.shape[1] + 1.0)))
+    m, n = image.shape
+    ax.imshow(image, cmap="gray", origin="upper", interpolation="nearest")
+    title = "background"
+    if walls is not None and walls:
+        outside = ~walls.inside(image.shape)
+        tint = np.zeros((m, n, 4))
+        tint[..., 0], tint[..., 3] = 1.0, 0.18 * outside
+        ax.imshow(tint, origin="upper", interpolation="nearest")
+        xs = np.array([-0.5, n - 0.5])
+        for a, b in (walls.top, walls.bottom):
+            ax.plot(xs, a + b * xs, color="tab:orange", lw=1.0)
+        title += f", walls ({walls.source}, width {walls.width_px:.1f} px)"
+    else:
+        title += ", no channel walls found"
+    if labels is not None and np.any(labels):
+        ax.contour(labels > 0, levels=[0.5], colors="tab:cyan", linewidths=0.8)
+    if detections is not None and len(detections):
+        ax.scatter(detections["x"], detections["y"], s=14, facecolors="none", edgecolors="tab:red", lw=0.6)
+    if frame is not None:
+        title += f"; cells and tracers of frame {frame}"
+    if mirrored:
+        title += " (mirrored: flow towards -x)"
+    ax.set_title(title, fontsize=8)
+    ax.set_xlim(-0.5, n - 0.5)
+    ax.set_ylim(m - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (px)")
+    ax.set_ylabel("y (px)")
+    return ax

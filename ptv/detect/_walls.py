@@ -271,8 +271,9 @@ def _responses(profiles, expected, block_cols, pixel_noise):
 def _pair_search(rt, rb, seps, weights, lo, hi):
     """Best pair (i, j = i + sep) of one profile: the max of ``min(rt[i], rb[j]) * w(sep)``.
 
-    Returns ``((score, i, j), runner)``, the runner-up the best score of a pair with a
-    wall more than 3 px from those; None when no separation fits in the rows.
+    Returns ``((score, i, j), (score, i, j))``: the best pair and the runner-up, the best
+    pair with a wall more than 3 px from the best's (score -inf when none); None when
+    no separation fits in the rows.
     """
     ok = seps < hi - lo
     seps, weights = seps[ok], weights[ok]
@@ -286,8 +287,11 @@ def _pair_search(rt, rb, seps, weights, lo, hi):
     k, m = np.unravel_index(int(np.argmax(score)), score.shape)
     bi, bj = int(i[m]), int(j[k, m])
     far = (np.abs(i[None, :] - bi) > 3) | (np.abs(j - bj) > 3)
-    runner = float(score[far].max()) if far.any() else -np.inf
-    return (float(score[k, m]), bi, bj), runner
+    if not far.any():
+        return (float(score[k, m]), bi, bj), (-np.inf, bi, bj)
+    alt = np.where(far, score, -np.inf)
+    k2, m2 = np.unravel_index(int(np.argmax(alt)), alt.shape)
+    return (float(score[k, m]), bi, bj), (float(alt[k2, m2]), int(i[m2]), int(j[k2, m2]))
 
 
 def _separations(expected, rows):
@@ -406,8 +410,32 @@ class _Candidate:
         return top[0] + top[1] * x, bot[0] + bot[1] * x
 
 
+def _consensus(pairs, xs, need):
+    """``(total score, xs, tops, bots)`` of the blocks' pairs ``(score, i, j)`` (None: none)
+    that agree on the width (within 3 px of the width most agree on; a block may pair
+    a wall with something else) and lie on two parallel lines (within 3 px), or None
+    when fewer than ``need`` blocks do."""
+    ok = [k for k, p in enumerate(pairs) if p is not None and p[0] >= _MIN_Z]
+    if len(ok) < need:
+        return None
+    scores = np.array([pairs[k][0] for k in ok])
+    tops = np.array([pairs[k][1] for k in ok], float)
+    bots = np.array([pairs[k][2] for k in ok], float)
+    widths = bots - tops
+    support = (np.abs(widths[:, None] - widths[None, :]) <= 3.0).sum(axis=1)
+    keep = np.flatnonzero(np.abs(widths - widths[int(np.argmax(support))]) <= 3.0)
+    if len(keep) < need:
+        return None
+    _, _, inl, _ = _line_fit(xs[ok][keep], tops[keep], bots[keep], max_off=3.0)
+    sel = keep[inl]
+    if len(sel) < need:
+        return None
+    return float(scores[sel].sum()), xs[ok][sel], tops[sel], bots[sel]
+
+
 def _edge_candidates(image, expected, n_blocks):
-    """Candidate pairs of walls from the background, best first (one per appearance)."""
+    """Candidate pairs of walls from the background, best first (per appearance, the
+    blocks' best pairs and their runners-up; one per distinct position)."""
     rows, cols = image.shape
     edges = _block_edges(cols, n_blocks)
     log = _log_image(image)
@@ -425,27 +453,25 @@ def _edge_candidates(image, expected, n_blocks):
         rt = (step * zg + line * zh) / norm
         rb = (-step * zg + line * zh) / norm
         found = [_pair_search(rt[k], rb[k], seps, weights, lo, hi) for k in range(nb)]
-        ok = [k for k in range(nb) if found[k] is not None and found[k][0][0] >= _MIN_Z]
-        if len(ok) < need:
+        # the blocks' best pairs, and their runners-up (a second pair as strong: the
+        # motion band may choose)
+        best = _consensus([f and f[0] for f in found], xs, need)
+        if best is None:
             continue
-        tops = np.array([found[k][0][1] for k in ok], float)
-        bots = np.array([found[k][0][2] for k in ok], float)
-        scores = np.array([found[k][0][0] for k in ok])
-        runners = np.array([max(found[k][1], 0.0) for k in ok])
-        # the blocks agree on the width (a block may pair a wall with something else)
-        widths = bots - tops
-        support = (np.abs(widths[:, None] - widths[None, :]) <= 3.0).sum(axis=1)
-        keep = np.abs(widths - widths[int(np.argmax(support))]) <= 3.0
-        if keep.sum() < need:
-            continue
-        kx = xs[ok][keep]
-        _, _, inl, _ = _line_fit(kx, tops[keep], bots[keep], max_off=3.0)
-        if inl.sum() < need:
-            continue
-        sel = np.flatnonzero(keep)[inl]
-        cands.append(_Candidate(float(scores[sel].sum()),
-                                (step, line), xs[ok][sel], tops[sel], bots[sel], float(runners[sel].sum()),
-                                len(sel)))
+        cands.append(_Candidate(best[0], (step, line), *best[1:], 0.0, len(best[1])))
+        other = []
+        for f, x in zip(found, xs):
+            # a block's alternative to the consensus pair: its best, unless that is the
+            # consensus pair (then its runner-up)
+            if f is None:
+                other.append(None)
+                continue
+            hit = np.any((best[1] == x) & (np.abs(best[2] - f[0][1]) <= 3) & (np.abs(best[3] - f[0][2]) <= 3))
+            other.append(f[1] if hit else f[0])
+        alt = _consensus(other, xs, need)
+        if alt is not None:
+            cands[-1].runner = alt[0]
+            cands.append(_Candidate(alt[0], (step, line), *alt[1:], 0.0, len(alt[1])))
     # totals over the agreeing blocks: comparable across appearances
     cands.sort(key=lambda c: -c.score)
     # one candidate per distinct position (an appearance that is a variant of a better
@@ -569,29 +595,28 @@ def find_walls(background, *, um_per_px=None, channel_width_um=12.0, n_blocks=8,
     chosen, reason = (cands[0] if cands else None), ""
     moved = None
     if motion is not None:
-        moved = walls_from_motion(motion, um_per_px=um_per_px, channel_width_um=channel_width_um,
-                                  n_blocks=n_blocks)
-        if moved:
-            mid = 0.5 * (cols - 1)
-            mt, mb = float(moved.top[0] + moved.top[1] * mid), float(moved.bottom[0] + moved.bottom[1] * mid)
-            agree = [c for c in cands if max(abs(c.rows_at(mid)[0] - mt), abs(c.rows_at(mid)[1] - mb)) <= 3.0]
-            chosen = agree[0] if agree else None
-            if chosen is None:
-                reason = "the background's edges disagree with where things move; walls from the motion"
-                return _check_scale(moved, um_per_px, channel_width_um, warn, reason)
-        elif chosen is not None and ambiguous:
-            reason = "two pairs of edges alike in the background, and no motion band to choose: the stronger kept"
+        moved = walls_from_motion(motion, um_per_px=um_per_px, channel_width_um=channel_width_um)
+    if moved:
+        mid = 0.5 * (cols - 1)
+        mt, mb = float(moved.top[0] + moved.top[1] * mid), float(moved.bottom[0] + moved.bottom[1] * mid)
+        near = max(3.0, moved.uncertainty_px)
+        agree = [c for c in cands if max(abs(c.rows_at(mid)[0] - mt), abs(c.rows_at(mid)[1] - mb)) <= near]
+        if not agree:
+            reason = "the background's edges disagree with where things move; walls from the motion"
+            return _check_scale(moved, um_per_px, channel_width_um, warn, reason if cands else
+                                "no walls seen in the background; walls from the motion")
+        # the pair nearest the band where things move
+        chosen = min(agree, key=lambda c: max(abs(c.rows_at(mid)[0] - mt), abs(c.rows_at(mid)[1] - mb)))
+        reason = "chosen by the motion band" if ambiguous else "confirmed by the motion band"
+    elif chosen is not None and ambiguous:
+        reason = "two pairs of edges alike in the background (no motion band to choose): the stronger kept"
     if chosen is None:
         why = "no pair of wall lines or edges found in the background"
         if moved is not None and not moved:
             why += f"; {moved.reason}"
         return _fallback(image.shape, why)
     walls = _refined_walls(chosen, profiles, image.shape, channel_width_um=channel_width_um, noise=p_noise)
-    if reason:
-        walls = dataclasses.replace(walls, reason=reason)
-    elif moved:
-        walls = dataclasses.replace(walls, reason="confirmed by the motion band")
-    return _check_scale(walls, um_per_px, channel_width_um, warn, walls.reason)
+    return _check_scale(walls, um_per_px, channel_width_um, warn, reason)
 
 
 def _check_scale(walls, um_per_px, channel_width_um, warn, reason):
@@ -709,8 +734,9 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
         with many; ``uncertainty_px`` is the larger of 2 px and width / (n + 1), n the
         distinct moving streamlines seen, at least 6 per block).  Falsy when nothing
         moves, when the moving rows reach both edges of the image (the walls are out of
-        view, or there is no channel: beads on a slide), or the band has the wrong
-        width.
+        view, or there is no channel), when the motion does not streak along x (the
+        moving rows covered over less than a fifth of their length: beads diffusing on
+        a slide), or the band has the wrong width.
     """
     if isinstance(motion, MotionMap):
         occ, n_frames = motion.occupancy, motion.n_frames
@@ -728,7 +754,8 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
         if len(moving) < 3 or peak - out < 12 * sd:
             continue
         i0, i1 = int(moving[0]), int(moving[-1])
-        if i0 <= 1 or i1 >= rows - 2:
+        # within a tracer image's reach (3 px) of the border, the band may go on beyond
+        if i0 <= _EDGE_ROWS or i1 >= rows - 1 - _EDGE_ROWS:
             touching += 1
             continue
         # distinct streamlines seen: the nearest of n to a wall is ~width / (n + 1) from it
@@ -750,6 +777,14 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
         return _fallback(occ.shape, "too little motion in the frames (fewer than 6 distinct moving streamlines) "
                          "to see where the channel is")
     top, bottom, keep, res = _line_fit(np.array(xs), np.array(tops), np.array(bots), max_off=3.0)
+    # things that flow along a channel leave streaks: each moving row is covered over
+    # much of its length; beads diffusing on a slide (or dirt) move in patches
+    band = np.arange(int(math.ceil(top[0] + 2)), int(bottom[0] - 2) + 1)
+    band = band[(band >= 0) & (band < rows)]
+    coverage = float(np.median(np.mean(occ[band] > 0, axis=1))) if len(band) else 0.0
+    if coverage < 0.2:
+        return _fallback(occ.shape, f"things move, but in patches (a moving row is covered over "
+                         f"{coverage:.0%} of its length), not in streaks along a channel")
     width = float(bottom[0] - top[0])
     unc = max(2.0, float(np.sqrt(np.mean(res**2))), width / (float(np.median(lines)) + 1.0))
     walls = _walls(top, bottom, channel_width_um=channel_width_um, source="motion",

@@ -41,6 +41,12 @@ class Acquisition:
         Tracers brighter (fluorescence) or darker (bright field) than the background.
     tracer_diameter_px : float or None
         Apparent tracer diameter for detection (px); None lets the detector choose.
+    walls_px : tuple or None
+        The channel walls given by hand: ``(top, bottom)``, their rows (px) at column 0
+        of the video as stored (before any mirroring for ``flow_direction``), or
+        ``(top, bottom, tilt)`` with the walls' common slope dy/dx (px per px).  None:
+        found in the video.  The frame and the width prior are checked when a video is
+        analysed (:func:`ptv.detect.user_walls`).
 
     Notes
     -----
@@ -55,6 +61,7 @@ class Acquisition:
     flow_direction: str = "+x"
     tracer_polarity: str = "auto"
     tracer_diameter_px: float | None = None
+    walls_px: tuple | None = None
     sources: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -69,6 +76,8 @@ class Acquisition:
             raise MetadataError(f"flow_direction must be one of {_DIRECTIONS}, not {self.flow_direction!r}")
         if self.tracer_polarity not in _POLARITIES:
             raise MetadataError(f"tracer_polarity must be one of {_POLARITIES}, not {self.tracer_polarity!r}")
+        if self.walls_px is not None:
+            object.__setattr__(self, "walls_px", _walls_px(self.walls_px))
 
     @property
     def dt_s(self):
@@ -143,6 +152,26 @@ def resolve_acquisition(explicit=None, sidecar=None, *, container_fps=None, orig
         )
         acq = dataclasses.replace(acq, fps=float(container_fps), sources={**sources, "fps": "container"})
     return acq
+
+
+def _walls_px(value):
+    """``walls_px`` as a tuple of 2 or 3 floats (top < bottom), or MetadataError."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) not in (2, 3):
+        raise MetadataError(f"walls_px must be [top, bottom] or [top, bottom, tilt] (px), not {value!r}")
+    out = []
+    for v in value:
+        if isinstance(v, bool):
+            raise MetadataError(f"walls_px must hold numbers, not {value!r}")
+        try:
+            out.append(float(v))
+        except (TypeError, ValueError):
+            raise MetadataError(f"walls_px must hold numbers, not {value!r}") from None
+    if not all(math.isfinite(v) for v in out):
+        raise MetadataError(f"walls_px must hold finite numbers, not {value!r}")
+    if not out[0] < out[1]:
+        raise MetadataError(f"walls_px: the top wall (row {out[0]:g}) must lie above the bottom wall "
+                            f"(row {out[1]:g})")
+    return tuple(out)
 
 
 def _usable_rate(rate):
