@@ -299,3 +299,28 @@ def test_old_import_paths():
 
         with pytest.raises(AttributeError):
             mod.no_such_name  # noqa: B018
+
+
+@pytest.mark.slow
+def test_pair_video_with_step_walls_finds_both_cells(tmp_path):
+    # The case: a ptv.synth pair whose walls are a step to a darker PDMS (no
+    # dark line).  Before: no walls found, so no cell detection ("0 cells"); now the
+    # pair and its gap.  90 frames of 64 x 480 px.
+    from ptv.synth import Optics, cell_axis_extent, make_scene, write_synthetic
+
+    frame = (64, 480)
+    probe = make_scene("cluster", d_rbc_um=8.0, frame_shape=frame)
+    trail, lead = probe.cells
+    cell_x = cell_axis_extent(lead)[1] - cell_axis_extent(trail)[0] + 1.0  # the pair starts in view
+    scene = make_scene("cluster", d_rbc_um=8.0, frame_shape=frame, cell_x_um=cell_x, trapped_tracers=4,
+                       trapped_clearance_um=1.5, optics=Optics(wall_contrast=0.0, outside_level=0.7))
+    paths = write_synthetic(tmp_path / "pair_step.avi", scene, 90, seed=5)
+    s = ptv.analyze_video(paths["video"], processes=1).summary
+    w = s["walls_px"]
+    half = 0.5 * scene.channel_width_um / scene.um_per_px
+    assert w["source"] == "detected" and w["appearance"] == "step, darker outside"
+    # the 1 px goal (measured 0.08 and 0.09 px)
+    assert w["top"] == pytest.approx(scene.y_axis_px - half, abs=1.0)
+    assert w["bottom"] == pytest.approx(scene.y_axis_px + half, abs=1.0)
+    assert s["scene"] == "pair" and len(s["cells"]) == 2 and not s["warnings"]
+    assert s["d_rbc_um"] == pytest.approx(8.0, abs=0.3)  # the goal, 0.3 um (measured 7.92)
