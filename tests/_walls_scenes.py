@@ -43,6 +43,7 @@ class WallScene:
     n_tracers: int = 12
     tracers_everywhere: bool = False  # beads on a slide: no channel, things move anywhere
     cells: int = 0
+    cell_axes_px: tuple = (14.0, 16.0)  # semi-axes (x, y) of the dark ellipses
     walls: bool = True
 
     @property
@@ -134,7 +135,8 @@ def frames(s, n_frames=60, seed=0):
         for ci in cx:
             xc = (ci + 2.0 * k) % (s.cols + 60) - 30
             yc = s.top + half
-            c += 0.35 * (((xx - xc) / 14.0) ** 2 + ((yy - yc) / 16.0) ** 2 <= 1)
+            ax, ay = s.cell_axes_px
+            c += 0.35 * (((xx - xc) / ax) ** 2 + ((yy - yc) / ay) ** 2 <= 1)
         mu = base * np.clip(1 - c, 0.05, 1) * (1 + s.flicker * np.sin(2 * np.pi * k / 90 * 10 + phase))
         e = rng.poisson(mu) + rng.normal(0, s.read_noise_e, mu.shape)
         adu = np.clip(np.rint(e * gain + offset), 0, 2**s.bit_depth - 1)

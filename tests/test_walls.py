@@ -324,3 +324,31 @@ def test_pair_video_with_step_walls_finds_both_cells(tmp_path):
     assert w["bottom"] == pytest.approx(scene.y_axis_px + half, abs=1.0)
     assert s["scene"] == "pair" and len(s["cells"]) == 2 and not s["warnings"]
     assert s["d_rbc_um"] == pytest.approx(8.0, abs=0.3)  # the goal, 0.3 um (measured 7.92)
+
+
+def test_walls_of_a_mirrored_video_are_in_its_own_columns(step_video, tmp_path):
+    # flow towards -x: the pipeline mirrors the frames; the user's walls (and the
+    # reported ones) are in the video's own columns
+    path, s = step_video
+    side = tmp_path / "left.avi"
+    side.write_bytes(path.read_bytes())
+    write_sidecar(side, ptv.Acquisition(fps=9000.0, um_per_px=s.um_per_px, flow_direction="-x",
+                                        walls_px=[s.top, s.bottom + 1.0, 0.005]))
+    w = ptv.analyze_video(side, processes=1).summary["walls_px"]
+    assert (w["top"], w["bottom"], w["tilt"]) == pytest.approx((s.top, s.bottom + 1.0, 0.005), abs=1e-9)
+    m = user_walls([10.0, 60.0, 0.01], (80, 256)).mirrored(256)
+    assert m.top[0] == pytest.approx(10.0 + 0.01 * 255) and m.top[1] == pytest.approx(-0.01)
+    assert m.mirrored(256).top == pytest.approx([10.0, 0.01])
+
+
+def test_blobs_too_small_for_cells_are_said_on_stderr(tmp_path, capsys):
+    # walls found, a dark blob of 86 px (4.6 um^2 drawn; it segments a little larger)
+    # moving through: tracked, but below the 10 um^2 of a red cell, so no cell; the
+    # one-line output says so
+    s = WallScene(rows=64, cols=192, outside=0.7, axis_offset_px=0.0, tilt=0.0, cells=1, cell_axes_px=(5.0, 5.5))
+    path = tmp_path / "small.avi"
+    write_avi(path, iter(frames(s, 40, seed=9)), fps=9000.0)
+    write_sidecar(path, ptv.Acquisition(fps=9000.0, um_per_px=s.um_per_px, tracer_polarity="dark"))
+    assert main(["--quiet", "analyze", str(path), "--processes", "1", "--no-figures", "-o", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: no cells found" in err, err
