@@ -315,26 +315,51 @@ _MODELS = {"step": (True, False), "line": (False, True), "step + line": (True, T
 
 
 def _model_ssr(y, p, y0s, model, s1=_S_STEP, s2=_S_LINE):
-    """Residual sum of squares (G, S1, S2) and coefficients of ``model`` at each row ``y0s``
-    and each step blur ``s1`` and line width ``s2`` (one value where a term is absent)."""
+    """Residual sum of squares (G, S1, S2) and amplitudes (G, S1, S2, 2) = (B, A) of
+    ``model`` at each row ``y0s`` and each step blur ``s1`` and line width ``s2`` (one
+    value where a term is absent; its amplitude 0).
+
+    The linear baseline ``c0 + c1 t`` spans the same space for every ``y0`` (that of 1
+    and y), so it is projected out of the profile and of the step and line columns
+    once; what is left is a regression on one or two columns, in closed form.
+    """
     with_step, with_line = _MODELS[model]
-    t = y[None, None, None, :] - y0s[:, None, None, None]
-    s1 = s1 if with_step else s1[:1]
-    s2 = s2 if with_line else s2[:1]
-    shape = (len(y0s), len(s1), len(s2), len(y))
-    cols = [np.ones(shape), np.broadcast_to(t, shape)]
+    n = len(y)
+    base = np.column_stack([np.ones(n), y - y.mean()])
+    proj = np.eye(n) - base @ np.linalg.pinv(base)
+    r = proj @ p
+    rr = float(r @ r)
+    t = y[None, None, :] - y0s[:, None, None]  # (G, 1, n)
+    shape = (len(y0s), len(s1) if with_step else 1, len(s2) if with_line else 1)
+    tiny = 1e-12 * max(rr, 1e-30)
+    amp = np.zeros(shape + (2,))
     if with_step:
-        cols.append(np.broadcast_to(ndtr(t / s1[None, :, None, None]), shape))
+        f = ndtr(t / s1[None, :, None]) @ proj  # (G, S1, n)
+        fr, ff = f @ r, np.maximum(np.einsum("gsn,gsn->gs", f, f), tiny)
     if with_line:
-        cols.append(np.broadcast_to(np.exp(-0.5 * (t / s2[None, None, :, None]) ** 2), shape))
-    x = np.stack(cols, axis=-1)  # (G, S1, S2, n, k)
-    xt = np.swapaxes(x, -1, -2)
-    xtx = xt @ x
-    xty = xt @ p
-    ridge = 1e-10 * np.trace(xtx, axis1=-2, axis2=-1)[..., None, None] * np.eye(x.shape[-1])
-    coef = np.linalg.solve(xtx + ridge, xty[..., None])[..., 0]
-    r = p - (x @ coef[..., None])[..., 0]
-    return np.sum(r**2, axis=-1), coef
+        h = np.exp(-0.5 * (t / s2[None, :, None]) ** 2) @ proj  # (G, S2, n)
+        hr, hh = h @ r, np.maximum(np.einsum("gsn,gsn->gs", h, h), tiny)
+    if with_step and with_line:
+        fh = np.einsum("gin,gjn->gij", f, h)
+        frb, ffb, hrb, hhb = fr[:, :, None], ff[:, :, None], hr[:, None, :], hh[:, None, :]
+        det = np.maximum(ffb * hhb - fh**2, tiny * (ffb * hhb))
+        b = (hhb * frb - fh * hrb) / det
+        a = (ffb * hrb - fh * frb) / det
+        ssr = rr - (b * frb + a * hrb)
+        amp[..., 0], amp[..., 1] = b, a
+    elif with_step:
+        ssr = (rr - fr**2 / ff)[:, :, None]
+        amp[..., 0] = (fr / ff)[:, :, None]
+    else:
+        ssr = (rr - hr**2 / hh)[:, None, :]
+        amp[..., 1] = (hr / hh)[:, None, :]
+    return np.maximum(ssr, 0.0), amp
+
+
+def _between(grid, k):
+    """5 values, geometrically spaced, from ``grid[k - 1]`` to ``grid[k + 1]`` (clipped)."""
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    return lo * (hi / lo) ** (np.arange(5) / 4.0)
 
 
 def _refine(profile, yc, *, radius, model):
@@ -345,9 +370,10 @@ def _refine(profile, yc, *, radius, model):
 
     Both terms are symmetric about the wall, so a line of another shape, a step of
     another blur, or the pixel integration leave the centre where it is.  The fit is
-    linear in (c0, c1, B, A): for every (y0, s1, s2) of a grid (y0 by 0.25 px, then by
-    0.02 px about the best) the linear part is solved in one batched normal-equations
-    step (a general least-squares optimiser took 100 ms a wall).
+    linear in (c0, c1, B, A): for every (y0, s1, s2) of a grid (y0 by 0.25 px, 0.5 px
+    with both terms, then by 0.02 px about the best) the linear part is solved in
+    closed form (:func:`_model_ssr`; a general least-squares optimiser took 100 ms a
+    wall).
     """
     n = len(profile)
     a, b = max(0, int(math.floor(yc - radius))), min(n, int(math.ceil(yc + radius)) + 1)
@@ -356,22 +382,19 @@ def _refine(profile, yc, *, radius, model):
     if len(y) < 8:
         return None
     p = p - p.mean()
-    grid = yc + np.arange(-_REACH, _REACH + 1e-9, 0.25)
+    h = 0.5 if model == "step + line" else 0.25  # the both-terms grid is 9 x 9 widths: coarser rows
+    grid = yc + np.arange(-_REACH, _REACH + 1e-9, h)
     e, _ = _model_ssr(y, p, grid, model)
     g, k1, k2 = np.unravel_index(int(np.argmin(e)), e.shape)
     if g in (0, len(grid) - 1):
         return None
     # finer: y0 by 0.02 px, the widths about the best ones (their grid's neighbours)
-    fine = grid[g] + np.arange(-0.26, 0.2601, 0.02)
-    s1 = np.geomspace(_S_STEP[max(k1 - 1, 0)], _S_STEP[min(k1 + 1, len(_S_STEP) - 1)], 5)
-    s2 = np.geomspace(_S_LINE[max(k2 - 1, 0)], _S_LINE[min(k2 + 1, len(_S_LINE) - 1)], 5)
-    e, coef = _model_ssr(y, p, fine, model, s1, s2)
+    fine = grid[g] + np.arange(-h - 0.01, h + 0.0101, 0.02)
+    s1 = _between(_S_STEP, k1)
+    s2 = _between(_S_LINE, k2)
+    e, amp = _model_ssr(y, p, fine, model, s1, s2)
     idx = np.unravel_index(int(np.argmin(e)), e.shape)
-    c = coef[idx]
-    with_step, with_line = _MODELS[model]
-    step_amp = float(c[2]) if with_step else 0.0
-    line_amp = float(c[-1]) if with_line else 0.0
-    return float(fine[idx[0]]), float(e[idx]), len(y), (step_amp, line_amp)
+    return float(fine[idx[0]]), float(e[idx]), len(y), (float(amp[idx][0]), float(amp[idx][1]))
 
 
 def _line_fit(xs, tops, bots, *, max_off=1.5):
@@ -380,18 +403,20 @@ def _line_fit(xs, tops, bots, *, max_off=1.5):
     keep = np.ones(len(xs), bool)
     for _ in range(3):
         n = int(keep.sum())
-        if n == 1 or np.ptp(xs[keep]) == 0:
-            a_t, a_b, b = float(np.mean(tops[keep])), float(np.mean(bots[keep])), 0.0
+        x, t, u = xs[keep], tops[keep], bots[keep]
+        if n == 1 or np.ptp(x) == 0:
+            a_t, a_b, b = float(np.mean(t)), float(np.mean(u)), 0.0
         else:
-            x = np.concatenate([xs[keep], xs[keep]])
-            design = np.column_stack([np.r_[np.ones(n), np.zeros(n)], np.r_[np.zeros(n), np.ones(n)], x])
-            (a_t, a_b, b), *_ = np.linalg.lstsq(design, np.r_[tops[keep], bots[keep]], rcond=None)
+            # the common slope from the centred rows of both walls, then each intercept
+            xc = x - x.mean()
+            b = float((xc @ (t - t.mean()) + xc @ (u - u.mean())) / (2.0 * (xc @ xc)))
+            a_t, a_b = float(t.mean() - b * x.mean()), float(u.mean() - b * x.mean())
         off = np.maximum(np.abs(tops - (a_t + b * xs)), np.abs(bots - (a_b + b * xs)))
         new = off <= max_off
         if new.sum() < max(1, min(2, len(xs))) or np.array_equal(new, keep):
             break
         keep = new
-    res = np.r_[tops[keep] - (a_t + b * xs[keep]), bots[keep] - (a_b + b * xs[keep])]
+    res = np.concatenate([tops[keep] - (a_t + b * xs[keep]), bots[keep] - (a_b + b * xs[keep])])
     return np.array([a_t, b]), np.array([a_b, b]), keep, res
 
 
@@ -406,7 +431,9 @@ class _Candidate:
     n_blocks: int
 
     def rows_at(self, x):
-        top, bot, _, _ = _line_fit(self.xs, self.tops, self.bots, max_off=3.0)
+        if not hasattr(self, "_lines"):
+            self._lines = _line_fit(self.xs, self.tops, self.bots, max_off=3.0)[:2]
+        top, bot = self._lines
         return top[0] + top[1] * x, bot[0] + bot[1] * x
 
 
