@@ -12,7 +12,8 @@ pipeline streams), :func:`iter_detect_cells` (streaming), :func:`cell_mask` and
 from ._background import Background, BackgroundWarning, ChannelScaleWarning, estimate_background
 from ._cells import cell_mask, detect_cells, detect_cells_block, iter_detect_cells, near_labels
 from ._locate import locate_block, locate_many, locate_tracers
-from ._walls import ChannelWalls, MotionMap, find_walls, motion_map, user_walls, walls_from_motion
+from ._walls import ChannelWalls, find_walls, user_walls
+from ._walls_motion import MotionMap, motion_map, walls_from_motion
 
 __all__ = [
     "Background",

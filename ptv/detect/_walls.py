@@ -18,19 +18,17 @@ of a channel look alike: a line has the same sign at both, a step the opposite s
 (the PDMS is on the outside of both), so a pair of rows is scored jointly as the
 weaker of its two walls' responses under one of eight appearances (step up or down,
 dark or bright line, or a step with a line), at a separation close to the width prior
-``channel_width_um / um_per_px``.  The blocks' best pairs must agree on the width; each
-wall's row is then refined by a least-squares fit of a blurred step plus a Gaussian
-line (plus a linear baseline) to the block's profile, and straight lines of a common
-tilt are fitted through the blocks' rows (outliers dropped).
+``channel_width_um / um_per_px``.  The blocks' best pairs (and runners-up) must
+agree on the width; each wall's row is then refined by a least-squares fit of a
+blurred step, a Gaussian line, or both centred on one row (the simplest that fits),
+over a linear baseline, to the block's profile, and two parallel straight lines are
+fitted through the blocks' rows (outliers dropped).
 
-**From the motion** (:func:`motion_map`, :func:`walls_from_motion`).  Tracers and cells
-move only inside the channel: the share of the sampled frames in which a pixel
-differs from the background by more than 4 sigma (after per-frame flicker
-normalisation) is high between the walls and ~0 beyond them.  The band's edges (where
-the share falls to half its level just inside) are the walls to about a tracer's
-radius (1-2 px): the motion cue confirms, or chooses among, the background's candidate
-pairs, and is the fallback (``source == "motion"``, a larger ``uncertainty_px``) when
-the background shows no walls.
+**From the motion** (:mod:`ptv.detect._walls_motion`).  Tracers and cells move only
+inside the channel; the band where things move in a sample of the frames confirms,
+or chooses among, the background's candidate pairs when two look alike, and is the
+fallback (``source == "motion"``, an uncertainty of a few px) when the background
+shows no walls.
 
 **Given** (:func:`user_walls`): rows at x = 0 and an optional tilt, checked against the
 frame and the width prior.
@@ -41,13 +39,13 @@ import math
 import warnings
 
 import numpy as np
-from scipy import ndimage, signal
+from scipy import ndimage
 from scipy.special import ndtr
 
 from ptv.detect._background import Background, ChannelScaleWarning, _spatial_noise
 from ptv.errors import InputError
 
-__all__ = ["ChannelWalls", "MotionMap", "find_walls", "motion_map", "user_walls", "walls_from_motion"]
+__all__ = ["ChannelWalls", "find_walls", "user_walls"]
 
 _MAD_TO_SIGMA = 1.4826
 # pairs of walls are sought between 0.7 and 1.4 times the expected width: a pixel size
@@ -595,7 +593,7 @@ def find_walls(background, *, um_per_px=None, channel_width_um=12.0, n_blocks=8,
         strength, the band where things move in a sample of its frames
         (:func:`motion_map`, read only then) decides, or gives the walls itself
         (``source == "motion"``).  Needs a :class:`Background`.
-    motion : MotionMap or (M, N) array_like, optional
+    motion : ptv.detect.MotionMap or (M, N) array_like, optional
         The motion map already computed (used instead of ``frames``, always).
 
     Returns
@@ -605,6 +603,8 @@ def find_walls(background, *, um_per_px=None, channel_width_um=12.0, n_blocks=8,
         the walls are out of view (the channel is wider than the image) or things move
         over the whole image (beads on a slide, no channel), the reason says so.
     """
+    from ptv.detect._walls_motion import motion_map, walls_from_motion  # (it imports this module)
+
     image = background.image if isinstance(background, Background) else np.asarray(background, float)
     if image.ndim != 2:
         raise InputError(f"a background must be a 2-D image, not of shape {image.shape}")
@@ -654,188 +654,3 @@ def _check_scale(walls, um_per_px, channel_width_um, warn, reason):
                       f"{channel_width_um:g} um: the pixel size would be {scale:.4f} um/px",
                       ChannelScaleWarning, stacklevel=3)
     return walls
-
-
-# -- walls from the motion ----------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class MotionMap:
-    """Where things move: per pixel, the share of sampled frames that differ from the background.
-
-    Attributes
-    ----------
-    occupancy : (M, N) float ndarray
-        Share (0-1) of the sampled frames in which the pixel differs from the
-        background by more than ``k`` sigma, each frame first scaled by its median
-        ratio to the background (flicker).
-    n_frames : int
-        Frames sampled.
-    blob_frames : int
-        Sampled frames holding a dark blob of at least ``min_blob_px`` (a cell-sized
-        moving object: what the pipeline reports when it finds no walls).
-    """
-
-    occupancy: np.ndarray
-    n_frames: int
-    blob_frames: int = 0
-
-
-_MOTION_BYTES = 64 * 2**20  # the frame sample held at once for the motion map (float32)
-
-
-def motion_map(frames, background, *, k=5.0, n_frames=100, min_blob_px=None):
-    """The share of frames in which each pixel differs from the background (see :class:`MotionMap`).
-
-    Parameters
-    ----------
-    frames : Video or (T, M, N) array_like
-    background : Background
-        Its ``frames_used`` are sampled (at most ``n_frames`` of them, evenly, and at
-        most 64 MiB of them).
-    k : float
-        Threshold: ``k`` times each pixel's own temporal noise (1.4826 times the median
-        absolute deviation of its samples about their median, after the per-frame
-        flicker normalisation; at least the background's ``sigma``), either sign (dark
-        tracers in bright field, bright ones in fluorescence).  Per pixel, because
-        compression and edges make the noise uneven (MJPEG's blocks flicker where the
-        image has edges); 5 sigma, as the MAD of ~100 samples is itself uncertain by 7 %.
-    min_blob_px : float, optional
-        Count the frames with a dark 8-connected blob of at least this many pixels
-        (None: no counting).
-    """
-    if not isinstance(background, Background):
-        raise InputError("motion_map needs a Background (estimate_background) for its noise")
-    n = len(frames)
-    idx = np.asarray(background.frames_used, int)
-    idx = idx[idx < n]
-    if len(idx) == 0:
-        idx = np.arange(n)
-    bg = background.image.astype(np.float32)
-    cap = max(10, _MOTION_BYTES // max(1, bg.size * 4))
-    n_frames = int(min(n_frames, cap))
-    if len(idx) > n_frames:
-        idx = idx[np.unique(np.round(np.linspace(0, len(idx) - 1, n_frames)).astype(int))]
-    if hasattr(frames, "iter_chunks"):
-        sample = np.concatenate([blk for _, blk in frames[idx].iter_chunks(32)], axis=0).astype(np.float32)
-    else:
-        sample = np.asarray(frames)[idx].astype(np.float32)
-    safe = np.maximum(np.abs(bg[::4, ::4]), 1e-3)
-    for f in sample:  # flicker: each frame scaled to the background
-        f /= np.float32(np.median(f[::4, ::4] / safe) or 1.0)
-    med = np.median(sample, axis=0)
-    mad = _MAD_TO_SIGMA * np.median(np.abs(sample - med), axis=0)
-    sig = np.maximum(mad, background.sigma.astype(np.float32))
-    count = np.zeros(bg.shape, np.int32)
-    blobs = 0
-    for f in sample:
-        dev = (f - med) / sig
-        count += np.abs(dev) > k
-        if min_blob_px:
-            lab, m = ndimage.label(dev < -k, structure=np.ones((3, 3)))
-            if m and np.bincount(lab.ravel())[1:].max() >= min_blob_px:
-                blobs += 1
-    return MotionMap(count / float(len(sample)), int(len(sample)), int(blobs))
-
-
-def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks=2, n_frames=None):
-    """Walls from the band where things move (``source == "motion"``), or a falsy result.
-
-    Parameters
-    ----------
-    motion : MotionMap or (M, N) array_like
-        Occupancy (share of frames a pixel differs from the background).
-    um_per_px, channel_width_um : float, optional
-        With them, a band further than 25 % from the expected width is no channel.
-    n_blocks : int
-        Column blocks (few: each needs many moving things; the tilt comes from them).
-    n_frames : int, optional
-        Frames behind a plain occupancy array (for its counting noise; default 100).
-
-    Returns
-    -------
-    ChannelWalls
-        A row is "moving" where the block's occupancy exceeds the level of the rows
-        outside by 6 times its counting noise and a tenth of the band's peak; each wall
-        lies where the outermost moving rows fall to half of their local peak (a
-        tracer's image reaches 1-2 px beyond its centre, and the tracers nearest a wall
-        are a pixel or more from it: the error is a few px with tens of tracers, less
-        with many; ``uncertainty_px`` is the larger of 2 px and width / (n + 1), n the
-        distinct moving streamlines seen, at least 6 per block).  Falsy when nothing
-        moves, when the moving rows reach both edges of the image (the walls are out of
-        view, or there is no channel), when the motion does not streak along x (the
-        moving rows covered over less than a fifth of their length: beads diffusing on
-        a slide), or the band has the wrong width.
-    """
-    if isinstance(motion, MotionMap):
-        occ, n_frames = motion.occupancy, motion.n_frames
-    else:
-        occ, n_frames = np.asarray(motion, float), (n_frames or 100)
-    rows, cols = occ.shape
-    edges = _block_edges(cols, n_blocks)
-    xs, tops, bots, lines, touching = [], [], [], [], 0
-    for a, b in zip(edges[:-1], edges[1:]):
-        q = occ[:, a:b].mean(axis=1)
-        out = float(np.quantile(q, 0.1))
-        sd = math.sqrt(max(out, 1e-4) * (1 - out) / (n_frames * (b - a)))
-        peak = float(np.max(q))
-        moving = np.flatnonzero(q > out + max(6 * sd, 0.1 * (peak - out)))
-        if len(moving) < 3 or peak - out < 12 * sd:
-            continue
-        i0, i1 = int(moving[0]), int(moving[-1])
-        # within a tracer image's reach (3 px) of the border, the band may go on beyond
-        if i0 <= _EDGE_ROWS or i1 >= rows - 1 - _EDGE_ROWS:
-            touching += 1
-            continue
-        # distinct streamlines seen: the nearest of n to a wall is ~width / (n + 1) from it
-        n_lines = len(signal.find_peaks(q[i0:i1 + 1], prominence=max(6 * sd, 0.05 * (peak - out)))[0])
-        if n_lines < 6:
-            continue
-        lines.append(n_lines)
-        y_top = _half_crossing(q, i0, +1, out)
-        y_bot = _half_crossing(q, i1, -1, out)
-        if y_top is None or y_bot is None:
-            continue
-        xs.append(0.5 * (a + b - 1))
-        tops.append(y_top)
-        bots.append(y_bot)
-    if not xs:
-        if touching:
-            return _fallback(occ.shape, "things move over the whole height of the image: the walls are out of "
-                             "view, or there is no channel")
-        return _fallback(occ.shape, "too little motion in the frames (fewer than 6 distinct moving streamlines) "
-                         "to see where the channel is")
-    top, bottom, keep, res = _line_fit(np.array(xs), np.array(tops), np.array(bots), max_off=3.0)
-    # things that flow along a channel leave streaks: each moving row is covered over
-    # much of its length; beads diffusing on a slide (or dirt) move in patches
-    band = np.arange(int(math.ceil(top[0] + 2)), int(bottom[0] - 2) + 1)
-    band = band[(band >= 0) & (band < rows)]
-    coverage = float(np.median(np.mean(occ[band] > 0, axis=1))) if len(band) else 0.0
-    if coverage < 0.2:
-        return _fallback(occ.shape, f"things move, but in patches (a moving row is covered over "
-                         f"{coverage:.0%} of its length), not in streaks along a channel")
-    width = float(bottom[0] - top[0])
-    unc = max(2.0, float(np.sqrt(np.mean(res**2))), width / (float(np.median(lines)) + 1.0))
-    walls = _walls(top, bottom, channel_width_um=channel_width_um, source="motion",
-                   uncertainty_px=round(unc, 2), appearance="motion band")
-    if um_per_px:
-        expected = channel_width_um / um_per_px
-        if abs(walls.width_px / expected - 1.0) > 0.25:
-            return _fallback(occ.shape, f"the band where things move is {walls.width_px:.0f} px wide, not the "
-                             f"{expected:.0f} px of a {channel_width_um:g} um channel")
-    return walls
-
-
-def _half_crossing(q, i, direction, out_level):
-    """Sub-row position where ``q`` falls, outwards from the moving row ``i``, to half-way
-    between ``out_level`` and its peak over the 4 rows inwards (``direction`` +1: the
-    band lies at rows >= i)."""
-    n = len(q)
-    inner = q[i:i + 4] if direction > 0 else q[max(i - 3, 0):i + 1]
-    m = int(np.argmax(inner))
-    j = i + m if direction > 0 else max(i - 3, 0) + m  # the local peak
-    half = out_level + 0.5 * (float(q[j]) - out_level)
-    while 0 <= j - direction < n and q[j - direction] >= half:
-        j -= direction
-    k = j - direction  # q[j] >= half > q[k]
-    if not 0 <= k < n or q[k] == q[j]:
-        return None
-    return float(k + (half - q[k]) / (q[j] - q[k]) * (j - k))
