@@ -865,8 +865,9 @@ class _CellStage:
         self.walls = walls if plausible else None
         self.inside = walls.inside(self.bg.shape, margin_px=1.0) if plausible else None
         if plausible and walls.source == "motion":
-            self.notes.append(f"channel walls from the band where things move (to about "
-                              f"{walls.uncertainty_px:.0f} px): none seen in the background")
+            self.warnings.append(f"channel walls from the band where things move only (to about "
+                                 f"{walls.uncertainty_px:.0f} px; none seen in the background); pass --walls "
+                                 "TOP BOTTOM for exact ones")
         # red blood cells are analysed in a channel: without one, dark blobs are beads or
         # dirt, and no cell detection runs (the scene is tracers only)
         self.active = plausible

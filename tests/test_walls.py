@@ -352,3 +352,18 @@ def test_blobs_too_small_for_cells_are_said_on_stderr(tmp_path, capsys):
     assert main(["--quiet", "analyze", str(path), "--processes", "1", "--no-figures", "-o", str(tmp_path / "o")]) == 0
     err = capsys.readouterr().err
     assert "warning: no cells found" in err, err
+
+
+def test_pipeline_falls_back_on_the_motion_band(tmp_path):
+    # no walls drawn, tracers streaming in a 52 px band: the walls from the motion,
+    # said to be rough (summary and warnings)
+    s = _many_tracers(rows=72, cols=192, walls=False, axis_offset_px=0.0, tilt=0.0)
+    path = tmp_path / "band.avi"
+    write_avi(path, iter(frames(s, 120, seed=10)), fps=9000.0)
+    write_sidecar(path, ptv.Acquisition(fps=9000.0, um_per_px=s.um_per_px, tracer_polarity="dark"))
+    summary = ptv.analyze_video(path, processes=1).summary
+    w = summary["walls_px"]
+    assert w["source"] == "motion" and w["uncertainty_px"] >= 2.0
+    # within the uncertainty it states
+    assert abs(w["top"] - s.top) <= w["uncertainty_px"] and abs(w["bottom"] - s.bottom) <= w["uncertainty_px"]
+    assert any("band where things move" in m for m in summary["warnings"])

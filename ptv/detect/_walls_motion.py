@@ -121,14 +121,16 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
     -------
     ChannelWalls
         A row is "moving" where the block's occupancy exceeds the level of the rows
-        outside by 6 times its counting noise and a tenth of the band's peak; each wall
-        lies where the outermost moving rows fall to half of their local peak (a
-        tracer's image reaches 1-2 px beyond its centre, and the tracers nearest a wall
-        are a pixel or more from it: the error is a few px with tens of tracers, less
-        with many; ``uncertainty_px`` is the larger of 2 px and width / (n + 1), n the
-        distinct moving streamlines seen, at least 6 per block).  Falsy when nothing
-        moves, when the moving rows reach both edges of the image (the walls are out of
-        view, or there is no channel), when the motion does not streak along x (the
+        outside by 6 times its counting noise and a tenth of the band's level; each wall
+        lies at the outer edge of the outermost moving row (a tracer's image reaches
+        ~2 px beyond its centre, and the tracers nearest a wall are a pixel or more
+        from it).  ``uncertainty_px`` is the larger of 2 px and width / (n + 1), n the
+        distinct moving streamlines seen (the profile's peaks, at least 6 per block):
+        with 30 tracers in view over 100 frames the error is 1-2.5 px and the stated
+        uncertainty 4-7 px; with a dozen tracers over 60 frames the error can exceed
+        it (benchmarks/bench_walls.py).  Falsy when nothing moves, when the moving
+        rows reach both edges of the image (the walls are out of view, or there is no
+        channel), when the motion does not streak along x (the
         moving rows covered over less than a fifth of their length: beads diffusing on
         a slide), or the band has the wrong width.
     """
@@ -137,33 +139,16 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
     else:
         occ, n_frames = np.asarray(motion, float), (n_frames or 100)
     rows, cols = occ.shape
-    edges = _block_edges(cols, n_blocks)
-    xs, tops, bots, lines, touching = [], [], [], [], 0
-    for a, b in zip(edges[:-1], edges[1:]):
-        q = occ[:, a:b].mean(axis=1)
-        out = float(np.quantile(q, 0.1))
-        sd = math.sqrt(max(out, 1e-4) * (1 - out) / (n_frames * (b - a)))
-        peak = float(np.max(q))
-        moving = np.flatnonzero(q > out + max(6 * sd, 0.1 * (peak - out)))
-        if len(moving) < 3 or peak - out < 12 * sd:
-            continue
-        i0, i1 = int(moving[0]), int(moving[-1])
-        # within a tracer image's reach (3 px) of the border, the band may go on beyond
-        if i0 <= _EDGE_ROWS or i1 >= rows - 1 - _EDGE_ROWS:
-            touching += 1
-            continue
-        # distinct streamlines seen: the nearest of n to a wall is ~width / (n + 1) from it
-        n_lines = len(signal.find_peaks(q[i0:i1 + 1], prominence=max(6 * sd, 0.05 * (peak - out)))[0])
-        if n_lines < 6:
-            continue
-        lines.append(n_lines)
-        y_top = _half_crossing(q, i0, +1, out)
-        y_bot = _half_crossing(q, i1, -1, out)
-        if y_top is None or y_bot is None:
-            continue
-        xs.append(0.5 * (a + b - 1))
-        tops.append(y_top)
-        bots.append(y_bot)
+    found = _bands(occ, _block_edges(cols, n_blocks), n_frames)
+    if found[0] and n_blocks > 1 and len(found[0]) > 1:
+        xs, tops, bots = (np.array(v) for v in found[:3])
+        # a tilt only when both walls show the same one (within 1 px over the image):
+        # with tens of tracers each block's edges scatter by a few px, and a wrong tilt
+        # doubles that at the image's ends
+        slope = lambda y: np.polyfit(xs, y, 1)[0]  # noqa: E731
+        if abs(slope(tops) - slope(bots)) * (cols - 1) > 1.0:
+            found = _bands(occ, np.array([0, cols]), n_frames)
+    xs, tops, bots, lines, touching = found
     if not xs:
         if touching:
             return _fallback(occ.shape, "things move over the whole height of the image: the walls are out of "
@@ -180,6 +165,8 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
         return _fallback(occ.shape, f"things move, but in patches (a moving row is covered over "
                          f"{coverage:.0%} of its length), not in streaks along a channel")
     width = float(bottom[0] - top[0])
+    # the nearest of n streamlines is ~width / (n + 1) from a wall (n counted as the
+    # occupancy profile's peaks)
     unc = max(2.0, float(np.sqrt(np.mean(res**2))), width / (float(np.median(lines)) + 1.0))
     walls = _walls(top, bottom, channel_width_um=channel_width_um, source="motion",
                    uncertainty_px=round(unc, 2), appearance="motion band")
@@ -191,18 +178,35 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
     return walls
 
 
-def _half_crossing(q, i, direction, out_level):
-    """Sub-row position where ``q`` falls, outwards from the moving row ``i``, to half-way
-    between ``out_level`` and its peak over the 4 rows inwards (``direction`` +1: the
-    band lies at rows >= i)."""
-    n = len(q)
-    inner = q[i:i + 4] if direction > 0 else q[max(i - 3, 0):i + 1]
-    m = int(np.argmax(inner))
-    j = i + m if direction > 0 else max(i - 3, 0) + m  # the local peak
-    half = out_level + 0.5 * (float(q[j]) - out_level)
-    while 0 <= j - direction < n and q[j - direction] >= half:
-        j -= direction
-    k = j - direction  # q[j] >= half > q[k]
-    if not 0 <= k < n or q[k] == q[j]:
-        return None
-    return float(k + (half - q[k]) / (q[j] - q[k]) * (j - k))
+def _bands(occ, edges, n_frames):
+    """Per column block: the band's outer edges, ``(xs, tops, bots, n_lines, touching)``."""
+    rows = occ.shape[0]
+    xs, tops, bots, lines, touching = [], [], [], [], 0
+    for a, b in zip(edges[:-1], edges[1:]):
+        q = occ[:, a:b].mean(axis=1)
+        out = float(np.quantile(q, 0.1))
+        sd = math.sqrt(max(out, 1e-4) * (1 - out) / (n_frames * (b - a)))
+        peak = float(np.max(q))
+        # the band's typical level (not its peak: one slow tracer near a wall can hold a
+        # pixel for many frames)
+        above = q[q > out + 6 * sd]
+        level = float(np.median(above)) if len(above) else peak
+        moving = np.flatnonzero(q > out + max(6 * sd, 0.1 * (level - out)))
+        if len(moving) < 3 or peak - out < 12 * sd:
+            continue
+        i0, i1 = int(moving[0]), int(moving[-1])
+        # within a tracer image's reach (3 px) of the border, the band may go on beyond
+        if i0 <= _EDGE_ROWS or i1 >= rows - 1 - _EDGE_ROWS:
+            touching += 1
+            continue
+        # distinct streamlines seen: the nearest of n to a wall is ~width / (n + 1) from it
+        n_lines = len(signal.find_peaks(q[i0:i1 + 1], prominence=max(6 * sd, 0.05 * (peak - out)))[0])
+        if n_lines < 6:
+            continue
+        lines.append(n_lines)
+        xs.append(0.5 * (a + b - 1))
+        # the outer edges of the outermost moving rows: the outermost tracers' images
+        # reach ~2 px beyond their centres, which lie ~width / (n + 1) inside the walls
+        tops.append(i0 - 0.5)
+        bots.append(i1 + 0.5)
+    return xs, tops, bots, lines, touching
