@@ -129,12 +129,13 @@ def frames(s, n_frames=60, seed=0):
             ty = np.where(wrapped, rng.uniform(s.top + 0.5, s.bottom - 0.5, n), ty)
             u = 3.0 * (1 - ((ty - (s.top + half)) / half) ** 2)
         c = np.zeros((s.rows, s.cols))
-        for xi, yi in zip(x, ty):
+        tilt = 0.0 if s.tracers_everywhere else s.tilt  # the streamlines follow the channel
+        for xi, yi in zip(x, ty + tilt * x):
             sl = (slice(max(int(yi) - 5, 0), int(yi) + 6), slice(max(int(xi) - 5, 0), max(int(xi) + 6, 0)))
             c[sl] += 0.5 * np.exp(-((xx[sl] - xi) ** 2 + (yy[sl] - yi) ** 2) / 2.0)
         for ci in cx:
             xc = (ci + 2.0 * k) % (s.cols + 60) - 30
-            yc = s.top + half
+            yc = s.top + half + s.tilt * xc
             ax, ay = s.cell_axes_px
             c += 0.35 * (((xx - xc) / ax) ** 2 + ((yy - yc) / ay) ** 2 <= 1)
         mu = base * np.clip(1 - c, 0.05, 1) * (1 + s.flicker * np.sin(2 * np.pi * k / 90 * 10 + phase))
