@@ -142,11 +142,11 @@ def walls_from_motion(motion, *, um_per_px=None, channel_width_um=12.0, n_blocks
     found = _bands(occ, _block_edges(cols, n_blocks), n_frames)
     if found[0] and n_blocks > 1 and len(found[0]) > 1:
         xs, tops, bots = (np.array(v) for v in found[:3])
-        # a tilt only when both walls show the same one (within 1 px over the image):
-        # with tens of tracers each block's edges scatter by a few px, and a wrong tilt
-        # doubles that at the image's ends
+        # a tilt only when both walls show about the same one (within 3 px over the
+        # image): with tens of tracers each block's edges scatter by a px or two, and a
+        # wrong tilt doubles that at the image's ends
         slope = lambda y: np.polyfit(xs, y, 1)[0]  # noqa: E731
-        if abs(slope(tops) - slope(bots)) * (cols - 1) > 1.0:
+        if abs(slope(tops) - slope(bots)) * (cols - 1) > 3.0:
             found = _bands(occ, np.array([0, cols]), n_frames)
     xs, tops, bots, lines, touching = found
     if not xs:
