@@ -1,5 +1,6 @@
 """``ptv analyze VIDEO -o DIR``: the main job."""
 
+import sys
 import warnings
 
 __all__ = ["register", "run"]
@@ -26,6 +27,9 @@ def register(subparsers):
                         "fastest cell's step per frame)")
     p.add_argument("--memory", type=int, default=3, metavar="FRAMES",
                    help="frames a tracer may be missed and its track continued (default: 3)")
+    p.add_argument("--walls", type=float, nargs=2, default=None, metavar=("TOP", "BOTTOM"),
+                   help="the channel walls' rows in px at column 0 (overrides the sidecar's walls_px; "
+                        "default: found in the video)")
     p.add_argument("--no-cells", action="store_true", help="tracers only: no cell detection (default: off)")
     p.add_argument("--processes", type=int, default=None, metavar="N",
                    help="worker processes for the per-frame detection (default: the cores, at most 4; "
@@ -48,12 +52,13 @@ def run(args):
             with video:
                 result = analyze_video(video, diameter=args.diameter, polarity=args.polarity,
                                        search_range=args.search_range, memory=args.memory,
-                                       cells=not args.no_cells, processes=args.processes)
+                                       cells=not args.no_cells, processes=args.processes, walls=args.walls)
     finally:
         for w in caught:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    own = list(result.summary.get("warnings", []))  # the pipeline's (no walls, no cells, ...)
     if caught:
-        result.summary["warnings"] = list(dict.fromkeys(str(w.message) for w in caught))
+        result.summary["warnings"] = list(dict.fromkeys(own + [str(w.message) for w in caught]))
     out = result.save(args.output, figures=not args.no_figures)
     s = result.summary
     v = f", v_RBC {s['v_rbc_mm_s']:.3g} mm/s" if s["v_rbc_mm_s"] is not None else ""
@@ -61,4 +66,6 @@ def run(args):
     p = f", T {1e3 * s['period_s']:.3g} ms" if s["period_s"] is not None else ""
     print(f"{s['n_frames']} frames, {len(s['cells'])} cells{v}{d}, {s['n_tracks']} tracks{p} -> {out} "
           f"(open {out / 'report.html'})")
+    for warning in own:
+        print(f"ptv: warning: {warning}", file=sys.stderr)
     return 0

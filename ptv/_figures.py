@@ -102,4 +102,9 @@ def save_figures(analysis, folder, *, dpi=120):
         ax = plot.cell_positions(analysis.cells, fps=s["fps"])
         save(ax, "cells.png", "The cells' centroids along the channel against time.",
              title="cell positions")
+    diagnostics = getattr(analysis, "diagnostics", None) or {}
+    if diagnostics.get("image") is not None:
+        save(plot.background(**diagnostics), "background.png",
+             "What ptv found in the background: the background image with the channel walls, the channel mask, "
+             "the cells' outlines of one frame and that frame's tracer detections.")
     return saved
