@@ -67,5 +67,6 @@ def test_analyze_help_gives_every_default_and_unit(capsys):
         assert "default" in action.help or "required" in action.help, name
         if action.type in (float, int):
             # a number's unit: in its metavar (PX, FRAMES, N) or its help (frames/s, um/px)
-            unit = (action.metavar or "") + " " + action.help
+            metavar = " ".join(action.metavar) if isinstance(action.metavar, tuple) else (action.metavar or "")
+            unit = metavar + " " + action.help
             assert any(u in unit for u in ("PX", "FRAMES", "N", "frames/s", "um/px", "um", "mm/s")), name
