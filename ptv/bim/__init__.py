@@ -12,13 +12,14 @@ See docs/bim.md for the formulation, its validation and its limits.
 from ._channel import Channel
 from ._duct import duct_max_over_mean, duct_profile
 from ._graded import graded_sphere, plate
+from ._membrane import Membrane
 from ._shapes import (BICONCAVE_AREA_UM2, BICONCAVE_VOLUME_UM3, Shape, biconcave, croissant, ellipsoid,
                       mesh, slipper, sphere)
 from ._scenes import pair_scene
 from ._solver import Cell, ResolutionWarning, Scene, Solution, VelocityTable, default_element_size, solve
 
 __all__ = [
-    "BICONCAVE_AREA_UM2", "BICONCAVE_VOLUME_UM3", "Cell", "Channel", "ResolutionWarning", "Scene",
+    "BICONCAVE_AREA_UM2", "BICONCAVE_VOLUME_UM3", "Cell", "Channel", "Membrane", "ResolutionWarning", "Scene",
     "Shape", "Solution", "biconcave", "croissant", "default_element_size", "duct_max_over_mean",
     "duct_profile", "ellipsoid", "graded_sphere", "mesh", "pair_scene", "plate", "slipper", "solve", "sphere",
     "VelocityTable",
