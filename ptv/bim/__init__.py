@@ -16,11 +16,12 @@ from ._membrane import Membrane
 from ._shapes import (BICONCAVE_AREA_UM2, BICONCAVE_VOLUME_UM3, Shape, biconcave, croissant, ellipsoid,
                       mesh, slipper, sphere)
 from ._scenes import pair_scene
+from ._settle import ElasticSolution, SettleResult, settle
 from ._solver import Cell, ResolutionWarning, Scene, Solution, VelocityTable, default_element_size, solve
 
 __all__ = [
     "BICONCAVE_AREA_UM2", "BICONCAVE_VOLUME_UM3", "Cell", "Channel", "Membrane", "ResolutionWarning", "Scene",
     "Shape", "Solution", "biconcave", "croissant", "default_element_size", "duct_max_over_mean",
-    "duct_profile", "ellipsoid", "graded_sphere", "mesh", "pair_scene", "plate", "slipper", "solve", "sphere",
+    "duct_profile", "ElasticSolution", "ellipsoid", "graded_sphere", "mesh", "pair_scene", "plate", "SettleResult", "settle", "slipper", "solve", "sphere",
     "VelocityTable",
 ]

@@ -22,6 +22,13 @@ Scene file (TOML; every table but ``cells``/``pair`` optional)::
     position_um = [0.0, 0.0, 0.0]
     velocity_mm_s = [1.0, 0.0, 0.0]          # omit for a free cell
     angular_velocity_rad_s = [0.0, 0.0, 0.0] # optional, prescribed cells only
+    membrane = { shear_modulus_uN_m = 5.0 }  # optional: an elastic cell (ptv.bim.Membrane
+                                             # keywords; {} = a healthy red cell)
+
+    [settle]                  # scenes with elastic cells: ptv.bim.settle's options
+    duration_s = 0.02         # omit: until steady
+    max_steps = 20000
+    time_step_s = 1e-6        # omit: 0.8 x the explicit stability limit
 
     [pair]                    # ... or two free copies with an interior gap
     shape = "croissant"
@@ -46,7 +53,9 @@ Scene file (TOML; every table but ``cells``/``pair`` optional)::
     zero_out_of_plane = "z"   # or "none"
 
 Outputs in DIR: ``summary.json`` (cell velocities, forces, torques, timings, mesh
-sizes, orbit periods of the tracers), ``velocity_grid.parquet``, ``tracers.parquet``
+sizes, orbit periods of the tracers; with elastic cells a ``settle`` entry:
+converged, steady, reason, steps, time step), ``settle_history.parquet`` (elastic
+cells), ``velocity_grid.parquet``, ``tracers.parquet``
 and ``figures/streamlines.png``, ``figures/tracers.png``.  Every file is written to a
 temporary sibling and renamed.
 """
@@ -66,6 +75,8 @@ from ptv.errors import InputError
 from . import _shapes
 from ._channel import Channel
 from ._scenes import pair_scene
+from ._membrane import Membrane
+from ._settle import settle
 from ._solver import Cell, ResolutionWarning, Scene, solve
 
 _SHAPES = {"sphere": _shapes.sphere, "ellipsoid": _shapes.ellipsoid, "biconcave": _shapes.biconcave,
@@ -95,8 +106,21 @@ def run(args):
     scene, res = build_scene(cfg)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResolutionWarning)
-        sol = solve(scene, element_size_um=res.get("element_size_um"), tol=float(res.get("tol", 2e-3)),
-                    wall_element_size_um=res.get("wall_element_size_um"))
+        settled = None
+        if any(c.membrane is not None for c in scene.cells):
+            st = cfg.get("settle", {})
+            if not isinstance(st, dict):
+                raise InputError("[settle] must be a table")
+            settled = settle(scene, duration_s=st.get("duration_s"), element_size_um=res.get("element_size_um"),
+                             time_step_s=st.get("time_step_s"), max_steps=int(st.get("max_steps", 20000)),
+                             tol=float(res.get("tol", 2e-3)))
+            sol = settled.solution
+            scene = sol.scene
+            if not settled:
+                print(f"warning: settle did not converge: {settled.reason}", file=sys.stderr)
+        else:
+            sol = solve(scene, element_size_um=res.get("element_size_um"), tol=float(res.get("tol", 2e-3)),
+                        wall_element_size_um=res.get("wall_element_size_um"))
     msgs = [str(w.message) for w in caught if issubclass(w.category, ResolutionWarning)]
     for m in msgs:
         print(f"warning: {m}", file=sys.stderr)
@@ -111,16 +135,22 @@ def run(args):
         "mean_velocity_mm_s": scene.mean_velocity_mm_s,
         "viscosity_mpa_s": scene.viscosity_mpa_s,
         "unknowns": sol.info["unknowns"],
-        "cell_elements": sol.info["cell_elements"],
+        "cell_elements": sol.info.get("cell_elements", [len(c.shape.triangles) for c in scene.cells]),
         "wall_elements": sol.info["wall_elements"],
         "element_size_um": sol.info["element_size_um"],
         "window_um": sol.info["window_um"],
-        "min_gaps_um": sol.info["min_gaps_um"],
+        "min_gaps_um": sol.info.get("min_gaps_um"),
         "warnings": msgs,
-        "timings_s": {k[5:-2]: v for k, v in sol.info.items() if k.startswith("time_")},
+        "timings_s": {k[5:-2]: v for k, v in sol.info.items() if k.startswith("time_") and k.endswith("_s")},
         "orbits": [],
         "period_s": None,
     }
+    if settled is not None:
+        summary["settle"] = {"converged": settled.converged, "steady": settled.steady, "reason": settled.reason,
+                             "steps": settled.info["steps"], "t_s": settled.info["t_s"],
+                             "time_step_s": settled.info["time_step_s"],
+                             "stability_limit_s": settled.info["stability_limit_s"]}
+        _write_parquet(settled.history, out / "settle_history.parquet")
     grid_cfg = cfg.get("grid")
     field = None
     if grid_cfg is not None:
@@ -179,8 +209,16 @@ def build_scene(cfg):
         if "shape" not in c:
             raise InputError(f"cell {i} has no shape")
         shape = _shape(c["shape"], c.get("params", {}))
+        membrane = c.get("membrane")
+        if membrane is not None:
+            if not isinstance(membrane, dict):
+                raise InputError(f"cell {i}: membrane must be a table of ptv.bim.Membrane keywords")
+            try:
+                membrane = Membrane(**membrane)
+            except TypeError as e:
+                raise InputError(f"cell {i}: bad membrane parameters: {e}") from None
         cells.append(Cell(shape, position_um=c.get("position_um", (0.0, 0.0, 0.0)),
-                          velocity_mm_s=c.get("velocity_mm_s"),
+                          velocity_mm_s=c.get("velocity_mm_s"), membrane=membrane,
                           angular_velocity_rad_s=c.get("angular_velocity_rad_s")))
     return Scene(cells, channel=channel, mean_velocity_mm_s=mean, viscosity_mpa_s=mu), res
 

@@ -71,11 +71,30 @@ class Cell:
     angular_velocity_rad_s : (3,) array_like, optional
         Prescribed angular velocity (rad/s) about ``position_um``; only with a
         prescribed velocity (default zero rotation).
+    membrane : Membrane, optional
+        Makes the cell elastic (:func:`ptv.bim.settle` deforms it); None: rigid.
+        :func:`solve` treats every cell as frozen.
+    reference_shape : Shape, optional
+        The membrane's stress-free state (same triangles as ``shape``), in the
+        cell's own frame; None: ``shape`` itself.  Settled cells carry it.
     """
 
-    def __init__(self, shape, position_um=(0.0, 0.0, 0.0), velocity_mm_s=None, *, angular_velocity_rad_s=None):
+    def __init__(self, shape, position_um=(0.0, 0.0, 0.0), velocity_mm_s=None, membrane=None, *,
+                 angular_velocity_rad_s=None, reference_shape=None):
         if not isinstance(shape, Shape):
             raise InputError("Cell needs a ptv.bim shape (sphere(), croissant(), mesh(...), ...)")
+        from ._membrane import Membrane
+
+        if membrane is not None and not isinstance(membrane, Membrane):
+            raise InputError("membrane must be a ptv.bim.Membrane or None")
+        if membrane is not None and velocity_mm_s is not None:
+            raise InputError("an elastic cell is free: its velocity cannot be prescribed")
+        if reference_shape is not None:
+            if not isinstance(reference_shape, Shape) or reference_shape.triangles.shape != shape.triangles.shape \
+                    or not np.array_equal(reference_shape.triangles, shape.triangles):
+                raise InputError("reference_shape must be a Shape with the same triangles as shape")
+        self.membrane = membrane
+        self.reference_shape = reference_shape
         self.shape = shape
         self.position_um = _vec3(position_um, "position_um")
         self.velocity_mm_s = None if velocity_mm_s is None else _vec3(velocity_mm_s, "velocity_mm_s")
@@ -88,9 +107,23 @@ class Cell:
     def free(self):
         return self.velocity_mm_s is None
 
+    @property
+    def elastic(self):
+        return self.membrane is not None
+
+    def at(self, position_um):
+        """A copy of this cell whose volume centroid is at ``position_um`` (um); shape,
+        stress-free state, membrane and prescribed motion kept."""
+        p = _vec3(position_um, "position_um")
+        c = Cell.__new__(Cell)
+        c.__dict__.update(self.__dict__)
+        c.position_um = p - self.shape.centroid()
+        return c
+
     def __repr__(self):
         v = "free" if self.free else f"velocity_mm_s={self.velocity_mm_s.tolist()}"
-        return f"Cell({self.shape.name}, position_um={self.position_um.tolist()}, {v})"
+        m = "" if self.membrane is None else f", {self.membrane!r}"
+        return f"Cell({self.shape.name}, position_um={self.position_um.tolist()}, {v}{m})"
 
 
 class Scene:
@@ -106,9 +139,12 @@ class Scene:
         uniform stream along +x of this speed.
     viscosity_mpa_s : float
         Fluid viscosity (mPa s); 1.2 is blood plasma.
+    shear_rate_1_s : float
+        Without a channel only: a simple shear u_x = shear_rate y added to the stream
+        (1/s; the capsule benchmarks).  Vorticity along -z.
     """
 
-    def __init__(self, cells, channel=None, mean_velocity_mm_s=0.0, viscosity_mpa_s=1.2):
+    def __init__(self, cells, channel=None, mean_velocity_mm_s=0.0, viscosity_mpa_s=1.2, *, shear_rate_1_s=0.0):
         if isinstance(cells, Cell):
             cells = [cells]
         cells = list(cells)
@@ -127,13 +163,18 @@ class Scene:
         self.viscosity_mpa_s = mu
         if not np.isfinite(self.mean_velocity_mm_s):
             raise InputError("mean_velocity_mm_s must be finite")
+        self.shear_rate_1_s = float(shear_rate_1_s)
+        if not np.isfinite(self.shear_rate_1_s):
+            raise InputError("shear_rate_1_s must be finite")
+        if self.shear_rate_1_s and channel is not None:
+            raise InputError("a background shear flow needs channel=None (it does not satisfy no-slip walls)")
 
     def background(self, points_um):
         """Undisturbed velocity (m, 3) mm/s."""
         p = np.asarray(points_um, float).reshape(-1, 3)
         if self.channel is None:
             u = np.zeros_like(p)
-            u[:, 0] = self.mean_velocity_mm_s
+            u[:, 0] = self.mean_velocity_mm_s + 1e-3 * self.shear_rate_1_s * p[:, 1]
             return u
         return self.channel.background(p, self.mean_velocity_mm_s)
 
