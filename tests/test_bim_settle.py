@@ -94,3 +94,37 @@ def test_cell_at_places_a_copy_with_its_state():
     np.testing.assert_allclose(bim.Shape(v, c2.shape.triangles).centroid(), (5.0, 1.0, -1.0), atol=1e-12)
     assert c2.reference_shape is cell.reference_shape and c2.membrane is cell.membrane
     assert cell.position_um.tolist() == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.slow
+def test_capsule_in_shear_taylor_deformation():
+    # Spherical Skalak capsule (C = 1, surface Poisson ratio 1/2), viscosity ratio 1,
+    # no bending, in simple shear at Ca = mu gamma a / G_s = 0.05.  Small-deformation
+    # theory (Barthes-Biesel & Rallison 1981): D = 5/4 (2 + nu)/(1 + nu) Ca = 25/12 Ca
+    # = 0.1042.  Measured at gamma t = 1.6 (D is steady from gamma t ~ 1.5 to 4 to 1e-3):
+    # 0.1040 (92 vertices, this test), 0.1023 (162), 0.1015 (362): converging below the
+    # linear law by its O(Ca^2) nonlinear correction.  3 % covers the mesh error of
+    # this coarse mesh and the nonlinear correction (docs/bim.md table).
+    a, G, mu, Ca = 1.0, 1.0, 1.0, 0.05
+    gamma = Ca * G / (mu * a) * 1e3          # 1/s (mu G-units: 1 pN/um / 1 mPa s = 1 mm/s)
+    s = bim.sphere(a, element_size_um=0.5)
+    mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0)
+    scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=mu, shear_rate_1_s=gamma)
+    r = bim.settle(scene, duration_s=1.6 / gamma)
+    assert r
+    x = r.shapes[0].vertices
+    D = E.taylor_deformation(x, r.shapes[0].triangles)
+    assert D == pytest.approx(25 / 12 * Ca, rel=0.03)
+    # Tank-treading at a steady shape: the centroid stays at the origin.
+    assert np.abs(r.history[["x_um", "y_um", "z_um"]].to_numpy()).max() < 1e-3
+    # Volume exact (corrected), area change physical (C = 1: K_a = 3 G_s) and small.
+    assert np.ptp(r.history.volume_um3) < 1e-6 * r.history.volume_um3.iloc[0]
+    assert abs(r.history.area_um2.iloc[-1] / r.history.area_um2.iloc[0] - 1) < 0.01
+    # The settled flow at the membrane is the membrane's motion: ElasticSolution's
+    # point values (rigid solver's quadrature) against the stepping velocities (area
+    # averages of the triangle-centroid velocities, a first-order smoothing):
+    # measured 2.6 % of gamma a on this coarse mesh.
+    us, *_ = E.ElasticFlow(r.solution.scene, [E.make_mechanics(r.cells[0].shape, r.cells[0].reference_shape,
+                                                              mem)]).solve([x])
+    u = r.solution.velocity(x)
+    assert np.abs(u - us[0]).max() < 0.04 * gamma * a * 1e-3

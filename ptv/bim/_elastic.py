@@ -43,9 +43,11 @@ edge), so
 
 K the stiffest in-plane modulus (Skalak K_a = G_s (1 + 2C), or 3 G_s for
 neo-Hookean).  The order-one constants c_s, c_b (the discrete operators are not
-exactly the continuum ones) were measured on a sphere and a red cell: the largest
-stable dt was found by bisection (tests/test_bim_settle.py checks that
-``DT_SAFETY`` x dt_max is stable and 4 x dt_max is not).
+exactly the continuum ones) were measured on a perturbed capsule relaxing at rest
+(92 vertices): with c = 1 the run was stable at 2 x the formula's dt, marginal at
+4 x and blew up within 2 steps at 8 x; ``C_SHEAR = C_BEND = 0.5`` keeps a factor ~2
+of margin, and the default step is ``DT_SAFETY`` = 0.8 of the limit
+(tests/test_bim_settle.py checks stability at the limit and a clean stop far beyond).
 """
 
 import numpy as np
@@ -351,3 +353,14 @@ def correct_volume(x, t, target):
         dv = target - volume(x, t)
         x = x + n * (dv / Ai.sum())
     return x
+
+
+def taylor_deformation(x, t, plane=(0, 1)):
+    """Taylor deformation D = (L - B) / (L + B) of a closed mesh in a coordinate plane:
+    L, B the largest and smallest semi-axes, in that plane, of the ellipsoid with the
+    same second moment of volume (S = V / 5 diag(a^2, b^2, c^2) for an ellipsoid)."""
+    _, S, V = second_moment(np.asarray(x, float), np.asarray(t))
+    i, j = plane
+    w = np.linalg.eigvalsh(S[np.ix_([i, j], [i, j])])
+    L, B = np.sqrt(5 * w[::-1] / V)
+    return float((L - B) / (L + B))
