@@ -101,10 +101,12 @@ def test_capsule_in_shear_taylor_deformation():
     # Spherical Skalak capsule (C = 1, surface Poisson ratio 1/2), viscosity ratio 1,
     # no bending, in simple shear at Ca = mu gamma a / G_s = 0.05.  Small-deformation
     # theory (Barthes-Biesel & Rallison 1981): D = 5/4 (2 + nu)/(1 + nu) Ca = 25/12 Ca
-    # = 0.1042.  Measured at gamma t = 1.6 (D is steady from gamma t ~ 1.5 to 4 to 1e-3):
-    # 0.1040 (92 vertices, this test), 0.1023 (162), 0.1015 (362): converging below the
-    # linear law by its O(Ca^2) nonlinear correction.  3 % covers the mesh error of
-    # this coarse mesh and the nonlinear correction (docs/bim.md table).
+    # = 0.1042.  Measured at gamma t = 2 (D is steady from gamma t ~ 1.5 to 4 to 1e-3;
+    # benchmarks/bench_elastic.py): 0.1041 (92 vertices, this test), 0.1024 (162),
+    # 0.1016 (252), converging like h^2 to ~0.101, 3 % below the linear law (its O(Ca^2)
+    # nonlinear correction).  On this coarse mesh the mesh error (+2.5 % against 252
+    # vertices) happens to cancel the nonlinear correction, so the test checks both
+    # references: the linear law and the 252-vertex run, each to 3 %.
     a, G, mu, Ca = 1.0, 1.0, 1.0, 0.05
     gamma = Ca * G / (mu * a) * 1e3          # 1/s (mu G-units: 1 pN/um / 1 mPa s = 1 mm/s)
     s = bim.sphere(a, element_size_um=0.5)
@@ -115,6 +117,7 @@ def test_capsule_in_shear_taylor_deformation():
     x = r.shapes[0].vertices
     D = E.taylor_deformation(x, r.shapes[0].triangles)
     assert D == pytest.approx(25 / 12 * Ca, rel=0.03)
+    assert D == pytest.approx(0.1016, rel=0.03)
     # Tank-treading at a steady shape: the centroid stays at the origin.
     assert np.abs(r.history[["x_um", "y_um", "z_um"]].to_numpy()).max() < 1e-3
     # Volume exact (corrected), area change physical (C = 1: K_a = 3 G_s) and small.
@@ -128,3 +131,34 @@ def test_capsule_in_shear_taylor_deformation():
                                                               mem)]).solve([x])
     u = r.solution.velocity(x)
     assert np.abs(u - us[0]).max() < 0.04 * gamma * a * 1e-3
+
+
+@pytest.mark.slow
+def test_red_cell_in_the_duct_first_steps():
+    # A red cell (default membrane, coarse mesh) released stress-free on the duct axis.
+    # At t = 0 it carries no load, so its vertices move with the undisturbed Poiseuille
+    # flow; loads then build up and slow it towards a rigid disc's 1.6 u_mean.
+    duct = bim.Channel.rectangular(12.0, 10.0)
+    cell = bim.Cell(bim.biconcave(element_size_um=1.4), membrane=bim.Membrane())
+    scene = bim.Scene([cell], channel=duct, mean_velocity_mm_s=1.0)
+    r = bim.settle(scene, duration_s=4 * 8e-6)
+    assert r and r.info["steps"] >= 4
+    h = r.history
+    # Mirror symmetry of the duct and the cell: no lateral drift (round-off).
+    assert np.abs(h[["y_um", "z_um"]].to_numpy()).max() < 1e-9
+    u_max = bim.duct_max_over_mean(12.0, 10.0)
+    assert 1.0 < h.vx_mm_s.iloc[-1] < u_max
+    assert np.ptp(h.volume_um3) < 1e-6 * h.volume_um3.iloc[0]
+    assert abs(h.area_um2.iloc[-1] / h.area_um2.iloc[0] - 1) < 5e-3
+    # The window follows the cell: shifted by the centroid's displacement from the
+    # window built around the start (as solve() builds it: panels 1.5 x the edge).
+    v0 = cell.shape.vertices
+    wn = duct.wall_nodes(v0[:, 0].min(), v0[:, 0].max(), 1.5 * cell.shape.element_size(), 2e-3)
+    w0 = (wn[:, :, 0].min(), wn[:, :, 0].max())
+    shift = r.shapes[0].vertices.mean(0)[0] - cell.shape.vertices.mean(0)[0]
+    assert r.info["window_um"][0] - w0[0] == pytest.approx(shift, abs=1e-9)
+    # The settled flow: zero on the walls, the membrane's velocity on the membrane.
+    sol = r.solution
+    wall_pts = np.array([[0.0, 5.999, 0.0], [1.0, 0.0, -4.999]])
+    assert np.abs(sol.velocity(wall_pts)).max() < 0.02
+    assert sol.cell_velocity_mm_s[0, 0] == pytest.approx(h.vx_mm_s.iloc[-1], rel=1e-9)
