@@ -162,3 +162,29 @@ def test_red_cell_in_the_duct_first_steps():
     wall_pts = np.array([[0.0, 5.999, 0.0], [1.0, 0.0, -4.999]])
     assert np.abs(sol.velocity(wall_pts)).max() < 0.02
     assert sol.cell_velocity_mm_s[0, 0] == pytest.approx(h.vx_mm_s.iloc[-1], rel=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["very soft", "very stiff", "near the wall"])
+def test_extremes_converge_or_stop_with_a_reason(case):
+    # Either a truthy result or a falsy one with a reason; never NaN shapes.
+    s = bim.sphere(1.0, element_size_um=0.5)
+    if case == "very soft":      # Ca = 2 in shear: large deformation in a few steps
+        mem = bim.Membrane(shear_modulus_uN_m=0.025, area_modulus_uN_m=0.075, bending_modulus_J=0.0)
+        scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=1.0, shear_rate_1_s=50.0)
+        r = bim.settle(scene, max_steps=30)
+    elif case == "very stiff":   # G = 1e4 uN/m: the stability limit is tiny, budget runs out
+        mem = bim.Membrane(shear_modulus_uN_m=1e4, area_modulus_uN_m=1e6)
+        scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=1.0, shear_rate_1_s=50.0)
+        r = bim.settle(scene, max_steps=10)
+        assert r.info["time_step_s"] < 1e-8
+    else:                        # 0.2 um from the duct wall, in Poiseuille flow
+        mem = bim.Membrane(shear_modulus_uN_m=1.0, area_modulus_uN_m=3.0, bending_modulus_J=0.0)
+        cell = bim.Cell(bim.sphere(2.0, element_size_um=1.0), position_um=(0.0, 3.8, 0.0), membrane=mem)
+        scene = bim.Scene([cell], channel=bim.Channel.rectangular(12.0, 10.0), mean_velocity_mm_s=1.0)
+        r = bim.settle(scene, max_steps=6)
+    assert all(np.all(np.isfinite(sh.vertices)) for sh in r.shapes)
+    assert np.all(np.isfinite(r.history.to_numpy()))
+    assert isinstance(r.reason, str) and r.reason
+    if not r:
+        assert any(w in r.reason for w in ("not steady", "area", "wall", "non-finite"))
