@@ -102,11 +102,10 @@ def test_capsule_in_shear_taylor_deformation():
     # no bending, in simple shear at Ca = mu gamma a / G_s = 0.05.  Small-deformation
     # theory (Barthes-Biesel & Rallison 1981): D = 5/4 (2 + nu)/(1 + nu) Ca = 25/12 Ca
     # = 0.1042.  Measured at gamma t = 2 (D is steady from gamma t ~ 1.5 to 4 to 1e-3;
-    # benchmarks/bench_elastic.py): 0.1041 (92 vertices, this test), 0.1024 (162),
-    # 0.1016 (252), converging like h^2 to ~0.101, 3 % below the linear law (its O(Ca^2)
-    # nonlinear correction).  On this coarse mesh the mesh error (+2.5 % against 252
-    # vertices) happens to cancel the nonlinear correction, so the test checks both
-    # references: the linear law and the 252-vertex run, each to 3 %.
+    # benchmarks/bench_elastic.py): 0.1060 (92 vertices, this test), 0.1035 (162),
+    # 0.1023 (252), converging like h^2 to ~0.101, 3 % below the linear law (its O(Ca^2)
+    # nonlinear correction).  The test checks the linear law to 3 % (measured +1.7 %)
+    # and the 252-vertex run to 5 % (this coarse mesh's error, measured +3.6 %).
     a, G, mu, Ca = 1.0, 1.0, 1.0, 0.05
     gamma = Ca * G / (mu * a) * 1e3          # 1/s (mu G-units: 1 pN/um / 1 mPa s = 1 mm/s)
     s = bim.sphere(a, element_size_um=0.5)
@@ -117,7 +116,7 @@ def test_capsule_in_shear_taylor_deformation():
     x = r.shapes[0].vertices
     D = E.taylor_deformation(x, r.shapes[0].triangles)
     assert D == pytest.approx(25 / 12 * Ca, rel=0.03)
-    assert D == pytest.approx(0.1016, rel=0.03)
+    assert D == pytest.approx(0.1023, rel=0.05)
     # Tank-treading at a steady shape: the centroid stays at the origin.
     assert np.abs(r.history[["x_um", "y_um", "z_um"]].to_numpy()).max() < 1e-3
     # Volume exact (corrected), area change physical (C = 1: K_a = 3 G_s) and small.
@@ -152,10 +151,15 @@ def test_red_cell_in_the_duct_first_steps():
     assert abs(h.area_um2.iloc[-1] / h.area_um2.iloc[0] - 1) < 5e-3
     # The window follows the cell: shifted by the centroid's displacement from the
     # window built around the start (as solve() builds it: panels 1.5 x the edge).
-    v0 = cell.shape.vertices
-    wn = duct.wall_nodes(v0[:, 0].min(), v0[:, 0].max(), 1.5 * cell.shape.element_size(), 2e-3)
+    # (settle scales the flat mesh to the curved shape's volume first.)
+    v0 = np.asarray(cell.shape.vertices)
+    cen = cell.shape.centroid()
+    v0 = cen + (cell.shape.volume() / E.volume(v0, cell.shape.triangles)) ** (1 / 3) * (v0 - cen)
+    assert h.volume_um3.iloc[0] == pytest.approx(cell.shape.volume(), rel=1e-6)
+    edge = np.linalg.norm(v0[cell.shape.triangles] - np.roll(v0[cell.shape.triangles], -1, axis=1), axis=-1).mean()
+    wn = duct.wall_nodes(v0[:, 0].min(), v0[:, 0].max(), 1.5 * edge, 2e-3)
     w0 = (wn[:, :, 0].min(), wn[:, :, 0].max())
-    shift = r.shapes[0].vertices.mean(0)[0] - cell.shape.vertices.mean(0)[0]
+    shift = r.shapes[0].vertices.mean(0)[0] - v0.mean(0)[0]
     assert r.info["window_um"][0] - w0[0] == pytest.approx(shift, abs=1e-9)
     # The settled flow: zero on the walls, the membrane's velocity on the membrane.
     sol = r.solution
@@ -188,3 +192,17 @@ def test_extremes_converge_or_stop_with_a_reason(case):
     assert isinstance(r.reason, str) and r.reason
     if not r:
         assert any(w in r.reason for w in ("not steady", "area", "wall", "non-finite"))
+
+
+def test_membrane_on_an_open_or_misoriented_shape_is_refused():
+    s = bim.sphere(1.0, element_size_um=0.6)
+    t = np.array(s.triangles)
+    with pytest.raises(InputError, match="closed"):
+        bim.Cell(bim.Shape(s.vertices, t[1:]), membrane=bim.Membrane())
+    bad = t.copy()
+    bad[3] = bad[3][::-1]
+    with pytest.raises(InputError, match="oriented"):
+        bim.Cell(bim.Shape(s.vertices, bad), membrane=bim.Membrane())
+    with pytest.raises(InputError, match="outward"):
+        bim.Cell(bim.Shape(s.vertices, t[:, ::-1]), membrane=bim.Membrane())
+    bim.Cell(bim.Shape(s.vertices, t[1:]))     # a rigid cell is not checked (unchanged behaviour)

@@ -21,8 +21,14 @@ __all__ = ["settle", "SettleResult", "ElasticSolution"]
 #: translation is below this fraction of the velocity scale, for STEADY_STEPS steps.
 STEADY_TOL = 2e-3
 STEADY_STEPS = 20
-#: A settle stops (unconverged) when the area of a cell drifts by more than this.
-AREA_STOP = 0.05
+#: A settle stops (unconverged) when the area of a cell changes by more than this
+#: (a blow-up; physical area changes of area-compliant membranes, e.g. Skalak C = 1
+#: at Ca ~ 2, reach 5-10 %).
+AREA_STOP = 0.3
+#: Accuracy cap of the default step: at most this much shear strain of the background
+#: flow per step (soft membranes have a loose stability limit; without the cap a step
+#: could shear the cell by order one).
+FLOW_CFL = 0.05
 
 
 class ElasticSolution(Solution):
@@ -120,8 +126,8 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
         cells (with a stored stress-free state) cannot be remeshed.
     time_step_s : float, optional
         Explicit time step (s); default ``DT_SAFETY`` x the stability limit
-        (:func:`ptv.bim._elastic.stable_time_step`).  A step beyond the limit raises
-        InputError.
+        (:func:`ptv.bim._elastic.stable_time_step`), and at most ``FLOW_CFL`` / (the
+        background's shear rate).  A step beyond the stability limit raises InputError.
     max_steps : int
         Step budget when ``duration_s`` is None.
     record_every : int, optional
@@ -160,7 +166,17 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
             if not np.isfinite(h) or h <= 0:
                 raise InputError("element_size_um must be a positive number")
             shape = shape.remeshed(h)
-        ref = shape if ref is None else ref
+        if ref is None:
+            # The membrane is the flat-triangle mesh of the shape's vertices, which is
+            # inscribed in the curved surface (an RBC at 1.4 um edges: 6 % less volume,
+            # 4 % less area).  Scale it about the centroid to the shape's exact volume,
+            # so that a cell of the rest shape has the right size (area then within
+            # ~0.3 %, so the reduced volume is kept).
+            v = np.asarray(shape.vertices, float)
+            cen = shape.centroid()
+            k = (shape.volume() / E.volume(v, shape.triangles)) ** (1 / 3)
+            shape = Shape(cen + k * (v - cen), shape.triangles, name=shape.name)
+            ref = shape
         mechs.append(E.make_mechanics(shape, ref, c.membrane))
         xs.append(np.array(shape.vertices, float) + c.position_um)
         tris.append(np.array(shape.triangles))
@@ -188,6 +204,14 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
                              "(docs/bim.md, 'Elastic cells'): use a smaller step or None")
     else:
         dt = E.DT_SAFETY * dt_max
+        # Shear rate of the background: the imposed shear, or the wall shear of the
+        # channel's Poiseuille flow (4 u_mean / h for a tube of radius h; the duct's is
+        # of the same order).
+        rate = abs(scene.shear_rate_1_s)
+        if ch is not None:
+            rate += 4e3 * abs(scene.mean_velocity_mm_s) / ch.half_width_um
+        if rate > 0:
+            dt = min(dt, FLOW_CFL / rate)
     n_steps = max_steps if duration_s is None else int(np.ceil(duration_s / dt))
     if duration_s is not None:
         dt = duration_s / n_steps

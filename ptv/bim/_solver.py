@@ -83,10 +83,14 @@ class Cell:
                  angular_velocity_rad_s=None, reference_shape=None):
         if not isinstance(shape, Shape):
             raise InputError("Cell needs a ptv.bim shape (sphere(), croissant(), mesh(...), ...)")
-        from ._membrane import Membrane
+        from ._membrane import Membrane, topology
 
         if membrane is not None and not isinstance(membrane, Membrane):
             raise InputError("membrane must be a ptv.bim.Membrane or None")
+        if membrane is not None:
+            topology(shape.triangles, len(shape.vertices))  # closed and consistently oriented
+            if shape.volume() <= 0:
+                raise InputError("a membrane needs a shape with outward normals (its volume is negative)")
         if membrane is not None and velocity_mm_s is not None:
             raise InputError("an elastic cell is free: its velocity cannot be prescribed")
         if reference_shape is not None:
