@@ -15,10 +15,14 @@ forces, massless membrane), q the wall's traction density (Pozrikidis 1992, Ch. 
 The membrane is a mesh of flat triangles (the cell's vertices and triangles); the
 nodal forces F_i of :class:`~ptv.bim._membrane.MembraneMechanics` become a constant
 density per triangle, f_t = sum_{i in t} F_i / (3 A_i) (A_i one third of the areas
-around vertex i), which conserves the total force exactly.  The integrals reuse the
-rigid solver's quadrature (:mod:`ptv.bim._kernels`: the same near-singular adaptive
-subdivision, depth limited to ``DEPTH`` for targets on the vertices themselves, where
-the 1/r singularity sits at a triangle corner).  Vertices move with the fluid
+around vertex i), which conserves the total force exactly.  The membrane's own flow
+is evaluated at the triangle centroids by :func:`membrane_apply` (a hand-written
+kernel for flat triangles, ~5x cheaper than the rigid solver's curved
+elements) and spread to the vertices with the transpose of that map, u_i =
+sum_t A_t u_t / (3 A_i): the discrete mobility is then nearly symmetric and the
+dynamics dissipates the elastic energy (collocation at the vertices let mesh-scale
+modes grow slowly, measured).  The wall's flow at the vertices uses the rigid
+solver's quadrature (:func:`ptv.bim._kernels.apply`).  Vertices move with the fluid
 (no slip): dx_i/dt = u(x_i).
 
 Wall: collocation at the wall panel centres, u = 0 there (the background already
@@ -56,13 +60,10 @@ from numba import njit, prange
 
 from . import _kernels as K
 from ._membrane import MembraneMechanics
-from ._shapes import Shape
 from ._solver import SELF_ORDER, _Mesh
 
 __all__ = ["ElasticFlow", "stable_time_step", "vertex_normals", "volume", "area", "second_moment"]
 
-#: Subdivision depth of the adaptive quadrature for targets on membrane vertices.
-DEPTH = 8
 #: Measured constants of the stability limit (module docstring).
 C_SHEAR, C_BEND = 0.5, 0.5
 #: Fraction of the stability limit used by default.
@@ -128,7 +129,7 @@ def membrane_apply(X, target_vertex, target_triangle, V, T, q, out):
     triangles by distance d from the centroid in units of the longest edge h: > 4:
     centroid; > 1.5: 7-point rule; closer: 7-point rule on 4^L pieces with
     h / 2^L <= d / 1.5 (L <= 5).  Hand-written for speed: the rigid solver's curved
-    element quadrature costs ~100x more per pair and the membrane velocities are
+    element quadrature took ~5x longer (162 vertices, measured) and the velocities are
     needed twice per time step."""
     P = X.shape[0]
     M = T.shape[0]
@@ -227,11 +228,9 @@ def second_moment(x, t):
     y = (p[:, None, 0] * (1 - u - v)[None, :, None] + p[:, None, 1] * u[None, :, None]
          + p[:, None, 2] * v[None, :, None])                         # (m, 7, 3)
     w = T7_W[None, :] * np.einsum("mqd,md->mq", y, N)                  # (x.n) dS
-    V = float((w.sum(1) * 1.0).sum() / 3.0)
+    V = float(w.sum() / 3.0)
     c = 0.25 * np.einsum("mq,mqd->d", w, y) / V                       # div(x_i x) = 4 x_i
-    yc = y - c
     S = 0.2 * np.einsum("mq,mqi,mqj->ij", w, y, y) - V * np.outer(c, c)
-    del yc
     return c, S, V
 
 
@@ -277,10 +276,6 @@ class ElasticFlow:
         """Window translation (um) for vertex sets ``xs``: the mean centroid moved."""
         c = np.mean([x.mean(0)[0] for x in xs])
         return c - self.x_ref
-
-    def _membrane_mesh(self, xs):
-        shapes = [Shape(x, t) for x, t in zip(xs, self.tris)]
-        return shapes
 
     def densities(self, xs):
         """Membrane forces (list of (n, 3) pN) and per-triangle densities (pN/um^2)."""
