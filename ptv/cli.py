@@ -19,6 +19,7 @@ __all__ = ["main", "build_parser"]
 SUBCOMMANDS = [
     "ptv._cli_info",
     "ptv._cli_analyze",
+    "ptv._cli_batch",
     "ptv.synth._cli",
     "ptv.bim._cli",
 ]

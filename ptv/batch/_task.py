@@ -1,0 +1,219 @@
+"""One video of a campaign: its fingerprint, its provenance, and the Dask task that analyses it.
+
+The task (:func:`run_job`) runs on a worker: it opens the video with the acquisition
+the client resolved, runs :func:`ptv.analyze_video` in the worker's own process
+(``processes=1``: a Dask worker is the parallelism, no pool inside it), writes what
+``ptv analyze`` writes plus ``provenance.json`` into a hidden temporary sibling of
+``OUT/<name>/`` and renames it into place.  So ``OUT/<name>/`` is either absent, the
+previous whole output, or the new whole output, whenever the run is killed; and a
+``provenance.json`` in it always describes the files beside it.
+"""
+
+import contextlib
+import hashlib
+import json
+import os
+import platform
+import shutil
+import socket
+import time
+import uuid
+import warnings
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+__all__ = ["fingerprint", "run_job", "read_cached", "install_directory", "summary_row", "PROVENANCE"]
+
+PROVENANCE = "provenance.json"
+_BLOCK = 1 << 22  # 4 MiB reads for hashing
+# the main dependencies whose versions a provenance records
+_DEPENDENCIES = ("numpy", "scipy", "pandas", "opencv-python-headless", "scikit-image", "trackpy", "numba",
+                 "pyarrow", "tifffile", "dask", "distributed")
+
+
+def fingerprint(path):
+    """``(size_bytes, sha256_hex)`` of a video file, or of a folder of frames.
+
+    A folder's digest runs over its files in name order, each as its name, a NUL and
+    its bytes (hidden files and subfolders are not frames and are left out).
+    """
+    path = Path(path)
+    h = hashlib.sha256()
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.is_file() and not p.name.startswith("."))
+    else:
+        files = [path]
+    size = 0
+    for f in files:
+        if path.is_dir():
+            h.update(f.name.encode() + b"\0")
+        with open(f, "rb") as fh:
+            while block := fh.read(_BLOCK):
+                h.update(block)
+                size += len(block)
+    return size, h.hexdigest()
+
+
+def versions():
+    """Versions of Python, ptv and its main dependencies (None where not installed)."""
+    import ptv
+
+    out = {"python": platform.python_version(), "ptv": ptv.__version__}
+    for name in _DEPENDENCIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def run_job(job):
+    """Analyse one video (a Dask task); return its campaign row and its orbits.
+
+    Parameters
+    ----------
+    job : dict
+        ``path``, ``name``, ``out`` (the campaign folder), ``acquisition`` (every
+        field, as resolved by the client), ``options`` (keyword arguments of
+        analyze_video), ``figures`` (bool), ``key`` (what a later run compares to
+        reuse the output) and ``provenance`` (more to record: sources, labels).
+
+    Returns
+    -------
+    dict
+        ``row`` (the campaign table's per-video columns) and ``orbits`` (list of dicts).
+        Never raises for a bad video: the row then has status "failed" and a reason.
+    """
+    from ptv.io import open_video
+    from ptv.pipeline import analyze_video
+
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    out = Path(job["out"])
+    final = out / job["name"]
+    tmp = out / f".{job['name']}.{uuid.uuid4().hex[:12]}.part"
+    caught = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            explicit = {k: v for k, v in job["acquisition"].items() if v is not None}
+            with open_video(job["path"], **explicit) as video:
+                analysis = analyze_video(video, processes=1, **job["options"])
+            analysis.save(tmp, figures=job["figures"])
+        notes = list(analysis.summary.get("notes") or []) + _warning_lines(caught)
+        provenance = {
+            **job["provenance"],
+            "key": job["key"],
+            "status": "ok",
+            "notes": notes,
+            "versions": versions(),
+            "host": socket.gethostname(),
+            "pid": os.getpid(),
+            "started": started.isoformat(timespec="seconds"),
+            "duration_s": round(time.perf_counter() - t0, 3),
+        }
+        with open(tmp / PROVENANCE, "w") as fh:  # last: its presence means the folder is whole
+            json.dump(provenance, fh, indent=2, allow_nan=False, default=str)
+            fh.write("\n")
+        install_directory(tmp, final)
+    except Exception as exc:  # any failure of one video is its row's reason, never the campaign's end
+        shutil.rmtree(tmp, ignore_errors=True)
+        return {"row": failed_row(reason_line(exc), notes=_warning_lines(caught)), "orbits": []}
+    row = summary_row(analysis.summary, notes=notes)
+    return {"row": row, "orbits": list(analysis.summary.get("orbits") or [])}
+
+
+def install_directory(tmp, final):
+    """Rename the whole folder ``tmp`` to ``final``, replacing a previous ``final``.
+
+    Two renames on one file system: the old folder is moved aside, the new one in,
+    the old one deleted.  Killed between the two, ``final`` is missing (the next run
+    recomputes it) and the leftovers are hidden ``.part``/``.old`` siblings that
+    :func:`clean_leftovers` removes.
+    """
+    final = Path(final)
+    old = None
+    if final.exists():
+        old = final.with_name(f".{final.name}.{uuid.uuid4().hex[:12]}.old")
+        os.rename(final, old)
+    os.rename(tmp, final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def clean_leftovers(out):
+    """Remove the hidden temporaries a killed run left in the campaign folder ``out``."""
+    out = Path(out)
+    if not out.is_dir():
+        return 0
+    n = 0
+    for p in out.iterdir():
+        if p.name.startswith(".") and (p.name.endswith(".part") or p.name.endswith(".old")):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+            n += 1
+    return n
+
+
+def read_cached(folder, key):
+    """The row and orbits of a finished output whose provenance matches ``key``, or None."""
+    folder = Path(folder)
+    try:
+        with open(folder / PROVENANCE) as fh:
+            prov = json.load(fh)
+        if prov.get("status") != "ok" or prov.get("key") != key:
+            return None
+        with open(folder / "summary.json") as fh:
+            summary = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    row = summary_row(summary, notes=prov.get("notes") or [])
+    row["cached"] = True
+    return {"row": row, "orbits": list(summary.get("orbits") or [])}
+
+
+def summary_row(summary, *, notes=()):
+    """The campaign table's per-video columns from a summary.json dict."""
+    return {
+        "status": "ok",
+        "reason": None,
+        "cached": False,
+        "n_frames": summary.get("n_frames"),
+        "scene": summary.get("scene"),
+        "n_cells": len(summary.get("cells") or []),
+        "v_rbc_mm_s": summary.get("v_rbc_mm_s"),
+        "d_rbc_um": summary.get("d_rbc_um"),
+        "period_s": summary.get("period_s"),
+        "period_stderr_s": summary.get("period_stderr_s"),
+        "n_orbits": len(summary.get("orbits") or []),
+        "fps": summary.get("fps"),
+        "um_per_px": summary.get("um_per_px"),
+        "notes": "; ".join(notes) or None,
+    }
+
+
+def failed_row(reason, *, notes=()):
+    return {"status": "failed", "reason": reason, "cached": False, "notes": "; ".join(notes) or None}
+
+
+def reason_line(exc):
+    """One line saying why: the message of a bad input, type and message of anything else."""
+    from ptv.errors import InputError
+
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, (InputError, OSError)):
+        return text
+    return f"{type(exc).__name__}: {text}"
+
+
+def _warning_lines(caught):
+    seen = []
+    for w in caught or ():
+        line = " ".join(str(w.message).split())
+        if line not in seen:
+            seen.append(line)
+    return seen

@@ -1,0 +1,429 @@
+"""ptv batch / ptv.batch.run_campaign (issue 11): campaigns on Dask, cached, resumable.
+
+The videos are cut from the bundled synthetic pair (sample_videos/cluster.avi, a
+ptv.synth render: two croissants at v_RBC = 3.64 mm/s with an interior gap of 10 um,
+9000 frames/s): 64 x 256 px and 50-60 frames each, analysed in ~1.5 s.  Taking every
+second frame at the same frame rate makes the cells move exactly twice as fast, so a
+campaign of two speeds has a known v_RBC per video.  Most runs use a Dask cluster of
+threads in this process (the semantics of a task are the same; a process cluster
+costs seconds of start-up per worker); one test runs the command as a subprocess on a
+LocalCluster of worker processes and kills it mid-run.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ptv.analysis import fit_period_law, period_law
+from ptv.batch import campaign_law, run_campaign, speed_groups, unique_names
+from ptv.cli import main
+from ptv.errors import InputError
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_videos" / "cluster.avi"
+V_RBC = 3.64  # mm/s, the sample's cell speed (its sidecar's [synthetic] table)
+D_RBC = 10.0  # um, its interior gap
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory):
+    """Two clips of the sample pair: "slow" (v_RBC 3.64 mm/s) and "fast" (every 2nd frame: 7.28 mm/s)."""
+    from ptv.io import open_video, write_avi, write_sidecar
+
+    root = tmp_path_factory.mktemp("clips")
+    with open_video(SAMPLE) as video:
+        acq = video.acquisition
+        frames = np.stack([video[i] for i in range(100)])[:, :, :256]  # the pair stays in these 256 px
+    paths = {}
+    for name, sel in (("slow", slice(0, 60)), ("fast", slice(0, 100, 2))):
+        p = root / "videos" / f"{name}.avi"
+        p.parent.mkdir(exist_ok=True)
+        write_avi(p, list(frames[sel]), fps=acq.fps)
+        write_sidecar(p, acq)
+        paths[name] = p
+    return paths
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A Dask cluster of two single-threaded workers in this process, reachable over TCP."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+                      protocol="tcp", silence_logs=50) as c:
+        yield c.scheduler_address
+
+
+def _damaged(folder, clips):
+    """A video cut short after its header and a text file named .avi."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "notes.avi").write_text("not a video, a note someone saved with the wrong name\n")
+    data = clips["slow"].read_bytes()
+    (folder / "truncated.avi").write_bytes(data[:2048])
+    for name in ("notes", "truncated"):  # with their metadata: they fail on their frames
+        shutil.copy(clips["slow"].with_suffix(".toml"), folder / f"{name}.toml")
+
+
+def _same_table(a, b):
+    cols = [c for c in a.columns if c not in ("cached", "notes")]
+    pd.testing.assert_frame_equal(a[cols].reset_index(drop=True), b[cols].reset_index(drop=True))
+
+
+# --------------------------------------------------------------------- the numbers
+
+
+def test_speed_groups_from_constructed_speeds():
+    # three conditions as the paper's (2.2, 4.7, 8.6 mm/s) with +-10 % scatter each
+    v = np.array([2.0, 2.2, 2.4, 8.6, 4.3, 4.7, 5.1, np.nan, 7.9, 9.3, -1.0])
+    labels = speed_groups(v)
+    assert labels.tolist() == [0, 0, 0, 2, 1, 1, 1, -1, 2, 2, -1]
+    # a 20 % step stays within a group at the default 25 %, starts one at 15 %
+    assert speed_groups([1.0, 1.2]).tolist() == [0, 0]
+    assert speed_groups([1.0, 1.2], gap=0.15).tolist() == [0, 1]
+    assert speed_groups([]).tolist() == []
+    assert speed_groups([3.0]).tolist() == [0]
+
+
+def _law_table(rng):
+    """Pairs at two speeds with periods from Eq. 1 at known v_t, 2 % noise and errors."""
+    rows = []
+    for v_rbc, v_t in ((2.2, 0.364), (4.7, 0.664)):
+        for d in (5.0, 6.5, 8.0, 9.5, 11.0):
+            T = period_law(d, v_t) * (1 + 0.02 * rng.standard_normal())
+            v = v_rbc * (1 + 0.05 * rng.standard_normal())
+            rows.append(dict(status="ok", v_rbc_mm_s=v, d_rbc_um=d, period_s=T, period_stderr_s=0.02 * T,
+                             condition=f"c{v_rbc}"))
+    rows.append(dict(status="failed", v_rbc_mm_s=np.nan, d_rbc_um=np.nan, period_s=np.nan,
+                     period_stderr_s=np.nan, condition="c2.2"))
+    rows.append(dict(status="ok", v_rbc_mm_s=4.6, d_rbc_um=np.nan, period_s=np.nan, period_stderr_s=np.nan,
+                     condition="c4.7"))  # a single cell: in its group, not in the fit
+    return pd.DataFrame(rows)
+
+
+def test_campaign_law_is_fit_period_law_per_group():
+    table = _law_table(np.random.default_rng(11))
+    group, groups, law = campaign_law(table)
+    assert [g["group"] for g in groups] == sorted(set(group.dropna()), key=lambda g: float(g.split()[0]))
+    assert group.iloc[10] is None  # the failed video
+    assert [g["n_in_group"] for g in groups] == [5, 6] and [g["n_videos"] for g in groups] == [5, 5]
+    for g, v_t, lo in zip(groups, (0.364, 0.664), (0, 5)):
+        sel = table.iloc[lo:lo + 5]
+        fit = fit_period_law(sel["d_rbc_um"], sel["period_s"], a_um=3.0, T_err_s=sel["period_stderr_s"])
+        # the same numbers as fit_period_law on the same points (weighted by the errors),
+        # with the stderr widened by sqrt(chi2_reduced) when the scatter exceeds them
+        assert g["v_t_mm_s"] == pytest.approx(fit.v_t_mm_s, rel=1e-12)
+        assert g["v_t_stderr_mm_s"] == pytest.approx(fit.stderr * np.sqrt(max(1.0, fit.chi2_reduced)), rel=1e-12)
+        assert g["weighted"] and g["n_videos"] == 5
+        # and the truth: 2 % noise on 5 periods gives ~1 % on v_t; 4 % is 4 sigma
+        assert g["v_t_mm_s"] == pytest.approx(v_t, rel=0.04)
+        assert g["v_t_over_v_rbc"] == pytest.approx(g["v_t_mm_s"] / g["v_rbc_mm_s"])
+    # over all pairs: the plain fit, and the fit of T v_RBC whose "v_t" is v_t / v_RBC
+    pairs = table.iloc[:10]
+    fit = fit_period_law(pairs["d_rbc_um"], pairs["period_s"], T_err_s=pairs["period_stderr_s"])
+    assert law["v_t_mm_s"] == pytest.approx(fit.v_t_mm_s, rel=1e-12) and law["n_videos"] == 10
+    scaled = fit_period_law(pairs["d_rbc_um"], pairs["period_s"] * pairs["v_rbc_mm_s"],
+                            T_err_s=pairs["period_stderr_s"] * pairs["v_rbc_mm_s"])
+    assert law["v_t_over_v_rbc"] == pytest.approx(scaled.v_t_mm_s, rel=1e-12)
+    # v_t / v_RBC of the constructed pairs is 0.165 and 0.141: the scaled fit lies between
+    assert 0.141 < law["v_t_over_v_rbc"] < 0.166
+    assert law["n_groups"] == 2 and "2 speed groups" in law["note"]
+
+
+def test_campaign_law_by_label_unweighted_and_degenerate():
+    table = _law_table(np.random.default_rng(12))
+    group, groups, _ = campaign_law(table, group_by="condition")
+    assert [g["group"] for g in groups] == ["c2.2", "c4.7"]
+    assert group.tolist()[:10] == ["c2.2"] * 5 + ["c4.7"] * 5
+    # without an error for every period: unweighted, as fit_period_law without T_err_s
+    table.loc[3, "period_stderr_s"] = np.nan
+    _, groups, _ = campaign_law(table, group_by="condition")
+    sel = table.iloc[:5]
+    fit = fit_period_law(sel["d_rbc_um"], sel["period_s"])
+    assert not groups[0]["weighted"] and groups[0]["v_t_mm_s"] == pytest.approx(fit.v_t_mm_s, rel=1e-12)
+    assert groups[0]["v_t_stderr_mm_s"] == pytest.approx(fit.stderr, rel=1e-12)
+    # no pair with a period: no law, groups without a fit and their reason
+    none = table.assign(period_s=np.nan)
+    _, groups, law = campaign_law(none)
+    assert law is None and all(g["v_t_mm_s"] is None and g["reason"] for g in groups)
+
+
+def test_unique_names():
+    assert unique_names(["/a/day1/x.avi", "/a/day2/x.avi", "/a/day2/y.avi"]) == ["day1_x", "day2_x", "y"]
+    assert unique_names(["/a/x.avi", "/a/x.tif"]) == ["x_avi", "x_tif"]
+    assert unique_names(["/a/x.avi", "/a/x.avi"]) == ["x", "x-2"]
+    assert unique_names(["/d/.hidden.avi", "/d/a b.avi"]) == ["hidden", "a_b"]
+
+
+# --------------------------------------------------------------------- real runs
+
+
+def test_folder_campaign_with_damaged_files(clips, cluster, tmp_path, capsys):
+    folder = tmp_path / "exp"
+    shutil.copytree(clips["slow"].parent, folder / "good")
+    _damaged(folder / "bad", clips)
+    (folder / "good" / "readme.txt").write_text("not looked at: not a video suffix\n")
+    out = tmp_path / "out"
+    code = main(["-q", "batch", str(folder), "-o", str(out), "--scheduler", cluster])
+    captured = capsys.readouterr()
+    assert code == 3
+    line = captured.out.strip()
+    assert "\n" not in line and line.startswith("4 videos: 2 ok, 2 failed")
+    table = pd.read_parquet(out / "campaign.parquet")
+    assert list(table.columns[:13]) == ["video", "status", "reason", "cached", "output", "n_frames", "scene",
+                                        "n_cells", "v_rbc_mm_s", "d_rbc_um", "period_s", "period_stderr_s",
+                                        "n_orbits"]
+    by = table.set_index("name")
+    assert sorted(by.index) == ["fast", "notes", "slow", "truncated"]
+    for bad in ("notes", "truncated"):
+        assert by.loc[bad, "status"] == "failed" and pd.isna(by.loc[bad, "output"])
+        assert "\n" not in by.loc[bad, "reason"] and len(by.loc[bad, "reason"]) < 300
+        assert f"ptv: failed: {by.loc[bad, 'video']}: " in captured.err
+    assert "notes.avi" in by.loc["notes", "reason"]
+    assert "truncated.avi" in by.loc["truncated", "reason"]
+    for name, factor in (("slow", 1), ("fast", 2)):
+        row = by.loc[name]
+        assert row["status"] == "ok" and not row["cached"] and row["scene"] == "pair" and row["n_cells"] == 2
+        # cell speeds from ~50 frames of tracked outlines: 0.1 % measured, 1 % allowed
+        assert row["v_rbc_mm_s"] == pytest.approx(factor * V_RBC, rel=0.01)
+        # the gap to ~1 px (0.23 um), as in the pipeline's own tests
+        assert row["d_rbc_um"] == pytest.approx(D_RBC, abs=0.3)
+        assert row["n_frames"] == (60 if name == "slow" else 50)
+        summary = json.loads((out / row["output"] / "summary.json").read_text())
+        assert summary["v_rbc_mm_s"] == row["v_rbc_mm_s"]
+        prov = json.loads((out / name / "provenance.json").read_text())
+        data = clips[name].read_bytes()
+        import hashlib
+
+        assert prov["input"] == {"size_bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+        assert row["sha256"] == prov["input"]["sha256"]
+        assert prov["acquisition"]["fps"] == 9000.0 and prov["acquisition_sources"]["fps"] == "sidecar"
+        assert prov["options"]["memory"] == 3 and prov["ptv_version"] == prov["versions"]["ptv"]
+        assert {"numpy", "pandas", "dask", "python"} <= set(prov["versions"])
+        assert prov["host"] and prov["started"] and prov["duration_s"] > 0
+        assert (out / name / "tracks.parquet").is_file() and (out / name / "figures").is_dir()
+    # two speed groups (a factor 2 apart), one video each
+    summary = json.loads((out / "campaign.json").read_text())
+    assert (summary["n_videos"], summary["n_ok"], summary["n_failed"]) == (4, 2, 2)
+    assert [g["n_in_group"] for g in summary["groups"]] == [1, 1]
+    assert summary["groups"][0]["v_rbc_mm_s"] == pytest.approx(by.loc["slow", "v_rbc_mm_s"])
+    assert by.loc["slow", "group"] != by.loc["fast", "group"]
+    assert {f["video"] for f in summary["failed"]} == {by.loc["notes", "video"], by.loc["truncated", "video"]}
+    assert (out / "orbits.parquet").is_file()
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+    # rerun: nothing recomputed, the same table
+    t0 = time.perf_counter()
+    assert main(["-q", "batch", str(folder), "-o", str(out), "--scheduler", cluster]) == 3
+    rerun_s = time.perf_counter() - t0
+    again = pd.read_parquet(out / "campaign.parquet")
+    _same_table(table, again)
+    assert again.set_index("name").loc[["slow", "fast"], "cached"].all()
+    assert "(2 cached)" in capsys.readouterr().out
+    assert rerun_s < 10  # hashing two 1 MB files and reading two summaries (not a timing test: a sanity bound)
+
+
+def test_manifest_labels_overrides_and_cache_keys(clips, cluster, tmp_path):
+    manifest = tmp_path / "runs.csv"
+    rel = os.path.relpath(clips["slow"], tmp_path)
+    # the same clip twice: as filmed, and declared at twice the frame rate (cells twice as fast)
+    manifest.write_text("video,fps,condition,donor\n"
+                        f"{rel},,control,1\n"
+                        f"{rel},18000,fast camera,2\n"
+                        "missing.avi,,control,3\n")
+    out = tmp_path / "out"
+    c = run_campaign(manifest, out, scheduler=cluster)
+    t = c.table.set_index("name")
+    assert list(t.index) == ["slow", "slow-2", "missing"]
+    assert c.table.columns[-2:].tolist() == ["condition", "donor"]
+    assert t["donor"].tolist() == [1, 2, 3] and t["condition"].tolist() == ["control", "fast camera", "control"]
+    # the manifest's fps overrides the sidecar's: every speed doubles exactly (same frames)
+    assert t.loc["slow-2", "fps"] == 18000.0 and t.loc["slow", "fps"] == 9000.0
+    assert t.loc["slow-2", "v_rbc_mm_s"] == pytest.approx(2 * t.loc["slow", "v_rbc_mm_s"], rel=1e-9)
+    prov = json.loads((out / "slow-2" / "provenance.json").read_text())
+    assert prov["acquisition_sources"]["fps"] == "manifest" and prov["labels"]["condition"] == "fast camera"
+    assert t.loc["missing", "status"] == "failed" and "no such file" in t.loc["missing", "reason"]
+    assert c.n_failed == 1
+    # groups by a label
+    c2 = run_campaign(manifest, out, scheduler=cluster, group_by="condition")
+    assert c2.table["cached"].tolist() == [True, True, False]
+    assert c2.table["group"].tolist() == ["control", "fast camera", None]
+    assert [g["group"] for g in c2.summary["groups"]] == ["control", "fast camera"]
+    # a changed option or --force: analysed again; the same option spelled out: cached
+    assert run_campaign(manifest, out, scheduler=cluster, memory=3).table["cached"].tolist()[:2] == [True, True]
+    assert run_campaign(manifest, out, scheduler=cluster, memory=2).table["cached"].tolist()[:2] == [False, False]
+    assert run_campaign(manifest, out, scheduler=cluster, memory=2).table["cached"].tolist()[:2] == [True, True]
+    forced = run_campaign(manifest, out, scheduler=cluster, memory=2, force=True)
+    assert forced.table["cached"].tolist()[:2] == [False, False]
+    _same_table(c.table.drop(columns="group"), forced.table.drop(columns="group"))
+
+
+def test_defaults_only_where_nothing_else_says(clips, cluster, tmp_path):
+    folder = tmp_path / "v"
+    folder.mkdir()
+    shutil.copy(clips["slow"], folder / "bare.avi")  # no sidecar: no fps, no pixel size
+    # the container's rate is never taken: without --fps the video fails, saying how to fix it
+    c = run_campaign(folder, tmp_path / "o1", scheduler=cluster)
+    assert c.table.loc[0, "status"] == "failed" and "fps is unknown" in c.table.loc[0, "reason"]
+    c = run_campaign(folder, tmp_path / "o2", scheduler=cluster, fps=9000.0, um_per_px=0.22833333333333333)
+    assert c.table.loc[0, "status"] == "ok"
+    assert c.table.loc[0, "v_rbc_mm_s"] == pytest.approx(V_RBC, rel=0.01)
+    prov = json.loads((tmp_path / "o2" / "bare" / "provenance.json").read_text())
+    assert prov["acquisition_sources"]["fps"] == "campaign default"
+    # a sidecar wins over the campaign's default
+    shutil.copy(clips["slow"].with_suffix(".toml"), folder / "bare.toml")
+    c = run_campaign(folder, tmp_path / "o3", scheduler=cluster, fps=18000.0)
+    assert c.table.loc[0, "fps"] == 9000.0
+
+
+def test_killed_run_leaves_whole_outputs_and_is_resumed(clips, cluster, tmp_path):
+    folder = clips["slow"].parent
+    out = tmp_path / "out"
+    first = run_campaign(folder, out, scheduler=cluster)
+    # what a run killed at various moments leaves: a half-written temporary folder, a
+    # video's folder moved aside but the new one not yet in (between the two renames),
+    # and a stale table
+    shutil.copytree(out / "slow", out / ".fast.0123456789ab.part")
+    (out / ".fast.0123456789ab.part" / "provenance.json").unlink()
+    os.rename(out / "slow", out / ".slow.0123456789ab.old")
+    (out / "campaign.parquet").write_bytes(b"stale")
+    resumed = run_campaign(folder, out, scheduler=cluster)
+    assert resumed.table.set_index("name")["cached"].to_dict() == {"fast": True, "slow": False}
+    _same_table(first.table, resumed.table)
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    # a folder whose provenance does not match (an older ptv) is analysed again
+    prov = json.loads((out / "fast" / "provenance.json").read_text())
+    prov["key"]["ptv_version"] = "0.0.1"
+    (out / "fast" / "provenance.json").write_text(json.dumps(prov))
+    assert run_campaign(folder, out, scheduler=cluster).table.set_index("name")["cached"].to_dict() == {
+        "fast": False, "slow": True}
+
+
+def test_same_stem_in_two_folders(clips, cluster, tmp_path):
+    for day in ("day1", "day2"):
+        (tmp_path / day).mkdir()
+        for suffix in (".avi", ".toml"):
+            shutil.copy(clips["slow"].with_suffix(suffix), tmp_path / day / f"pair{suffix}")
+    c = run_campaign([tmp_path / "day1", tmp_path / "day2"], tmp_path / "out", scheduler=cluster)
+    assert c.table["output"].tolist() == ["day1_pair", "day2_pair"]
+    for name in ("day1_pair", "day2_pair"):
+        prov = json.loads((tmp_path / "out" / name / "provenance.json").read_text())
+        assert prov["video"] == str(tmp_path / name.split("_")[0] / "pair.avi")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["nowhere.avi"], "nowhere.avi: no such file or folder"),
+    (["{empty}"], "no videos found"),
+    (["{bad_manifest}"], "needs a 'video' column"),
+    (["{clip}", "--workers", "0"], "--workers must be >= 1"),
+    (["{clip}", "--group-by", "donor"], "no manifest has that column"),
+    (["{clip}", "--fps", "-5"], "fps must be positive"),
+    (["{clip}", "--scheduler", "nonsense://nowhere"], "cannot reach the Dask scheduler"),
+    (["{clip}", "--workers", "2", "--scheduler", "tcp://x:1"], "not allowed with argument"),
+])
+def test_bad_usage_is_exit_2(clips, tmp_path, capsys, args, message):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "bad.csv").write_text("file,fps\na.avi,9000\n")
+    subs = {"{empty}": str(tmp_path / "empty"), "{bad_manifest}": str(tmp_path / "bad.csv"),
+            "{clip}": str(clips["slow"])}
+    argv = ["batch", *[subs.get(a, a) for a in args], "-o", str(tmp_path / "out")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+
+
+def test_python_errors_for_bad_options(clips, tmp_path):
+    with pytest.raises(InputError, match="unknown analysis option 'diametre'"):
+        run_campaign(clips["slow"], tmp_path / "o", diametre=5)
+    with pytest.raises(InputError, match="processes"):
+        run_campaign(clips["slow"], tmp_path / "o", processes=2)
+    with pytest.raises(InputError, match="workers must be"):
+        run_campaign(clips["slow"], tmp_path / "o", workers=0)
+    with pytest.raises(InputError, match="clashes|campaign table"):
+        (tmp_path / "m.csv").write_text(f"video,status\n{clips['slow']},x\n")
+        run_campaign(tmp_path / "m.csv", tmp_path / "o")
+
+
+def _children(pid):
+    import psutil
+
+    try:
+        return psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+
+
+@pytest.mark.slow
+def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cluster, tmp_path):
+    """The one run on real worker processes: `ptv batch --workers 1` as a subprocess.
+
+    Its worker process is killed while it analyses the first video (the nanny starts a
+    new one and the video is retried), then the command itself is killed (with its
+    workers) once a video is finished; what it leaves is only whole outputs, and the
+    next run finishes the rest.
+    """
+    folder = tmp_path / "exp"
+    folder.mkdir()
+    for name in ("slow", "fast"):
+        for suffix in (".avi", ".toml"):
+            shutil.copy(clips[name].with_suffix(suffix), folder / f"{name}{suffix}")
+            shutil.copy(clips[name].with_suffix(suffix), folder / f"{name}_copy{suffix}")
+    names = ["fast", "fast_copy", "slow", "slow_copy"]
+    out = tmp_path / "out"
+    env = dict(os.environ, PTV_QUIET="1")
+    proc = subprocess.Popen([sys.executable, "-m", "ptv", "batch", str(folder), "-o", str(out), "--workers", "1"],
+                            env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+
+        def wait_for(condition):
+            while time.monotonic() < deadline and proc.poll() is None and not condition():
+                time.sleep(0.1)
+            return condition()
+
+        def worker():
+            # the LocalCluster's worker: a spawned child (multiprocessing's resource
+            # tracker is the other child, and is left alone)
+            return [p for p in _children(proc.pid) if "spawn_main" in " ".join(p.cmdline())]
+
+        def finished():
+            return [n for n in names if (out / n / "provenance.json").exists()]
+
+        assert wait_for(worker), proc.communicate()
+        first = worker()[0]
+        time.sleep(8.0)  # importing ptv and opening the first video
+        first.kill()
+        assert wait_for(lambda: worker() and worker()[0].pid != first.pid)  # the nanny's new worker
+        assert wait_for(finished), proc.communicate()
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        proc.stdout.close()
+        proc.stderr.close()
+    done = finished()
+    assert 1 <= len(done) < len(names), "the command was killed after its first video"
+    assert not (out / "campaign.parquet").exists()
+    for d in out.iterdir():
+        if not d.name.startswith("."):  # each video's folder in place is whole
+            assert sorted(p.name for p in d.iterdir()) == ["cells.parquet", "figures", "provenance.json",
+                                                          "summary.json", "tracks.parquet"]
+    resumed = run_campaign(folder, out, scheduler=cluster)
+    t = resumed.table.set_index("name")
+    assert sorted(t.index) == names and t["status"].eq("ok").all()
+    assert t["cached"].sum() == len(done) and t.loc[done, "cached"].all()
+    # the video analysed twice (by the killed worker's replacement, and by the killed
+    # command's worker or the resumed run) gives the numbers of its copy, analysed once
+    for name in ("fast", "slow"):
+        assert t.loc[name, "v_rbc_mm_s"] == t.loc[f"{name}_copy", "v_rbc_mm_s"]
+        assert t.loc[name, "d_rbc_um"] == t.loc[f"{name}_copy", "d_rbc_um"]
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
