@@ -2,7 +2,7 @@
 
 The videos are cut from the bundled synthetic pair (sample_videos/cluster.avi, a
 ptv.synth render: two croissants at v_RBC = 3.64 mm/s with an interior gap of 10 um,
-9000 frames/s): 64 x 256 px and 50-60 frames each, analysed in ~1.5 s.  Taking every
+9000 frames/s): 64 x 240 px and 40 frames each, analysed in ~1 s.  Taking every
 second frame at the same frame rate makes the cells move exactly twice as fast, so a
 campaign of two speeds has a known v_RBC per video.  Most runs use a Dask cluster of
 threads in this process (the semantics of a task are the same; a process cluster
@@ -35,15 +35,19 @@ D_RBC = 10.0  # um, its interior gap
 
 @pytest.fixture(scope="module")
 def clips(tmp_path_factory):
-    """Two clips of the sample pair: "slow" (v_RBC 3.64 mm/s) and "fast" (every 2nd frame: 7.28 mm/s)."""
+    """Two clips of the sample pair: "slow" (v_RBC 3.64 mm/s) and "fast" (every 2nd frame: 7.28 mm/s).
+
+    The pair (68 px from the trailing cell's tail to the leading cell's nose at frame
+    0, moving 1.77 px/frame) stays inside the 240 px over both clips.
+    """
     from ptv.io import open_video, write_avi, write_sidecar
 
     root = tmp_path_factory.mktemp("clips")
     with open_video(SAMPLE) as video:
         acq = video.acquisition
-        frames = np.stack([video[i] for i in range(100)])[:, :, :256]  # the pair stays in these 256 px
+        frames = np.stack([video[i] for i in range(80)])[:, :, :240]  # the pair stays in these 240 px
     paths = {}
-    for name, sel in (("slow", slice(0, 60)), ("fast", slice(0, 100, 2))):
+    for name, sel in (("slow", slice(0, 40)), ("fast", slice(0, 80, 2))):
         p = root / "videos" / f"{name}.avi"
         p.parent.mkdir(exist_ok=True)
         write_avi(p, list(frames[sel]), fps=acq.fps)
@@ -165,43 +169,60 @@ def test_unique_names():
 # --------------------------------------------------------------------- real runs
 
 
-def test_folder_campaign_with_damaged_files(clips, cluster, tmp_path, capsys):
-    folder = tmp_path / "exp"
+@pytest.fixture(scope="module")
+def folder_run(clips, cluster, tmp_path_factory):
+    """``ptv batch EXP -o OUT`` on a folder: two good clips, a copy of one under the same
+    name in another folder, a truncated video and a text file named .avi."""
+    import contextlib
+    import io
+
+    root = tmp_path_factory.mktemp("folder_run")
+    folder = root / "exp"
     shutil.copytree(clips["slow"].parent, folder / "good")
+    (folder / "other").mkdir()
+    for suffix in (".avi", ".toml"):
+        shutil.copy(clips["slow"].with_suffix(suffix), folder / "other" / f"slow{suffix}")
     _damaged(folder / "bad", clips)
     (folder / "good" / "readme.txt").write_text("not looked at: not a video suffix\n")
-    out = tmp_path / "out"
-    code = main(["-q", "batch", str(folder), "-o", str(out), "--scheduler", cluster])
-    captured = capsys.readouterr()
-    assert code == 3
-    line = captured.out.strip()
-    assert "\n" not in line and line.startswith("4 videos: 2 ok, 2 failed")
-    table = pd.read_parquet(out / "campaign.parquet")
+    out = root / "out"
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main(["-q", "batch", str(folder), "-o", str(out), "--scheduler", cluster])
+    return {"folder": folder, "out": out, "code": code, "stdout": stdout.getvalue(), "stderr": stderr.getvalue(),
+            "table": pd.read_parquet(out / "campaign.parquet")}
+
+
+def test_folder_campaign_with_damaged_files(clips, folder_run):
+    import hashlib
+
+    out, table = folder_run["out"], folder_run["table"]
+    assert folder_run["code"] == 3
+    line = folder_run["stdout"].strip()
+    assert "\n" not in line and line.startswith("5 videos: 3 ok, 2 failed")
     assert list(table.columns[:13]) == ["video", "status", "reason", "cached", "output", "n_frames", "scene",
                                         "n_cells", "v_rbc_mm_s", "d_rbc_um", "period_s", "period_stderr_s",
                                         "n_orbits"]
     by = table.set_index("name")
-    assert sorted(by.index) == ["fast", "notes", "slow", "truncated"]
+    # the same stem in two folders: both kept, named by their folders
+    assert list(by.index) == ["notes", "truncated", "fast", "good_slow", "other_slow"]
     for bad in ("notes", "truncated"):
         assert by.loc[bad, "status"] == "failed" and pd.isna(by.loc[bad, "output"])
         assert "\n" not in by.loc[bad, "reason"] and len(by.loc[bad, "reason"]) < 300
-        assert f"ptv: failed: {by.loc[bad, 'video']}: " in captured.err
-    assert "notes.avi" in by.loc["notes", "reason"]
-    assert "truncated.avi" in by.loc["truncated", "reason"]
-    for name, factor in (("slow", 1), ("fast", 2)):
+        assert f"ptv: failed: {by.loc[bad, 'video']}: " in folder_run["stderr"]
+        assert f"{bad}.avi" in by.loc[bad, "reason"]
+    for name, clip, factor in (("good_slow", "slow", 1), ("other_slow", "slow", 1), ("fast", "fast", 2)):
         row = by.loc[name]
         assert row["status"] == "ok" and not row["cached"] and row["scene"] == "pair" and row["n_cells"] == 2
-        # cell speeds from ~50 frames of tracked outlines: 0.1 % measured, 1 % allowed
+        assert row["output"] == name and row["n_frames"] == 40
+        # cell speeds from 40 frames of tracked outlines: 0.1 % measured, 1 % allowed
         assert row["v_rbc_mm_s"] == pytest.approx(factor * V_RBC, rel=0.01)
         # the gap to ~1 px (0.23 um), as in the pipeline's own tests
         assert row["d_rbc_um"] == pytest.approx(D_RBC, abs=0.3)
-        assert row["n_frames"] == (60 if name == "slow" else 50)
-        summary = json.loads((out / row["output"] / "summary.json").read_text())
-        assert summary["v_rbc_mm_s"] == row["v_rbc_mm_s"]
+        summary = json.loads((out / name / "summary.json").read_text())
+        assert summary["v_rbc_mm_s"] == row["v_rbc_mm_s"] and summary["d_rbc_um"] == row["d_rbc_um"]
         prov = json.loads((out / name / "provenance.json").read_text())
-        data = clips[name].read_bytes()
-        import hashlib
-
+        assert prov["video"] == row["video"] and (name == "fast" or Path(row["video"]).parent.name in name)
+        data = clips[clip].read_bytes()
         assert prov["input"] == {"size_bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
         assert row["sha256"] == prov["input"]["sha256"]
         assert prov["acquisition"]["fps"] == 9000.0 and prov["acquisition_sources"]["fps"] == "sidecar"
@@ -209,28 +230,64 @@ def test_folder_campaign_with_damaged_files(clips, cluster, tmp_path, capsys):
         assert {"numpy", "pandas", "dask", "python"} <= set(prov["versions"])
         assert prov["host"] and prov["started"] and prov["duration_s"] > 0
         assert (out / name / "tracks.parquet").is_file() and (out / name / "figures").is_dir()
-    # two speed groups (a factor 2 apart), one video each
+    # one input, two copies: the same numbers
+    assert by.loc["good_slow", "v_rbc_mm_s"] == by.loc["other_slow", "v_rbc_mm_s"]
+    # two speed groups (a factor 2 apart)
     summary = json.loads((out / "campaign.json").read_text())
-    assert (summary["n_videos"], summary["n_ok"], summary["n_failed"]) == (4, 2, 2)
-    assert [g["n_in_group"] for g in summary["groups"]] == [1, 1]
-    assert summary["groups"][0]["v_rbc_mm_s"] == pytest.approx(by.loc["slow", "v_rbc_mm_s"])
-    assert by.loc["slow", "group"] != by.loc["fast", "group"]
+    assert (summary["n_videos"], summary["n_ok"], summary["n_failed"]) == (5, 3, 2)
+    assert [g["n_in_group"] for g in summary["groups"]] == [2, 1]
+    assert summary["groups"][0]["v_rbc_mm_s"] == pytest.approx(by.loc["good_slow", "v_rbc_mm_s"])
+    assert by.loc["good_slow", "group"] == by.loc["other_slow", "group"] != by.loc["fast", "group"]
     assert {f["video"] for f in summary["failed"]} == {by.loc["notes", "video"], by.loc["truncated", "video"]}
-    assert (out / "orbits.parquet").is_file()
+    orbits = pd.read_parquet(out / "orbits.parquet")
+    assert orbits.columns[:8].tolist() == ["video", "name", "group", "v_rbc_mm_s", "d_rbc_um", "particle",
+                                           "period_s", "fraction_observed"]
+    assert len(orbits) == table["n_orbits"].sum()
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
 
-    # rerun: nothing recomputed, the same table
+
+def test_rerun_is_cached_and_gives_the_same_table(folder_run, cluster, capsys):
     t0 = time.perf_counter()
-    assert main(["-q", "batch", str(folder), "-o", str(out), "--scheduler", cluster]) == 3
+    code = main(["-q", "batch", str(folder_run["folder"]), "-o", str(folder_run["out"]), "--scheduler", cluster])
     rerun_s = time.perf_counter() - t0
-    again = pd.read_parquet(out / "campaign.parquet")
-    _same_table(table, again)
-    assert again.set_index("name").loc[["slow", "fast"], "cached"].all()
-    assert "(2 cached)" in capsys.readouterr().out
-    assert rerun_s < 10  # hashing two 1 MB files and reading two summaries (not a timing test: a sanity bound)
+    assert code == 3
+    again = pd.read_parquet(folder_run["out"] / "campaign.parquet")
+    _same_table(folder_run["table"], again)
+    assert again["cached"].tolist() == [False, False, True, True, True]  # failed videos are tried again
+    assert "(3 cached)" in capsys.readouterr().out
+    assert rerun_s < 10  # hashing three 0.6 MB files and reading three summaries (a sanity bound, not a timing)
 
 
-def test_manifest_labels_overrides_and_cache_keys(clips, cluster, tmp_path):
+def test_killed_run_leaves_whole_outputs_and_is_resumed(folder_run, cluster, tmp_path):
+    from ptv.batch._task import read_cached
+
+    out = tmp_path / "out"
+    shutil.copytree(folder_run["out"], out)
+    # what a run killed at various moments leaves: a half-written temporary folder, a
+    # video's folder moved aside but the new one not yet in (between the two renames),
+    # and a stale table
+    shutil.copytree(out / "fast", out / ".fast.0123456789ab.part")
+    (out / ".fast.0123456789ab.part" / "provenance.json").unlink()
+    os.rename(out / "good_slow", out / ".good_slow.0123456789ab.old")
+    (out / "campaign.parquet").write_bytes(b"stale")
+    resumed = run_campaign(folder_run["folder"], out, scheduler=cluster)
+    assert resumed.table.set_index("name")["cached"].to_dict() == {
+        "notes": False, "truncated": False, "fast": True, "good_slow": False, "other_slow": True}
+    _same_table(folder_run["table"], resumed.table)
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    # a finished folder is reused only when its provenance's key matches in full
+    prov = json.loads((out / "fast" / "provenance.json").read_text())
+    key = prov["key"]
+    assert read_cached(out / "fast", key)["row"]["cached"]
+    for field, value in (("ptv_version", "0.0.1"), ("sha256", "0" * 64), ("figures", False)):
+        assert read_cached(out / "fast", {**key, field: value}) is None
+    assert read_cached(out / "fast", {**key, "options": {**key["options"], "memory": 2}}) is None
+    assert read_cached(out / "fast", {**key, "acquisition": {**key["acquisition"], "fps": 4500.0}}) is None
+    (out / "fast" / "summary.json").unlink()
+    assert read_cached(out / "fast", key) is None
+
+
+def test_manifest_labels_and_overrides(clips, cluster, tmp_path):
     manifest = tmp_path / "runs.csv"
     rel = os.path.relpath(clips["slow"], tmp_path)
     # the same clip twice: as filmed, and declared at twice the frame rate (cells twice as fast)
@@ -251,71 +308,63 @@ def test_manifest_labels_overrides_and_cache_keys(clips, cluster, tmp_path):
     assert prov["acquisition_sources"]["fps"] == "manifest" and prov["labels"]["condition"] == "fast camera"
     assert t.loc["missing", "status"] == "failed" and "no such file" in t.loc["missing", "reason"]
     assert c.n_failed == 1
+    orbits = pd.read_parquet(out / "orbits.parquet")
+    assert orbits.columns[-2:].tolist() == ["condition", "donor"]
     # groups by a label
     c2 = run_campaign(manifest, out, scheduler=cluster, group_by="condition")
     assert c2.table["cached"].tolist() == [True, True, False]
-    assert c2.table["group"].tolist() == ["control", "fast camera", None]
+    assert c2.table["group"].tolist()[:2] == ["control", "fast camera"] and pd.isna(c2.table["group"].iloc[2])
     assert [g["group"] for g in c2.summary["groups"]] == ["control", "fast camera"]
-    # a changed option or --force: analysed again; the same option spelled out: cached
-    assert run_campaign(manifest, out, scheduler=cluster, memory=3).table["cached"].tolist()[:2] == [True, True]
-    assert run_campaign(manifest, out, scheduler=cluster, memory=2).table["cached"].tolist()[:2] == [False, False]
-    assert run_campaign(manifest, out, scheduler=cluster, memory=2).table["cached"].tolist()[:2] == [True, True]
-    forced = run_campaign(manifest, out, scheduler=cluster, memory=2, force=True)
-    assert forced.table["cached"].tolist()[:2] == [False, False]
-    _same_table(c.table.drop(columns="group"), forced.table.drop(columns="group"))
+    assert json.loads((out / "campaign.json").read_text())["group_by"] == "condition"
 
 
-def test_defaults_only_where_nothing_else_says(clips, cluster, tmp_path):
+def test_cache_keys_options_force_and_defaults(clips, cluster, tmp_path):
     folder = tmp_path / "v"
     folder.mkdir()
     shutil.copy(clips["slow"], folder / "bare.avi")  # no sidecar: no fps, no pixel size
     # the container's rate is never taken: without --fps the video fails, saying how to fix it
     c = run_campaign(folder, tmp_path / "o1", scheduler=cluster)
     assert c.table.loc[0, "status"] == "failed" and "fps is unknown" in c.table.loc[0, "reason"]
-    c = run_campaign(folder, tmp_path / "o2", scheduler=cluster, fps=9000.0, um_per_px=0.22833333333333333)
-    assert c.table.loc[0, "status"] == "ok"
+    assert "--fps" in c.table.loc[0, "reason"]
+    out = tmp_path / "o2"
+    um = 0.22833333333333333
+    c = run_campaign(folder, out, scheduler=cluster, fps=9000.0, um_per_px=um)
+    assert c.table.loc[0, "status"] == "ok" and not c.table.loc[0, "cached"]
     assert c.table.loc[0, "v_rbc_mm_s"] == pytest.approx(V_RBC, rel=0.01)
-    prov = json.loads((tmp_path / "o2" / "bare" / "provenance.json").read_text())
+    prov = json.loads((out / "bare" / "provenance.json").read_text())
     assert prov["acquisition_sources"]["fps"] == "campaign default"
-    # a sidecar wins over the campaign's default
-    shutil.copy(clips["slow"].with_suffix(".toml"), folder / "bare.toml")
-    c = run_campaign(folder, tmp_path / "o3", scheduler=cluster, fps=18000.0)
-    assert c.table.loc[0, "fps"] == 9000.0
+    # the same option spelled out: cached (a changed one is not: test_killed_run...);
+    # force: analysed again, to the same numbers
+    again = run_campaign(folder, out, scheduler=cluster, fps=9000.0, um_per_px=um, memory=3)
+    assert again.table.loc[0, "cached"]
+    forced = run_campaign(folder, out, scheduler=cluster, fps=9000.0, um_per_px=um, force=True)
+    assert not forced.table.loc[0, "cached"]
+    _same_table(again.table, forced.table)
+    assert json.loads((out / "bare" / "provenance.json").read_text())["started"] >= prov["started"]
 
 
-def test_killed_run_leaves_whole_outputs_and_is_resumed(clips, cluster, tmp_path):
-    folder = clips["slow"].parent
-    out = tmp_path / "out"
-    first = run_campaign(folder, out, scheduler=cluster)
-    # what a run killed at various moments leaves: a half-written temporary folder, a
-    # video's folder moved aside but the new one not yet in (between the two renames),
-    # and a stale table
-    shutil.copytree(out / "slow", out / ".fast.0123456789ab.part")
-    (out / ".fast.0123456789ab.part" / "provenance.json").unlink()
-    os.rename(out / "slow", out / ".slow.0123456789ab.old")
-    (out / "campaign.parquet").write_bytes(b"stale")
-    resumed = run_campaign(folder, out, scheduler=cluster)
-    assert resumed.table.set_index("name")["cached"].to_dict() == {"fast": True, "slow": False}
-    _same_table(first.table, resumed.table)
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
-    # a folder whose provenance does not match (an older ptv) is analysed again
-    prov = json.loads((out / "fast" / "provenance.json").read_text())
-    prov["key"]["ptv_version"] = "0.0.1"
-    (out / "fast" / "provenance.json").write_text(json.dumps(prov))
-    assert run_campaign(folder, out, scheduler=cluster).table.set_index("name")["cached"].to_dict() == {
-        "fast": False, "slow": True}
+def test_acquisition_resolution(clips, tmp_path):
+    from ptv.batch import _prepare
+    from ptv.batch._inputs import Entry
 
-
-def test_same_stem_in_two_folders(clips, cluster, tmp_path):
-    for day in ("day1", "day2"):
-        (tmp_path / day).mkdir()
-        for suffix in (".avi", ".toml"):
-            shutil.copy(clips["slow"].with_suffix(suffix), tmp_path / day / f"pair{suffix}")
-    c = run_campaign([tmp_path / "day1", tmp_path / "day2"], tmp_path / "out", scheduler=cluster)
-    assert c.table["output"].tolist() == ["day1_pair", "day2_pair"]
-    for name in ("day1_pair", "day2_pair"):
-        prov = json.loads((tmp_path / "out" / name / "provenance.json").read_text())
-        assert prov["video"] == str(tmp_path / name.split("_")[0] / "pair.avi")
+    shutil.copy(clips["slow"], tmp_path / "a.avi")
+    shutil.copy(clips["slow"], tmp_path / "b.avi")
+    shutil.copy(clips["slow"].with_suffix(".toml"), tmp_path / "b.toml")  # 9000 frames/s, dark tracers
+    entries = [Entry(tmp_path / "a.avi", name="a"), Entry(tmp_path / "b.avi", name="b"),
+               Entry(tmp_path / "b.avi", overrides={"fps": 4500, "tracer_polarity": "bright"}, name="b2"),
+               Entry(tmp_path / "b.avi", overrides={"fps": "fast"}, name="b3"),
+               Entry(tmp_path / "b.avi", overrides={"flow_direction": "up"}, name="b4")]
+    a, b, b2, b3, b4 = _prepare(entries, tmp_path / "out", {}, True, 18000.0, 0.2)
+    # the campaign's defaults where neither manifest nor sidecar says; the sidecar wins over them,
+    # the manifest over the sidecar
+    assert a["job"]["acquisition"]["fps"] == 18000.0 and a["job"]["acquisition"]["um_per_px"] == 0.2
+    assert a["job"]["provenance"]["acquisition_sources"]["fps"] == "campaign default"
+    assert b["job"]["acquisition"]["fps"] == 9000.0 and b["job"]["acquisition"]["tracer_polarity"] == "dark"
+    assert b2["job"]["acquisition"]["fps"] == 4500.0 and b2["job"]["acquisition"]["tracer_polarity"] == "bright"
+    assert b2["job"]["provenance"]["acquisition_sources"]["tracer_polarity"] == "manifest"
+    # nonsense metadata fails that video, with the field named
+    assert b3["failed"]["status"] == "failed" and "fps must be a positive number" in b3["failed"]["reason"]
+    assert "flow_direction" in b4["failed"]["reason"]
 
 
 @pytest.mark.parametrize("args, message", [
@@ -361,21 +410,16 @@ def _children(pid):
 
 
 @pytest.mark.slow
-def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cluster, tmp_path):
+def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cluster, folder_run, tmp_path):
     """The one run on real worker processes: `ptv batch --workers 1` as a subprocess.
 
-    Its worker process is killed while it analyses the first video (the nanny starts a
+    Its worker process is killed while it works on the first video (the nanny starts a
     new one and the video is retried), then the command itself is killed (with its
     workers) once a video is finished; what it leaves is only whole outputs, and the
-    next run finishes the rest.
+    next run finishes the rest, with the numbers of the in-process run.
     """
-    folder = tmp_path / "exp"
-    folder.mkdir()
-    for name in ("slow", "fast"):
-        for suffix in (".avi", ".toml"):
-            shutil.copy(clips[name].with_suffix(suffix), folder / f"{name}{suffix}")
-            shutil.copy(clips[name].with_suffix(suffix), folder / f"{name}_copy{suffix}")
-    names = ["fast", "fast_copy", "slow", "slow_copy"]
+    folder = clips["slow"].parent
+    names = ["fast", "slow"]
     out = tmp_path / "out"
     env = dict(os.environ, PTV_QUIET="1")
     proc = subprocess.Popen([sys.executable, "-m", "ptv", "batch", str(folder), "-o", str(out), "--workers", "1"],
@@ -398,9 +442,9 @@ def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cl
 
         assert wait_for(worker), proc.communicate()
         first = worker()[0]
-        time.sleep(8.0)  # importing ptv and opening the first video
+        time.sleep(5.0)  # importing ptv, then the first video
         first.kill()
-        assert wait_for(lambda: worker() and worker()[0].pid != first.pid)  # the nanny's new worker
+        assert wait_for(lambda: any(p.pid != first.pid for p in worker()))  # the nanny's new worker
         assert wait_for(finished), proc.communicate()
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
@@ -411,7 +455,7 @@ def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cl
         proc.stdout.close()
         proc.stderr.close()
     done = finished()
-    assert 1 <= len(done) < len(names), "the command was killed after its first video"
+    assert len(done) == 1, "the command was killed after its first video"
     assert not (out / "campaign.parquet").exists()
     for d in out.iterdir():
         if not d.name.startswith("."):  # each video's folder in place is whole
@@ -419,11 +463,10 @@ def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cl
                                                           "summary.json", "tracks.parquet"]
     resumed = run_campaign(folder, out, scheduler=cluster)
     t = resumed.table.set_index("name")
-    assert sorted(t.index) == names and t["status"].eq("ok").all()
-    assert t["cached"].sum() == len(done) and t.loc[done, "cached"].all()
-    # the video analysed twice (by the killed worker's replacement, and by the killed
-    # command's worker or the resumed run) gives the numbers of its copy, analysed once
-    for name in ("fast", "slow"):
-        assert t.loc[name, "v_rbc_mm_s"] == t.loc[f"{name}_copy", "v_rbc_mm_s"]
-        assert t.loc[name, "d_rbc_um"] == t.loc[f"{name}_copy", "d_rbc_um"]
+    assert list(t.index) == names and t["status"].eq("ok").all()
+    assert t.loc[done[0], "cached"] and t["cached"].sum() == 1
+    # the same numbers as the in-process run of the same clips
+    ref = folder_run["table"].set_index("name").rename(index={"good_slow": "slow"})
+    cols = ["n_frames", "scene", "n_cells", "v_rbc_mm_s", "d_rbc_um", "period_s", "n_orbits", "sha256"]
+    pd.testing.assert_frame_equal(t.loc[names, cols], ref.loc[names, cols])
     assert not [p.name for p in out.iterdir() if p.name.startswith(".")]

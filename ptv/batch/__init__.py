@@ -183,6 +183,8 @@ def run_campaign(inputs, out, *, workers=None, scheduler=None, force=False, fps=
         "duration_s": round(time.perf_counter() - t_start, 3),
     }
     _write(out, table, orbits, summary, groups)
+    # the tables as the files hold them (the dtypes a later reader sees)
+    table, orbits = pd.read_parquet(out / "campaign.parquet"), pd.read_parquet(out / "orbits.parquet")
     return Campaign(table=table, summary=summary, orbits=orbits, out=out)
 
 
