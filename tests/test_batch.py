@@ -61,7 +61,7 @@ def cluster():
     """A Dask cluster of two single-threaded workers in this process, reachable over TCP."""
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0",
                       protocol="tcp", silence_logs=50) as c:
         yield c.scheduler_address
 
@@ -470,3 +470,57 @@ def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cl
     cols = ["n_frames", "scene", "n_cells", "v_rbc_mm_s", "d_rbc_um", "period_s", "n_orbits", "sha256"]
     pd.testing.assert_frame_equal(t.loc[names, cols], ref.loc[names, cols])
     assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.slow
+def test_on_a_dask_scheduler_and_worker_started_here(clips, folder_run, tmp_path):
+    """`ptv batch --scheduler` on `dask scheduler` + `dask worker` processes, the worker killed mid-run."""
+    import threading
+
+    from distributed import Client
+
+    dask_cli = Path(sys.executable).with_name("dask")
+    sched_file = tmp_path / "scheduler.json"
+    env = dict(os.environ, PTV_QUIET="1", DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="1")
+    procs = [subprocess.Popen([str(dask_cli), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                               "--scheduler-file", str(sched_file)], env=env, start_new_session=True,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    killed = []
+    try:
+        deadline = time.monotonic() + 120
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        procs.append(subprocess.Popen([str(dask_cli), "worker", "--scheduler-file", str(sched_file), "--nworkers",
+                                       "1", "--nthreads", "1", "--no-dashboard"], env=env, start_new_session=True,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with Client(scheduler_file=str(sched_file), timeout="60s") as watcher:
+            watcher.wait_for_workers(1, timeout=180)
+            address = watcher.scheduler.address
+
+            def kill_while_busy():
+                # the worker process under the `dask worker` nanny, once a video is on it
+                while time.monotonic() < deadline + 120 and not killed:
+                    if any(watcher.processing().values()):
+                        time.sleep(2.0)
+                        for p in _children(procs[1].pid):
+                            if "spawn_main" in " ".join(p.cmdline()):
+                                p.kill()
+                            killed.append(p.pid)
+                    time.sleep(0.1)
+
+            killer = threading.Thread(target=kill_while_busy, daemon=True)
+            killer.start()
+            out = tmp_path / "out"
+            code = main(["-q", "batch", str(clips["slow"].parent), "-o", str(out), "--scheduler", address])
+            killer.join(timeout=1)
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=30)
+    assert killed, "the worker was killed mid-run"
+    assert code == 0
+    t = pd.read_parquet(out / "campaign.parquet").set_index("name")
+    ref = folder_run["table"].set_index("name").rename(index={"good_slow": "slow"})
+    cols = ["status", "n_frames", "scene", "n_cells", "v_rbc_mm_s", "d_rbc_um", "period_s", "n_orbits", "sha256"]
+    pd.testing.assert_frame_equal(t.loc[["fast", "slow"], cols], ref.loc[["fast", "slow"], cols])

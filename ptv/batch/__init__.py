@@ -265,9 +265,10 @@ def _execute(jobs, *, workers, scheduler):
     own_client = True
     if scheduler is None:
         n = min(workers or available_cores(), len(jobs))
-        # a task whose worker dies (killed, out of memory) is retried once, then fails
+        # a task whose worker dies (killed, out of memory) is retried once, then fails;
+        # the scheduler's HTTP server on a free port (8787 may be another cluster's)
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                    silence_logs=logging.ERROR)
         client = Client(cluster, set_as_default=False)
     elif isinstance(scheduler, Client):

@@ -1,0 +1,145 @@
+"""Campaign throughput: ptv.batch.run_campaign on 2 worker processes against the videos one by one.
+
+Eight clips (64 x 320 px, 120 frames each, different windows of the bundled synthetic
+pair sample_videos/cluster.avi) are written once; then, in this one run:
+
+- single: each clip analysed by ``ptv.analyze_video(processes=1)`` one after the
+  other in a fresh subprocess (after one warm-up call on the first clip: imports and
+  numba caches, which every worker pays once too); the sum of the times;
+- campaign: ``run_campaign`` on a LocalCluster of 2 single-threaded worker processes
+  (what ``ptv batch --workers 2`` starts), its wall time with and without starting the
+  cluster; goal: within 10 % of sum(single) / 2.  The workers' first video pays
+  their warm-up (imports, numba caches), which the single times leave out: it is
+  printed apart;
+- rerun: the same campaign again (every video cached, no cluster started); goal:
+  < 5 % of the first run;
+- memory: peak RSS of each worker process against that of the single-video process;
+  goal: about the same (one video at a time in each).
+
+Usage: ``python benchmarks/bench_batch.py [--videos 8] [--frames 120]``.
+
+Measured (the 2-core machine shared with six other jobs, load average ~10-13,
+December 2026; the figures are noisy at such load):
+see the table the script prints; the numbers quoted in the closing note of issue 11.
+"""
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "sample_videos" / "cluster.avi"
+
+_SINGLE = r"""
+import json, resource, sys, time
+from ptv import analyze_video
+paths = sys.argv[1:]
+analyze_video(paths[0], processes=1)  # warm-up: imports, numba caches
+times = []
+for p in paths:
+    t = time.perf_counter()
+    analyze_video(p, processes=1)
+    times.append(time.perf_counter() - t)
+print(json.dumps({"times": times, "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def make_clips(folder, n, frames):
+    from ptv.io import open_video, write_avi, write_sidecar
+
+    with open_video(SAMPLE) as video:
+        acq = video.acquisition
+        total = len(video)
+        stack = np.stack([video[i] for i in range(total)])
+    paths = []
+    width = 320
+    for k in range(n):
+        # windows that keep the pair in view: start frame and column window move together
+        start = (k * 17) % max(1, total - frames)
+        step_px = 1.77  # the cells' motion per frame
+        col = int(min(stack.shape[2] - width, max(0, start * step_px - 10)))
+        clip = stack[start:start + frames, :, col:col + width]
+        p = folder / f"clip{k}.avi"
+        write_avi(p, list(clip), fps=acq.fps)
+        write_sidecar(p, acq)
+        paths.append(p)
+    return paths
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--videos", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    os.environ["PTV_QUIET"] = "1"
+    tmp = Path(tempfile.mkdtemp(prefix="bench_batch."))
+    try:
+        (tmp / "videos").mkdir()
+        clips = make_clips(tmp / "videos", args.videos, args.frames)
+        print(f"{len(clips)} clips of {args.frames} frames, 64 x 320 px; load average {os.getloadavg()[0]:.1f}")
+
+        res = subprocess.run([sys.executable, "-c", _SINGLE, *map(str, clips)], capture_output=True, text=True,
+                             check=True)
+        single = json.loads(res.stdout.strip().splitlines()[-1])
+        total_single = sum(single["times"])
+
+        import dask
+        from distributed import Client, LocalCluster
+
+        from ptv.batch import run_campaign
+
+        t0 = time.perf_counter()
+        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=40)
+        client = Client(cluster)
+        startup = time.perf_counter() - t0
+        out = tmp / "out"
+        t1 = time.perf_counter()
+        campaign = run_campaign(tmp / "videos", out, scheduler=client)
+        run_s = time.perf_counter() - t1
+        rss = client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        durations = []
+        for name in campaign.table["name"]:
+            durations.append(json.loads((out / name / "provenance.json").read_text())["duration_s"])
+        client.close()
+        cluster.close()
+        assert campaign.summary["n_failed"] == 0, campaign.table[["name", "reason"]]
+
+        t2 = time.perf_counter()
+        rerun = run_campaign(tmp / "videos", out)  # the default path: no cluster needed, all cached
+        rerun_s = time.perf_counter() - t2
+        assert rerun.table["cached"].all()
+
+        ideal = total_single / args.workers
+        print()
+        print(f"{'':34s}{'seconds':>10s}")
+        print(f"{'single videos, sum':34s}{total_single:10.2f}   (each {min(single['times']):.2f}-"
+              f"{max(single['times']):.2f})")
+        print(f"{'ideal on ' + str(args.workers) + ' workers (sum / ' + str(args.workers) + ')':34s}{ideal:10.2f}")
+        print(f"{'campaign (cluster running)':34s}{run_s:10.2f}   {100 * (run_s / ideal - 1):+.1f} % vs ideal "
+              f"(goal <= +10 %)")
+        print(f"{'  + starting the cluster':34s}{startup:10.2f}   {100 * ((run_s + startup) / ideal - 1):+.1f} %")
+        print(f"{'  tasks inside the workers, sum':34s}{sum(durations):10.2f}   (the first video of each worker "
+              f"includes its warm-up)")
+        print(f"{'rerun (all cached)':34s}{rerun_s:10.2f}   {100 * rerun_s / (run_s + startup):.1f} % of the first "
+              f"run (goal < 5 %)")
+        print()
+        print(f"peak RSS: single-video process {single['maxrss_mb']:.0f} MB; workers "
+              + ", ".join(f"{v:.0f}" for v in rss.values()) + " MB")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
