@@ -4,13 +4,12 @@ Eight clips (64 x 320 px, 120 frames each, different windows of the bundled synt
 pair sample_videos/cluster.avi) are written once; then, in this one run:
 
 - single: each clip analysed by ``ptv.analyze_video(processes=1)`` one after the
-  other in a fresh subprocess (after one warm-up call on the first clip: imports and
-  numba caches, which every worker pays once too); the sum of the times;
+  other in a fresh subprocess (after one warm-up call on the whole sample pair: imports,
+  numba caches and every stage's first call, which every worker pays once too: it is
+  done and timed apart there as well); the sum of the times;
 - campaign: ``run_campaign`` on a LocalCluster of 2 single-threaded worker processes
   (what ``ptv batch --workers 2`` starts), its wall time with and without starting the
-  cluster; goal: within 10 % of sum(single) / 2.  The workers' first video pays
-  their warm-up (imports, numba caches), which the single times leave out: it is
-  printed apart;
+  cluster and warming its workers up; goal: within 10 % of sum(single) / 2;
 - rerun: the same campaign again (every video cached, no cluster started); goal:
   < 5 % of the first run;
 - memory: peak RSS of each worker process against that of the single-video process;
@@ -42,8 +41,8 @@ SAMPLE = ROOT / "sample_videos" / "cluster.avi"
 _SINGLE = r"""
 import json, resource, sys, time
 from ptv import analyze_video
-paths = sys.argv[1:]
-analyze_video(paths[0], processes=1)  # warm-up: imports, numba caches
+warm, paths = sys.argv[1], sys.argv[2:]
+analyze_video(warm, processes=1)  # warm-up: imports, numba caches, every stage's first call
 times = []
 for p in paths:
     t = time.perf_counter()
@@ -51,6 +50,12 @@ for p in paths:
     times.append(time.perf_counter() - t)
 print(json.dumps({"times": times, "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
+
+
+def _warm(path):
+    from ptv import analyze_video
+
+    analyze_video(path, processes=1)
 
 
 def make_clips(folder, n, frames):
@@ -88,8 +93,8 @@ def main():
         clips = make_clips(tmp / "videos", args.videos, args.frames)
         print(f"{len(clips)} clips of {args.frames} frames, 64 x 320 px; load average {os.getloadavg()[0]:.1f}")
 
-        res = subprocess.run([sys.executable, "-c", _SINGLE, *map(str, clips)], capture_output=True, text=True,
-                             check=True)
+        res = subprocess.run([sys.executable, "-c", _SINGLE, str(SAMPLE), *map(str, clips)], capture_output=True,
+                             text=True, check=True)
         single = json.loads(res.stdout.strip().splitlines()[-1])
         total_single = sum(single["times"])
 
@@ -104,6 +109,9 @@ def main():
                                    dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
         startup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        client.run(_warm, str(SAMPLE))  # each worker's warm-up, as the single process's
+        warm_s = time.perf_counter() - t0
         out = tmp / "out"
         t1 = time.perf_counter()
         campaign = run_campaign(tmp / "videos", out, scheduler=client)
@@ -130,8 +138,10 @@ def main():
         print(f"{'campaign (cluster running)':34s}{run_s:10.2f}   {100 * (run_s / ideal - 1):+.1f} % vs ideal "
               f"(goal <= +10 %)")
         print(f"{'  + starting the cluster':34s}{startup:10.2f}   {100 * ((run_s + startup) / ideal - 1):+.1f} %")
-        print(f"{'  tasks inside the workers, sum':34s}{sum(durations):10.2f}   (the first video of each worker "
-              f"includes its warm-up)")
+        print(f"{'  + warming the workers up':34s}{warm_s:10.2f}   (imports, numba caches, first calls: "
+              f"once per worker)")
+        print(f"{'  tasks inside the workers, sum':34s}{sum(durations):10.2f}   "
+              f"{100 * (sum(durations) / total_single - 1):+.1f} % vs the single videos")
         print(f"{'rerun (all cached)':34s}{rerun_s:10.2f}   {100 * rerun_s / (run_s + startup):.1f} % of the first "
               f"run (goal < 5 %)")
         print()
