@@ -367,6 +367,47 @@ def test_acquisition_resolution(clips, tmp_path):
     assert "flow_direction" in b4["failed"]["reason"]
 
 
+@pytest.mark.slow
+def test_period_law_of_a_campaign_at_three_speeds(cluster, tmp_path):
+    """The whole sample pair (260 frames, orbits seen) declared at three frame rates.
+
+    The same frames at k times the frame rate are the same scene k times faster: v_RBC,
+    v_t and 1/T all scale by k exactly, d_RBC does not.  The synth prescribed the
+    orbits' period by Eq. 1 at v_t = 0.5368 mm/s for 3.64 mm/s (period_law_estimate),
+    so each speed group's v_t has a known truth, k x 0.5368 mm/s.
+    """
+    from ptv.synth._flow import period_law_estimate
+
+    manifest = tmp_path / "speeds.csv"
+    manifest.write_text("video,fps,condition\n" + "".join(f"{SAMPLE},{f},{f / 9000:g}x\n"
+                                                          for f in (4500, 9000, 18000)))
+    c = run_campaign(manifest, tmp_path / "out", scheduler=cluster, figures=False)
+    t = c.table
+    assert t["status"].eq("ok").all() and t["period_s"].notna().all()
+    v_t_truth = period_law(D_RBC, 1.0) / period_law_estimate(D_RBC, V_RBC)  # mm/s at 3.64 mm/s
+    groups = c.summary["groups"]
+    assert [g["n_in_group"] for g in groups] == [1, 1, 1]  # speeds a factor 2 apart: three groups
+    for g, k, (_, row) in zip(groups, (0.5, 1.0, 2.0), t.iterrows()):
+        assert row["group"] == g["group"]
+        assert g["v_rbc_mm_s"] == pytest.approx(k * V_RBC, rel=0.01)
+        # one video per group: Eq. 1 solved for v_t at its (d, T), weighted by its error
+        fit = fit_period_law([row["d_rbc_um"]], [row["period_s"]], T_err_s=[row["period_stderr_s"]])
+        assert g["v_t_mm_s"] == pytest.approx(fit.v_t_mm_s, rel=1e-12) and g["n_videos"] == 1
+        # the issue's goal, 5 % of the truth: the sample's period is measured 2.6 % short
+        # and its gap 0.1 um short (test_pipeline_samples), so v_t comes out ~2 % high
+        assert g["v_t_mm_s"] == pytest.approx(k * v_t_truth, rel=0.05)
+        assert g["v_t_mm_s"] == pytest.approx(k * groups[1]["v_t_mm_s"], rel=1e-6)  # exact scaling
+    law = c.summary["period_law"]
+    # scaled by v_RBC the three are one point thrice: v_t / v_RBC = 0.147 for the synth
+    assert law["v_t_over_v_rbc"] == pytest.approx(v_t_truth / V_RBC, rel=0.05)
+    assert law["v_t_over_v_rbc"] == pytest.approx(groups[1]["v_t_mm_s"] / groups[1]["v_rbc_mm_s"], rel=1e-6)
+    assert law["n_videos"] == 3 and law["n_groups"] == 3 and "note" in law
+    assert (tmp_path / "out" / "figures" / "period_law.png").stat().st_size > 10_000
+    orbits = c.orbits
+    assert len(orbits) == t["n_orbits"].sum() and set(orbits["group"]) == set(t["group"])
+    assert orbits["condition"].tolist() == sorted(orbits["condition"], key=lambda x: float(x[:-1]))
+
+
 @pytest.mark.parametrize("args, message", [
     (["nowhere.avi"], "nowhere.avi: no such file or folder"),
     (["{empty}"], "no videos found"),

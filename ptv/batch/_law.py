@@ -197,11 +197,14 @@ def period_law_figure(table, groups, *, a_um=A_UM, ax=None):
             continue
         c = colours[i % len(colours)]
         e = err[sel].to_numpy(float)
+        n = int(sel.sum())
+        label = f"{info['group']}, {n} video{'s' if n > 1 else ''}"
+        fitted = info["v_t_mm_s"] is not None
         ax.errorbar(d[sel], T[sel] * 1e3, yerr=np.where(np.isfinite(e), e, 0.0) * 1e3, fmt="o", ms=4, color=c,
-                    capsize=2, label=f"{info['group']} ({int(sel.sum())} videos)")
-        if info["v_t_mm_s"] is not None:
+                    capsize=2, label=None if fitted else label)
+        if fitted:
             ax.plot(dd, period_law(dd, info["v_t_mm_s"], a_um=a_um) * 1e3, "-", color=c,
-                    label=f"  v_t = {info['v_t_mm_s']:.3g} +- {info['v_t_stderr_mm_s']:.2g} mm/s")
+                    label=f"{label}: v_t = {info['v_t_mm_s']:.3g} +- {info['v_t_stderr_mm_s']:.2g} mm/s")
     ax.set_xlim(0, 1.1 * dmax)
     ax.set_ylim(bottom=0)
     ax.set_xlabel("d_RBC (um)")
