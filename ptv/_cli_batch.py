@@ -23,6 +23,8 @@ def register(subparsers):
                    help="frame rate (frames/s) of the videos whose manifest row and sidecar give none")
     p.add_argument("--um-per-px", type=float, default=None, dest="um_per_px",
                    help="pixel size (um/px) of the videos whose manifest row and sidecar give none")
+    p.add_argument("--channel", type=int, choices=(0, 1, 2), default=None,
+                   help="colour files: use the red (0), green (1) or blue (2) channel instead of luminance")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,
                        help="worker processes of the local Dask cluster (default: the cores)")
@@ -53,7 +55,8 @@ def run(args):
 
         raise InputError(f"--workers must be >= 1, not {args.workers}")
     campaign = run_campaign(args.inputs, args.output, workers=args.workers, scheduler=args.scheduler,
-                            force=args.force, fps=args.fps, um_per_px=args.um_per_px, group_by=args.group_by,
+                            force=args.force, fps=args.fps, um_per_px=args.um_per_px, channel=args.channel,
+                            group_by=args.group_by,
                             figures=not args.no_figures, diameter=args.diameter, polarity=args.polarity,
                             search_range=args.search_range, memory=args.memory, cells=not args.no_cells)
     s = campaign.summary

@@ -279,7 +279,7 @@ def test_killed_run_leaves_whole_outputs_and_is_resumed(folder_run, cluster, tmp
     prov = json.loads((out / "fast" / "provenance.json").read_text())
     key = prov["key"]
     assert read_cached(out / "fast", key)["row"]["cached"]
-    for field, value in (("ptv_version", "0.0.1"), ("sha256", "0" * 64), ("figures", False)):
+    for field, value in (("ptv_version", "0.0.1"), ("sha256", "0" * 64), ("figures", False), ("channel", 1)):
         assert read_cached(out / "fast", {**key, field: value}) is None
     assert read_cached(out / "fast", {**key, "options": {**key["options"], "memory": 2}}) is None
     assert read_cached(out / "fast", {**key, "acquisition": {**key["acquisition"], "fps": 4500.0}}) is None

@@ -74,7 +74,7 @@ class Campaign:
 
 
 def run_campaign(inputs, out, *, workers=None, scheduler=None, force=False, fps=None, um_per_px=None,
-                 group_by=None, speed_gap=SPEED_GAP, figures=True, **analyze_options):
+                 channel=None, group_by=None, speed_gap=SPEED_GAP, figures=True, **analyze_options):
     """Analyse every video of a campaign on Dask and fit the period law over them.
 
     Parameters
@@ -101,6 +101,8 @@ def run_campaign(inputs, out, *, workers=None, scheduler=None, force=False, fps=
         Frame rate (frames/s) and pixel size (um/px) of the videos whose manifest row
         and sidecar give none.  A container's frame rate is never used (it is often a
         playback rate): a video without a known fps fails.
+    channel : {None, 0, 1, 2}
+        Colour videos: None converts to luminance; 0, 1, 2 take red, green or blue.
     group_by : str, optional
         A label column that names each video's group; default: clusters of v_RBC.
     speed_gap : float
@@ -131,6 +133,8 @@ def run_campaign(inputs, out, *, workers=None, scheduler=None, force=False, fps=
             from ptv.errors import positive_number
 
             positive_number(value, name)
+    if channel not in (None, 0, 1, 2):
+        raise InputError(f"channel must be None, 0, 1 or 2, not {channel!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
                                 or workers < 1):
         raise InputError(f"workers must be a whole number >= 1, not {workers!r}")
@@ -143,7 +147,7 @@ def run_campaign(inputs, out, *, workers=None, scheduler=None, force=False, fps=
 
     results = [None] * len(entries)
     jobs = {}
-    prepared = _prepare(entries, out, options, figures, fps, um_per_px)
+    prepared = _prepare(entries, out, options, figures, fps, um_per_px, channel=channel)
     for i, (entry, prep) in enumerate(zip(entries, prepared)):
         if "failed" in prep:
             results[i] = {"row": prep["failed"], "orbits": []}
@@ -211,7 +215,7 @@ def _options(given):
         raise InputError(f"analysis options must be plain numbers, strings and dicts: {given!r}") from None
 
 
-def _prepare(entries, out, options, figures, fps, um_per_px):
+def _prepare(entries, out, options, figures, fps, um_per_px, *, channel=None):
     """Per entry: the job for a worker (acquisition resolved, input hashed), or a failed row."""
     from ptv.io import read_sidecar, resolve_acquisition
 
@@ -238,14 +242,15 @@ def _prepare(entries, out, options, figures, fps, um_per_px):
         sources.update({k: v for k, v in acq.sources.items() if k not in sources})
         acquisition = acq.to_dict()
         key = {"sha256": digest, "size_bytes": size, "acquisition": acquisition, "options": options,
-               "figures": bool(figures), "ptv_version": _ptv_version()}
+               "channel": channel, "figures": bool(figures), "ptv_version": _ptv_version()}
         key = json.loads(json.dumps(key))
         provenance = {"video": str(entry.path), "name": entry.name,
                       "input": {"size_bytes": size, "sha256": digest},
                       "acquisition": acquisition, "acquisition_sources": sources, "options": options,
-                      "figures": bool(figures), "labels": entry.labels, "ptv_version": _ptv_version()}
+                      "channel": channel, "figures": bool(figures), "labels": entry.labels,
+                      "ptv_version": _ptv_version()}
         job = {"path": str(entry.path), "name": entry.name, "out": str(out), "acquisition": acquisition,
-               "options": options, "figures": bool(figures), "key": key, "provenance": provenance}
+               "channel": channel, "options": options, "figures": bool(figures), "key": key, "provenance": provenance}
         return {"job": job}
 
     # hashing reads every input once; threads overlap the reads (hashlib releases the GIL)

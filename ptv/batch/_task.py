@@ -12,6 +12,7 @@ previous whole output, or the new whole output, whenever the run is killed; and 
 import contextlib
 import hashlib
 import json
+import multiprocessing
 import os
 import platform
 import shutil
@@ -85,9 +86,13 @@ def run_job(job):
         ``row`` (the campaign table's per-video columns) and ``orbits`` (list of dicts).
         Never raises for a bad video: the row then has status "failed" and a reason.
     """
+    from ptv._progress import set_quiet
     from ptv.io import open_video
     from ptv.pipeline import analyze_video
 
+    if multiprocessing.parent_process() is not None:
+        # a worker process shares the terminal: the campaign's bar over videos is the one shown
+        set_quiet(True)
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     out = Path(job["out"])
@@ -98,7 +103,7 @@ def run_job(job):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             explicit = {k: v for k, v in job["acquisition"].items() if v is not None}
-            with open_video(job["path"], **explicit) as video:
+            with open_video(job["path"], channel=job.get("channel"), **explicit) as video:
                 analysis = analyze_video(video, processes=1, **job["options"])
             analysis.save(tmp, figures=job["figures"])
         notes = list(analysis.summary.get("notes") or []) + _warning_lines(caught)
