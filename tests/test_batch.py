@@ -451,13 +451,13 @@ def _children(pid):
 
 
 @pytest.mark.slow
-def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cluster, folder_run, tmp_path):
-    """The one run on real worker processes: `ptv batch --workers 1` as a subprocess.
+def test_command_on_worker_processes_killed_and_resumed(clips, cluster, folder_run, tmp_path):
+    """The default path on real worker processes: `ptv batch --workers 1` as a subprocess.
 
-    Its worker process is killed while it works on the first video (the nanny starts a
-    new one and the video is retried), then the command itself is killed (with its
-    workers) once a video is finished; what it leaves is only whole outputs, and the
-    next run finishes the rest, with the numbers of the in-process run.
+    The command (with its LocalCluster's worker process) is killed once its first video
+    is finished; what it leaves is only whole outputs, and the next run finishes the
+    rest, with the numbers of the in-process run.  (A worker killed mid-run:
+    test_on_a_dask_scheduler_and_worker_started_here.)
     """
     folder = clips["slow"].parent
     names = ["fast", "slow"]
@@ -468,26 +468,15 @@ def test_command_on_worker_processes_survives_a_dead_worker_and_a_kill(clips, cl
     try:
         deadline = time.monotonic() + 300
 
-        def wait_for(condition):
-            while time.monotonic() < deadline and proc.poll() is None and not condition():
-                time.sleep(0.1)
-            return condition()
-
-        def worker():
-            # the LocalCluster's worker: a spawned child (multiprocessing's resource
-            # tracker is the other child, and is left alone)
-            return [p for p in _children(proc.pid) if "spawn_main" in " ".join(p.cmdline())]
-
         def finished():
             return [n for n in names if (out / n / "provenance.json").exists()]
 
-        assert wait_for(worker), proc.communicate()
-        first = worker()[0]
-        time.sleep(5.0)  # importing ptv, then the first video
-        first.kill()
-        assert wait_for(lambda: any(p.pid != first.pid for p in worker()))  # the nanny's new worker
-        assert wait_for(finished), proc.communicate()
-        os.killpg(proc.pid, signal.SIGKILL)
+        while time.monotonic() < deadline and proc.poll() is None and not finished():
+            time.sleep(0.05)
+        assert finished(), proc.communicate()
+        workers = [p for p in _children(proc.pid) if "spawn_main" in " ".join(p.cmdline())]
+        assert len(workers) == 1  # the video was analysed in a worker process, not in the command
+        os.killpg(proc.pid, signal.SIGKILL)  # the command and its cluster's processes
         proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
