@@ -159,6 +159,23 @@ def test_campaign_law_by_label_unweighted_and_degenerate():
     assert law is None and all(g["v_t_mm_s"] is None and g["reason"] for g in groups)
 
 
+def test_folder_search(tmp_path):
+    from ptv.batch._inputs import collect
+
+    for rel in ("b/run1.avi", "b/run1.toml", "a/stack.tif", "a/frames/f001.png", "a/frames/f002.png",
+                "a/.hidden/x.avi", "a/notes.txt", "a/run1.tracers.parquet", "out/run1/figures/cells.png"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_bytes(b"x")
+    entries, labels = collect(tmp_path, exclude=[tmp_path / "out"])
+    # movies and TIFF stacks by suffix, a folder of frames as one video, hidden entries and
+    # the campaign's own output folder (its figures are PNGs) left out
+    assert [e.path.relative_to(tmp_path).as_posix() for e in entries] == ["a/frames", "a/stack.tif", "b/run1.avi"]
+    assert [e.name for e in entries] == ["frames", "stack", "run1"] and labels == []
+    assert [e.name for e in collect(tmp_path / "a" / "frames")[0]] == ["frames"]  # itself a video
+    # what excluding the output folder avoids: its figures/ would be a video of PNG frames
+    assert "out/run1/figures" in [e.path.relative_to(tmp_path).as_posix() for e in collect(tmp_path)[0]]
+
+
 def test_unique_names():
     assert unique_names(["/a/day1/x.avi", "/a/day2/x.avi", "/a/day2/y.avi"]) == ["day1_x", "day2_x", "y"]
     assert unique_names(["/a/x.avi", "/a/x.tif"]) == ["x_avi", "x_tif"]
@@ -248,7 +265,7 @@ def test_folder_campaign_with_damaged_files(clips, folder_run):
 
 def test_rerun_is_cached_and_gives_the_same_table(folder_run, cluster, capsys):
     t0 = time.perf_counter()
-    code = main(["-q", "batch", str(folder_run["folder"]), "-o", str(folder_run["out"]), "--scheduler", cluster])
+    code = main(["batch", str(folder_run["folder"]), "-o", str(folder_run["out"]), "--scheduler", cluster, "-q"])
     rerun_s = time.perf_counter() - t0
     assert code == 3
     again = pd.read_parquet(folder_run["out"] / "campaign.parquet")
