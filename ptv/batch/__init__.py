@@ -18,6 +18,7 @@ same table.  A video that fails gets a row with status "failed" and a one-line r
 the others go on.
 """
 
+import asyncio
 import inspect
 import json
 import logging
@@ -293,8 +294,12 @@ def _execute(jobs, *, workers, scheduler):
             i = futures[fut]
             if fut.status == "finished":
                 res = fut.result()
-            else:
-                res = {"row": failed_row(_task_failure(fut.exception())), "orbits": []}
+            else:  # the task raised outside run_job (a worker that died twice), or was cancelled
+                try:
+                    exc = fut.exception()
+                except (Exception, asyncio.CancelledError) as cancelled:  # the cluster restarted or shut down
+                    exc = cancelled
+                res = {"row": failed_row(_task_failure(exc)), "orbits": []}
             fut.release()
             bar.update(1)
             yield i, res
