@@ -124,6 +124,16 @@ def run_campaign(inputs, out, *, workers=None, scheduler=None, force=False, fps=
         Bad usage or nothing to process: an input path that does not exist, no video
         found, a manifest without a ``video`` column, an unknown option, a
         ``group_by`` column that no manifest has, an unreachable scheduler.
+
+    Notes
+    -----
+    The client reads every input once (its SHA-256) and the finished outputs'
+    provenance; only the videos without a matching output go to Dask, and the local
+    cluster is started only if there are any.  A video whose worker dies (killed, out
+    of memory) is retried once on the local cluster, then marked failed (an existing
+    cluster applies its own ``distributed.scheduler.allowed-failures``).  A failed
+    video is tried again by the next run.  One run at a time per ``out``: a run
+    removes the temporaries that killed runs left there.
     """
     t_start = time.perf_counter()
     started = datetime.now(timezone.utc)
