@@ -180,5 +180,58 @@ print(np.c_[d, period_law(d, 0.537), period_law(d, 0.537, exact=True)])
 """,
 ]
 
+campaign = [
+"""md:# A campaign: T(d_RBC) at three cell speeds, on Dask
+
+`ptv.batch.run_campaign` (the `ptv batch` command) analyses every video of an experiment,
+one Dask task per video, on a local cluster of worker processes (or an existing cluster
+by its address), caches what is finished and fits Eq. 1 per speed group. Here the campaign
+is the bundled **synthetic** pair (`sample_videos/cluster.avi`: v_RBC = 3.64 mm/s, gap
+10 um) declared, in a manifest, at three frame rates: the same frames at k times the
+rate are the same scene k times faster (v_RBC, v_t and 1/T scale by k), so the three
+speed groups have known tracer speeds, k x 0.537 mm/s (the v_t the synth made the
+orbits with). One gap per speed: a real campaign films several.""",
+"""
+import matplotlib
+matplotlib.use("Agg")
+import pathlib, tempfile
+import pandas as pd
+from ptv.analysis import period_law
+from ptv.batch import run_campaign
+from ptv.synth import period_law_estimate
+
+tmp = pathlib.Path(tempfile.mkdtemp())
+sample = pathlib.Path("../sample_videos/cluster.avi").resolve()
+manifest = tmp / "campaign.csv"
+manifest.write_text("video,fps,condition\\n" + "".join(f"{sample},{f},{f / 9000:g} x\\n" for f in (4500, 9000, 18000)))
+print(manifest.read_text())
+""",
+"""
+campaign = run_campaign(manifest, tmp / "out", workers=2, figures=False)   # a LocalCluster of 2 processes
+campaign.table[["name", "status", "cached", "fps", "v_rbc_mm_s", "d_rbc_um", "period_s", "n_orbits", "group", "condition"]]
+""",
+"""md:Each speed group's v_t against the synth's (Eq. 1 solved at the measured gap and period):""",
+"""
+truth = period_law(10.0, 1.0) / period_law_estimate(10.0, 3.64)   # v_t (mm/s) at 3.64 mm/s
+groups = pd.DataFrame(campaign.summary["groups"])
+groups["truth_mm_s"] = truth * groups["v_rbc_mm_s"] / 3.64
+groups["error_%"] = 100 * (groups["v_t_mm_s"] / groups["truth_mm_s"] - 1)
+print(groups[["group", "v_rbc_mm_s", "n_videos", "v_t_mm_s", "v_t_stderr_mm_s", "truth_mm_s", "error_%"]])
+assert (groups["error_%"].abs() < 5).all()
+law = campaign.summary["period_law"]
+print("v_t / v_RBC over all pairs:", round(law["v_t_over_v_rbc"], 4), "+-", round(law["v_t_over_v_rbc_stderr"], 4),
+      " (synth:", round(truth / 3.64, 4), "; the paper's experiments: 0.14-0.17)")
+""",
+"""md:A second run finds every video finished (same input hash, acquisition, options and ptv
+version) and analyses nothing; the figure is the campaign's T(d_RBC), the paper's Fig. 4.""",
+"""
+again = run_campaign(manifest, tmp / "out", workers=2, figures=False)
+print("cached:", again.table["cached"].tolist())
+from IPython.display import Image
+Image(filename=str(tmp / "out" / "figures" / "period_law.png"))
+""",
+]
+
 nbf.write(nb(single), "notebooks/01_single_cell.ipynb")
 nbf.write(nb(pair), "notebooks/02_cell_pair.ipynb")
+nbf.write(nb(campaign), "notebooks/03_campaign.ipynb")
