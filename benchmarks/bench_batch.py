@@ -17,9 +17,25 @@ pair sample_videos/cluster.avi) are written once; then, in this one run:
 
 Usage: ``python benchmarks/bench_batch.py [--videos 8] [--frames 120]``.
 
-Measured (the 2-core machine shared with six other jobs, load average ~10-13,
-December 2026; the figures are noisy at such load):
-see the table the script prints; the numbers quoted in the closing note of issue 11.
+Measured (December 2026, the 2-core machine shared with six other jobs, load average
+16-19 during the run: a contended machine, not a measurement of the method):
+
+- rerun of an unchanged campaign: met, 0.26 s against 134 s for the first run (0.2 %;
+  0.2-0.5 % in three runs): the client hashes the inputs and reads the provenance,
+  no cluster is started;
+- memory per worker: 464-471 MB peak RSS per worker against 338 MB for the single-video
+  process; the ~130 MB more is the Dask worker itself (its imports, comms, the task's
+  result); the videos are analysed one at a time in each, so it does not grow with the
+  campaign;
+- 2 workers within 10 % of sum(single) / 2: NOT shown here.  Cluster start 5-7 s and
+  warm-up 41-46 s are printed apart; the campaign itself took 127 s against an ideal of
+  28 s (sum of single videos 55 s), and the tasks' own durations inside the workers sum
+  to 246 s, 4.4x the same videos in one plain process.  In a direct alternating
+  comparison at load ~15 (the same clip, three times after a warm-up): 1.5-1.8 s in a
+  plain process, 2.2-3.1 s in a Dask worker with one thread, the difference the same
+  with the nanny's thread-limiting environment removed; the worker's event loop and
+  profiler threads share the GIL with the task, which a saturated machine makes
+  costly.  To be measured again on a quiet machine.
 """
 
 import argparse
