@@ -3,8 +3,9 @@
 Eight clips (64 x 320 px, 120 frames each, different windows of the bundled synthetic
 pair sample_videos/cluster.avi) are written once; then, in this one run:
 
-- single: each clip analysed by ``ptv.analyze_video(processes=1)`` one after the
-  other in a fresh subprocess (after one warm-up call on the whole sample pair: imports,
+- single: each clip analysed by ``ptv.analyze_video(processes=1)`` and saved with its
+  figures (what ``ptv analyze`` and a campaign's task do) one after the other in a
+  fresh subprocess (after one warm-up call on the whole sample pair: imports,
   numba caches and every stage's first call, which every worker pays once too: it is
   done and timed apart there as well); the sum of the times;
 - campaign: ``run_campaign`` on a LocalCluster of 2 single-threaded worker processes
@@ -18,24 +19,24 @@ pair sample_videos/cluster.avi) are written once; then, in this one run:
 Usage: ``python benchmarks/bench_batch.py [--videos 8] [--frames 120]``.
 
 Measured (December 2026, the 2-core machine shared with six other jobs, load average
-16-19 during the run: a contended machine, not a measurement of the method):
+~9.5 during the run; this session's processes, the single one and the two workers
+alike, share one fair-share slice of the CPU with the other jobs on it):
 
-- rerun of an unchanged campaign: met, 0.26 s against 134 s for the first run (0.2 %;
-  0.2-0.5 % in three runs): the client hashes the inputs and reads the provenance,
-  no cluster is started;
-- memory per worker: 464-471 MB peak RSS per worker against 338 MB for the single-video
-  process; the ~130 MB more is the Dask worker itself (its imports, comms, the task's
-  result); the videos are analysed one at a time in each, so it does not grow with the
-  campaign;
-- 2 workers within 10 % of sum(single) / 2: NOT shown here.  Cluster start 5-7 s and
-  warm-up 41-46 s are printed apart; the campaign itself took 127 s against an ideal of
-  28 s (sum of single videos 55 s), and the tasks' own durations inside the workers sum
-  to 246 s, 4.4x the same videos in one plain process.  In a direct alternating
-  comparison at load ~15 (the same clip, three times after a warm-up): 1.5-1.8 s in a
-  plain process, 2.2-3.1 s in a Dask worker with one thread, the difference the same
-  with the nanny's thread-limiting environment removed; the worker's event loop and
-  profiler threads share the GIL with the task, which a saturated machine makes
-  costly.  To be measured again on a quiet machine.
+- rerun of an unchanged campaign: met, 0.22 s against 79.5 s for the first run (0.3 %;
+  0.2-0.5 % in four runs): the client hashes the inputs and reads the provenance, no
+  cluster is started;
+- memory per worker: met within 13 %, 461-463 MB peak RSS per worker against 411 MB
+  for the single-video process (the Dask worker's own imports and comms); the videos
+  are analysed one at a time in each, so it does not grow with the campaign;
+- 2 workers within 10 % of sum(single) / 2: NOT shown on this machine.  The campaign
+  took 75.6 s (plus 3.9 s to start the cluster and 40.9 s to warm its two workers up)
+  against 75.2 s for the eight videos one after the other: the tasks' own durations
+  inside the workers sum to 145.8 s, twice the single ones, i.e. the two workers ran
+  at the single process's total CPU (the fair share the contended machine gave), so
+  the scheduling overhead cannot be told apart from the contention here.  To be
+  measured on a quiet machine.  (An earlier version of this script timed the single
+  videos without writing their outputs and figures, which a task does; the
+  comparison is now like for like.)
 """
 
 import argparse
@@ -55,23 +56,26 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_videos" / "cluster.avi"
 
 _SINGLE = r"""
-import json, resource, sys, time
+import json, resource, sys, tempfile, time
 from ptv import analyze_video
 warm, paths = sys.argv[1], sys.argv[2:]
-analyze_video(warm, processes=1)  # warm-up: imports, numba caches, every stage's first call
+out = tempfile.mkdtemp()
+analyze_video(warm, processes=1).save(out + "/warm")  # warm-up: imports, numba caches, first calls
 times = []
-for p in paths:
+for i, p in enumerate(paths):
     t = time.perf_counter()
-    analyze_video(p, processes=1)
+    analyze_video(p, processes=1).save(f"{out}/{i}")  # what a campaign's task does: `ptv analyze`
     times.append(time.perf_counter() - t)
 print(json.dumps({"times": times, "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 
 def _warm(path):
+    import tempfile
+
     from ptv import analyze_video
 
-    analyze_video(path, processes=1)
+    analyze_video(path, processes=1).save(tempfile.mkdtemp())
 
 
 def make_clips(folder, n, frames):
