@@ -373,5 +373,9 @@ def write_campaign_report(out_dir):
     meta = out_dir / "campaign.json"
     campaign = json.loads(meta.read_text()) if meta.is_file() else None
     path = out_dir / "report.html"
-    path.write_text(render_campaign_report(table, campaign, out_dir=out_dir), encoding="utf-8")
+    from ptv.io import atomic_path
+
+    html = render_campaign_report(table, campaign, out_dir=out_dir)
+    with atomic_path(path) as tmp:  # a reader never sees half a report
+        tmp.write_text(html, encoding="utf-8")
     return path

@@ -1,0 +1,175 @@
+"""Campaign throughput: ptv.batch.run_campaign on 2 worker processes against the videos one by one.
+
+Eight clips (64 x 320 px, 120 frames each, different windows of the bundled synthetic
+pair sample_videos/cluster.avi) are written once; then, in this one run:
+
+- single: each clip analysed by ``ptv.analyze_video(processes=1)`` and saved with its
+  figures (what ``ptv analyze`` and a campaign's task do) one after the other in a
+  fresh subprocess (after one warm-up call on the whole sample pair: imports,
+  numba caches and every stage's first call, which every worker pays once too: it is
+  done and timed apart there as well); the sum of the times;
+- campaign: ``run_campaign`` on a LocalCluster of 2 single-threaded worker processes
+  (what ``ptv batch --workers 2`` starts), its wall time with and without starting the
+  cluster and warming its workers up; goal: within 10 % of sum(single) / 2;
+- rerun: the same campaign again (every video cached, no cluster started); goal:
+  < 5 % of the first run;
+- memory: peak RSS of each worker process against that of the single-video process;
+  goal: about the same (one video at a time in each).
+
+Usage: ``python benchmarks/bench_batch.py [--videos 8] [--frames 120]``.
+
+Measured (December 2026, the 2-core machine shared with six other jobs, load average
+~9.5 during the run; this session's processes, the single one and the two workers
+alike, share one fair-share slice of the CPU with the other jobs on it):
+
+- rerun of an unchanged campaign: met, 0.22 s against 79.5 s for the first run (0.3 %;
+  0.2-0.5 % in four runs): the client hashes the inputs and reads the provenance, no
+  cluster is started;
+- memory per worker: met within 13 %, 461-463 MB peak RSS per worker against 411 MB
+  for the single-video process (the Dask worker's own imports and comms); the videos
+  are analysed one at a time in each, so it does not grow with the campaign;
+- 2 workers within 10 % of sum(single) / 2: NOT shown on this machine.  The campaign
+  took 75.6 s (plus 3.9 s to start the cluster and 40.9 s to warm its two workers up)
+  against 75.2 s for the eight videos one after the other: the tasks' own durations
+  inside the workers sum to 145.8 s, twice the single ones, i.e. the two workers ran
+  at the single process's total CPU (the fair share the contended machine gave), so
+  the scheduling overhead cannot be told apart from the contention here.  To be
+  measured on a quiet machine.  (An earlier version of this script timed the single
+  videos without writing their outputs and figures, which a task does; the
+  comparison is now like for like.)
+"""
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "sample_videos" / "cluster.avi"
+
+_SINGLE = r"""
+import json, resource, sys, tempfile, time
+from ptv import analyze_video
+warm, paths = sys.argv[1], sys.argv[2:]
+out = tempfile.mkdtemp()
+analyze_video(warm, processes=1).save(out + "/warm")  # warm-up: imports, numba caches, first calls
+times = []
+for i, p in enumerate(paths):
+    t = time.perf_counter()
+    analyze_video(p, processes=1).save(f"{out}/{i}")  # what a campaign's task does: `ptv analyze`
+    times.append(time.perf_counter() - t)
+print(json.dumps({"times": times, "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def _warm(path):
+    import tempfile
+
+    from ptv import analyze_video
+
+    analyze_video(path, processes=1).save(tempfile.mkdtemp())
+
+
+def make_clips(folder, n, frames):
+    from ptv.io import open_video, write_avi, write_sidecar
+
+    with open_video(SAMPLE) as video:
+        acq = video.acquisition
+        total = len(video)
+        stack = np.stack([video[i] for i in range(total)])
+    paths = []
+    width = 320
+    for k in range(n):
+        # windows that keep the pair in view: start frame and column window move together
+        start = (k * 17) % max(1, total - frames)
+        step_px = 1.77  # the cells' motion per frame
+        col = int(min(stack.shape[2] - width, max(0, start * step_px - 10)))
+        clip = stack[start:start + frames, :, col:col + width]
+        p = folder / f"clip{k}.avi"
+        write_avi(p, list(clip), fps=acq.fps)
+        write_sidecar(p, acq)
+        paths.append(p)
+    return paths
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--videos", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    os.environ["PTV_QUIET"] = "1"
+    tmp = Path(tempfile.mkdtemp(prefix="bench_batch."))
+    try:
+        (tmp / "videos").mkdir()
+        clips = make_clips(tmp / "videos", args.videos, args.frames)
+        print(f"{len(clips)} clips of {args.frames} frames, 64 x 320 px; load average {os.getloadavg()[0]:.1f}")
+
+        res = subprocess.run([sys.executable, "-c", _SINGLE, str(SAMPLE), *map(str, clips)], capture_output=True,
+                             text=True, check=True)
+        single = json.loads(res.stdout.strip().splitlines()[-1])
+        total_single = sum(single["times"])
+
+        import dask
+        from distributed import Client, LocalCluster
+
+        from ptv.batch import run_campaign
+
+        t0 = time.perf_counter()
+        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=40)
+        client = Client(cluster)
+        startup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        client.run(_warm, str(SAMPLE))  # each worker's warm-up, as the single process's
+        warm_s = time.perf_counter() - t0
+        out = tmp / "out"
+        t1 = time.perf_counter()
+        campaign = run_campaign(tmp / "videos", out, scheduler=client)
+        run_s = time.perf_counter() - t1
+        rss = client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        durations = []
+        for name in campaign.table["name"]:
+            durations.append(json.loads((out / name / "provenance.json").read_text())["duration_s"])
+        client.close()
+        cluster.close()
+        assert campaign.summary["n_failed"] == 0, campaign.table[["name", "reason"]]
+
+        t2 = time.perf_counter()
+        rerun = run_campaign(tmp / "videos", out)  # the default path: no cluster needed, all cached
+        rerun_s = time.perf_counter() - t2
+        assert rerun.table["cached"].all()
+
+        ideal = total_single / args.workers
+        print()
+        print(f"{'':34s}{'seconds':>10s}")
+        print(f"{'single videos, sum':34s}{total_single:10.2f}   (each {min(single['times']):.2f}-"
+              f"{max(single['times']):.2f})")
+        print(f"{'ideal on ' + str(args.workers) + ' workers (sum / ' + str(args.workers) + ')':34s}{ideal:10.2f}")
+        print(f"{'campaign (cluster running)':34s}{run_s:10.2f}   {100 * (run_s / ideal - 1):+.1f} % vs ideal "
+              f"(goal <= +10 %)")
+        print(f"{'  + starting the cluster':34s}{startup:10.2f}   {100 * ((run_s + startup) / ideal - 1):+.1f} %")
+        print(f"{'  + warming the workers up':34s}{warm_s:10.2f}   (imports, numba caches, first calls: "
+              f"once per worker)")
+        print(f"{'  tasks inside the workers, sum':34s}{sum(durations):10.2f}   "
+              f"{100 * (sum(durations) / total_single - 1):+.1f} % vs the single videos")
+        print(f"{'rerun (all cached)':34s}{rerun_s:10.2f}   {100 * rerun_s / (run_s + startup):.1f} % of the first "
+              f"run (goal < 5 %)")
+        print()
+        print(f"peak RSS: single-video process {single['maxrss_mb']:.0f} MB; workers "
+              + ", ".join(f"{v:.0f}" for v in rss.values()) + " MB")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
