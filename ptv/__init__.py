@@ -27,7 +27,8 @@ _LAZY = {
     "VideoError": "ptv.errors",
     "MetadataError": "ptv.errors",
 }
-_SUBPACKAGES = {"io", "detect", "track", "analysis", "bim", "synth", "plot", "pipeline", "errors", "cli", "compare", "batch", "report"}
+_SUBPACKAGES = {"io", "detect", "track", "analysis", "bim", "synth", "plot", "pipeline", "errors", "cli", "compare",
+                "batch", "report"}
 
 __all__ = sorted(_LAZY) + sorted(_SUBPACKAGES)
 
