@@ -23,6 +23,8 @@ from scipy import ndimage, signal
 
 from ptv.errors import InputError
 
+from . import _noise
+
 __all__ = ["Background", "BackgroundWarning", "ChannelWalls", "ChannelScaleWarning", "estimate_background",
            "find_walls"]
 
@@ -53,11 +55,23 @@ class Background:
         least the quantization noise (1/sqrt(12) counts).
     frames_used : (k,) int ndarray
         Indices of the sampled frames.
+    pixel_sigma : (M, N) float32 ndarray or None
+        Each pixel's own temporal noise (counts; frames divided by their gain, objects
+        clipped, see ``ptv.detect._noise.temporal_moments``): larger than ``sigma`` where
+        the static scene moves or is compressed (wall edges, texture), which ``sigma``,
+        a function of the level, does not see. None from a single frame.
+    camera : ptv.detect._noise.CameraNoise or None
+        The camera's noise model from the photon-transfer curve of the sample.
+    frame_gains : (k,) float ndarray or None
+        Each sampled frame's illumination gain relative to the background.
     """
 
     image: np.ndarray
     sigma: np.ndarray
     frames_used: np.ndarray
+    pixel_sigma: np.ndarray = None
+    camera: object = None
+    frame_gains: np.ndarray = None
 
     @property
     def shape(self):
@@ -139,7 +153,16 @@ def estimate_background(frames, *, n_frames=200, chunk_size=64, dark_objects=Tru
         med = _window_median(srt, sigma.reshape(-1), int(0.9 * (k - 1))).reshape(shape)
     if warn and k >= 10:
         _check_coverage(sample, med, sigma, dark_objects=dark_objects)
-    return Background(image=med.astype(np.float32), sigma=sigma, frames_used=idx)
+    # the camera's noise model (photon-transfer curve) and each pixel's own noise
+    gains = _noise.frame_gains(sample, med)
+    t_mean, t_var = _noise.temporal_moments(sample, med, sigma, gains)
+    integer = np.issubdtype(sample.dtype, np.integer)
+    camera = _noise.fit_photon_transfer(t_mean, t_var, n_samples=k, integer=integer,
+                                        saturation=float(np.iinfo(sample.dtype).max) if integer else None)
+    pixel_sigma = np.sqrt(np.where(np.isfinite(t_var), np.maximum(t_var, 0.0), sigma.astype(np.float64) ** 2))
+    return Background(image=med.astype(np.float32), sigma=sigma, frames_used=idx,
+                      pixel_sigma=np.maximum(pixel_sigma, 1.0 / math.sqrt(12.0)).astype(np.float32),
+                      camera=camera, frame_gains=gains)
 
 
 # dtypes whose samples are sorted as they are (exact in float32, no conversion); the

@@ -437,7 +437,7 @@ def _filtered_frame(img, diameter, sigma, noise_model, out=None):
     """
     sigma_k = float(sigma) if sigma is not None else float(diameter) / 5.0
     box = 2 * int(round(diameter)) + 1
-    gain, offset, _, name = noise_model
+    gain, offset, read_var, name = noise_model
     if name != "poisson" and img.dtype in _FILTER_AS_IS and box * box * np.iinfo(img.dtype).max < 2**31:
         f, bg = _filtered_int(img, sigma_k, box, out)
         return f, bg, None, sigma_k, box
@@ -453,7 +453,8 @@ def _filtered_frame(img, diameter, sigma, noise_model, out=None):
             img32 *= np.float32(1.0 / gain)
         if offset != 0.0 or not np.issubdtype(img.dtype, np.unsignedinteger):
             np.maximum(img32, np.float32(0.0), out=img32)
-        img32 += np.float32(0.375)
+        # (generalized Anscombe with read noise: sqrt(k + 3/8 + read^2), read in electrons)
+        img32 += np.float32(0.375 + (read_var / gain**2 if gain > 0 else 0.0))
         cv2.sqrt(img32, dst=img32)
     f, bg = _filtered(img32, sigma_k, box, out)
     return f, bg, img32, sigma_k, box

@@ -1,0 +1,284 @@
+"""The camera's noise model from a video: the photon-transfer curve of the background frames.
+
+A camera pixel reads ``x = offset + gain * (photo-electrons) + read noise``, so over
+frames of a static scene its temporal variance is a straight line of its mean,
+``var = gain * (mean - offset) + read^2`` (the photon-transfer curve, EMVA 1288). The
+background frames of a video give one (mean, variance) point per pixel; the pixels
+of a video span a range of levels (vignetting, walls, the channel's texture), so the
+line is fitted over the pixels binned by their mean: the median variance per bin
+(pixels that objects cross are a minority of their bin), Theil-Sen over the bins.
+
+Only ``var(mean)`` can be identified on such a curve: ``offset`` and ``read`` enter it
+through one intercept ``c = read^2 - gain * offset``. The noise model of the
+localization needs only ``var(mean)`` (``gain``, and ``c`` as an effective offset or
+read noise); :class:`CameraNoise` reports the split that assumes the other term is
+zero and says so. Pure numerics: arrays in, a small result out.
+"""
+
+import dataclasses
+import math
+
+import numba
+import numpy as np
+from scipy import stats
+
+__all__ = ["CameraNoise", "camera_noise", "fit_photon_transfer", "frame_gains", "temporal_moments"]
+
+_N_BINS = 24
+_MIN_PIXELS_PER_BIN = 30
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraNoise:
+    """The variance model ``var = gain * (mean - offset) + read_noise_adu^2`` (ADU).
+
+    Attributes
+    ----------
+    model : {"poisson", "gaussian"}
+        ``"poisson"`` when the photon-transfer curve fits (see :func:`fit_photon_transfer`):
+        the localization then uses the signal-dependent variance; ``"gaussian"``
+        otherwise (a constant variance, ``read_noise_adu^2``, the median over pixels).
+    gain_adu_per_e : float or None
+        Slope of the curve: ADU per photo-electron (None for "gaussian").
+    offset_adu : float or None
+        Level of zero signal. Not separable from the read noise on the curve: when
+        the intercept ``c`` is negative it is ``-c / gain`` and the read noise is taken
+        as 0; otherwise 0 (the read noise carries ``c``).
+    read_noise_adu, read_noise_e : float
+        Noise at zero signal (ADU and electrons; electrons None for "gaussian").
+    intercept_adu2 : float
+        ``c``, the fitted variance at 0 ADU.
+    level_range_adu : (float, float)
+        The range of background levels the fit saw.
+    reason : str
+        Why the model is what it is (the fit's numbers, or why it was rejected).
+    """
+
+    model: str
+    gain_adu_per_e: float | None
+    offset_adu: float | None
+    read_noise_adu: float
+    read_noise_e: float | None
+    intercept_adu2: float
+    level_range_adu: tuple
+    reason: str
+
+    def as_dict(self):
+        """summary.json's ``noise``: model, gain_adu_per_e, offset_adu, read_noise_e (and more)."""
+        d = dataclasses.asdict(self)
+        d["level_range_adu"] = [float(v) for v in self.level_range_adu]
+        return d
+
+    def locate_options(self):
+        """The options of :func:`ptv.locate_tracers` for this model."""
+        if self.model == "poisson":
+            return dict(noise="poisson", gain=self.gain_adu_per_e, offset=self.offset_adu,
+                        read_noise=self.read_noise_adu)
+        return dict(noise="gaussian", read_noise=self.read_noise_adu)
+
+
+def frame_gains(sample, background, *, mask=None, step=3):
+    """Per-frame illumination gain: each frame's median ratio to the background.
+
+    Lamp flicker and slow drift scale the whole frame; the median over the pixels
+    (objects are a minority) measures that scale (the idea of the cell stage's
+    ``_gain``). Pixels whose background is below 1 ADU, and those outside ``mask``, do
+    not count; every ``step``-th row and column is read.
+
+    Parameters
+    ----------
+    sample : (T, M, N) array
+    background : (M, N) array
+    mask : (M, N) bool array, optional
+
+    Returns
+    -------
+    (T,) float64 array (1 where nothing usable).
+    """
+    bg = np.asarray(background, np.float32)[::step, ::step]
+    use = bg > 1.0
+    if mask is not None:
+        use &= np.asarray(mask, bool)[::step, ::step]
+    if not use.any():
+        return np.ones(len(sample))
+    b = bg[use]
+    out = np.empty(len(sample))
+    for t in range(len(sample)):
+        x = np.asarray(sample[t])[::step, ::step][use].astype(np.float32)
+        g0 = float(np.median(x / b))
+        # then the ratio of sums over the pixels near that scale (objects clipped): the
+        # median of ratios of integer counts is quantized (a few % at 10 counts/px)
+        d = x - g0 * b
+        near = np.abs(d) <= 4.0 * 1.4826 * max(float(np.median(np.abs(d))), 0.5)
+        out[t] = float(x[near].sum() / b[near].sum()) if near.any() else g0
+    return np.where(np.isfinite(out) & (out > 0), out, 1.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _clipped_pass(sample, gains, centre, half, mean, msq, frac):
+    """Per pixel (column of ``sample``, (T, P)) of ``sample / gain``: the mean, the mean
+    square deviation about it and the fraction of the samples within ``half`` of
+    ``centre``. Frames outer, pixels inner: contiguous rows, vectorized."""
+    nf, npx = sample.shape
+    s1 = np.zeros(npx)
+    s2 = np.zeros(npx)
+    n = np.zeros(npx)
+    for t in range(nf):
+        g = 1.0 / gains[t]
+        row = sample[t]
+        for p in range(npx):
+            d = row[p] * g - centre[p]
+            inside = abs(d) <= half[p]
+            s1[p] += d if inside else 0.0
+            s2[p] += d * d if inside else 0.0
+            n[p] += 1.0 if inside else 0.0
+    for p in range(npx):
+        m = s1[p] / n[p] if n[p] > 0 else 0.0
+        mean[p] = centre[p] + m
+        msq[p] = s2[p] / n[p] - m * m if n[p] > 1 else np.nan
+        frac[p] = n[p] / nf
+
+
+def temporal_moments(sample, background, sigma, gains=None, *, clip=2.0):
+    """Per-pixel temporal mean and variance of the frames, robust to objects passing.
+
+    Each frame is divided by its gain (:func:`frame_gains`: flicker would add
+    ``(level * flicker)^2`` to every pixel's variance). The variance is that of the
+    samples within ``clip`` times ``sigma`` (the robust per-pixel noise) of the
+    pixel's mean (two passes: about the background, then about the kept samples'
+    mean), divided by what that clipped variance is for a normal distribution with
+    the fraction actually kept (so an approximate ``sigma`` costs no bias): spots
+    crossing a pixel in a few % of the frames, their faint tails included, barely
+    move it (a clip at 4.5 sigma let them add +20 % to the slope of a test with 20
+    spots per 16k px frame; at 2 sigma +10 %, and +2-5 % with 5 spots).
+
+    Returns
+    -------
+    mean, var : (M, N) float64 arrays
+    """
+    from ._locate import _trimmed_factor
+
+    sample = np.asarray(sample)
+    k = sample.shape[0]
+    shape = sample.shape[1:]
+    if gains is None:
+        gains = frame_gains(sample, background)
+    flat = np.ascontiguousarray(sample.reshape(k, -1))
+    if flat.dtype not in (np.uint8, np.uint16, np.int16, np.float32, np.float64):
+        flat = flat.astype(np.float64)
+    npx = flat.shape[1]
+    mean, msq, frac = np.empty(npx), np.empty(npx), np.empty(npx)
+    g = np.asarray(gains, np.float64)
+    half = clip * np.maximum(np.asarray(sigma, np.float64).reshape(-1), 0.5)
+    _clipped_pass(flat, g, np.asarray(background, np.float64).reshape(-1), half, mean, msq, frac)
+    _clipped_pass(flat, g, mean.copy(), half, mean, msq, frac)
+    # the normal's clipped factor per kept fraction (a table: ties make a few values)
+    fr, inv = np.unique(np.round(frac, 3), return_inverse=True)
+    factor = np.array([_trimmed_factor(float(f)) if f > 0 else np.nan for f in fr])[inv]
+    var = msq / factor
+    return mean.reshape(shape), var.reshape(shape)
+
+
+def fit_photon_transfer(mean, var, *, n_samples, saturation=None, integer=True):
+    """Fit ``var = gain * mean + c`` over pixels binned by their mean; decide if it fits.
+
+    Bins: 24 quantile bins of the pixels' means (at least 30 pixels each); per bin the
+    median mean and the median variance, the latter divided by the median of
+    ``chi2(n - 1) / (n - 1)`` (``(1 - 2 / (9 (n - 1)))^3``, Wilson-Hilferty) so that
+    it estimates the variance. Pixels within 4 of their sd of ``saturation`` are
+    left out (clipped noise). The line is Theil-Sen over the bins (robust to a few
+    bins that objects or structure spoil).
+
+    It **fits** (model "poisson") when: at least 6 bins; the slope is positive and
+    known to 10 % (the 95 % Theil-Sen interval's half-width over the slope, below
+    0.2); the bins scatter about the line by under 10 % of the variance (median
+    absolute relative residual: a camera with a non-linear response, compression or
+    a spatially varying gain fails); and the predicted variance stays positive over
+    the levels seen. A flat background (a single level) cannot give a slope: it
+    fits as counts (gain 1, no offset) only if the data are integer and the variance
+    is within 10 % of the mean in every bin. Otherwise "gaussian", with the median
+    variance.
+
+    Parameters
+    ----------
+    mean, var : arrays of the same shape (NaN var: not used)
+    n_samples : int or array
+        Frames that entered each pixel's variance.
+    saturation : float, optional
+    integer : bool
+        The frames are integer-valued (counts possible).
+
+    Returns
+    -------
+    CameraNoise
+    """
+    m = np.asarray(mean, np.float64).ravel()
+    v = np.asarray(var, np.float64).ravel()
+    n = np.broadcast_to(np.asarray(n_samples, np.float64), np.shape(mean)).ravel()
+    ok = np.isfinite(v) & np.isfinite(m) & (n >= 5)
+    if saturation is not None:
+        ok &= m + 4.0 * np.sqrt(np.maximum(v, 0.0)) < float(saturation)
+    m, v, n = m[ok], v[ok], n[ok]
+    med_var = float(np.median(v)) if v.size else 0.0
+    fallback = dict(model="gaussian", gain_adu_per_e=None, offset_adu=None,
+                    read_noise_adu=math.sqrt(max(med_var, 1e-12)), read_noise_e=None,
+                    intercept_adu2=med_var)
+    if m.size < 6 * _MIN_PIXELS_PER_BIN:
+        return CameraNoise(**fallback, level_range_adu=(float("nan"), float("nan")),
+                           reason=f"too few usable pixels ({m.size}) for a photon-transfer curve")
+    n_bins = int(min(_N_BINS, m.size // _MIN_PIXELS_PER_BIN))
+    edges = np.unique(np.quantile(m, np.linspace(0.0, 1.0, n_bins + 1)))
+    which = np.clip(np.searchsorted(edges, m, side="right") - 1, 0, len(edges) - 2)
+    xs, ys = [], []
+    for b in range(len(edges) - 1):
+        sel = which == b
+        if sel.sum() < _MIN_PIXELS_PER_BIN:
+            continue
+        dof = float(np.median(n[sel])) - 1.0
+        bias = (1.0 - 2.0 / (9.0 * dof)) ** 3
+        xs.append(float(np.median(m[sel])))
+        ys.append(float(np.median(v[sel])) / bias)
+    xs, ys = np.asarray(xs), np.asarray(ys)
+    lo = float(m.min())
+    rng = (float(np.quantile(m, 0.01)), float(np.quantile(m, 0.99)))
+    why = f"only {len(xs)} level bins"
+    if len(xs) >= 6:
+        slope, icpt, s_lo, s_hi = stats.theilslopes(ys, xs, alpha=0.95)
+        pred = icpt + slope * xs
+        rel = float(np.median(np.abs(ys - pred) / np.maximum(pred, 1e-12))) if (pred > 0).all() else np.inf
+        half = 0.5 * (s_hi - s_lo) / slope if slope > 0 else np.inf
+        why = (f"photon-transfer curve over {len(xs)} bins, levels {rng[0]:.4g}-{rng[1]:.4g} ADU: "
+               f"gain {slope:.4g} ADU/e (+-{100 * half:.0f} % at 95 %), intercept {icpt:.4g} ADU^2, "
+               f"scatter {100 * rel:.1f} %")
+        if slope > 0 and half < 0.2 and rel < 0.1 and icpt + slope * lo > 0:
+            if icpt < 0:
+                offset, read_var = -icpt / slope, 0.0
+            else:
+                offset, read_var = 0.0, icpt
+            read = math.sqrt(read_var)
+            return CameraNoise(model="poisson", gain_adu_per_e=float(slope), offset_adu=float(offset),
+                               read_noise_adu=read, read_noise_e=read / slope, intercept_adu2=float(icpt),
+                               level_range_adu=rng, reason=why)
+    ratio = ys / np.maximum(xs, 1e-12)
+    if integer and len(xs) >= 1 and lo >= 0 and np.all(np.abs(ratio - 1.0) < 0.1):
+        return CameraNoise(model="poisson", gain_adu_per_e=1.0, offset_adu=0.0, read_noise_adu=0.0,
+                           read_noise_e=0.0, intercept_adu2=0.0, level_range_adu=rng,
+                           reason=f"one background level ({rng[0]:.4g}-{rng[1]:.4g}): variance/mean "
+                                  f"{np.median(ratio):.3f}, photon counts")
+    return CameraNoise(**fallback, level_range_adu=rng,
+                       reason=why + f"; variance/mean {np.median(ratio):.3g}: Gaussian model")
+
+
+def camera_noise(sample, background, sigma, *, saturation="auto"):
+    """:class:`CameraNoise` of the frames ``sample`` (T, M, N) about their ``background``.
+
+    ``sigma``: the robust per-pixel noise (``Background.sigma``); ``saturation``
+    "auto": the dtype's maximum for integer frames.
+    """
+    sample = np.asarray(sample)
+    integer = np.issubdtype(sample.dtype, np.integer)
+    if saturation == "auto":
+        saturation = float(np.iinfo(sample.dtype).max) if integer else None
+    gains = frame_gains(sample, background)
+    mean, var = temporal_moments(sample, background, sigma, gains)
+    return fit_photon_transfer(mean, var, n_samples=sample.shape[0], saturation=saturation, integer=integer)
