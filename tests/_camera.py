@@ -11,7 +11,9 @@ def background_image(shape, level, *, vignetting=0.4, gradient=0.3):
     that the pixels span a range of levels (the photon-transfer curve needs one)."""
     h, w = shape
     y, x = np.mgrid[0:h, 0:w]
-    r2 = ((x - w / 2) / (w / 2)) ** 2 + ((y - h / 2) / (h / 2)) ** 2
+    # vignetting about the centre, on the scale of the larger side (a field of view wider
+    # than high: the gradient across a spot stays a few % of its noise, as on a camera)
+    r2 = (((x - w / 2) ** 2 + (y - h / 2) ** 2) / (max(h, w) / 2) ** 2)
     return level * (1.0 - vignetting * r2 / 2.0) * (1.0 - gradient * x / w)
 
 

@@ -259,6 +259,7 @@ def fit_photon_transfer(mean, var, *, n_samples, saturation=None, integer=True):
             return CameraNoise(model="poisson", gain_adu_per_e=float(slope), offset_adu=float(offset),
                                read_noise_adu=read, read_noise_e=read / slope, intercept_adu2=float(icpt),
                                level_range_adu=rng, reason=why)
+        why += ": does not fit"
     ratio = ys / np.maximum(xs, 1e-12)
     if integer and len(xs) >= 1 and lo >= 0 and np.all(np.abs(ratio - 1.0) < 0.1):
         return CameraNoise(model="poisson", gain_adu_per_e=1.0, offset_adu=0.0, read_noise_adu=0.0,

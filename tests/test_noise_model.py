@@ -1,0 +1,127 @@
+"""The camera's noise model from a video (photon-transfer curve) and ep calibrated on it.
+
+Frames rendered with numpy alone (tests/_camera.py): Poisson photo-electrons on a
+vignetted background with a gradient, Gaussian read noise, a gain and an offset, rounded
+to 8 or 16 bits and clipped. The known camera is the ground truth of the fit, and the
+known spot positions that of the localization and its ``ep``.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from ptv.detect import estimate_background, locate_block
+from ptv.detect._noise import camera_noise, fit_photon_transfer
+
+from _camera import background_image, camera, spots_image
+
+SHAPE = (64, 256)
+
+# name: camera, background level (e-), spot photons (e-)
+CAMERAS = {
+    "8-bit": (dict(gain=0.5, offset=10, read_e=2.0, bits=8), 300.0, (3000, 8000)),
+    "16-bit sCMOS": (dict(gain=2.5, offset=100, read_e=3.0, bits=16), 400.0, (3000, 8000)),
+    "low photons": (dict(bits=16), 10.0, (400, 1500)),
+    "high photons": (dict(gain=0.05, offset=100, read_e=1.5, bits=16), 20000.0, (60000, 200000)),
+    "saturation": (dict(gain=0.5, offset=10, read_e=2.0, bits=8), 300.0, (8000, 30000)),
+}
+
+
+def _video(cam, level, photons, rng, n_frames, n_spots, flicker=0.0, gentle=False):
+    kw = cam
+    # gentle: 5 % vignetting, no gradient. The fit's background is flat over a window:
+    # at 60000-200000 photons (ep ~ 0.004 px) the steep background of the calibration
+    # video (0.1 %/px along x) biases x by 1.6 ep (spread 2.2); a camera's real field
+    # (20 % over ~1000 px) is gentler still
+    bg = background_image(SHAPE, level, vignetting=0.05, gradient=0.0) if gentle else background_image(SHAPE, level)
+    frames, truth = [], []
+    for _ in range(n_frames):
+        # on a jittered grid (no two spots closer than ~8 px: recall is not the point here)
+        cells = rng.permutation((SHAPE[0] // 16) * (SHAPE[1] // 16))[:n_spots]
+        cy, cx = np.divmod(cells, SHAPE[1] // 16)
+        xy = np.c_[16 * cx + 8 + rng.uniform(-3, 3, n_spots), 16 * cy + 8 + rng.uniform(-3, 3, n_spots)]
+        n = rng.uniform(*photons, n_spots)
+        g = 1.0 + flicker * rng.standard_normal()
+        frames.append(camera(g * bg + spots_image(SHAPE, xy, n, 1.4), rng, **kw))
+        truth.append(xy)
+    return np.array(frames), truth
+
+
+def _true_c(cam):
+    g = cam.get("gain", 1.0)
+    return (cam.get("read_e", 0.0) * g) ** 2 - g * cam.get("offset", 0.0)
+
+
+@pytest.mark.parametrize("name", ["8-bit", "16-bit sCMOS", "low photons", "high photons"])
+def test_photon_transfer_recovers_the_camera(name):
+    cam, level, photons = CAMERAS[name]
+    rng = np.random.default_rng(11)
+    # 3 spots per frame: the background frames of a tracer video (spots crossing each
+    # pixel in a few % of them; denser and brighter spots bias the slope up, +13 % with 5
+    # spots of 3000-8000 e per 16k px: their faint tails pass the clip; here a third
+    # of the test's photons)
+    frames, _ = _video(cam, level, (photons[0] / 3, photons[1] / 3), rng, 200, 3, flicker=0.03)
+    bg = estimate_background(frames, warn=False)
+    cn = bg.camera
+    assert cn.model == "poisson", cn.reason
+    # the slope from 24 bins of ~680 px x 200 frames: measured within 6 % on these
+    # cameras (the clipped variance keeps a few % of the spots' tails and of integer
+    # rounding); 10 % leaves room for other seeds (ep goes as its square root: 5 %)
+    assert cn.gain_adu_per_e == pytest.approx(cam.get("gain", 1.0), rel=0.10)
+    # the variance the model predicts at the background's levels (what the fits use)
+    for adu in cn.level_range_adu:
+        g = cam.get("gain", 1.0)
+        true_var = g * (adu - cam.get("offset", 0.0)) + (cam.get("read_e", 0.0) * g) ** 2
+        model_var = cn.gain_adu_per_e * (adu - cn.offset_adu) + cn.read_noise_adu ** 2
+        assert model_var == pytest.approx(true_var, rel=0.10)
+    d = cn.as_dict()
+    assert set(d) >= {"model", "gain_adu_per_e", "offset_adu", "read_noise_e"}
+
+
+def test_a_flat_background_of_counts_is_poisson_and_a_flat_scaled_one_is_gaussian():
+    rng = np.random.default_rng(3)
+    flat = np.full(SHAPE, 50.0)
+    counts = np.array([camera(flat, rng) for _ in range(60)])
+    bg = estimate_background(counts, warn=False)
+    assert bg.camera.model == "poisson" and bg.camera.gain_adu_per_e == 1.0
+    # gain 3 ADU/e: var = 3 x mean is not counts, and one level gives no slope
+    scaled = np.array([camera(flat, rng, gain=3.0) for _ in range(60)])
+    bg = estimate_background(scaled, warn=False)
+    assert bg.camera.model == "gaussian"
+    assert bg.camera.read_noise_adu == pytest.approx(np.sqrt(3.0 * 150.0), rel=0.05)
+
+
+def test_a_non_linear_camera_does_not_fit():
+    # variance growing as the square of the level (e.g. a gamma-encoded video): no line
+    m = np.linspace(20, 200, 5000)
+    v = 0.01 * m**2 * (1 + 0.02 * np.random.default_rng(0).standard_normal(m.size))
+    cn = fit_photon_transfer(m, v, n_samples=200)
+    assert cn.model == "gaussian" and "does not fit" in cn.reason
+
+
+def _match(df, truth, radius=1.5):
+    tree = cKDTree(truth)
+    d, j = tree.query(df[["x", "y"]].to_numpy(), distance_upper_bound=radius)
+    ok = np.isfinite(d)
+    return df[ok], truth[j[ok]]
+
+
+@pytest.mark.parametrize("name", list(CAMERAS))
+def test_ep_is_calibrated_on_every_camera(name):
+    cam, level, photons = CAMERAS[name]
+    rng = np.random.default_rng(5)
+    frames, _ = _video(cam, level, photons, rng, 120, 5)
+    bg = estimate_background(frames, warn=False)
+    test, truth = _video(cam, level, photons, rng, 40, 25, gentle=True)
+    df, _, _ = locate_block(test, 7, polarity="bright", sigma=1.4, **bg.camera.locate_options())
+    z = []
+    for k in range(len(test)):
+        fk = df[df["frame"] == k]
+        got, want = _match(fk, truth[k])
+        z.append(np.r_[(got["x"] - want[:, 0]) / got["ep_x"], (got["y"] - want[:, 1]) / got["ep_y"]])
+    z = np.concatenate(z)
+    # recall: the spots are all far above the threshold
+    assert len(z) >= 0.97 * 2 * 40 * 25
+    # the issue's goal: the spread of (x - x_true) / ep within 0.9-1.1 (with ~2000
+    # values the standard error of a standard deviation is 1.6 %)
+    assert 0.9 <= np.std(z) <= 1.1, (np.std(z), bg.camera)
