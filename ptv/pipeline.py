@@ -214,6 +214,11 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     features = []
     opts = dict(locate_options or {})
     sigma = opts.pop("sigma", None)
+    camera = cell_stage.bg.camera if cell_stage else None
+    if camera is not None and camera.model == "poisson" and "noise" not in opts:
+        # the camera's photon-transfer curve fits: its variance model for every fit (ep
+        # calibrated with the camera's gain and offset, not a constant variance)
+        opts.update(camera.locate_options())
     work = _ChunkWork(cell_stage, diameter, opts)
     bar = progress(total=n, desc="analyzing")
     t0 = time.perf_counter()
@@ -325,6 +330,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "video": str(video.path) if video.path else None,
         "frame_shape": list(video.frame_shape),
         "polarity": polarity,
+        "noise": _noise_summary(camera, opts),
         "diameter_px": float(diameter),
         "search_range_px": float(search_range),
         "n_features": int(n_features),
@@ -401,6 +407,17 @@ def _n_processes(processes, frames_left, chunk_size):
             return 1
         return max(1, min(available_cores(), _MAX_AUTO_PROCESSES))
     return int(processes)
+
+
+def _noise_summary(camera, opts):
+    """summary.json's ``noise``: the camera model from the background frames' photon-transfer
+    curve (``model, gain_adu_per_e, offset_adu, read_noise_e``, ...) and ``used``: the
+    model the tracer fits used ("auto": decided per block from the frames)."""
+    d = camera.as_dict() if camera is not None else {
+        "model": None, "gain_adu_per_e": None, "offset_adu": None, "read_noise_e": None,
+        "reason": "no background model (cells=False)"}
+    d["used"] = opts.get("noise", "auto")
+    return d
 
 
 def _free_mask(near, core):
