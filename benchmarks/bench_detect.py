@@ -43,6 +43,14 @@ default 80 frames); the scene's recall and precision (a consistency check, the s
 for both by construction) 0.505 and 1.000.
 
 Run:  /work/venv/bin/python benchmarks/bench_detect.py --versus /tmp/ptv_old [--repeats 5]
+
+Dense frames (issue 15): ``--dense`` renders 128 x 512 px frames with ~217 spots each
+(1000-20000 counts, log-uniform, background 10 counts/px, pure Poisson, at least 10 px
+apart) and prints the same columns for trackpy.locate, ptv's defaults frame by frame
+(noise "auto"), noise "poisson" given, and locate_many; and how "auto" decided.
+Goal: RMSE <= 1.05x the bound with the defaults and >= 3x trackpy's frames/s.
+
+Run:  /work/venv/bin/python benchmarks/bench_detect.py --dense [--frames 20 --repeats 2]
 """
 
 import argparse
@@ -81,6 +89,24 @@ def make_frames(n_frames, polarity, rng):
                            polarity=polarity, dtype=np.uint16)
         frames.append(img)
         truth.append((pos, counts, bg))
+    return frames, truth
+
+
+DENSE_SHAPE = (128, 512)
+
+
+def make_dense_frames(n_frames, rng, n_spots=217):
+    """The issue's dense frames: ~217 spots on 128 x 512 px (about 200 per 64k px), total
+    counts log-uniform in 1000-20000, background 10 counts/px, pure Poisson, at least 6
+    px apart."""
+    frames, truth = [], []
+    for _ in range(n_frames):
+        pos = random_spot_positions(DENSE_SHAPE, n_spots, rng=rng, min_distance=10.0, margin=6.0)
+        counts = np.exp(rng.uniform(np.log(1000), np.log(20000), len(pos)))
+        img = render_spots(DENSE_SHAPE, pos, sigma_px=SIGMA, counts=counts, background=10.0, rng=rng,
+                           polarity="bright", dtype=np.uint16)
+        frames.append(img)
+        truth.append((pos, counts, 10.0))
     return frames, truth
 
 
@@ -298,6 +324,45 @@ def versus(old_dir, args):
             print(f"{pol:8s} {name:8s} {ratio:10.3f} {recall:7.4f} {false:8.3f} {ep_ratio:7.3f}")
 
 
+def dense(args, rng):
+    """``--dense``: the issue's dense frames, trackpy.locate against ptv's defaults (and
+    with the noise model given), side by side."""
+    frames, truth = make_dense_frames(args.frames, rng)
+    n_spots = np.mean([len(t[0]) for t in truth])
+    noise_calls = []
+
+    def ptv_default(fr, pol):
+        out = [ptv.locate_tracers(f, DIAMETER) for f in fr]
+        noise_calls.extend(o.attrs["noise"] for o in out)
+        return out
+
+    methods = {
+        "trackpy.locate (numba)": lambda fr, pol: [
+            g for g in run_trackpy(fr, pol)],
+        "ptv mle (defaults: auto, per frame)": ptv_default,
+        "ptv mle noise='poisson' (per frame)": lambda fr, pol: [
+            ptv.locate_tracers(f, DIAMETER, noise="poisson") for f in fr],
+        "ptv locate_many (defaults)": lambda fr, pol: [
+            g for _, g in ptv.detect.locate_many(fr, DIAMETER).groupby("frame")],
+    }
+    print(f"{args.frames} dense frames of {DENSE_SHAPE[0]} x {DENSE_SHAPE[1]} px, {n_spots:.0f} spots each "
+          f"(1000-20000 counts, background 10, Poisson), sigma {SIGMA} px\n")
+    hdr = (f"{'method':38s} {'frames/s':>9s} {'x trackpy':>9s} {'wall f/s':>9s} "
+           f"{'x trackpy':>9s} {'RMSE/bound':>10s} {'recall':>7s} {'false/fr':>8s} {'ep/err':>7s}")
+    print(hdr)
+    print("-" * len(hdr))
+    results = timed(methods, frames, "bright", args.repeats)
+    base = base_wall = None
+    for name, (found, fps, wall) in results.items():
+        ratio, recall, false, ep_ratio = score(found, truth, "bright")
+        base = fps if base is None else base
+        base_wall = wall if base_wall is None else base_wall
+        print(f"{name:38s} {fps:9.1f} {fps / base:9.2f} {wall:9.1f} {wall / base_wall:9.2f} {ratio:10.3f} "
+              f"{recall:7.4f} {false:8.3f} {ep_ratio:7.3f}")
+    names, counts = np.unique(noise_calls, return_counts=True)
+    print("\nnoise='auto' decided per frame: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts)))
+
+
 def main():
     import cv2
     cv2.setNumThreads(1)
@@ -307,6 +372,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--versus", metavar="DIR", help="time locate_block and estimate_background against the "
                     "ptv package in DIR (see the module docstring)")
+    ap.add_argument("--dense", action="store_true", help="the issue's dense frames (about 200 spots per "
+                    "64k px): trackpy against ptv's defaults")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -314,6 +381,8 @@ def main():
     if args.versus:
         return versus(args.versus, args)
     rng = np.random.default_rng(args.seed)
+    if args.dense:
+        return dense(args, rng)
     methods = {
         "trackpy.locate (numba)": run_trackpy,
         "ptv mle (sigma estimated per frame)": lambda fr, pol: [

@@ -197,9 +197,47 @@ def _noise_model_of(imgs, masks, noise, gain, offset, read_noise):
     # auto: counts if the image is integer-valued photon counts (variance = mean)
     integral = all(np.issubdtype(img.dtype, np.integer) or bool(np.all(np.mod(img[::4, ::4], 1) == 0))
                    for img in imgs)
-    if integral and level > 0 and min(img.min() for img in imgs) >= 0 and 0.75 < var / level < 1.33:
+    counts = integral and level > 0 and min(img.min() for img in imgs) >= 0
+    if counts and 0.75 < var / level < 1.33:
         return 1.0, 0.0, 0.0, "poisson"
+    if counts and var / level >= 1.33:
+        # dense spots (~200 per 64k px) cover more than the quarter of the neighbour
+        # pairs the trimmed estimate ignores, and inflate it (var/level 1.5-2 on pure
+        # Poisson frames): the same test on the pixels away from anything that stands
+        # out of the Poisson noise the hypothesis predicts (4 sqrt(level)), with a
+        # margin of 3 px. For a camera whose variance is g * level (g >= 1.5) that
+        # exclusion clips its noise at 3.3 / sqrt(g - 1) sd or less, which lowers var
+        # by under 10 %: still not counts
+        est = [_pixel_noise_away(img, m, level) for img, m in zip(imgs, masks)]
+        est = [e for e in est if e is not None]
+        if est and 0.75 < float(np.median(est)) / level < 1.33:
+            return 1.0, 0.0, 0.0, "poisson"
     return 0.0, 0.0, max(var, 1e-12), "gaussian"
+
+
+_AWAY_KERNEL = np.ones((3, 7), np.uint8)  # 3 px on a grid of every other row
+
+
+def _pixel_noise_away(img, mask, level):
+    """:func:`_pixel_noise`'s variance on the pixels farther than 3 px from any pixel
+    beyond ``4 sqrt(level)`` of ``level`` (None if under 2000 pairs are left).
+
+    On every other row (as _pixel_noise's pairs; the 3 px margin becomes 1 row and 3
+    columns there), without its mask plans: this mask is new in every frame.
+    """
+    half = 4.0 * math.sqrt(level)
+    sub = img[::2]
+    out = ((sub > level + half) | (sub < level - half)).view(np.uint8)
+    out = cv2.dilate(out, _AWAY_KERNEL)
+    keep = out == 0
+    if mask is not None:
+        keep &= mask[::2]
+    both = keep[:, 1:] & keep[:, :-1]
+    n = int(np.count_nonzero(both))
+    if n < 2000:
+        return None
+    d = np.abs(sub[:, 1:].astype(np.float32) - sub[:, :-1])[both]
+    return _noise_from(d[:: max(1, n // 8192)], np.array([level]))[0]
 
 
 def _check(image, diameter, polarity, mask, refine, noise):

@@ -1,0 +1,68 @@
+"""noise="auto" on dense frames: pure Poisson counts with ~200 spots per 64k px.
+
+Frames rendered with numpy alone (tests/_camera.py). Before issue 15 the trimmed
+neighbour-difference variance saw the spots (var/level 1.5-2) and called such frames
+"gaussian": RMSE 1.18x the Cramer-Rao bound, ep 0.38 of the error, recall 0.80
+(benchmarks/bench_detect.py --dense).
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from ptv import locate_tracers
+from ptv.synth._spots import spot_crb
+
+from _camera import camera, spots_image
+
+SHAPE = (128, 512)
+
+
+def _dense(rng, n=217, min_distance=10.0):
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform([6, 6], [SHAPE[1] - 6, SHAPE[0] - 6])
+        if all(np.hypot(*(p - q)) >= min_distance for q in pts):
+            pts.append(p)
+    xy = np.array(pts)
+    counts = np.exp(rng.uniform(np.log(1000), np.log(20000), n))
+    img = camera(10.0 + spots_image(SHAPE, xy, counts, 1.4), rng)
+    return img, xy, counts
+
+
+def test_dense_poisson_frames_are_called_poisson_and_meet_the_bound():
+    rng = np.random.default_rng(7)
+    err2, crb2, ep2 = [], [], []
+    for _ in range(3):
+        img, xy, counts = _dense(rng)
+        df = locate_tracers(img, 7)
+        assert df.attrs["noise"] == "poisson"
+        d, j = cKDTree(df[["x", "y"]].to_numpy()).query(xy, distance_upper_bound=1.5)
+        hit = np.isfinite(d)
+        assert hit.mean() > 0.99  # every spot is far above the threshold
+        e = df[["x", "y"]].to_numpy()[j[hit]] - xy[hit]
+        err2.append(0.5 * (e**2).sum(axis=1))
+        b = spot_crb(counts[hit], 10.0, sigma_px=1.4, offset_xy=xy[hit] - np.round(xy[hit]))
+        crb2.append(0.5 * (b.x**2 + b.y**2))
+        ep2.append(df["ep"].to_numpy()[j[hit]] ** 2)
+    err2, crb2, ep2 = (np.concatenate(a) for a in (err2, crb2, ep2))
+    # ~650 spots: the RMSE's own sampling error is ~3 % (a squared error has relative
+    # sd ~sqrt(2 / n) per axis pair); the issue's goal is <= 1.05x with the defaults
+    assert np.sqrt(err2.mean() / crb2.mean()) < 1.08
+    assert np.sqrt(ep2.mean() / err2.mean()) == pytest.approx(1.0, abs=0.08)
+
+
+@pytest.mark.parametrize("gain", [1.6, 3.0])
+def test_a_camera_with_gain_stays_gaussian_on_dense_frames(gain):
+    # variance = gain x level is not counts: the exclusion of what stands out of the
+    # Poisson noise must not trim it down to look like counts
+    rng = np.random.default_rng(3)
+    scaled = camera(10.0 * np.ones(SHAPE) + spots_image(SHAPE, rng.uniform(6, 120, (50, 2)), 3000, 1.4), rng,
+                    gain=gain)
+    assert locate_tracers(scaled, 7).attrs["noise"] == "gaussian"
+
+
+def test_sparse_counts_still_poisson():
+    rng = np.random.default_rng(4)
+    img = camera(8.0 + spots_image(SHAPE, rng.uniform(8, 120, (10, 2)), 2000, 1.4), rng)
+    assert locate_tracers(img, 7).attrs["noise"] == "poisson"
