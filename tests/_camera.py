@@ -40,17 +40,17 @@ def ring_image(shape, xy, *, radius, width, depth, centre=0.0, oversample=4):
     h, w = shape
     out = np.zeros(shape)
     o = oversample
-    fy, fx = np.mgrid[0:h * o, 0:w * o]
-    fy = (fy + 0.5) / o - 0.5
-    fx = (fx + 0.5) / o - 0.5
+    ext = int(np.ceil(radius + 4 * width + 2))
     for x, y in xy:
-        sl = (slice(max(0, int((y - radius - 4 * width - 2) * o)), int((y + radius + 4 * width + 3) * o)),
-              slice(max(0, int((x - radius - 4 * width - 2) * o)), int((x + radius + 4 * width + 3) * o)))
-        rr = np.hypot(fx[sl] - x, fy[sl] - y)
-        prof = -depth * np.exp(-0.5 * ((rr - radius) / width) ** 2) + centre * np.exp(-0.5 * (rr / (0.45 * radius)) ** 2)
-        big = np.zeros((h * o, w * o))
-        big[sl] = prof
-        out += big.reshape(h, o, w, o).mean(axis=(1, 3))
+        y0, y1 = max(0, int(y) - ext), min(h, int(y) + ext + 1)
+        x0, x1 = max(0, int(x) - ext), min(w, int(x) + ext + 1)
+        fy, fx = np.mgrid[0:(y1 - y0) * o, 0:(x1 - x0) * o]
+        fy = y0 + (fy + 0.5) / o - 0.5
+        fx = x0 + (fx + 0.5) / o - 0.5
+        rr = np.hypot(fx - x, fy - y)
+        prof = (-depth * np.exp(-0.5 * ((rr - radius) / width) ** 2)
+                + centre * np.exp(-0.5 * (rr / (0.45 * radius)) ** 2))
+        out[y0:y1, x0:x1] += prof.reshape(y1 - y0, o, x1 - x0, o).mean(axis=(1, 3))
     return out
 
 

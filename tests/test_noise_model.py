@@ -125,3 +125,54 @@ def test_ep_is_calibrated_on_every_camera(name):
     # the issue's goal: the spread of (x - x_true) / ep within 0.9-1.1 (with ~2000
     # values the standard error of a standard deviation is 1.6 %)
     assert 0.9 <= np.std(z) <= 1.1, (np.std(z), bg.camera)
+
+
+def _duct(rng, shape=(64, 256)):
+    """A duct's static scene (1000 e/px plasma): PDMS outside the walls 30 % darker with a
+    texture, dark refraction lines at the walls, bright halos inside them."""
+    h, w = shape
+    y = np.arange(h)[:, None] * np.ones((1, w))
+    base = np.full(shape, 1000.0)
+    out = (y < 10) | (y > 54)
+    base[out] *= 0.7
+    for r in (10, 54):
+        base *= 1 - 0.35 * np.exp(-0.5 * ((y - r) / 0.8) ** 2)
+    for r in (12.5, 51.5):
+        base *= 1 + 0.15 * np.exp(-0.5 * ((y - r) / 1.2) ** 2)
+    from scipy import ndimage
+    tex = ndimage.gaussian_filter(rng.standard_normal(shape), 1.5) * 0.08
+    return base * (1 + np.where(out, tex, 0)), ndimage
+
+
+def test_static_structure_gives_no_tracers_with_the_background():
+    # a duct without cells: walls as steps, lines and halos, PDMS texture, 3 % flicker and
+    # a 0.15 px shimmer of the scene; dark tracers only inside. Without the background
+    # the walls' edges are "tracers" (measured: precision 0.02, recall 0.11); with it
+    # precision 1.000 and recall 0.994 (of 320)
+    rng = np.random.default_rng(0)
+    base, ndimage = _duct(rng)
+    frames, truth = [], []
+    for _ in range(120):
+        xy = np.c_[rng.uniform(5, 251, 8), rng.uniform(16, 48, 8)]
+        shimmer = ndimage.shift(base, (0.15 * rng.standard_normal(), 0), order=1, mode="nearest")
+        g = 1 + 0.03 * rng.standard_normal()
+        frames.append(camera(g * shimmer - spots_image(base.shape, xy, 2500, 1.2), rng, gain=0.2, read_e=8,
+                             bits=8))
+        truth.append(xy)
+    frames = np.array(frames)
+    bg = estimate_background(frames, warn=False)
+    test, tt = frames[::3], truth[::3]
+    for pol in ("dark", "auto"):
+        df, polarity, _ = locate_block(test, 7, polarity=pol, background=bg)
+        assert polarity == "dark"
+        n_det = n_good = n_true = n_hit = 0
+        for k in range(len(test)):
+            d = df[df["frame"] == k][["x", "y"]].to_numpy()
+            n_det += len(d)
+            n_true += len(tt[k])
+            if len(d):
+                n_good += int(np.isfinite(cKDTree(tt[k]).query(d, distance_upper_bound=1.5)[0]).sum())
+                n_hit += int(np.isfinite(cKDTree(d).query(tt[k], distance_upper_bound=1.5)[0]).sum())
+        # the issue's goal for link precision is 0.98; detections are its input
+        assert n_good / n_det >= 0.98
+        assert n_hit / n_true >= 0.95

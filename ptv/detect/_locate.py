@@ -17,6 +17,7 @@ from ._refine import (
     close_pairs,
     fit_centroid,
     fit_mle,
+    radial_symmetry_centre,
     segment_close_pairs,
     shape_moments,
     split_scan,
@@ -508,7 +509,91 @@ def _noise_sample(f, inv_gain, mask, plan=None):
     return vals[:: max(1, vals.size // 4096)]
 
 
-def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model, out=None, plan=None):
+class _Static:
+    """A video's static scene for the detector: the background image, subtracted from each
+    frame (scaled by the frame's gain) before the matched filter, and where its pixels
+    are noisier than their level predicts (wall edges that shimmer, texture, compression
+    artefacts), the factor by which the significance there is divided.
+
+    Built from a :class:`ptv.detect.Background` (``image``, ``sigma``: the noise as a
+    function of the level, ``pixel_sigma``: each pixel's own) or a bare image (no
+    per-pixel noise). The filtered background and the excess map are cached per
+    filter and noise model: a video's frames share them.
+    """
+
+    def __init__(self, background):
+        image = getattr(background, "image", background)
+        self.image = np.ascontiguousarray(np.asarray(image, np.float32))
+        ps = getattr(background, "pixel_sigma", None)
+        sg = getattr(background, "sigma", None)
+        self.ratio2 = None
+        if ps is not None and sg is not None:
+            self.ratio2 = (np.asarray(ps, np.float32) / np.maximum(np.asarray(sg, np.float32), 1e-6)) ** 2
+        step = 3
+        b = self.image[::step, ::step]
+        use = b > 1.0
+        self.gain_idx = np.flatnonzero(use.ravel())
+        self.gain_bg = b[use]
+        self.step = step
+        self._cache = {}
+
+    def gain(self, img):
+        """The frame's illumination gain: the median ratio to the background."""
+        if not self.gain_bg.size:
+            return 1.0
+        x = img[::self.step, ::self.step].reshape(-1)[self.gain_idx].astype(np.float32)
+        g = float(_median_of(x / self.gain_bg))
+        return g if math.isfinite(g) and g > 0 else 1.0
+
+    def filtered(self, diameter, sigma, noise_model):
+        key = ("f", float(diameter), sigma, tuple(noise_model[:3]), noise_model[3])
+        if key not in self._cache:
+            bgimg = self.image
+            if noise_model[3] == "poisson":
+                f, _, _, _, _ = _filtered_frame(bgimg, diameter, sigma, noise_model)
+            else:
+                sigma_k = float(sigma) if sigma is not None else float(diameter) / 5.0
+                f, _ = _filtered(bgimg.copy(), sigma_k, 2 * int(round(diameter)) + 1)
+            self._cache[key] = f
+        return self._cache[key]
+
+    def excess(self, sigma_k):
+        """Per pixel, the noise of the filtered frame over what the level predicts (>= 1)."""
+        if self.ratio2 is None:
+            return None
+        key = ("e", sigma_k)
+        if key not in self._cache:
+            # the squared ratio averaged over the matched filter's energy footprint (a
+            # Gaussian of sigma_k / sqrt 2); below 1.1 it is taken as 1 (the per-pixel
+            # estimate from ~200 frames scatters by ~10 % in variance)
+            k = _gauss_ksize(sigma_k / math.sqrt(2.0))
+            r2 = cv2.GaussianBlur(self.ratio2, (k, k), sigma_k / math.sqrt(2.0), borderType=cv2.BORDER_REFLECT)
+            ex = np.where(r2 > 1.1, np.sqrt(np.maximum(r2, 1.0)), 1.0).astype(np.float32)
+            self._cache[key] = None if np.all(ex == 1.0) else (1.0 / ex).astype(np.float32)
+        return self._cache[key]
+
+
+_STATICS = {}
+
+
+def _static_of(background):
+    """The cached :class:`_Static` of ``background`` (None: none)."""
+    if background is None:
+        return None
+    key = id(background)
+    hit = _STATICS.get(key)
+    if hit is not None and hit[0] is background:
+        return hit[1]
+    st = _Static(background)
+    with _PLANS_LOCK:
+        if len(_STATICS) >= 4:
+            _STATICS.pop(next(iter(_STATICS)))
+        _STATICS[key] = (background, st)
+    return st
+
+
+def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model, out=None, plan=None,
+             static=None):
     """Candidates of one frame: the significance map ``p.f`` (in ``out`` if given), the
     polarity ``p.sign``, the candidates ``p.cy, p.cx`` and their ``p.signif``.
 
@@ -517,6 +602,13 @@ def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_
     f, bg, img32, sigma_k, box = _filtered_frame(img, diameter, sigma, noise_model, out)
     inv_gain = _inv_noise_gain(img.shape, sigma_k, box)
     name = noise_model[3]
+    if static is not None and static.image.shape == img.shape:
+        # the static scene out (walls, texture, halos): the filtered background times
+        # the frame's gain (flicker, drift); for counts the Anscombe of a scaled image
+        # is sqrt(gain) times that of the image, less a constant the filter removes
+        g = static.gain(img)
+        fb = static.filtered(diameter, sigma, noise_model)
+        cv2.scaleAdd(fb, -(math.sqrt(g) if name == "poisson" else g), f, dst=f)
     if name == "poisson":
         sd_px = 0.5  # known exactly: no estimate
     else:
@@ -537,6 +629,10 @@ def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_
                 sd_px = max(1e-5 * top + 1e-30,
                             0.015 * max(abs(flo), abs(fhi)) * float(inv_gain.max()))
     cv2.multiply(f, inv_gain, dst=f, scale=1.0 / sd_px)  # the significance map
+    if static is not None and static.image.shape == img.shape:
+        inv_excess = static.excess(sigma_k)
+        if inv_excess is not None:  # pixels noisier than their level: less significant
+            cv2.multiply(f, inv_excess, dst=f)
     sd_f = 1.0
     level = threshold
     sep = int(separation) if separation is not None else max(2, int(round(diameter)) // 2)
@@ -687,9 +783,106 @@ def _to_frame(cols, frame):
     return df
 
 
+_RING_MIN_DIAMETER = 9.0  # px: smaller features are not resolved as rings
+_RING_CONTRAST = 5.0  # sd of a radial bin's mean, for each sign of a ring's profile
+
+
+def _ring_features(img, p, diameter, noise_model, mask, level):
+    """Rings (defocused beads in bright field, Airy patterns) among the candidates.
+
+    A bead in bright field images as a ring: a dark ring around a brighter centre or a
+    bright one around a darker centre. The matched filter of a Gaussian spot finds its
+    centre (one sign) or several points of its ring (the other sign), and a Gaussian
+    fit of either does not describe it (on tests/data/brightfield-rings the fits of
+    the ring points all failed: "dark" found none, "bright" the centres of 3 of 5).
+    Here every candidate of either sign, most significant first, is tested: the
+    radial-symmetry centre (:func:`ptv.detect._refine.radial_symmetry_centre`) of a
+    window of half-width ``diameter / 2 + 3`` around it, recentred twice; the radial
+    profile about that centre, less the window border's median, is a **ring** when it
+    holds both signs beyond 5 sd of a bin's mean noise (the noise model's sd at the
+    border level over the bin's pixel count) within ``diameter / 2 + 1``. A Gaussian
+    spot's profile has one sign. A ring is one feature at its symmetry centre; the
+    candidates within 0.75 ``diameter`` of it are its parts and are not fitted, nor
+    those within 2 diameters with under a tenth of its significance (its fringes).
+
+    Returns ``(rows, absorbed)``: the ring features' column dict (or None) and a bool
+    array over ``p``'s candidates.
+    """
+    absorbed = np.zeros(len(p.cy), bool)
+    if float(diameter) < _RING_MIN_DIAMETER:
+        return None, absorbed
+    oy, ox = _peaks(p.f, -p.sign, level, p.sep, mask)
+    cy = np.concatenate([p.cy, oy])
+    cx = np.concatenate([p.cx, ox])
+    sig = np.abs(p.f[cy, cx])
+    own = np.arange(len(cy)) < len(p.cy)
+    h, w = img.shape
+    R = int(math.ceil(float(diameter) / 2.0)) + 3
+    rmax = float(diameter) / 2.0 + 1.0
+    gain, offset, read_var, _ = noise_model
+    yy, xx = np.mgrid[-R:R + 1, -R:R + 1]
+    rings = []
+    for i in np.argsort(-sig, kind="stable"):
+        if rings and min(math.hypot(cx[i] - r[0], cy[i] - r[1]) for r in rings) < 0.75 * float(diameter):
+            continue
+        x0, y0 = int(cx[i]), int(cy[i])
+        ok = True
+        for _ in range(3):
+            if y0 - R < 0 or x0 - R < 0 or y0 + R >= h or x0 + R >= w:
+                ok = False
+                break
+            win = img[y0 - R:y0 + R + 1, x0 - R:x0 + R + 1].astype(np.float64)
+            (ux, uy), (ex, ey) = radial_symmetry_centre(win)
+            if not (math.isfinite(ux) and math.isfinite(uy)):
+                ok = False
+                break
+            nx, ny = x0 - R + ux, y0 - R + uy
+            if abs(nx - x0) < 0.5 and abs(ny - y0) < 0.5:
+                break
+            x0, y0 = int(round(nx)), int(round(ny))
+        if not ok or math.hypot(nx - cx[i], ny - cy[i]) > 0.75 * float(diameter):
+            continue
+        border = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
+        bg = float(np.median(border))
+        var_px = gain * max(bg - offset, 1e-6) + read_var if gain > 0 else read_var
+        rr = np.hypot(xx - (ux - R), yy - (uy - R))
+        b = np.floor(rr).astype(int)
+        inside = rr <= rmax
+        nb = np.bincount(b[inside])
+        prof = np.bincount(b[inside], weights=(win - bg)[inside]) / np.maximum(nb, 1)
+        sd = math.sqrt(max(var_px, 1e-12)) / np.sqrt(np.maximum(nb, 1))
+        z = prof / sd
+        if not (z.max() > _RING_CONTRAST and z.min() < -_RING_CONTRAST):
+            continue
+        mass = float(np.sum((win - bg)[inside]))
+        k = int(np.argmax(np.abs(prof)))
+        rings.append((nx, ny, ex, ey, abs(mass), k + 0.5, float(np.abs(prof).max()), bg, float(np.abs(z).max()),
+                      float(sig[i])))
+    if not rings:
+        return None, absorbed
+    r = np.array(rings)
+    if len(p.cy):
+        d = np.hypot(p.cx[:, None] - r[None, :, 0], p.cy[:, None] - r[None, :, 1])
+        absorbed = (d < 0.75 * float(diameter)).any(axis=1)
+        # a ring's outer fringes (the next Airy rings, ~1.5 diameters out on the real
+        # beads) give weak candidates: within 2 diameters and under a tenth of the
+        # significance of the candidate that found the ring, they are its fringes
+        absorbed |= ((d < 2.0 * float(diameter)) & (p.signif[:, None] < 0.1 * r[None, :, 9])).any(axis=1)
+    keep = np.ones(len(r), bool)
+    if mask is not None:
+        keep = mask[np.clip(np.round(r[:, 1]).astype(int), 0, h - 1), np.clip(np.round(r[:, 0]).astype(int), 0, w - 1)]
+    r = r[keep]
+    if not len(r):
+        return None, absorbed
+    cols = {"x": r[:, 0], "y": r[:, 1], "mass": r[:, 4], "size": r[:, 5], "ecc": np.zeros(len(r)),
+            "signal": r[:, 6], "ep": np.sqrt(0.5 * (r[:, 2] ** 2 + r[:, 3] ** 2)), "ep_x": r[:, 2],
+            "ep_y": r[:, 3], "background": r[:, 7], "sigma": np.full(len(r), np.nan), "significance": r[:, 8]}
+    return cols, absorbed
+
+
 def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma, fit_sigma,
                    noise, gain, offset, read_noise, saturation, separation, max_iter, split,
-                   noise_model=None):
+                   noise_model=None, background=None):
     """Core of :func:`locate_tracers`: a dict of column arrays and the attrs dict.
 
     ``noise_model`` may be given, estimated once for a block of frames
@@ -703,15 +896,21 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
         saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
     if noise_model is None:
         noise_model = _noise_model(img, mask, noise, gain, offset, read_noise)
-    p = _prepare(img, diameter, polarity, mask, float(threshold), sigma, separation, noise_model)
+    p = _prepare(img, diameter, polarity, mask, float(threshold), sigma, separation, noise_model,
+                 static=_static_of(background))
     sigma_guess = float(sigma) if sigma is not None else float(diameter) / 5.0
     r = max(2, int(math.ceil(3.0 * sigma_guess)))
     attrs = {"polarity": "bright" if p.sign > 0 else "dark", "noise": noise_model[3],
              "n_candidates": int(len(p.cy))}
+    rings, absorbed = _ring_features(img, p, diameter, noise_model, mask, float(threshold))
+    attrs["n_rings"] = 0 if rings is None else len(rings["x"])
+    if absorbed.any():
+        keep = ~absorbed
+        p.cy, p.cx, p.signif = p.cy[keep], p.cx[keep], p.signif[keep]
     if len(p.cy) == 0:
         attrs["sigma"] = sigma_guess
         attrs["n_rejected"] = 0
-        return _empty_arrays(), attrs
+        return (_empty_arrays() if rings is None else rings), attrs
     if sigma is None and not fit_sigma and refine == "mle":
         # one pass with sigma free per spot (the position bound does not change: x and
         # sigma are orthogonal in the Fisher information of a symmetric spot), then the
@@ -767,7 +966,10 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
     attrs["n_rejected"] = int(len(p.cy) - len(idx))
     size, ecc = shape_moments(win[idx], wt[idx], params[idx, 0], params[idx, 1], params[idx, 3],
                               p.sign, float(diameter) / 2.0)
-    return _spot_columns(idx, x, y, params, ep_x, ep_y, p.signif, size, ecc), attrs
+    cols = _spot_columns(idx, x, y, params, ep_x, ep_y, p.signif, size, ecc)
+    if rings is not None:
+        cols = {c: np.concatenate([cols[c], rings[c]]) for c in COLUMNS}
+    return cols, attrs
 
 
 def _spot_columns(idx, x, y, params, ep_x, ep_y, signif, size, ecc):
@@ -786,7 +988,7 @@ def _spot_columns(idx, x, y, params, ep_x, ep_y, signif, size, ecc):
 def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0, refine="mle",
                    sigma=None, fit_sigma=False, noise="auto", gain=None, offset=None,
                    read_noise=None, saturation="auto", separation=None, max_iter=20,
-                   split=True, frame=None):
+                   split=True, frame=None, background=None):
     """Find bright or dark tracers in one frame and localize them to a fraction of a pixel.
 
     Two stages. **Candidates**: the image (for photon counts first Anscombe-transformed,
@@ -888,6 +1090,15 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
         ``attrs["n_split"]`` counts the spots added.
     frame : int, optional
         Adds a ``frame`` column with this value.
+    background : ptv.detect.Background or (M, N) array, optional
+        The video's static scene (``ptv.detect.estimate_background``): subtracted,
+        scaled by the frame's gain (its median ratio to it: flicker, drift), before
+        the matched filter, so that walls, steps, halos and texture give no
+        candidates; and where a pixel's own temporal noise (``pixel_sigma``) exceeds
+        what its level predicts (``sigma``) by over 5 % (10 % in variance, averaged
+        over the filter's footprint), the significance there is divided by that
+        ratio (shimmering wall edges, compression artefacts). The fits still use the
+        frame as it is. Something static is then not reported as a tracer.
 
     Returns
     -------
@@ -926,7 +1137,7 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
         image, diameter, polarity=polarity, mask=mask, threshold=threshold, refine=refine,
         sigma=sigma, fit_sigma=fit_sigma, noise=noise, gain=gain, offset=offset,
         read_noise=read_noise, saturation=saturation, separation=separation, max_iter=max_iter,
-        split=split)
+        split=split, background=background)
     df = _to_frame(cols, frame)
     df.attrs.update(attrs)
     return df
@@ -958,7 +1169,7 @@ def locate_many(frames, diameter, *, polarity="auto", mask=None, sigma=None, **o
     if "frame" in options:
         raise InputError("locate_many numbers the frames itself; do not pass frame=.")
     opts = dict(threshold=6.0, refine="mle", fit_sigma=False, gain=None, offset=None,
-                read_noise=None, saturation="auto", separation=None, max_iter=20, split=True)
+                read_noise=None, saturation="auto", separation=None, max_iter=20, split=True, background=None)
     unknown = set(options) - set(opts)
     if unknown:
         raise InputError(f"unknown option(s) for locate_many: {', '.join(sorted(unknown))}.")
@@ -1048,7 +1259,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         nm = noise_model if noise_model is not None else _noise_model(
             img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"])
         preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t],
-                              plan=plan))
+                              plan=plan, static=_static_of(opts.get("background"))))
         models.append(nm)
         imgs.append(img)
         fmasks.append(mask)
@@ -1197,7 +1408,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     sigma : float or None
     """
     opts = dict(threshold=6.0, refine="mle", fit_sigma=False, noise="auto", gain=None, offset=None,
-                read_noise=None, saturation="auto", separation=None, max_iter=20, split=True)
+                read_noise=None, saturation="auto", separation=None, max_iter=20, split=True, background=None)
     unknown = set(options) - set(opts)
     if unknown:
         raise InputError(f"unknown option(s) for locate_block: {', '.join(sorted(unknown))}.")

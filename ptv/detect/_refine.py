@@ -27,6 +27,7 @@ import math
 
 import numba
 import numpy as np
+from scipy import ndimage
 
 _SQRT2PI = np.sqrt(2.0 * np.pi)
 _EPS = 1e-6
@@ -833,3 +834,62 @@ def shape_moments(win, wt, x, y, b, sign, radius):
                         np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
                         np.ascontiguousarray(b, np.float64), float(sign), float(radius), size, ecc)
     return size, ecc
+
+
+def radial_symmetry_centre(win, *, n_iter=3):
+    """Centre of a radially symmetric pattern in a window (Parthasarathy, Nat. Methods 9,
+    724 (2012)): the point closest, in weighted least squares, to the lines through the
+    window's intensity gradients. A ring, a spot, either polarity: any pattern whose
+    gradients point to (or from) one centre.
+
+    Gradients on the grid of pixel corners (Roberts cross, 3 x 3 smoothed); weights
+    ``|g|^2 / distance`` to the current centre (first: the centroid of ``|g|^2``), three
+    passes. Written by hand: neither scikit-image nor OpenCV has it, and trackpy's ring
+    locator fits circles to edge points instead.
+
+    Parameters
+    ----------
+    win : (w, w) float array
+
+    Returns
+    -------
+    (x, y) : centre in window pixel coordinates (pixel centres at integers)
+    (sx, sy) : its standard errors (sandwich estimate from the lines' scatter; the
+        smoothed gradients of neighbouring corners are correlated, so these are a lower
+        bound: see tests/test_locate_brightfield.py for their calibration)
+    """
+    a = np.asarray(win, np.float64)
+    # corners between pixels (i, j), (i, j+1), (i+1, j), (i+1, j+1): the 45-degree differences
+    du = a[:-1, 1:] - a[1:, :-1]
+    dv = a[:-1, :-1] - a[1:, 1:]
+    du = ndimage.uniform_filter(du, 3, mode="nearest")
+    dv = ndimage.uniform_filter(dv, 3, mode="nearest")
+    # du = g . (1, -1), dv = g . (-1, -1) in (x, y): the gradient's components
+    gx = 0.5 * (du - dv)
+    gy = -0.5 * (du + dv)
+    n = gx.shape[0]
+    yy, xx = np.mgrid[0:n, 0:n] + 0.5  # corner positions in pixel coordinates
+    g2 = gx * gx + gy * gy
+    tot = g2.sum()
+    if not tot > 0:
+        c = (a.shape[1] - 1) / 2.0
+        return (c, c), (np.inf, np.inf)
+    cx, cy = (g2 * xx).sum() / tot, (g2 * yy).sum() / tot
+    norm = np.sqrt(g2) + 1e-300
+    nx, ny = -gy / norm, gx / norm  # unit normals of the gradient lines
+    px_, py_ = xx, yy
+    for _ in range(n_iter):
+        dist = np.sqrt((xx - cx) ** 2 + (yy - cy) ** 2) + 0.5
+        w = g2 / dist
+        A = np.array([[(w * nx * nx).sum(), (w * nx * ny).sum()], [(w * nx * ny).sum(), (w * ny * ny).sum()]])
+        bvec = np.array([(w * nx * (nx * px_ + ny * py_)).sum(), (w * ny * (nx * px_ + ny * py_)).sum()])
+        try:
+            cx, cy = np.linalg.solve(A, bvec)
+        except np.linalg.LinAlgError:
+            return (np.nan, np.nan), (np.inf, np.inf)
+    d = nx * (cx - px_) + ny * (cy - py_)
+    B = np.array([[(w * w * d * d * nx * nx).sum(), (w * w * d * d * nx * ny).sum()],
+                  [(w * w * d * d * nx * ny).sum(), (w * w * d * d * ny * ny).sum()]])
+    Ai = np.linalg.inv(A)
+    cov = Ai @ B @ Ai
+    return (float(cx), float(cy)), (math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0)))
