@@ -1061,7 +1061,12 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
         neighbour differences); ``"auto"`` takes Poisson if the image is
         integer-valued with a noise variance (from the 75 % smallest neighbour
         differences, so spots and edges do not count) within 25-33 % of its median
-        level, Gaussian otherwise. For a camera with an offset and gain (16-bit
+        level (if the variance is higher, the test is made again on the pixels
+        farther than 3 px from any pixel beyond 4 sqrt(level) of the level: dense
+        spots, ~200 per 64k px, cover more than the quarter of the pairs the trimmed
+        estimate ignores), Gaussian otherwise. A video's camera model comes from
+        its background frames instead (``ptv.detect.estimate_background(...).camera``,
+        ``.locate_options()``: what ``ptv.analyze_video`` uses). For a camera with an offset and gain (16-bit
         sCMOS, 8-bit video) the Gaussian model ignores the spots' own shot noise;
         ``ep`` is then low by the ratio of the noise at the spot to the background
         noise (about 10 % on tests/data/stuck.tif).
@@ -1121,6 +1126,13 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
     Dark tracers (bright field): the model is the background minus the spot, the same
     Poisson (or Gaussian) noise; ``mass`` and ``signal`` are the missing light, so
     positive for both polarities.
+
+    Rings (``diameter >= 9``: beads in bright field, defocused Airy patterns): a
+    candidate of either sign whose radial profile about its radial-symmetry centre
+    holds both signs is one feature at that centre, whatever ``polarity``
+    (``attrs["n_rings"]``); its ``ep`` is the centre's sandwich standard error,
+    ``sigma`` NaN, ``size`` the radius of its strongest ring, ``mass`` the summed
+    contrast within ``diameter / 2 + 1``. See ``_ring_features``.
 
     Examples
     --------
