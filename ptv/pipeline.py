@@ -219,6 +219,13 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         # the camera's photon-transfer curve fits: its variance model for every fit (ep
         # calibrated with the camera's gain and offset, not a constant variance)
         opts.update(camera.locate_options())
+    if cell_stage is not None and cell_stage.walls is None and "background" not in opts:
+        # no channel found, so no mask: the static scene is subtracted (per frame, scaled
+        # by its gain) before detection, so that walls, steps, halos and texture give no
+        # tracers (issue 15). (With walls found the mask already keeps the channel; there
+        # the subtraction raised the tracked positions on sample_videos/cluster.avi from
+        # 5901 to 8469 but 2.3 % of them, along a wall, were false: not used yet.)
+        opts["background"] = cell_stage.bg
     work = _ChunkWork(cell_stage, diameter, opts)
     bar = progress(total=n, desc="analyzing")
     t0 = time.perf_counter()
@@ -426,20 +433,42 @@ def _free_mask(near, core):
     return mask & core if core is not None else mask
 
 
-def _decide_polarity(block, diameter, core, near, opts):
-    """Tracer polarity from the core of the channel with every blob masked, or None.
+def _decide_polarity(block, diameter, core, near, opts, *, n_votes=20):
+    """Tracer polarity from isolated compact blobs in the channel's core, or None.
 
     An "auto" decision on whole frames sees the walls' dark lines and bright halos (they
     reach ~5 px into the channel) and the cells' rims, and picks bright for dark tracers
-    in bright field; here it is made away from both, on the first frame with spots.
+    in bright field; so it is made away from both (every blob masked), and not from the
+    frame's extremes but by a vote of the tracers themselves: the detections of each
+    sign that are isolated (no detection of either sign within two diameters: a cell's
+    out-of-focus fringes and a dark rim with its bright halo come in mixed clusters,
+    a tracer alone) count for their sign, over the block's frames until ``n_votes``;
+    the majority wins (dark on a tie). A ring (a bead in bright field) is one
+    detection at its centre in either polarity and votes for both.
     """
     from ptv.detect import locate_tracers
 
+    votes = {"bright": 0, "dark": 0}
     for k, frame in enumerate(block):
-        f = locate_tracers(frame, diameter, polarity="auto", mask=_free_mask(near[k], core), **opts)
-        if len(f):
-            return f.attrs["polarity"]
-    return None
+        mask = _free_mask(near[k], core)
+        found = {pol: locate_tracers(frame, diameter, polarity=pol, mask=mask, **opts)[["x", "y"]].to_numpy()
+                 for pol in ("bright", "dark")}
+        pts = np.concatenate([found["bright"], found["dark"]])
+        if len(pts) == 0:
+            continue
+        d = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
+        np.fill_diagonal(d, np.inf)
+        # the same point found in both polarities (a ring) is not a neighbour of itself
+        d[d < 1.0] = np.inf
+        alone = d.min(axis=1) > 2.0 * float(diameter) if len(pts) > 1 else np.ones(1, bool)
+        nb = len(found["bright"])
+        votes["bright"] += int(alone[:nb].sum())
+        votes["dark"] += int(alone[nb:].sum())
+        if votes["bright"] + votes["dark"] >= n_votes:
+            break
+    if votes["bright"] + votes["dark"] == 0:
+        return None
+    return "bright" if votes["bright"] > votes["dark"] else "dark"
 
 
 def _decide_sigma(block, diameter, core, near, polarity, opts, *, n_spots=30):

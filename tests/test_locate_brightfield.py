@@ -96,3 +96,33 @@ def test_radial_symmetry_centre_of_an_exact_ring():
     rel = ring_image((41, 41), [(20.3, 19.6)], radius=6.5, width=1.2, depth=0.4, centre=0.6)
     (x, y), _ = radial_symmetry_centre(140 * (1 + rel[10:31, 10:31]))
     assert x + 10 == pytest.approx(20.3, abs=0.01) and y + 10 == pytest.approx(19.6, abs=0.01)
+
+
+def test_pipeline_polarity_vote_is_not_fooled_by_a_bright_field_cell():
+    # a cell seen at the central plane in bright field: a dark in-focus rim, a bright
+    # out-of-focus fringe and bright speckle inside, not masked (its blob not found);
+    # four dark tracers per frame. The frame's extremes (locate_tracers' own "auto")
+    # call it bright; the vote of isolated blobs says dark
+    from scipy import ndimage
+
+    from _camera import spots_image
+    from ptv.pipeline import _decide_polarity
+
+    rng = np.random.default_rng(0)
+    h, w = 64, 256
+    yy, xx = np.mgrid[0:h, 0:w]
+    frames = []
+    for t in range(8):
+        r = np.hypot(xx - (60 + 10 * t), (yy - 32) / 0.9)
+        cell = (-0.35 * np.exp(-0.5 * ((r - 14) / 1.5) ** 2) + 0.25 * np.exp(-0.5 * ((r - 18) / 2.0) ** 2)
+                + 0.12 * np.exp(-0.5 * (r / 6) ** 2))
+        speckle = np.zeros((h, w))
+        inside = r < 13
+        speckle[inside] = 0.2 * np.maximum(rng.standard_normal(inside.sum()), 0)
+        cell += ndimage.gaussian_filter(speckle, 1.2)
+        xy = np.c_[rng.uniform(150, 250, 4), rng.uniform(10, 54, 4)]
+        frames.append(camera(1000.0 * (1 + cell) - spots_image((h, w), xy, 1500, 1.2), rng, gain=0.2,
+                             read_e=8, bits=8))
+    block = np.array(frames)
+    assert locate_tracers(block[0], 7).attrs["polarity"] == "bright"  # what "auto" alone says
+    assert _decide_polarity(block, 7, None, np.zeros(block.shape, int), {}) == "dark"
