@@ -49,6 +49,12 @@ Dense frames (issue 15): ``--dense`` renders 128 x 512 px frames with ~217 spots
 apart) and prints the same columns for trackpy.locate, ptv's defaults frame by frame
 (noise "auto"), noise "poisson" given, and locate_many; and how "auto" decided.
 Goal: RMSE <= 1.05x the bound with the defaults and >= 3x trackpy's frames/s.
+Measured (December 2026, shared 2-core machine, 20 frames, best of 2): noise "auto" before
+issue 15 called every frame "gaussian": RMSE 1.18x the bound, recall 0.80, ep/err 0.38, 2.4x
+trackpy; now "poisson": RMSE 1.009x, recall 1.000, ep/err 0.992, 1.3x trackpy per frame and
+1.6x with locate_many (0.65 false detections per frame, from splitting). The speed goal
+(3x) is not met: the Poisson path (Anscombe, the split scan and its refit of every window)
+costs ~11 ms per dense frame.
 
 Run:  /work/venv/bin/python benchmarks/bench_detect.py --dense [--frames 20 --repeats 2]
 """
