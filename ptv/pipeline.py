@@ -28,9 +28,6 @@ from ptv.io import atomic_directory, open_video
 
 __all__ = ["Analysis", "analyze_video", "default_diameter"]
 
-_UM_PER_S_TO_MM_S = 1e-3
-
-
 def default_diameter(um_per_px):
     """Feature size (px) for 250 nm tracers: about 1 um in the image, odd, at least 5."""
     d = max(5, int(round(1.0 / um_per_px)))
@@ -185,6 +182,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     -------
     Analysis
     """
+    from ptv.analysis import pair_analysis, single_cell_analysis, summary_period
     from ptv.track import comoving, link_arrays
 
     t_start = time.perf_counter()
@@ -298,14 +296,14 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     d_rbc = cell_stage.gap_um() if cell_stage and len(cell_summary) >= 2 else None
     orbits_list, period, period_err = [], None, None
     if len(cell_summary) >= 1 and len(tracks):
-        results.update(_single_cell_analyses(tracks, cell_summary, acq.fps, acq.um_per_px))
+        results.update(single_cell_analysis(tracks, cell_summary, fps=acq.fps, um_per_px=acq.um_per_px))
     if "pair" in tracks and (tracks["pair"] >= 0).any():
-        orbit_res = _pair_analyses(tracks, d_rbc)
+        orbit_res = pair_analysis(tracks, d_rbc)
         results.update(orbit_res)
         good = orbit_res["orbits"][orbit_res["orbits"]["success"]]
         orbits_list = good[["particle", "period_s", "fraction_observed"]].to_dict("records")
-        period = _combined_period(good)
-        period_err = _combined_period_stderr(good) if period is not None else None
+        combined = summary_period(good)
+        period, period_err = combined.period_s, combined.stderr_s
     elif len(cell_summary) >= 2:
         notes.append("two cells but no tracers between them: no orbit analysis")
     timings["analysis_s"] = time.perf_counter() - t0
@@ -610,183 +608,6 @@ def _cell_prior(motion):
         return out
 
     return prior
-
-
-_MIN_SIGMOID_POINTS = 15  # frames: four parameters and their errors need a margin
-
-
-def _single_cell_analyses(tracks, cell_summary, fps, um_per_px):
-    from ptv.analysis import SigmoidFit, bin_flow, reversal_region
-
-    out = {}
-    # the co-moving rows (``rel``) as a mask; each step copies out only the columns and
-    # rows it reads (a long video's tracks are not copied whole)
-    rel = (tracks["x_rel_um"].notna() & tracks["vx_rel_mm_s"].notna()).to_numpy()
-    if not rel.any():
-        return out
-    # Every co-moving track long enough for a four-parameter fit is a candidate: the
-    # tracers of Fig. 2b pass the cell on a hairpin (approach along a wall, turn, leave
-    # towards the axis: v_r,x changes sign) or beside it.  A transition sharper than one
-    # frame is a jump (a linking error or a track's edge), not a resolved flow: refused.
-    _, track_of, counts = np.unique(tracks["particle"].to_numpy()[rel], return_inverse=True, return_counts=True)
-    candidates = rel.copy()
-    candidates[rel] = counts[track_of] >= _MIN_SIGMOID_POINTS
-    del track_of, counts
-    if candidates.any():
-        table = _sigmoid_table(tracks, candidates)
-        sharp = table["success"] & (table["width_s"] < 1.0 / fps)
-        table.loc[sharp, "success"] = False
-        table.loc[sharp, "reason"] = "transition sharper than one frame (a jump, not a resolved flow)"
-        out["sigmoid"] = table
-        ok = table[table["success"]]
-        end = ok["offset_mm_s"] + ok["amplitude_mm_s"]
-        turning = ok[np.sign(ok["offset_mm_s"]) != np.sign(end)]
-        # the fitted curves, for the figure, from the table (no second fit): largest first
-        shown = ok.reindex(ok["amplitude_mm_s"].abs().sort_values(ascending=False).index).head(20)
-        out["sigmoid_fits"] = {
-            r.particle: SigmoidFit(success=True, offset=r.offset_mm_s, amplitude=r.amplitude_mm_s,
-                                   centre=r.centre_s, width=r.width_s)
-            for r in shown.itertuples()}
-        out["sigmoid_summary"] = {
-            "n_candidates": int(table["particle"].nunique()),
-            "n_fitted": int(len(ok)),
-            "n_turning": int(len(turning)),
-            "median_amplitude_mm_s": float(ok["amplitude_mm_s"].abs().median()) if len(ok) else None,
-        }
-    del candidates
-    xr, yr = tracks["x_rel_um"].to_numpy()[rel], tracks["y_rel_um"].to_numpy()[rel]
-    span = (np.nanpercentile(xr, 1), np.nanpercentile(xr, 99)), (np.nanpercentile(yr, 1), np.nanpercentile(yr, 99))
-    if np.all(np.isfinite(span)) and span[0][1] > span[0][0] and span[1][1] > span[1][0]:
-        out["flow_map"] = bin_flow(xr, yr, tracks["vx_rel_mm_s"].to_numpy()[rel],
-                                   tracks["vy_rel_mm_s"].to_numpy()[rel], bins=(40, 12), range=span)
-    del xr, yr
-    if any(c.get("shape") == "slipper" for c in cell_summary):
-        cols = [c for c in ("particle", "t_s", "x_rel_um", "y_rel_um", "vx_rel_mm_s", "ep") if c in tracks]
-        rel = tracks[cols][rel]
-        # a reversal must stand out of the velocity noise: 3 x (position noise / dt x the
-        # noise gain of the smoothing derivative used by ptv.track.comoving)
-        noise = _velocity_noise_mm_s(rel, fps, um_per_px)
-        region = reversal_region(rel, x="x_rel_um", y="y_rel_um", vx="vx_rel_mm_s", t="t_s", id="particle",
-                                 threshold_mm_s=3 * noise)
-        out["reversal"] = region
-        out["reversal_summary"] = _fit_dict(region)
-    return out
-
-
-def _sigmoid_table(tracks, rows, *, batch_rows=1 << 16):
-    """:func:`ptv.analysis.sigmoid_fits` of the rows ``rows`` (a mask) of ``tracks``.
-
-    Each track is fitted on its own, so the table is the one a single call on
-    ``tracks[rows]`` gives (one row per track, in the order of first appearance); the
-    call is made on batches of whole tracks of about ``batch_rows`` rows, in that order,
-    so that the copies its grouping makes are of a batch, not of all the tracks.
-    """
-    from ptv.analysis import sigmoid_fits
-
-    cols = ["particle", "t_s", "vx_rel_mm_s"]
-    idx = np.flatnonzero(rows)
-    if len(idx) <= batch_rows:
-        return sigmoid_fits(tracks[cols].take(idx), t="t_s", v="vx_rel_mm_s", id="particle")
-    _, first, track_of, counts = np.unique(tracks["particle"].to_numpy()[idx], return_index=True,
-                                           return_inverse=True, return_counts=True)
-    order = np.argsort(first)  # tracks in order of first appearance
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    sizes = counts[order]
-    batch_of_rank = (np.cumsum(sizes) - sizes) // batch_rows  # whole tracks, non-decreasing
-    batch = batch_of_rank[rank[track_of]]
-    del first, track_of, counts, order, rank, sizes
-    tables = [sigmoid_fits(tracks[cols].take(idx[batch == b]), t="t_s", v="vx_rel_mm_s", id="particle")
-              for b in range(int(batch_of_rank[-1]) + 1)]
-    return pd.concat(tables, ignore_index=True)
-
-
-def _velocity_noise_mm_s(tracks, fps, um_per_px, window=7, order=2):
-    from ptv.analysis import derivative_noise_gain
-
-    ep = float(np.nanmedian(tracks["ep"])) if "ep" in tracks and len(tracks) else 0.1
-    return ep * um_per_px * fps * derivative_noise_gain(window, order) * _UM_PER_S_TO_MM_S
-
-
-def _fit_dict(result):
-    out = {}
-    for k, v in vars(result).items():
-        if k.startswith("_"):
-            continue
-        if np.isscalar(v):
-            out[k] = v
-        elif isinstance(v, tuple) and all(np.isscalar(e) for e in v):
-            out[k] = list(v)
-    return out
-
-
-def _pair_analyses(tracks, d_rbc):
-    from ptv.analysis import orbit_periods, trapped_tracers
-    from ptv.track._link import close_gaps, split_at_jumps
-
-    # the columns read below only (close_gaps and split_at_jumps copy their input)
-    cols = [c for c in ("particle", "frame", "t_s", "x_gap_um", "y_gap_um") if c in tracks]
-    gap = tracks[cols][tracks["pair"] >= 0].dropna(subset=["x_gap_um"])
-    half = None if d_rbc is None else 0.5 * d_rbc
-    # Trapped tracers are lost for 5-20 frames next to the cells' rims, which breaks
-    # their tracks; in the gap's frame they move ~0.03 um/frame, so fragments of the
-    # tracers that stay between the cells are joined across up to 20 missed frames
-    # when their ends, extrapolated to the middle of the gap, meet within 0.5 um.
-    inside = trapped_tracers(gap, half_gap_um=half, x="x_gap_um", y="y_gap_um", t="t_s", id="particle",
-                             min_points=2, min_extent_um=0.0)
-    frag = gap[gap["particle"].isin(inside["particle"][inside["trapped"]])]
-    if len(frag) and "frame" in frag:
-        joined = close_gaps(frag, max_gap=20, max_distance=0.5, x="x_gap_um", y="y_gap_um", id="particle")
-        # then cut where a track (linked or joined) jumps from one tracer to a neighbour
-        # on a nested loop: 0.25 um over its own motion, 5 x the localization noise
-        joined = split_at_jumps(joined.drop(columns="n_fragments"), max_jump=0.25, x="x_gap_um",
-                                y="y_gap_um", id="particle")
-        gap = pd.concat([gap[~gap["particle"].isin(frag["particle"])], joined])
-    sel = trapped_tracers(gap, half_gap_um=half, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
-    trapped = gap[gap["particle"].isin(sel["particle"][sel["trapped"]])]
-    orbits = orbit_periods(trapped, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
-    return {"orbits": orbits, "trapped": sel}
-
-
-def _combined_period(good):
-    """Median period (s) of the resolved orbits seen over at least half a turn, or None.
-
-    A median, not an inverse-variance mean: one mislinked track (two tracers joined)
-    can be a confident orbit of the wrong period, and would pull a weighted mean.
-    """
-    seen = good[good["fraction_observed"] >= 0.5]
-    if len(seen) == 0:
-        return None
-    return float(np.median(seen["period_s"]))
-
-
-def _combined_period_stderr(good):
-    """Standard error (s) of :func:`_combined_period`, or None.
-
-    The statistical errors of the orbits are independent; their shape errors (the
-    model error of a partly seen loop, ``period_shape_stderr_s``) are taken as fully
-    correlated, since all the loops of a pair are seen over the same part of their
-    turn: ``sqrt(sum w_i^2 s_i^2) / sum w_i`` and ``sum w_i h_i / sum w_i`` in
-    quadrature, ``w = 1 / stderr^2``, widened by ``sqrt(chi2 / dof)`` when the
-    periods scatter more than that and by 1.25 (the efficiency of a median) for
-    three orbits or more.
-    """
-    seen = good[good["fraction_observed"] >= 0.5]
-    if len(seen) == 0 or "period_stderr_s" not in seen:
-        return None
-    T = seen["period_s"].to_numpy(float)
-    err = seen["period_stderr_s"].to_numpy(float)
-    stat = seen["period_stat_stderr_s"].to_numpy(float) if "period_stat_stderr_s" in seen else err
-    shape = seen["period_shape_stderr_s"].to_numpy(float) if "period_shape_stderr_s" in seen else 0 * err
-    if not np.all(np.isfinite(err) & (err > 0)):
-        return None
-    w = 1.0 / err**2
-    mean = np.sum(w * T) / np.sum(w)
-    out = float(np.hypot(np.sqrt(np.sum(w**2 * stat**2)) / np.sum(w), np.sum(w * shape) / np.sum(w)))
-    if len(T) > 1:
-        chi2 = float(np.sum(w * (T - mean) ** 2)) / (len(T) - 1)
-        out *= np.sqrt(max(chi2, 1.0))
-    return out * (1.2533 if len(T) >= 3 else 1.0)
 
 
 class _CellStage:

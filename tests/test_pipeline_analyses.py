@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ptv.pipeline import _combined_period, _pair_analyses, _single_cell_analyses
+from ptv.analysis import pair_analysis, single_cell_analysis, summary_period
 
 FPS = 9000.0
 
@@ -16,7 +16,7 @@ def test_single_cell_sigmoid_of_a_passing_tracer():
     x = np.cumsum(v) * 1e3 / FPS
     tracks = pd.DataFrame({"particle": 1, "t_s": t, "x_rel_um": x - x.mean(), "y_rel_um": 4.0,
                            "vx_rel_mm_s": v, "vy_rel_mm_s": 0.0, "ep": 0.05})
-    out = _single_cell_analyses(tracks, [{"shape": "croissant"}], FPS, 0.23)
+    out = single_cell_analysis(tracks, [{"shape": "croissant"}], fps=FPS, um_per_px=0.23)
     row = out["sigmoid"].iloc[0]
     # noise-free samples of the model itself: the fit recovers it to solver precision
     assert row["success"] and row["amplitude_mm_s"] == pytest.approx(-1.0, rel=1e-6)
@@ -38,15 +38,15 @@ def test_pair_orbits_and_period():
         rows.append(pd.DataFrame({"particle": pid, "t_s": t, "pair": 0,
                                   "x_gap_um": 2.0 * np.cos(w * t + phase) + rng.normal(0, 0.03, t.size),
                                   "y_gap_um": 1.5 * np.sin(w * t + phase) + rng.normal(0, 0.03, t.size)}))
-    out = _pair_analyses(pd.concat(rows, ignore_index=True), d_rbc=6.0)
+    out = pair_analysis(pd.concat(rows, ignore_index=True), d_rbc_um=6.0)
     good = out["orbits"][out["orbits"]["success"]]
     assert len(good) == 3
     # ellipse orbits seen over 0.8 of a turn with 0.03 um noise: ptv.analysis measures
     # these to ~1% (docs/analysis.md); the 5% goal of the issue is the bound here
     np.testing.assert_allclose(good["period_s"], 0.030, rtol=0.05)
-    assert _combined_period(good) == pytest.approx(0.030, rel=0.05)
+    assert summary_period(good).period_s == pytest.approx(0.030, rel=0.05)
 
 
 def test_combined_period_needs_half_a_turn():
     short = pd.DataFrame({"period_s": [0.03], "fraction_observed": [0.3], "period_stderr_s": [0.001]})
-    assert _combined_period(short) is None
+    assert summary_period(short).period_s is None

@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 
 from ptv.analysis import sigmoid, sigmoid_fits
-from ptv.pipeline import _gather, _off_cell_parts, _sigmoid_table
+from ptv.analysis._scene import _sigmoid_table
+from ptv.pipeline import _gather, _off_cell_parts
 
 
 def _chunk(rng, frames, near=True):

@@ -122,22 +122,22 @@ def test_close_gaps_joins_fragments_of_slow_tracers():
 def test_combined_period_stderr():
     import pandas as pd
 
-    from ptv.pipeline import _combined_period, _combined_period_stderr
+    from ptv.analysis import summary_period
 
     # two orbits with equal errors: statistical parts 3 and 4 ms average to 2.5 ms,
     # shape parts (fully correlated) 4 ms stay 4 ms; periods consistent (chi2 < 1)
     good = pd.DataFrame({"period_s": [0.040, 0.041], "fraction_observed": [0.8, 0.9],
                          "period_stderr_s": [0.005, 0.005], "period_stat_stderr_s": [0.003, 0.004],
                          "period_shape_stderr_s": [0.004, 0.003]})
-    assert _combined_period(good) == pytest.approx(0.0405)
+    assert summary_period(good).period_s == pytest.approx(0.0405)
     # sqrt(0.003^2 + 0.004^2) / 2 = 0.0025 and (0.004 + 0.003) / 2 = 0.0035 in quadrature
-    assert _combined_period_stderr(good) == pytest.approx(np.hypot(0.0025, 0.0035))
+    assert summary_period(good).stderr_s == pytest.approx(np.hypot(0.0025, 0.0035))
     # periods 10 sigma apart: the scatter widens it by sqrt(chi2 / dof)
     far = good.assign(period_s=[0.040, 0.040 + 10 * 0.005 * np.sqrt(2)])
     chi2 = 2 * (5 * np.sqrt(2) * 0.005) ** 2 / 0.005**2
-    assert _combined_period_stderr(far) == pytest.approx(np.hypot(0.0025, 0.0035) * np.sqrt(chi2))
+    assert summary_period(far).stderr_s == pytest.approx(np.hypot(0.0025, 0.0035) * np.sqrt(chi2))
     # orbits seen over less than half a turn do not count
-    assert _combined_period_stderr(good.assign(fraction_observed=[0.3, 0.4])) is None
+    assert summary_period(good.assign(fraction_observed=[0.3, 0.4])).stderr_s is None
 
 
 def test_split_at_jumps_cuts_a_swap_between_neighbours():

@@ -5,7 +5,9 @@
 - orbit periods from partial orbits, and the selection of trapped tracers;
 - the sigmoidal relative velocity of a tracer passing a single cell;
 - a smoothing derivative for irregularly sampled tracks, with its noise/bias trade;
-- flow maps (binned velocities) and the reversal region behind a slipper.
+- flow maps (binned velocities) and the reversal region behind a slipper;
+- what a scene's tracks give (single-cell and pair analyses, the summary period), as
+  ``ptv analyze`` computes it.
 
 Lengths in um, times in s, velocities in mm/s unless a name says otherwise.
 """
@@ -17,6 +19,7 @@ from ._orbits import orbit_periods, trapped_tracers
 from ._orbits_core import OrbitFit, fit_orbit
 from ._period_law import PeriodLawFit, ellipse_circumference, fit_period_law, period_law
 from ._reversal import ReversalRegion, reversal_region
+from ._scene import PeriodSummary, pair_analysis, single_cell_analysis, summary_period
 from ._sigmoid import SigmoidFit, fit_sigmoid, sigmoid, sigmoid_fits
 
 __all__ = [
@@ -24,6 +27,7 @@ __all__ = [
     "FlowMap",
     "OrbitFit",
     "PeriodLawFit",
+    "PeriodSummary",
     "ReversalRegion",
     "SigmoidFit",
     "bin_flow",
@@ -33,10 +37,13 @@ __all__ = [
     "fit_orbit",
     "fit_period_law",
     "orbit_periods",
+    "pair_analysis",
     "period_law",
     "reversal_region",
     "sigmoid",
+    "single_cell_analysis",
     "sigmoid_fits",
+    "summary_period",
     "fit_sigmoid",
     "trapped_tracers",
     "velocity",
