@@ -182,7 +182,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     -------
     Analysis
     """
-    from ptv.analysis import pair_analysis, single_cell_analysis, summary_period
+    from ptv.analysis import pair_analysis, single_cell_analysis
     from ptv.track import comoving, link_arrays
 
     t_start = time.perf_counter()
@@ -294,7 +294,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     summary_cells = [{"cell": c["cell"], "v_mm_s": c["v_mm_s"], "shape": c.get("shape")} for c in cell_summary]
     v_rbc = float(np.mean([c["v_mm_s"] for c in cell_summary])) if cell_summary else None
     d_rbc = cell_stage.gap_um() if cell_stage and len(cell_summary) >= 2 else None
-    orbits_list, period, period_err = [], None, None
+    orbits_list, period, period_err, n_orbits_used, period_note = [], None, None, 0, None
     if len(cell_summary) >= 1 and len(tracks):
         results.update(single_cell_analysis(tracks, cell_summary, fps=acq.fps, um_per_px=acq.um_per_px))
     if "pair" in tracks and (tracks["pair"] >= 0).any():
@@ -302,8 +302,13 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         results.update(orbit_res)
         good = orbit_res["orbits"][orbit_res["orbits"]["success"]]
         orbits_list = good[["particle", "period_s", "fraction_observed"]].to_dict("records")
-        combined = summary_period(good)
+        combined = orbit_res.pop("period")
         period, period_err = combined.period_s, combined.stderr_s
+        n_orbits_used, period_note = combined.n_orbits, combined.note or None
+        for o in orbits_list:  # which orbits the period rests on
+            o["used"] = o["particle"] in combined.particles
+        if combined.note:
+            notes.append(combined.note)
     elif len(cell_summary) >= 2:
         notes.append("two cells but no tracers between them: no orbit analysis")
     timings["analysis_s"] = time.perf_counter() - t0
@@ -320,6 +325,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "period_s": period,
         # diagnostics
         "period_stderr_s": period_err,
+        "n_orbits_used": n_orbits_used,
+        "period_note": period_note,
         "video": str(video.path) if video.path else None,
         "frame_shape": list(video.frame_shape),
         "polarity": polarity,

@@ -47,6 +47,10 @@ def test_pair_orbits_and_period():
     assert summary_period(good).period_s == pytest.approx(0.030, rel=0.05)
 
 
-def test_combined_period_needs_half_a_turn():
+def test_partial_orbits_only_give_a_period_with_a_note():
+    # nothing seen over half a turn: the partial orbit is used, with its stated error,
+    # and the note says so (it was refused before issue 15)
     short = pd.DataFrame({"period_s": [0.03], "fraction_observed": [0.3], "period_stderr_s": [0.001]})
-    assert summary_period(short).period_s is None
+    res = summary_period(short)
+    assert res.period_s == pytest.approx(0.03) and res.stderr_s == pytest.approx(0.001)
+    assert res.partial_only and "partial orbits only" in res.note and "one orbit" in res.note

@@ -124,20 +124,32 @@ def test_combined_period_stderr():
 
     from ptv.analysis import summary_period
 
-    # two orbits with equal errors: statistical parts 3 and 4 ms average to 2.5 ms,
-    # shape parts (fully correlated) 4 ms stay 4 ms; periods consistent (chi2 < 1)
+    # two orbits with equal errors: statistical parts 3 and 4 ms, shape parts 4 and 3 ms
+    # (relative: 10% and 7.3%, taken at the common period P); periods consistent
     good = pd.DataFrame({"period_s": [0.040, 0.041], "fraction_observed": [0.8, 0.9],
                          "period_stderr_s": [0.005, 0.005], "period_stat_stderr_s": [0.003, 0.004],
                          "period_shape_stderr_s": [0.004, 0.003]})
-    assert summary_period(good).period_s == pytest.approx(0.0405)
-    # sqrt(0.003^2 + 0.004^2) / 2 = 0.0025 and (0.004 + 0.003) / 2 = 0.0035 in quadrature
-    assert summary_period(good).stderr_s == pytest.approx(np.hypot(0.0025, 0.0035))
-    # periods 10 sigma apart: the scatter widens it by sqrt(chi2 / dof)
-    far = good.assign(period_s=[0.040, 0.040 + 10 * 0.005 * np.sqrt(2)])
+    res = summary_period(good)
+    P = res.period_s
+    stat, shape = np.array([0.003, 0.004]), np.array([0.004 / 0.040, 0.003 / 0.041]) * P
+    w = 1 / (stat**2 + shape**2)
+    # the inverse-variance weighted mean at the errors of P itself
+    assert P == pytest.approx(np.sum(w * [0.040, 0.041]) / np.sum(w), rel=1e-9)
+    assert 0.040 < P < 0.041 and res.n_orbits == 2
+    # statistical parts independent, shape parts fully correlated
+    expected = np.hypot(np.sqrt(np.sum(w**2 * stat**2)) / np.sum(w), np.sum(w * shape) / np.sum(w))
+    assert res.stderr_s == pytest.approx(expected)
+    # periods 10 sigma apart (of the statistical errors alone, no shape errors): two
+    # orbits that disagree are both kept (neither is the outlier) and the scatter widens
+    # the error by sqrt(chi2 / dof)
+    far = pd.DataFrame({"period_s": [0.040, 0.040 + 10 * 0.005 * np.sqrt(2)], "fraction_observed": [0.8, 0.9],
+                        "period_stderr_s": [0.005, 0.005]})
+    res = summary_period(far, n_sigma=20)
     chi2 = 2 * (5 * np.sqrt(2) * 0.005) ** 2 / 0.005**2
-    assert summary_period(far).stderr_s == pytest.approx(np.hypot(0.0025, 0.0035) * np.sqrt(chi2))
-    # orbits seen over less than half a turn do not count
-    assert summary_period(good.assign(fraction_observed=[0.3, 0.4])).stderr_s is None
+    assert res.stderr_s == pytest.approx(0.005 / np.sqrt(2) * np.sqrt(chi2))
+    # orbits seen over less than half a turn count when nothing better exists, and say so
+    res = summary_period(good.assign(fraction_observed=[0.3, 0.4]))
+    assert res.partial_only and "partial orbits only" in res.note
 
 
 def test_split_at_jumps_cuts_a_swap_between_neighbours():

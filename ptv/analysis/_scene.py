@@ -6,7 +6,7 @@ the fits of :mod:`ptv.analysis` (sigmoids, orbits, reversal region, flow map); l
 in um, times in s, velocities in mm/s.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -18,6 +18,7 @@ __all__ = ["PeriodSummary", "pair_analysis", "single_cell_analysis", "summary_pe
 
 _UM_PER_S_TO_MM_S = 1e-3
 _MIN_SIGMOID_POINTS = 15  # frames: four parameters and their errors need a margin
+_MAX_GAP_FRAMES = 90  # see pair_analysis
 
 
 def single_cell_analysis(tracks, cell_summary, *, fps, um_per_px):
@@ -167,35 +168,62 @@ def pair_analysis(tracks, d_rbc_um):
     -------
     dict
         ``orbits``: :func:`ptv.analysis.orbit_periods` of the trapped tracks (one row per
-        track); ``trapped``: :func:`ptv.analysis.trapped_tracers` of the tracks after
-        gap closing. Combine the periods with :func:`summary_period`.
+        track), the orbits that :func:`summary_period` rejects as outliers against the
+        others marked ``success=False`` with the reason; ``trapped``:
+        :func:`ptv.analysis.trapped_tracers` of the tracks after gap closing;
+        ``period``: the :func:`summary_period` of the orbits (a PeriodSummary).
     """
-    from ptv.track._link import close_gaps, split_at_jumps
+    from ptv.track._gaps import close_gaps_in_flow
+    from ptv.track._link import split_at_jumps
 
     from ._orbits import orbit_periods, trapped_tracers
 
-    # the columns read below only (close_gaps and split_at_jumps copy their input)
+    # the columns read below only (close_gaps_in_flow and split_at_jumps copy their input)
     cols = [c for c in ("particle", "frame", "t_s", "x_gap_um", "y_gap_um") if c in tracks]
     gap = tracks[cols][tracks["pair"] >= 0].dropna(subset=["x_gap_um"])
     half = None if d_rbc_um is None else 0.5 * d_rbc_um
-    # Trapped tracers are lost for 5-20 frames next to the cells' rims, which breaks
-    # their tracks; in the gap's frame they move ~0.03 um/frame, so fragments of the
-    # tracers that stay between the cells are joined across up to 20 missed frames
-    # when their ends, extrapolated to the middle of the gap, meet within 0.5 um.
+    # Trapped tracers are lost for 5-100 frames next to the cells' rims, out of focus or
+    # under flicker, which breaks their tracks into fragments of a fifth of a turn or
+    # less. The fragments of the tracers that stay between the cells are joined along
+    # the flow the fragments themselves show in the gap's frame (steady there), each
+    # join within 3 standard errors of the prediction as measured on the fragments
+    # (ptv.track._gaps). Gaps are limited to 90 frames (10 ms at 9000 frames/s, a
+    # quarter of the shortest period of the paper's pairs) and to predictions good to
+    # 0.25 um per coordinate: neighbouring loops run 0.25-0.5 um apart, and a vaguer
+    # prediction could not tell their tracers apart.
     inside = trapped_tracers(gap, half_gap_um=half, x="x_gap_um", y="y_gap_um", t="t_s", id="particle",
                              min_points=2, min_extent_um=0.0)
     frag = gap[gap["particle"].isin(inside["particle"][inside["trapped"]])]
     if len(frag) and "frame" in frag:
-        joined = close_gaps(frag, max_gap=20, max_distance=0.5, x="x_gap_um", y="y_gap_um", id="particle")
-        # then cut where a track (linked or joined) jumps from one tracer to a neighbour
-        # on a nested loop: 0.25 um over its own motion, 5 x the localization noise
-        joined = split_at_jumps(joined.drop(columns="n_fragments"), max_jump=0.25, x="x_gap_um",
-                                y="y_gap_um", id="particle")
+        # first cut where a track jumps from one tracer to a neighbour on a nested loop
+        # (the linker swapped them where they met): 0.25 um over its own motion, 5 x
+        # the localization noise; the clean fragments are then joined, and cut again
+        # where a join jumps. The floor of 0.05 um per coordinate on the prediction's
+        # error is for the fragments' ends, where tracers fade or merge with a
+        # neighbour or a rim: on ptv.synth pair videos the true continuations across
+        # 3-5 frames missed by 0.1-0.2 um, 3-7 x the error measured inside fragments
+        kw = dict(x="x_gap_um", y="y_gap_um", id="particle")
+        frag = split_at_jumps(frag, max_jump=0.25, **kw)
+        joined = close_gaps_in_flow(frag, max_gap=_MAX_GAP_FRAMES, radius=0.5, gate=3.0, max_sigma=0.25,
+                                    sigma_floor=0.05, **kw)
+        joined = split_at_jumps(joined.drop(columns="n_fragments"), max_jump=0.25, **kw)
         gap = pd.concat([gap[~gap["particle"].isin(frag["particle"])], joined])
     sel = trapped_tracers(gap, half_gap_um=half, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
     trapped = gap[gap["particle"].isin(sel["particle"][sel["trapped"]])]
     orbits = orbit_periods(trapped, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
-    return {"orbits": orbits, "trapped": sel}
+    period = summary_period(orbits)
+    if period.n_rejected:
+        # the loops of one pair's vortex share its period: a resolved "orbit" far from
+        # the others' (two tracers linked into one track, a tracer on a cell's rim) is
+        # not an orbit of this pair
+        P = period.period_s
+        out = orbits["success"].to_numpy(bool) & ~orbits["particle"].isin(period.consistent).to_numpy()
+        for i in np.flatnonzero(out):
+            r = orbits.iloc[i]
+            orbits.iloc[i, orbits.columns.get_loc("reason")] = (
+                f"outlier: {1e3 * r.period_s:.3g} ms against the pair's {1e3 * P:.3g} ms from the other orbits")
+        orbits.loc[out, "success"] = False
+    return {"orbits": orbits, "trapped": sel, "period": period}
 
 
 @dataclass(repr=False)
@@ -210,9 +238,21 @@ class PeriodSummary(FitResult):
     period_s, stderr_s : float or None
         The pair's period and its standard error (s).
     n_orbits : int
-        Orbits the period rests on.
+        Orbits the period rests on (used in the weighted mean).
+    n_consistent : int
+        Orbits consistent with it, the partial ones set aside when better ones exist
+        included (``n_orbits <= n_consistent``).
+    n_rejected : int
+        Resolved orbits rejected as outliers against the others.
+    partial_only : bool
+        True when every orbit used was seen over less than ``min_fraction`` of a turn.
+    particles : list
+        The ids of the orbits used.
+    consistent : list
+        The ids of the orbits consistent with the period (used or set aside as partial).
     note : str
-        What the user should know about the period ("" when nothing).
+        What the user should know about the period ("" when nothing): partial orbits
+        only, a single orbit, orbits rejected.
     """
 
     success: bool
@@ -220,24 +260,38 @@ class PeriodSummary(FitResult):
     period_s: float | None = None
     stderr_s: float | None = None
     n_orbits: int = 0
+    n_consistent: int = 0
+    n_rejected: int = 0
+    partial_only: bool = False
+    particles: list = field(default_factory=list)
+    consistent: list = field(default_factory=list)
     note: str = ""
 
     def __repr__(self):
         if not self.success:
             return f"PeriodSummary(success=False, reason={self.reason!r})"
         err = "" if self.stderr_s is None else f" +- {self.stderr_s:.2g}"
-        return f"PeriodSummary(period_s={self.period_s:.5g}{err}, n_orbits={self.n_orbits}, note={self.note!r})"
+        return (f"PeriodSummary(period_s={self.period_s:.5g}{err}, n_orbits={self.n_orbits}, "
+                f"n_rejected={self.n_rejected}, note={self.note!r})")
 
 
-def summary_period(orbits):
-    """The pair's period from the periods of its orbits.
+def summary_period(orbits, *, min_fraction=0.5, n_sigma=3.0):
+    """The pair's period from the periods of its orbits, robust to false orbits.
 
     Parameters
     ----------
     orbits : DataFrame
-        :func:`ptv.analysis.orbit_periods` rows (``period_s, fraction_observed,
-        period_stderr_s`` and, when present, ``success``, ``period_stat_stderr_s``,
-        ``period_shape_stderr_s``); failed rows are ignored.
+        :func:`ptv.analysis.orbit_periods` rows: ``period_s, period_stderr_s,
+        fraction_observed`` and, when present, ``success``, ``particle``,
+        ``period_stat_stderr_s`` and ``period_shape_stderr_s`` (without these two the
+        stated error is taken as statistical). Failed rows and rows without a finite
+        positive error are ignored.
+    min_fraction : float, optional
+        Orbits seen over at least this fraction of a turn are "seen"; partial orbits
+        (less) are used only when no orbit consistent with the result is seen.
+    n_sigma : float, optional
+        An orbit is consistent with a period when it lies within ``n_sigma`` of its
+        standard error of it.
 
     Returns
     -------
@@ -245,39 +299,121 @@ def summary_period(orbits):
 
     Notes
     -----
-    The median period of the resolved orbits seen over at least half a turn: a median,
-    not an inverse-variance mean, since one mislinked track (two tracers joined) can be
-    a confident orbit of the wrong period, and would pull a weighted mean.
-
-    The error: the statistical errors of the orbits are independent; their shape errors
-    (the model error of a partly seen loop, ``period_shape_stderr_s``) are taken as
-    fully correlated, since all the loops of a pair are seen over the same part of
-    their turn: ``sqrt(sum w_i^2 s_i^2) / sum w_i`` and ``sum w_i h_i / sum w_i`` in
-    quadrature, ``w = 1 / stderr^2``, widened by ``sqrt(chi2 / dof)`` when the periods
-    scatter more than that and by 1.25 (the efficiency of a median) for three orbits
-    or more.
+    1. **Errors at the common period.** Each orbit's error is its statistical error
+       and its relative shape error (the model error of a partly seen loop, which
+       scales with the period) times the common period ``P``, in quadrature:
+       ``s_i(P) = hypot(stat_i, shape_i / T_i * P)``. Weights ``1 / s_i(P)^2`` taken
+       at each orbit's own period would favour the shorter ones (their shape error is
+       smaller in seconds) and bias the mean low.
+    2. **Consensus.** Every orbit's period is tried as ``P``, refined to the weighted
+       mean of its supporters (the orbits with ``|T_i - P| <= n_sigma s_i(P)``) until
+       they stay the same. The candidate with the most supporters wins, so that one
+       confident false "orbit" (e.g. two tracers linked into one track) cannot outvote
+       two orbits that agree; among as many, the most consistent (least chi-square
+       per degree of freedom about ``P``), then the one with more turns seen in
+       total. Then each supporter is tested against the weighted mean of the others
+       (leave one out: a confident outlier does not pull the centre it is tested
+       against) and the worst removed while beyond ``n_sigma`` of the two errors
+       combined, as long as three remain. The orbits outside are rejected.
+    3. **Estimate.** The inverse-variance weighted mean of the supporters seen over
+       ``min_fraction`` of a turn or more, or, when none is, of all the supporters
+       (partial orbits with their stated uncertainty; ``partial_only`` and the note say
+       so).
+    4. **Error.** The statistical errors of the orbits are independent; their shape
+       errors are taken as fully correlated (the loops of a pair are seen over the same
+       part of their turn): ``sqrt(sum w_i^2 s_i^2) / sum w_i`` and ``sum w_i h_i /
+       sum w_i`` in quadrature, widened by ``sqrt(chi2 / dof)`` when the periods
+       scatter more than that.
     """
-    good = orbits[orbits["success"]] if "success" in orbits else orbits
-    seen = good[good["fraction_observed"] >= 0.5]
-    if len(seen) == 0:
-        return PeriodSummary(False, "no orbit seen over half a turn")
-    period = float(np.median(seen["period_s"]))
-    return PeriodSummary(True, period_s=period, stderr_s=_median_stderr(seen), n_orbits=len(seen))
+    good = orbits[orbits["success"].to_numpy(bool)] if "success" in orbits else orbits
+    T = good["period_s"].to_numpy(float) if len(good) else np.empty(0)
+    if len(good) == 0:
+        return PeriodSummary(False, "no resolved orbit")
+    err = good["period_stderr_s"].to_numpy(float) if "period_stderr_s" in good else np.full(len(good), np.nan)
+    frac = good["fraction_observed"].to_numpy(float)
+    if "period_stat_stderr_s" in good and "period_shape_stderr_s" in good:
+        stat = good["period_stat_stderr_s"].to_numpy(float)
+        shape_rel = good["period_shape_stderr_s"].to_numpy(float) / T
+    else:
+        stat, shape_rel = err, np.zeros(len(good))
+    ids = good["particle"].to_numpy() if "particle" in good else np.arange(len(good))
+    ok = np.isfinite(T) & (T > 0) & np.isfinite(stat) & (stat >= 0) & np.isfinite(shape_rel) & np.isfinite(frac)
+    ok &= np.hypot(stat, shape_rel * T) > 0
+    if not ok.any():
+        return PeriodSummary(False, "no orbit with a finite period and standard error")
+    T, stat, shape_rel, frac, ids = T[ok], stat[ok], shape_rel[ok], frac[ok], ids[ok]
 
+    def sigma(P):
+        return np.hypot(stat, shape_rel * P)
 
-def _median_stderr(seen):
-    if "period_stderr_s" not in seen:
-        return None
-    T = seen["period_s"].to_numpy(float)
-    err = seen["period_stderr_s"].to_numpy(float)
-    stat = seen["period_stat_stderr_s"].to_numpy(float) if "period_stat_stderr_s" in seen else err
-    shape = seen["period_shape_stderr_s"].to_numpy(float) if "period_shape_stderr_s" in seen else 0 * err
-    if not np.all(np.isfinite(err) & (err > 0)):
-        return None
-    w = 1.0 / err**2
-    mean = np.sum(w * T) / np.sum(w)
-    out = float(np.hypot(np.sqrt(np.sum(w**2 * stat**2)) / np.sum(w), np.sum(w * shape) / np.sum(w)))
-    if len(T) > 1:
-        chi2 = float(np.sum(w * (T - mean) ** 2)) / (len(T) - 1)
-        out *= np.sqrt(max(chi2, 1.0))
-    return out * (1.2533 if len(T) >= 3 else 1.0)
+    def support(P):
+        return np.abs(T - P) <= n_sigma * sigma(P)
+
+    def weighted(members, P):
+        w = 1.0 / sigma(P)[members] ** 2
+        return float(np.sum(w * T[members]) / np.sum(w))
+
+    best = None
+    for P0 in np.unique(T):
+        members = support(P0)
+        if not members.any():  # pragma: no cover - an orbit always supports its own period
+            continue
+        P = P0
+        for _ in range(20):  # refine to the supporters' mean; converges in a few steps
+            P_new = weighted(members, P)
+            new = support(P_new)
+            P = P_new
+            if not new.any() or np.array_equal(new, members):
+                break
+            members = new
+        if not members.any():
+            continue
+        z2 = (T[members] - P) ** 2 / sigma(P)[members] ** 2
+        chi2 = float(np.sum(z2)) / max(int(members.sum()) - 1, 1)
+        key = (int(members.sum()), -round(chi2, 9), round(float(np.sum(frac[members])), 9))
+        if best is None or key > best[0]:
+            best = (key, members, P)
+    _, members, P = best
+    # then each supporter against the others' weighted mean (leave one out, so that a
+    # confident outlier does not pull the centre it is tested against), the worst
+    # removed while beyond n_sigma of their combined error; two that disagree are kept
+    # (neither is the outlier) and the chi-square widens the error
+    while members.sum() >= 3:
+        idx = np.flatnonzero(members)
+        z = np.empty(len(idx))
+        for n, i in enumerate(idx):
+            rest = members.copy()
+            rest[i] = False
+            P_rest = weighted(rest, P)
+            w_rest = 1.0 / sigma(P_rest)[rest] ** 2
+            z[n] = abs(T[i] - P_rest) / np.hypot(sigma(P_rest)[i], 1.0 / np.sqrt(np.sum(w_rest)))
+        if z.max() <= n_sigma:
+            break
+        members[idx[int(np.argmax(z))]] = False
+        P = weighted(members, P)
+    seen = members & (frac >= min_fraction)
+    partial_only = not seen.any()
+    used = members if partial_only else seen
+    # the estimate and its errors at the common period
+    P = weighted(used, P)
+    for _ in range(5):
+        P = weighted(used, P)
+    s = sigma(P)[used]
+    w = 1.0 / s**2
+    st, sh = stat[used], (shape_rel * P)[used]
+    stderr = float(np.hypot(np.sqrt(np.sum(w**2 * st**2)) / np.sum(w), np.sum(w * sh) / np.sum(w)))
+    if used.sum() > 1:
+        chi2 = float(np.sum(w * (T[used] - P) ** 2)) / (used.sum() - 1)
+        stderr *= np.sqrt(max(chi2, 1.0))
+    n_rejected = int(len(T) - members.sum())
+    notes = []
+    if partial_only:
+        notes.append(f"period from partial orbits only (each seen over less than {min_fraction:g} of a turn, "
+                     f"at most {frac[used].max():.2f}); its error includes their shape error")
+    if used.sum() == 1:
+        notes.append("period rests on one orbit")
+    if n_rejected:
+        notes.append(f"{n_rejected} of {len(T)} orbits rejected as outliers against the others")
+    return PeriodSummary(True, period_s=float(P), stderr_s=stderr, n_orbits=int(used.sum()),
+                         n_consistent=int(members.sum()), n_rejected=n_rejected, partial_only=partial_only,
+                         particles=ids[used].tolist(), consistent=ids[members].tolist(), note="; ".join(notes))

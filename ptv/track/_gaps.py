@@ -134,7 +134,10 @@ def _calibrate(frames, pos, vel, seg, starts, stops, horizon, radius, lo, hi, n_
     rng = np.random.default_rng(rng_seed)
     sq = np.zeros(horizon + 1)
     cnt = np.zeros(horizon + 1)
-    row_of = {(int(seg[i]), int(frames[i])): i for i in range(len(frames))}
+    # rows are sorted by fragment, then frame: one sorted key finds "fragment s at frame f"
+    span = int(frames.max() - frames.min()) + horizon + 2
+    key = seg.astype(np.int64) * span + (frames - frames.min())
+    steps = np.arange(1, horizon + 1)
     fold = seg % n_folds
     for f in range(n_folds):
         inside = (fold == f) & np.all(np.isfinite(vel), axis=1)
@@ -145,14 +148,13 @@ def _calibrate(frames, pos, vel, seg, starts, stops, horizon, radius, lo, hi, n_
         if len(cand) > n_max // n_folds:
             cand = np.sort(rng.choice(cand, n_max // n_folds, replace=False))
         field = _Field(pos[fold != f], vel[fold != f], radius, lo, hi)
-        path = _carry(field, pos[cand], vel[cand], horizon, +1)
-        for m, i in enumerate(cand):
-            s, f0, end = int(seg[i]), int(frames[i]), int(frames[stops[seg[i]] - 1])
-            for k in range(1, min(horizon, end - f0) + 1):
-                j = row_of.get((s, f0 + k))
-                if j is not None:
-                    sq[k] += 0.5 * float(np.sum((path[k, m] - pos[j]) ** 2))
-                    cnt[k] += 1
+        path = _carry(field, pos[cand], vel[cand], horizon, +1)  # (horizon + 1, m, 2)
+        want = key[cand][:, None] + steps[None, :]  # (m, horizon)
+        at = np.clip(np.searchsorted(key, want), 0, len(key) - 1)
+        found = key[at] == want
+        miss = np.sum((np.transpose(path[1:], (1, 0, 2)) - pos[at]) ** 2, axis=2)  # (m, horizon)
+        sq[1:] += 0.5 * np.sum(np.where(found, miss, 0.0), axis=0)
+        cnt[1:] += np.sum(found, axis=0)
     k = np.arange(horizon + 1, dtype=float)
     use = cnt >= 20
     if use.sum() < 3:
@@ -164,8 +166,38 @@ def _calibrate(frames, pos, vel, seg, starts, stops, horizon, radius, lo, hi, n_
     return coef, sq, cnt
 
 
+def _end_excess_variance(frames, pos, starts, stops, n_fit=8):
+    """Extra variance per coordinate of a fragment's first and last positions.
+
+    A tracer is lost where it fades, merges with a neighbour or nears a cell's rim, so
+    the last positions of a fragment (and the first of the next) are worse than the
+    ones inside it. Measured as the mean squared miss of each end predicted from the
+    ``n_fit`` samples next to it (a quadratic in the frame), less the same miss of a
+    sample inside the fragment, half of it per coordinate (0 when not worse).
+    """
+    def miss(f, p, fit, at):
+        ff = f[fit] - f[at]
+        coef = np.polyfit(ff, p[fit], 2)
+        return float(np.sum((coef[-1] - p[at]) ** 2))
+
+    ends, inner = [], []
+    for a, b in zip(starts, stops):
+        n = b - a
+        if n < 2 * n_fit + 3:
+            continue
+        f, p = frames[a:b].astype(float), pos[a:b]
+        ends.append(miss(f, p, slice(n - 1 - n_fit, n - 1), n - 1))
+        ends.append(miss(f, p, slice(1, 1 + n_fit), 0))
+        m = n // 2
+        inner.append(miss(f, p, slice(m - n_fit, m), m))
+        inner.append(miss(f, p, slice(m + 1, m + 1 + n_fit), m))
+    if len(ends) < 6:
+        return 0.0
+    return max(0.0, 0.5 * (float(np.mean(ends)) - float(np.mean(inner))))
+
+
 def close_gaps_in_flow(tracks, *, max_gap, x="x", y="y", frame="frame", id="particle", radius=0.5,
-                       gate=3.0, max_sigma=0.3, ambiguity=2.0, sigma_floor=0.0, calibration=None):
+                       gate=3.0, max_sigma=0.3, ambiguity=2.0, sigma_floor=0.0, min_length=5, calibration=None):
     """Join track fragments across gaps along the steady flow the fragments show.
 
     For tracks in a frame where the flow is steady, e.g. tracers trapped between the
@@ -199,11 +231,16 @@ def close_gaps_in_flow(tracks, *, max_gap, x="x", y="y", frame="frame", id="part
         whose prediction is less certain are not closed, since beyond about half the
         spacing of neighbouring loops the prediction cannot tell them apart.
     ambiguity : float
-        A join is refused when another candidate for the same end or start costs less
-        than ``ambiguity`` more (a likelihood ratio of ``exp(ambiguity / 2)``): a
+        A join is refused when the best set of joins without it costs less than
+        ``ambiguity`` more (a likelihood ratio of ``exp(ambiguity / 2)``, 2: e): a
         broken track costs an orbit, a wrong join makes a false one.
     sigma_floor : float
         Smallest standard error per coordinate (e.g. the localization noise).
+    min_length : int
+        Fragments of fewer samples are neither joined nor part of the field: they are
+        mostly where two tracers' images overlap (a linker, or a cut at a jump, then
+        leaves pieces of a few frames that alternate between them), their positions
+        belong to either and they carry no velocity.
     calibration : array_like, optional
         ``(s0^2, q, b^2)`` of the prediction's variance ``s0^2 + q k + b^2 k^2`` at
         ``k`` frames; None: measured on the fragments (see Notes).
@@ -213,8 +250,8 @@ def close_gaps_in_flow(tracks, *, max_gap, x="x", y="y", frame="frame", id="part
     DataFrame
         A copy of ``tracks`` (same index and row order) with ``id`` replaced by the id
         of each chain's first fragment and a column ``n_fragments``. ``attrs["gaps"]``
-        holds the calibration (``variance_coef``) and the joins made (``joins``: end id,
-        start id, frames missed, cost).
+        holds the calibration (``variance_coef``, ``end_variance``) and the joins made
+        (``joins``: end id, start id, frames missed, cost).
 
     Notes
     -----
@@ -223,9 +260,10 @@ def close_gaps_in_flow(tracks, *, max_gap, x="x", y="y", frame="frame", id="part
     out, as across a real gap) and compared with where their tracer was, for every k
     up to ``max_gap``; the mean squared miss per coordinate is fitted by ``s0^2 + q k +
     b^2 k^2`` (noise of the two positions, diffusion-like spread, a velocity error)
-    and extrapolated past the fragments' lengths. A join across a gap of g frames,
-    ends carried ``floor(g / 2)`` and ``g - floor(g / 2)`` frames, has the sum of the
-    two variances.
+    and extrapolated past the fragments' lengths. The ends of fragments, where
+    tracers are lost, add the excess variance measured by :func:`_end_excess_variance`.
+    A join across a gap of g frames, ends carried ``floor(g / 2)`` and
+    ``g - floor(g / 2)`` frames, has the sum of the two variances.
     """
     missing = [c for c in (x, y, frame, id) if c not in tracks.columns]
     if missing:
@@ -237,12 +275,16 @@ def close_gaps_in_flow(tracks, *, max_gap, x="x", y="y", frame="frame", id="part
             raise InputError(f"{name} must be positive, not {value!r}")
     max_gap = int(max_gap)
     out = tracks.copy()
-    out.attrs["gaps"] = {"variance_coef": None, "joins": []}
+    out.attrs["gaps"] = {"variance_coef": None, "end_variance": None, "joins": []}
     if len(out) == 0:
         out["n_fragments"] = pd.Series(dtype=np.int64)
         return out
     clean = out[[id, frame, x, y]].dropna(subset=[x, y])
+    clean = clean[clean.groupby(id)[frame].transform("size").to_numpy() >= max(int(min_length), 1)]
     clean = clean.sort_values([id, frame], kind="stable")
+    if len(clean) == 0:
+        out["n_fragments"] = np.ones(len(out), np.int64)
+        return out
     ids = clean[id].to_numpy()
     frames = clean[frame].to_numpy(np.int64)
     pos = clean[[x, y]].to_numpy(float)
@@ -263,8 +305,10 @@ def close_gaps_in_flow(tracks, *, max_gap, x="x", y="y", frame="frame", id="part
     joins = []
     if coef is not None and n >= 2:
         k = np.arange(max_gap + 2, dtype=float)
-        var = np.maximum(coef[0] + coef[1] * k + coef[2] * k**2, sigma_floor**2)
+        end_var = _end_excess_variance(frames, pos, starts, stops)
+        var = np.maximum(coef[0] + coef[1] * k + coef[2] * k**2, sigma_floor**2) + end_var
         out.attrs["gaps"]["variance_coef"] = [float(c) for c in coef]
+        out.attrs["gaps"]["end_variance"] = end_var
         first, last = frames[starts], frames[stops - 1]
         gap = first[None, :] - last[:, None]  # frames from end of i to start of j (1: adjacent)
         half_i = gap // 2
@@ -292,7 +336,7 @@ def close_gaps_in_flow(tracks, *, max_gap, x="x", y="y", frame="frame", id="part
             # vague, must meet more closely than a short one to win over it
             cost = chi2 + 2.0 * np.log(v_ij / (var[0] + var[1]))
             ii, jj, cost = ii[keep], jj[keep], cost[keep]
-            joins = _assign(ii, jj, cost, gate**2, ambiguity, first, last)
+            joins = _assign(ii, jj, cost, gate**2, ambiguity)
             out.attrs["gaps"]["joins"] = [(uid[i], uid[j], int(gap[i, j] - 1), float(c)) for i, j, c in joins]
     nxt = {i: j for i, j, _ in joins}
     heads = set(range(n)) - set(nxt.values())
@@ -319,15 +363,15 @@ def _end_velocity(vel, starts, stops, segs, *, last):
     return np.where(np.isfinite(v), v, 0.0)
 
 
-def _assign(ii, jj, cost, no_join, ambiguity, first, last):
+def _assign(ii, jj, cost, no_join, ambiguity):
     """One-to-one joins (end i -> start j) at least total cost; a join costs ``cost``,
     leaving an end or a start unjoined ``no_join / 2`` each, so that a lone candidate is
     taken when ``cost <= no_join``.
 
-    A join is dropped as ambiguous when a rival within ``ambiguity`` of its cost is
-    another tracer: a rival start that overlaps the chosen start's fragment in time
-    (or a rival end overlapping the chosen end's).  Rivals that do not overlap are
-    later (earlier) pieces of the same chain, reached through the joins in between.
+    A join is kept only when the best assignment without it costs at least
+    ``ambiguity`` more (a likelihood ratio of ``exp(ambiguity / 2)`` between the two
+    hypotheses): two tracers that meet where one of them was lost (where a linker
+    swaps them) are left apart unless the flow tells them apart.
     """
     if len(ii) == 0:
         return []
@@ -340,19 +384,19 @@ def _assign(ii, jj, cost, no_join, ambiguity, first, last):
     m[np.arange(ne), nb + np.arange(ne)] = 0.5 * no_join  # end left unjoined
     m[ne + np.arange(nb), np.arange(nb)] = 0.5 * no_join  # start left unjoined
     m[ne:, nb:] = 0.0
-    r, c = linear_sum_assignment(m)
+
+    def solve(mat):
+        r, c = linear_sum_assignment(mat)
+        return r, c, float(mat[r, c].sum())
+
+    r, c, best = solve(m)
     out = []
     for a, b in zip(r, c):
         if not (a < ne and b < nb and m[a, b] < big):
             continue
-        i, j, cab = int(ends[a]), int(begs[b]), float(m[a, b])
-        close_b = np.flatnonzero(m[a, :nb] < cab + ambiguity)
-        rivals_b = begs[close_b[close_b != b]]
-        close_a = np.flatnonzero(m[:ne, b] < cab + ambiguity)
-        rivals_a = ends[close_a[close_a != a]]
-        overlap_b = (first[rivals_b] <= last[j]) & (last[rivals_b] >= first[j])
-        overlap_a = (first[rivals_a] <= last[i]) & (last[rivals_a] >= first[i])
-        if overlap_b.any() or overlap_a.any():
+        alt = m.copy()
+        alt[a, b] = big
+        if solve(alt)[2] - best < ambiguity:
             continue
-        out.append((i, j, cab))
+        out.append((int(ends[a]), int(begs[b]), float(m[a, b])))
     return out

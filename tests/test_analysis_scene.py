@@ -1,0 +1,103 @@
+"""Scene-level analyses (ptv.analysis.pair_analysis, summary_period) on tracks with known answers."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from _orbit_scenes import broken_orbits, distractors
+from ptv.analysis import pair_analysis, summary_period
+from ptv.analysis._orbits_core import _shape_error
+
+
+def _orbits(periods, fractions, stat_rel=0.01, stat_s=None):
+    """orbit_periods-like rows whose errors are the fit's: a statistical part (relative,
+    or ``stat_s`` seconds) and the shape error of a partly seen loop at its fraction
+    observed."""
+    T, f = np.asarray(periods, float), np.asarray(fractions, float)
+    shape = _shape_error(f) * T
+    stat = stat_rel * T if stat_s is None else np.full(T.shape, stat_s)
+    return pd.DataFrame({"particle": np.arange(len(T)), "period_s": T, "fraction_observed": f, "success": True,
+                         "period_stderr_s": np.hypot(stat, shape), "period_stat_stderr_s": stat,
+                         "period_shape_stderr_s": shape})
+
+
+def test_a_confident_false_orbit_does_not_outvote_two_that_agree():
+    # the issue's d = 10 um case: a false "orbit" of 18.3 ms seen over 0.55 of a turn,
+    # two orbits of 49.8 and 52.0 ms each seen over 0.45 (truth 51.1 ms)
+    res = summary_period(_orbits([0.0183, 0.0498, 0.0520], [0.55, 0.45, 0.45]))
+    assert res and res.n_orbits == 2 and res.n_rejected == 1 and res.partial_only
+    # the two periods weighted alike (equal fractions): their mean, 50.9 ms (-0.4%)
+    assert res.period_s == pytest.approx(0.0509, rel=1e-3)
+    assert res.period_s == pytest.approx(0.0511, rel=0.05)
+    assert "partial orbits only" in res.note and "1 of 3 orbits rejected" in res.note
+    # the error: the shape error at 0.45 of a turn (11%) dominates, fully correlated
+    assert res.stderr_s == pytest.approx(np.hypot(0.01 / np.sqrt(2), _shape_error(0.45)) * res.period_s, rel=0.02)
+    assert sorted(res.particles) == [1, 2]
+
+
+def test_partial_orbits_are_set_aside_when_seen_ones_agree():
+    # a full orbit and a 0.8 one at 50 ms, a consistent partial one at 53 ms (0.4 of a
+    # turn): the partial one supports the result but is not averaged in
+    res = summary_period(_orbits([0.0500, 0.0503, 0.0530], [1.1, 0.8, 0.4]))
+    assert res.n_orbits == 2 and res.n_consistent == 3 and res.n_rejected == 0 and not res.partial_only
+    assert res.note == "" and 0.0500 <= res.period_s <= 0.0503
+
+
+def test_weights_are_taken_at_the_common_period():
+    # two orbits seen over the same fraction: equal relative errors, so equal weights
+    # (weights at each orbit's own period would favour the shorter one)
+    res = summary_period(_orbits([0.046, 0.050], [0.6, 0.6], stat_s=0.0005))
+    assert res.period_s == pytest.approx(0.048, rel=1e-9)
+    # better-seen orbits weigh more: 0.8 of a turn (5% shape error) against 0.5 (10%):
+    # w = 1 / (0.5 ms^2 + (h P)^2) at the result P itself
+    res = summary_period(_orbits([0.046, 0.050], [0.8, 0.5], stat_s=0.0005))
+    P = res.period_s
+    w = 1 / (0.0005**2 + (np.array([0.05, 0.10]) * P) ** 2)
+    assert P == pytest.approx(np.sum(w * [0.046, 0.050]) / np.sum(w), rel=1e-6)
+    assert 0.046 < P < 0.047
+
+
+def test_one_orbit_and_none():
+    res = summary_period(_orbits([0.040], [0.7]))
+    assert res.period_s == pytest.approx(0.040) and res.n_orbits == 1 and "one orbit" in res.note
+    none = summary_period(_orbits([0.040], [0.7]).assign(success=False))
+    assert not none and none.period_s is None and none.n_orbits == 0 and none.reason
+    assert not summary_period(_orbits([], []))
+    # rows without a usable error are ignored, not trusted
+    assert not summary_period(_orbits([0.040], [0.7]).assign(period_stat_stderr_s=np.nan))
+
+
+def test_two_orbits_that_disagree_keep_the_better_seen():
+    # 40 ms over 0.9 of a turn against 60 ms over 0.6: not within 3 errors of each
+    # other; the one seen longer wins and the note says one was rejected
+    res = summary_period(_orbits([0.040, 0.060], [0.9, 0.6]))
+    assert res.period_s == pytest.approx(0.040) and res.n_rejected == 1 and "rejected" in res.note
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_period_of_a_pair_from_short_broken_tracks(seed):
+    # 8 trapped tracers (51 ms, nested loops) seen in fragments of 20-90 frames (at most
+    # a fifth of a turn) with gaps of 3-60 frames and 0.03 um of noise, over 540 frames
+    # (1.06 turns), with a false 18.3 ms arc and three passing tracers
+    rng = np.random.default_rng(seed)
+    tracks, _ = broken_orbits(rng, period_s=0.051)
+    false_arc = int(tracks["particle"].max() + 1)
+    tracks = pd.concat([tracks, distractors(rng, false_arc)], ignore_index=True)
+    out = pair_analysis(tracks, 10.0)
+    res = out["period"]
+    # the issue's goal: 5 % from the orbits seen. Measured: -0.05%, -0.02%, -0.01%
+    # (seeds 1-3), each on 8 joined orbits seen over 0.38-1.16 of a turn (uniform-phase
+    # ellipses: the one-harmonic fit is exact, so the error is the noise's)
+    assert res.period_s == pytest.approx(0.051, rel=0.05), out["orbits"].to_string()
+    assert res.n_orbits >= 3 and not res.partial_only
+    assert abs(res.period_s - 0.051) < 3 * res.stderr_s
+    # the false arc is a resolved "orbit" (17.6-18.6 ms over 0.55 of a turn), rejected
+    # as an outlier and marked so in the orbits table
+    orbits = out["orbits"].set_index("particle")
+    assert not orbits.loc[false_arc, "success"] and orbits.loc[false_arc, "reason"].startswith("outlier")
+    assert false_arc not in res.particles and res.n_rejected >= 1
+    # the table's successful orbits are those the period is consistent with
+    assert sorted(orbits.index[orbits["success"]]) == sorted(res.consistent)
+    assert summary_period(out["orbits"]).period_s == pytest.approx(res.period_s)
+    # the passing tracers are not trapped
+    assert not out["trapped"].set_index("particle").loc[[false_arc + 1, false_arc + 2, false_arc + 3], "trapped"].any()
