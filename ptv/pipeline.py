@@ -51,7 +51,8 @@ class Analysis:
         What ``summary.json`` holds (keys fixed in DESIGN.md, plus diagnostics).
     results : dict
         Analysis objects by name (``sigmoid`` DataFrame, ``orbits`` DataFrame,
-        ``period_law`` fit, ``flow_map``, ``reversal``), for notebooks.
+        ``period`` PeriodSummary, ``period_law`` fit, ``flow_map``, ``reversal``), for
+        notebooks.
     """
 
     cells: pd.DataFrame
@@ -302,7 +303,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         results.update(orbit_res)
         good = orbit_res["orbits"][orbit_res["orbits"]["success"]]
         orbits_list = good[["particle", "period_s", "fraction_observed"]].to_dict("records")
-        combined = orbit_res.pop("period")
+        combined = orbit_res["period"]
         period, period_err = combined.period_s, combined.stderr_s
         n_orbits_used, period_note = combined.n_orbits, combined.note or None
         for o in orbits_list:  # which orbits the period rests on
