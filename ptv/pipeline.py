@@ -271,6 +271,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     v_rbc = float(np.mean([c["v_mm_s"] for c in cell_summary])) if cell_summary else None
     d_rbc = cell_stage.gap_um() if cell_stage and len(cell_summary) >= 2 else None
     orbits_list, period, period_err, n_orbits_used, period_note = [], None, None, 0, None
+    period_warnings = []
     if len(cell_summary) >= 1 and len(tracks):
         results.update(single_cell_analysis(tracks, cell_summary, fps=acq.fps, um_per_px=acq.um_per_px))
     if "pair" in tracks and (tracks["pair"] >= 0).any():
@@ -285,6 +286,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
             o["used"] = o["particle"] in combined.particles
         if combined.note:
             notes.append(combined.note)
+        if combined and (combined.partial_only or combined.n_orbits == 1):  # uncertain: on the one-line output
+            period_warnings.append(f"period {1e3 * period:.3g} ms uncertain: {combined.note}")
     elif len(cell_summary) >= 2:
         notes.append("two cells but no tracers between them: no orbit analysis")
     timings["analysis_s"] = time.perf_counter() - t0
@@ -317,7 +320,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "processes": n_proc,
         "scene": "pair" if len(cell_summary) >= 2 else ("single cell" if cell_summary else "no cells"),
         "walls_px": cell_stage.walls_summary(video.frame_shape[1], acq.flow_direction) if cell_stage else None,
-        "warnings": list(cell_stage.warnings) if cell_stage else [],
+        "warnings": (list(cell_stage.warnings) if cell_stage else []) + period_warnings,
         "notes": notes,
         "timings_s": timings,
         "acquisition": {**acq.to_dict(), "sources": dict(acq.sources)},
