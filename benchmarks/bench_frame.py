@@ -8,9 +8,9 @@ warm-up pass that compiles the numba kernels):
 - ``estimate_background`` on all the frames (once per video: ms per call);
 - ``detect_cells`` (with walls, as ``ptv.analyze_video`` calls it);
 - the near-label image the pipeline builds from the labels (label of the cell within
-  2 px; ``ptv.detect._cells.near_labels`` where it exists, else the pipeline's
+  2 px; ``ptv.detect.cells.near_labels`` where it exists, else the pipeline's
   full-frame ``distance_transform_edt``);
-- where the package has them, ``ptv.detect._cells.detect_cells_block`` (with the
+- where the package has them, ``ptv.detect.cells.detect_cells_block`` (with the
   near labels) and ``ptv.detect._locate.locate_block`` on blocks of 64 frames, as the
   pipeline could call them (mean ms per frame of both together);
 - ``locate_tracers`` as the pipeline calls it (the channel 1 px inside the walls as
@@ -57,7 +57,7 @@ def t_cells(f, i):
 
 
 try:
-    from ptv.detect._cells import near_labels
+    from ptv.detect.cells import near_labels
 except ImportError:  # an older ptv: the pipeline's full-frame transform
     near_labels = None
 
@@ -86,7 +86,7 @@ for rep in range(2):  # first pass warms up (numba caches, lru caches)
         ncell += len(cells); nspot += len(a)
 # the pipeline's per-block calls, where this ptv has them: cells + near labels, tracers
 try:
-    from ptv.detect._cells import detect_cells_block
+    from ptv.detect.cells import detect_cells_block
     from ptv.detect._locate import locate_block
 except ImportError:
     detect_cells_block = None

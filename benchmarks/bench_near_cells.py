@@ -37,7 +37,7 @@ from scipy import ndimage, spatial
 
 import ptv
 from ptv.detect import detect_cells_block, locate_block
-from ptv.detect._cells import BODY_PX
+from ptv.detect.cells import BODY_PX
 from ptv.io import read_sidecar
 from ptv.synth import CellSpec
 from ptv.synth._cells import cell_sdf

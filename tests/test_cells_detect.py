@@ -13,7 +13,7 @@ import pytest
 from scipy import ndimage
 
 from ptv.detect._background import Background, ChannelScaleWarning, estimate_background, find_walls
-from ptv.detect._cells import cell_mask, detect_cells
+from ptv.detect.cells import cell_mask, detect_cells
 
 OS = 5  # oversampling of the drawings
 ROWS, COLS = 64, 200
@@ -392,7 +392,8 @@ def test_compiled_kernels_match_scipy():
     # walks: no two samples are equal, so no tie can be resolved differently).
     from scipy import signal
 
-    from ptv.detect._cells import _band_profile, _find_peaks, _mirror_asymmetry
+    from ptv.detect.cells.axial import _band_profile, _find_peaks
+    from ptv.detect.cells.measure import _mirror_asymmetry
 
     rng = np.random.default_rng(16)
     img = rng.random((40, 60)).astype(np.float32)

@@ -1,6 +1,6 @@
 """The compiled steps of the cell segmentation against their definitions.
 
-Each fast path of ``ptv.detect._cells`` replaces numpy, scipy or OpenCV calls; here it
+Each fast path of ``ptv.detect.cells`` replaces numpy, scipy or OpenCV calls; here it
 is compared with those calls (or with the definition in the docstring) on random
 inputs, bit for bit: the segmentation's output must not change with its speed.
 """
@@ -12,20 +12,11 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from ptv.detect._cells import (
-    _NO_WORDS,
-    _axis_edges,
-    _axis_python,
-    _band_profile,
-    _big_components,
-    _flatfield,
-    _gain,
-    _median,
-    _near_from_parts,
-    _threshold,
-    cell_bodies,
-    near_labels,
-)
+from ptv.detect.cells import cell_bodies, near_labels
+from ptv.detect.cells.axial import _axis_edges, _band_profile
+from ptv.detect.cells.masks import _near_from_parts
+from ptv.detect.cells.measure import _axis_python
+from ptv.detect.cells.segment import _NO_WORDS, _big_components, _flatfield, _gain, _median, _threshold
 
 
 def _blobs(rng, shape, n, *, rmax=9.0):
@@ -214,7 +205,7 @@ def test_cusp_model_compiled_is_numpy_and_scipys():
     # the dimple's blurred cusp (gaussian_filter1d, mode "nearest", then np.interp),
     # bit for bit: its least-squares fit must take the same steps; the kink on a
     # sample of the fine grid too (sqrt of an exact 0)
-    from ptv.detect._cells import _cusp_model, _cusp_model_numpy, _gauss_weights
+    from ptv.detect.cells.dimple import _cusp_model, _cusp_model_numpy, _gauss_weights
 
     rng = np.random.default_rng(7)
     for t in range(400):
@@ -230,7 +221,7 @@ def test_cusp_model_compiled_is_numpy_and_scipys():
 def test_bilinear_pair_is_map_coordinates_order_1_nearest():
     # the gradient read at an edge point: bilinear, clamped to the patch (float
     # rounding only: a sum of four products in another order, 1e-15 on values ~1)
-    from ptv.detect._cells import _bilinear2
+    from ptv.detect.cells.measure import _bilinear2
 
     rng = np.random.default_rng(8)
     for _ in range(300):
@@ -251,7 +242,7 @@ def test_blocks_segmented_in_threads_equal_one_by_one():
 
     import ptv
     from ptv.detect import estimate_background, find_walls
-    from ptv.detect._cells import detect_cells_block
+    from ptv.detect.cells import detect_cells_block
 
     path = Path(__file__).resolve().parents[1] / "sample_videos" / "cluster.avi"
     if not path.exists():

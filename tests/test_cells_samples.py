@@ -67,7 +67,7 @@ def test_flow_towards_minus_x_on_the_mirrored_cluster():
     # finish_tracks with flow_direction="-x" must find the same noses, dimples and gap
     # as on the original (the goals: 0.5 px, 0.3 um).
     from ptv.detect import estimate_background, find_walls
-    from ptv.detect._cells import detect_cells_block
+    from ptv.detect.cells import detect_cells_block
     from ptv.track import cell_edge_errors
     from ptv.track._cells import finish_tracks
 

@@ -16,7 +16,7 @@ from scipy import ndimage, spatial
 
 from ptv.detect import find_walls, locate_block
 from ptv.detect._background import Background
-from ptv.detect._cells import BODY_PX, cell_bodies, detect_cells_block, near_labels
+from ptv.detect.cells import BODY_PX, cell_bodies, detect_cells_block, near_labels
 from ptv.pipeline import _CellStage, _on_accepted_cell
 
 OS = 5

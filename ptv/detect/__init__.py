@@ -9,7 +9,7 @@ pipeline streams), :func:`iter_detect_cells` (streaming), :func:`cell_mask` and
 """
 
 from ._background import Background, BackgroundWarning, ChannelScaleWarning, ChannelWalls, estimate_background, find_walls
-from ._cells import cell_mask, detect_cells, detect_cells_block, iter_detect_cells, near_labels
+from .cells import cell_mask, detect_cells, detect_cells_block, iter_detect_cells, near_labels
 from ._locate import locate_block, locate_many, locate_tracers
 
 __all__ = [

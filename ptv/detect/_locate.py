@@ -1145,7 +1145,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         Index of the first frame.
     sigma : float, optional
     near : (T, M, N) int ndarray, optional
-        A label image per frame (e.g. from ``ptv.detect._cells.detect_cells_block``):
+        A label image per frame (e.g. from ``ptv.detect.cells.detect_cells_block``):
         adds the column ``near_label``, its value at each spot's nearest pixel.
     **options
         Other options of :func:`locate_tracers` (not ``frame``).

@@ -1,7 +1,7 @@
 """Cell tracks: ids over frames, speed v_RBC, shape class, and the gap d_RBC of a pair.
 
 Array core, DataFrame shell (like trackpy): the per-frame tables of
-:func:`ptv.detect._cells.detect_cells` are linked into tracks (column ``cell``),
+:func:`ptv.detect.cells.detect_cells` are linked into tracks (column ``cell``),
 each track gets a robust speed and a shape class, and consecutive cells of a train
 give the interior gap per frame.  :func:`track_cells` runs everything on a Video in
 one streaming pass (plus a sparse read of at most 200 frames for the background).
@@ -374,7 +374,7 @@ def _dimple_depth(good, sgn, length):
     bottom of the dimple out of the noise; :func:`ptv.detect.dimple_position` then
     finds it.  NaN when it does not stand out (a convex cell).
     """
-    from ptv.detect._cells import dimple_position
+    from ptv.detect.cells import dimple_position
 
     if not np.isfinite(length) or length < 10:
         return float("nan")
@@ -587,7 +587,7 @@ def track_cells(video, *, background=None, walls=None, n_background=200, chunk_s
         With no cells in the video, empty tables (not an error).
     """
     from ptv.detect._background import estimate_background, find_walls
-    from ptv.detect._cells import iter_detect_cells
+    from ptv.detect.cells import iter_detect_cells
 
     if len(video) == 0:
         raise InputError("the video has no frames")
@@ -609,7 +609,7 @@ def track_cells(video, *, background=None, walls=None, n_background=200, chunk_s
 
         frames = _progress(frames, total=len(video), desc="cells")
     tables = [t for _, _, t, _ in frames if len(t)]
-    from ptv.detect._cells import _empty_table
+    from ptv.detect.cells.detect import _empty_table
 
     det = pd.concat(tables, ignore_index=True) if tables else _empty_table()
     return finish_tracks(det, um_per_px=um, fps=fps, flow_direction=direction, max_disp_px=max_disp_px,

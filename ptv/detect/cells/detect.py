@@ -1,0 +1,370 @@
+"""Segmentation of red blood cells in one frame, and their nose and rear on the axis.
+
+Pure numerics: a frame and a :class:`~ptv.detect._background.Background` in, a
+table (one row per cell) and a label image out.
+
+Method, per frame:
+
+1. Flat-field: the frame is divided by its median ratio to the background inside
+   the channel (this removes illumination flicker), and turned into the contrast
+   ``c = (B - I) / B`` (positive where the frame is darker than the background) and
+   the noise-normalized residual ``z = (B - I) / sigma``.
+2. Threshold: the residual, smoothed by a Gaussian of ``smooth_px``, is compared
+   with ``threshold`` times its own noise (the smoothed white noise of unit variance
+   has the standard deviation ``1 / (2 sqrt(pi) smooth_px)``).  ``polarity`` picks
+   dark cells, bright cells, or both (``|z|``: a dark rim with a bright halo).
+3. Morphology: an opening (3 x 3) removes single-pixel noise, holes are filled,
+   components smaller than ``min_area_px`` (tracers, noise) are dropped, and only
+   the channel (between the walls, 2 px beyond them) is searched.
+4. Per cell: the centroid of the mask, its area, the rows it spans (``extent_y``),
+   its mirror asymmetry about the channel axis, the offset of the centroid from the
+   axis and the skew of its second moments; and along the channel axis (the row
+   midway between the walls, which DESIGN's nose, rear and d_RBC are defined on;
+   without walls, the line through the centroid parallel to the image rows) the
+   contrast profile, averaged over ``2 band_px + 1`` rows, which gives the edges
+   (NaN, and ``n_rims`` 0, for a cell that does not cross the axis):
+
+   * ``nose_x``: the outer edge of the cell downstream, ``tail_x`` upstream: the
+     centre of the dark rim line at the outline (Gaussian vertex of the outermost
+     profile maximum, corrected for the pull of the body contrast that starts there,
+     see ``_rim_shift``, which also corrects for a line that crosses the outline
+     obliquely, as the axis crosses an off-axis slipper), or, where the edge has no
+     rim line, the crossing of half the contrast of the adjoining plateau;
+   * ``rear_x``: the rear surface on the axis, here the rear outline
+     (``tail_x``).  A cup-shaped cell (croissant) seen from above has its rear
+     surface on the axis at the bottom of the dimple, inside the outline, where the
+     body contrast stops rising steeply: too faint to see in one frame, it is found
+     by :func:`dimple_position` on the mean of the profiles of a track (kept in the
+     ``profile`` column: the contrast along the axis over 7 rows, one sample per
+     column from ``profile_x0``), and :mod:`ptv.track` replaces ``rear_x``.
+
+Edges cut by the image border are NaN and the cell is ``partial``.
+
+Touching cells (a pair with a small gap) form one component.  Its axis line then
+crosses more than two strong rim lines; the component is cut across the axis between
+them (at the weakest contrast between the rims of neighbouring cells, or on the rim
+they share when their outlines touch), each part is measured as a cell, and the rows
+say ``split``.  A component that could not be split keeps ``n_rims`` > 2, which the
+track stage flags as merged.
+"""
+
+import math
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from ptv.errors import InputError
+
+from .masks import BODY_PX, _near_from_parts
+from .measure import _measure, _split_columns
+from .segment import (_NO_WORDS, _SQUARE3, _Buffers, _all_true, _background_arrays, _big_components, _channel,
+                      _flatfield, _gain, _threshold)
+
+__all__ = ["detect_cells", "detect_cells_block", "iter_detect_cells", "CELL_COLUMNS"]
+
+CELL_COLUMNS = ("frame", "x", "y", "nose_x", "rear_x", "tail_x", "area", "extent_y", "asymmetry",
+                "offset_y", "skew_deg", "contrast", "partial", "n_rims", "split", "label", "profile_x0",
+                "profile", "profile_noise")
+
+_POLARITIES = ("dark", "bright", "both")
+
+
+def _empty_table():
+    cols = {c: pd.Series(dtype=float) for c in CELL_COLUMNS}
+    for c in ("frame", "area", "extent_y", "n_rims", "label"):
+        cols[c] = pd.Series(dtype=np.int64)
+    cols["partial"] = pd.Series(dtype=bool)
+    cols["split"] = pd.Series(dtype=bool)
+    cols["profile"] = pd.Series(dtype=object)
+    return pd.DataFrame(cols)
+
+
+def detect_cells(frame, background, walls=None, *, frame_index=0, polarity="both", threshold=5.0,
+                 smooth_px=1.0, min_area_px=None, um_per_px=None, band_px=1, flow_direction="+x",
+                 saturation=None):
+    """Segment the cells of one frame and measure them.
+
+    Parameters
+    ----------
+    frame : (M, N) array_like
+        One greyscale frame (any dtype).
+    background : Background
+        From :func:`estimate_background` for the same video.
+    walls : ChannelWalls, optional
+        From :func:`find_walls`; without it (or when it is falsy) the whole image is
+        the channel and its axis is the middle row.
+    frame_index : int
+        Written to the ``frame`` column.
+    polarity : {"both", "dark", "bright"}
+        Cells darker, brighter, or either (``|residual|``) than the background.
+    threshold : float
+        Detection threshold in units of the smoothed residual's noise.
+    smooth_px : float
+        Gaussian smoothing of the residual before thresholding (px).
+    min_area_px : float, optional
+        Smallest cell (px).  Default: 6 um^2 with ``um_per_px``, else 100 px (a
+        250 nm tracer's spot covers 20-70 px above the threshold; a cell 600-900 px).
+    um_per_px : float, optional
+        Pixel size, for the default ``min_area_px``.
+    band_px : int
+        The axial profile averages ``2 band_px + 1`` rows about the channel axis.
+    flow_direction : {"+x", "-x"}
+        Downstream direction: the nose is the downstream edge.
+    saturation : float, optional
+        Value of a clipped pixel (default: the dtype's maximum for integer frames).
+        A frame with more than half of its channel pixels clipped yields no cells.
+
+    Returns
+    -------
+    cells : DataFrame
+        One row per cell (``CELL_COLUMNS``); positions in px (x = column, y = row):
+
+        ``x, y``: mask centroid; ``nose_x, tail_x``: downstream and upstream outer
+        edges on the channel axis (with ``walls``; without them on the row through
+        the centroid; NaN where the axis misses the cell); ``rear_x``: rear surface
+        on the axis (the outline here, see the module notes); ``area`` (px, the thresholded mask,
+        which includes the rim's outer flank), ``extent_y`` (rows spanned, px);
+        ``asymmetry``: ``sum|c(y) - c(y')| / sum(c(y) + c(y'))`` over the cell with
+        ``y'`` the mirror row about the channel axis (0 for a mirror-symmetric cell,
+        1 for one entirely on one side); ``offset_y``: centroid minus axis row (px);
+        ``skew_deg``: rotation of the mask's principal axes from x and y (degrees,
+        0 for a mirror-symmetric cell); ``contrast``: mean ``(B - I) / B`` in the
+        mask; ``partial``: the cell touches the left or right image border (its
+        cut edge is NaN); ``n_rims``: strong rim lines on the axis line (2 for one
+        cell, 3-4 when two cells overlap or touch); ``split``: cut out of a
+        component of touching cells; ``label``: its value in ``labels``;
+        ``profile_x0, profile, profile_noise``: the axial contrast profile (7
+        rows), its first column and the noise of one sample.
+    labels : (M, N) int32 ndarray
+        0 for the background, ``label`` inside each cell.
+
+    Notes
+    -----
+    Frames with more than half of the channel clipped give an empty table.
+    """
+    rows, _, labels = _detect(frame, background, walls, frame_index=frame_index, polarity=polarity,
+                           threshold=threshold, smooth_px=smooth_px, min_area_px=min_area_px,
+                           um_per_px=um_per_px, band_px=band_px, flow_direction=flow_direction,
+                           saturation=saturation)
+    return _table(rows), labels
+
+
+def detect_cells_block(frames, background, walls=None, *, start=0, margin_px=None, body_px=BODY_PX, **options):
+    """:func:`detect_cells` on a block of frames: one table, a stack of label images.
+
+    The same cells and labels as :func:`detect_cells` frame by frame (``frame`` =
+    ``start + k``), without a DataFrame per frame; with ``margin_px`` also the
+    near-label images of :func:`near_labels`.
+
+    Parameters
+    ----------
+    frames : (T, M, N) array_like
+        Consecutive frames.
+    background, walls
+        As for :func:`detect_cells`.
+    start : int
+        Index of the first frame (the ``frame`` column).
+    margin_px : float, optional
+        Also return ``near_labels(labels[k], margin_px, body_px=body_px)`` for every
+        frame.
+    body_px : float
+        For the near-label images only: the radius (px) of the disc that opens each
+        cell's mask first, so that the margin follows the cell's body and not the
+        bumps grown by tracers touching it (:func:`cell_bodies`).  The labels and the
+        cells' measurements are not changed.
+    **options
+        Passed to :func:`detect_cells` (not ``frame_index``).
+
+    Returns
+    -------
+    cells : DataFrame
+        ``CELL_COLUMNS``, the rows of all the frames in order.
+    labels : (T, M, N) int32 ndarray
+    near : (T, M, N) int32 ndarray or None
+        None without ``margin_px``.
+    """
+    if "frame_index" in options:
+        raise InputError("detect_cells_block numbers the frames from start: frame_index is not an option")
+    block = np.asarray(frames)
+    if block.ndim != 3:
+        raise InputError(f"a block of frames must be 3-D (T, M, N), not of shape {block.shape}")
+    # the label images are written in place, cell pixels only (a frame's worth of zeros
+    # copied per frame was a tenth of the stage)
+    labels = np.zeros(block.shape, np.int32)
+    near = np.zeros(block.shape, np.int32) if margin_px is not None else None
+    rows = []
+    work = _Buffers()  # the per-frame scratch images, allocated once per block
+    for k in range(block.shape[0]):
+        r, parts, _ = _detect(block[k], background, walls, frame_index=int(start) + k, out=labels[k], work=work,
+                              **options)
+        rows.extend(r)
+        if near is not None and r:
+            _near_from_parts(parts, margin_px, body_px, near[k])
+    return _table(rows), labels, near
+
+
+def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", threshold=5.0,
+            smooth_px=1.0, min_area_px=None, um_per_px=None, band_px=1, flow_direction="+x",
+            saturation=None, out=None, work=None):
+    """Body of :func:`detect_cells`: the rows (dicts), the cells' pixels and the label image.
+
+    ``parts``: ``(label, rows, columns)`` of each cell's pixels.  The label image is
+    written into ``out`` (zeros, the frame's shape) when given, else into a new one.
+    ``work``: the :class:`_Buffers` of the scratch images (reused across the frames of
+    a block; nothing in the results refers to them).
+    """
+    work = _Buffers() if work is None else work
+    if polarity not in _POLARITIES:
+        raise InputError(f"polarity must be one of {_POLARITIES}, not {polarity!r}")
+    if flow_direction not in ("+x", "-x"):
+        raise InputError(f"flow_direction must be '+x' or '-x', not {flow_direction!r}")
+    raw = np.asarray(frame)
+    if raw.ndim != 2:
+        raise InputError(f"a frame must be a 2-D image, not of shape {raw.shape}")
+    if raw.shape != background.shape:
+        raise InputError(f"frame shape {raw.shape} differs from the background's {background.shape}")
+    rows, cols = raw.shape
+    down = 1 if flow_direction == "+x" else -1
+    integer = np.issubdtype(raw.dtype, np.integer)
+    if saturation is None and integer:
+        saturation = np.iinfo(raw.dtype).max
+    bg, sig_c, sig_z, (bg_finite, sig_c_finite) = _background_arrays(background)
+    if walls is not None and walls:
+        inside, band = _channel(walls, raw.shape)
+        tilt = walls.tilt
+        axis_y = walls.axis_y
+    else:
+        inside, band = None, (0, rows)
+        tilt = 0.0
+
+        def axis_y(x):
+            return np.full(np.shape(x), (rows - 1) / 2.0)
+    labels = np.zeros(raw.shape, np.int32) if out is None else out
+    if band[1] <= band[0]:
+        return [], [], labels
+    # Only the rows of the channel (2 px beyond the walls) can hold a cell: the
+    # per-pixel work is done on them, plus enough rows for the smoothing to see the
+    # same neighbourhood as on the whole frame (below, ``pad``).
+    b0, b1 = band
+    gain = _gain(raw[b0:b1], bg[b0:b1], inside[b0:b1] if inside is not None else None, saturation, integer,
+                 bg_finite)
+    if not gain > 0:  # also NaN: more than half of the channel clipped, or no usable pixel
+        return [], [], labels
+    pad = int(math.ceil(4.0 * smooth_px)) + 2 if smooth_px > 0 else 1
+    p0, p1 = max(b0 - pad, 0), min(b1 + pad, rows)
+    # The flat-fielded contrast (B - I) / B and the residual (B - I) / sigma of the
+    # rows p0:p1 (its sign by the polarity) in one compiled pass, with numpy's dtypes
+    # and roundings (float32 frame / float32 gain; the arrays' own promotions).
+    contrast = work.get("contrast", raw.shape, np.float32)
+    z = work.get("z", (p1 - p0, cols), np.result_type(np.float32, sig_z.dtype))
+    _flatfield(raw, bg, sig_z, np.float32(gain), p0, p1, _POLARITIES.index(polarity), contrast, z)
+    # OpenCV's separable filters, morphology, flood fill and labelling are several
+    # times faster than scipy.ndimage's here.
+    if smooth_px > 0:
+        zs = cv2.GaussianBlur(z if z.dtype == np.float32 else z.astype(np.float32), (0, 0), smooth_px,
+                              dst=work.get("zs", z.shape, np.float32), borderType=cv2.BORDER_REFLECT)
+    else:
+        zs = z
+    zs_noise = 1.0 / (2.0 * math.sqrt(math.pi) * smooth_px) if smooth_px > 0 else 1.0
+    thr = threshold * zs_noise
+    # the comparison in numpy's type for ``zs > thr`` (a Python float takes zs's dtype)
+    thr = np.result_type(zs, thr).type(thr)
+    mask = work.get("mask", zs.shape, np.uint8)
+    _threshold(zs, thr, inside[p0:p1] if inside is not None else _all_true(zs.shape), mask)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _SQUARE3, dst=work.get("opened", mask.shape, np.uint8))
+    if min_area_px is None:
+        min_area_px = 6.0 / um_per_px**2 if um_per_px else 100.0
+    # the components big enough to be cells once their holes are filled, in raster
+    # order of their first pixel (as ndimage.label numbers them), each one's pixels in
+    # raster order
+    words = mask.view(np.uint64) if mask.shape[1] % 8 == 0 and mask.flags.c_contiguous else _NO_WORDS
+    yy_all, xx_all, offs = _big_components(mask, words, float(min_area_px), True)
+    if offs.size == 1:
+        return [], [], labels
+    comps = [(yy_all[offs[q]:offs[q + 1]], xx_all[offs[q]:offs[q + 1]]) for q in range(offs.size - 1)]
+    # Profiles of the cells' contrast use the polarity's sign (bright cells: -c).
+    signed = contrast if polarity != "bright" else np.negative(contrast, out=contrast)
+    geom = dict(signed=signed, sig_c=sig_c, axis_y=axis_y, tilt=tilt, band_px=band_px, down=down, cols=cols,
+                on_axis=inside is not None, noise_finite=sig_c_finite)
+    res = []
+    parts_out = []
+    next_label = 1
+    for yy, xx in comps:
+        yy = yy + p0
+        parts = [(yy, xx)]
+        whole = _measure(yy, xx, **geom)
+        cuts, shared = _split_columns(whole) if whole["n_rims"] >= 3 else ([], False)
+        clips = [(-np.inf, np.inf)]
+        if cuts:
+            edges = [-np.inf, *cuts, np.inf]
+            # A shared rim belongs to both cells: their profiles keep 3 px beyond the cut.
+            slack = 3.0 if shared else 0.0
+            parts, clips = [], []
+            for lo, hi in zip(edges[:-1], edges[1:]):
+                sel = (xx >= lo) & (xx < hi)
+                if sel.sum() >= 0.25 * min_area_px:
+                    parts.append((yy[sel], xx[sel]))
+                    clips.append((lo - slack, hi + slack))
+        for (pyy, pxx), clip in zip(parts, clips):
+            r = whole if len(parts) == 1 else _measure(pyy, pxx, clip=clip, **geom)
+            labels[pyy, pxx] = next_label
+            r.update(frame=int(frame_index), label=next_label, split=len(parts) > 1)
+            parts_out.append((next_label, pyy, pxx))
+            next_label += 1
+            res.append(r)
+    return res, parts_out, labels
+
+
+_INT_COLUMNS = frozenset(("frame", "area", "extent_y", "n_rims", "label"))
+_BOOL_COLUMNS = frozenset(("partial", "split"))
+
+
+def _table(rows):
+    """The cells' DataFrame from their dicts (typed column arrays: cheaper than records)."""
+    if not rows:
+        return _empty_table()
+    cols = {}
+    for c in CELL_COLUMNS:
+        v = [r[c] for r in rows]
+        if c == "profile":
+            a = np.empty(len(v), object)
+            for i, x in enumerate(v):  # (a[:] = v would broadcast equal-length arrays)
+                a[i] = x
+        else:
+            a = np.array(v, np.int64 if c in _INT_COLUMNS else bool if c in _BOOL_COLUMNS else np.float64)
+        cols[c] = a
+    return pd.DataFrame(cols, copy=False)
+
+
+def iter_detect_cells(video, background, walls=None, *, chunk_size=64, start=0, stop=None, **options):
+    """Detect the cells of a video frame by frame, streaming.
+
+    Parameters
+    ----------
+    video : Video
+        A lazy :class:`ptv.io.Video` (read with ``iter_chunks``).
+    background, walls
+        As for :func:`detect_cells`.
+    chunk_size : int
+        Frames read at a time.
+    start, stop : int
+        Frame range.
+    **options
+        Passed to :func:`detect_cells`.
+
+    Yields
+    ------
+    index : int
+        Frame index.
+    frame : (M, N) ndarray
+        The frame as read (so that the caller can locate tracers in it).
+    cells : DataFrame
+        As from :func:`detect_cells`.
+    labels : (M, N) int32 ndarray
+        The cells' label image (:func:`cell_mask` turns it into a mask with a margin).
+    """
+    for first, block in video.iter_chunks(chunk_size, start=start, stop=stop):
+        for k, frame in enumerate(block):
+            cells, labels = detect_cells(frame, background, walls, frame_index=first + k, **options)
+            yield first + k, frame, cells, labels

@@ -1,0 +1,175 @@
+"""The rear surface of a cup-shaped cell (croissant) on its axis: the kink of the body
+contrast at the bottom of the dimple, on the mean axial profile of a track."""
+
+import functools
+import math
+
+import numba
+import numpy as np
+from scipy import ndimage, optimize
+
+
+def dimple_position(u, prof, u_tail, u_nose, noise):
+    """Rear surface of a cup-shaped cell on its axis line: the kink of the body contrast.
+
+    Seen from above, the axis row of a croissant crosses the hole of its cup behind
+    the bottom of the dimple; the hole closes at the bottom, so the projected
+    thickness (and the body contrast) rises steeply towards it and then falls slowly
+    to the nose.  A continuous two-segment line ``a + b1 (u - k)`` (u < k),
+    ``a + b2 (u - k)`` (u >= k) is fitted by least squares for kinks k on a 0.05 px
+    grid between the rims, and the best k counts when the slope drops there by more
+    than 3 standard errors and the rear segment rises by more than 3; k is then
+    refined by fitting a blurred cusp (see ``_cusp_fit``).
+
+    Parameters
+    ----------
+    u : (K,) ndarray
+        Downstream coordinate of the samples (px), increasing.
+    prof : (K,) ndarray
+        Contrast along the axis line (a mean over frames: the feature is faint).
+    u_tail, u_nose : float
+        The cell's outer edges (px).
+    noise : float
+        Standard deviation of one sample of ``prof``, treated as independent per px.
+
+    Returns
+    -------
+    k : float
+        Position of the rear surface (px, in ``u``), or NaN when no kink stands out
+        (a convex body, or too much noise).
+    """
+    if not (np.isfinite(u_tail) and np.isfinite(u_nose)) or u_nose - u_tail < 10:
+        return float("nan")
+    # Stay clear of the rim lines: between the lowest body contrast 2-6 px inside
+    # each rim.
+    near = (u >= u_tail + 2.0) & (u <= u_tail + 6.0)
+    front = (u >= u_nose - 6.0) & (u <= u_nose - 2.0)
+    if not near.any() or not front.any():
+        return float("nan")
+    u_a = u[near][int(np.argmin(prof[near]))]
+    u_b = u[front][int(np.argmin(prof[front]))]
+    sel = (u >= u_a) & (u <= u_b)
+    if sel.sum() < 5 or u_b - u_a < 4.0:
+        return float("nan")
+    uu, y = u[sel], prof[sel]
+    step = float(np.median(np.diff(uu)))
+    ks = np.arange(uu[0] + 1.0, uu[-1] - 0.75 + 1e-9, 0.05)
+    if ks.size == 0:
+        return float("nan")
+    d = uu[None, :] - ks[:, None]
+    X = np.stack([np.ones_like(d), np.minimum(d, 0.0), np.maximum(d, 0.0)], -1)  # (K, n, 3)
+    XtX = np.einsum("kni,knj->kij", X, X)
+    Xty = np.einsum("kni,n->ki", X, y)
+    coef = np.linalg.solve(XtX + 1e-12 * np.eye(3), Xty[..., None])[..., 0]
+    sse = np.sum((np.einsum("kni,ki->kn", X, coef) - y[None, :]) ** 2, axis=1)
+    j = int(np.argmin(sse))
+    # Samples closer than 1 px are not independent: the noise per sample grows.
+    cov = np.linalg.inv(XtX[j]) * noise**2 / min(step, 1.0)
+    b1, b2 = coef[j, 1], coef[j, 2]
+    se_drop = math.sqrt(max(cov[1, 1] + cov[2, 2] - 2 * cov[1, 2], 1e-30))
+    if not (b1 - b2 > 3.0 * se_drop and b1 > 3.0 * math.sqrt(cov[1, 1])):
+        return float("nan")
+    return _cusp_fit(uu, y, float(ks[j]))
+
+
+def _cusp_fit(u, y, k0):
+    """Refine a dimple kink with a blurred cusp model; falls back to ``k0``.
+
+    Near the bottom of a smooth cup its depth grows as the square of the distance
+    from the axis, so the hole the axis row crosses behind the bottom is as wide as
+    the square root of the distance behind it: the projected thickness, and to first
+    order the contrast, is ``c0 - a sqrt(k - u)`` behind the bottom k and
+    ``c0 - b (u - k)`` in front of it.  That profile, blurred by a Gaussian (sigma
+    free in 0.2-3 px: optics, motion, pixel and the averaging of frames), is fitted by
+    least squares.  The kink of a two-segment line alone lies forward of k by about
+    one blur width, because the steep side of the cusp is behind it.
+    """
+    fine = np.arange(u[0] - 4.0, u[-1] + 4.0, 0.05)
+    u = np.ascontiguousarray(u, dtype=np.float64)
+
+    def model(p):
+        c0, a, b, k, s = (float(v) for v in p)
+        return _cusp_model(u, fine, c0, a, b, k, _gauss_weights(s / 0.05))
+
+    p0 = [float(y.max()), max(float(np.ptp(y)) / 2.0, 1e-4), 0.0, k0, 0.7]
+    lo = [-1.0, 0.0, -1.0, u[0], 0.2]
+    hi = [2.0, 2.0, 1.0, u[-1], 3.0]
+    try:
+        r = optimize.least_squares(lambda p: model(p) - y, p0, bounds=(lo, hi))
+    except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - degenerate input
+        return k0
+    k = float(r.x[3])
+    if not r.success or not (u[0] + 0.5 < k < u[-1] - 0.5) or abs(k - k0) > 2.0:
+        return k0
+    return k
+
+
+def _cusp_model_numpy(u, fine, p):
+    """The blurred cusp of :func:`_cusp_fit` at ``u``, as numpy and scipy compute it
+    (what :func:`_cusp_model` computes, compiled, in the same operations and order)."""
+    c0, a, b, k, s = p
+    f = c0 - a * np.sqrt(np.clip(k - fine, 0.0, None)) - b * np.clip(fine - k, 0.0, None)
+    return np.interp(u, fine, ndimage.gaussian_filter1d(f, s / 0.05, mode="nearest"))
+
+
+@functools.lru_cache(maxsize=64)
+def _gauss_weights(sigma):
+    """``gaussian_filter1d``'s weights for ``sigma`` (radius 4 sigma), as scipy makes them."""
+    lw = int(4.0 * float(sigma) + 0.5)
+    x = np.arange(-lw, lw + 1)
+    phi = np.exp(-0.5 / (sigma * sigma) * x**2)
+    w = np.ascontiguousarray((phi / phi.sum())[::-1])
+    w.flags.writeable = False
+    return w
+
+
+@numba.njit(cache=True, nogil=True)
+def _cusp_model(u, fine, c0, a, b, k, w):
+    """``np.interp(u, fine, gaussian_filter1d(f, sigma, mode="nearest"))`` of the cusp
+    ``f = c0 - a sqrt(max(k - fine, 0)) - b max(fine - k, 0)``, with the filter's
+    weights ``w``: scipy's correlation for a symmetric kernel (the centre times its
+    weight, then each pair of samples summed and times its weight, outermost last)
+    and numpy's interpolation, operation for operation.  The model is evaluated some
+    fifty times per fit, and numpy's and scipy's per-call costs were most of it."""
+    n = fine.size
+    r = (w.size - 1) // 2
+    g = np.empty(n + 2 * r)  # the cusp, extended by its edge values (mode "nearest")
+    for i in range(n):
+        g[r + i] = c0 - a * math.sqrt(max(k - fine[i], 0.0)) - b * max(fine[i] - k, 0.0)
+    for i in range(r):
+        g[i] = g[r]
+        g[n + r + i] = g[n + r - 1]
+    sm = np.empty(n)
+    for i in range(n):
+        sm[i] = g[i + r] * w[r]
+    for d in range(r, 0, -1):
+        wd = w[r + d]
+        for i in range(n):
+            sm[i] += (g[i + r - d] + g[i + r + d]) * wd
+    out = np.empty(u.size)
+    for q in range(u.size):
+        v = u[q]
+        if v < fine[0]:
+            out[q] = sm[0]
+            continue
+        if v >= fine[n - 1]:
+            out[q] = sm[n - 1]
+            continue
+        lo, hi = 0, n - 1
+        while hi - lo > 1:
+            m = (lo + hi) // 2
+            if fine[m] <= v:
+                lo = m
+            else:
+                hi = m
+        if fine[lo] == v:
+            out[q] = sm[lo]
+            continue
+        slope = (sm[lo + 1] - sm[lo]) / (fine[lo + 1] - fine[lo])
+        res = slope * (v - fine[lo]) + sm[lo]
+        if np.isnan(res):
+            res = slope * (v - fine[lo + 1]) + sm[lo + 1]
+            if np.isnan(res) and sm[lo] == sm[lo + 1]:
+                res = sm[lo]
+        out[q] = res
+    return out

@@ -1,0 +1,375 @@
+"""Measurements of one cell from its pixels: centroid, moments, mirror asymmetry, and
+its nose and tail on the channel axis (rim lines or step edges); the cuts of a
+component that holds a train of touching cells.
+
+The compiled axial steps are in :mod:`.axial`; the rear surface inside a cup
+(the dimple), found on a track's mean profile, in :mod:`.dimple`.
+"""
+
+import math
+
+import cv2
+import numba
+import numpy as np
+from scipy import ndimage
+
+from .axial import _axis_edges, _band_profile, _find_peaks, _pymax, _pymin
+from .segment import _median
+
+
+def _gauss_vertex(p, i):
+    """Sub-pixel vertex of a peak at index i: Gaussian (log-parabola) when possible."""
+    if i <= 0 or i >= len(p) - 1:
+        return float(i)
+    a, b, c = p[i - 1], p[i], p[i + 1]
+    if a > 0 and b > 0 and c > 0:
+        a, b, c = math.log(a), math.log(b), math.log(c)
+    den = a - 2 * b + c
+    if den >= 0:
+        return float(i)
+    return float(i + min(max(0.5 * (a - c) / den, -0.5), 0.5))
+
+
+@numba.njit(cache=True, nogil=True)
+def _moments(yy, xx, signed):
+    """Centroid, box, central second moments and mean contrast of a cell's pixels.
+
+    ``(xc, yc, x0, x1, y0, y1, mu20, mu02, mu11, mean_c)``: one pass for the means and
+    one for the moments (instead of ten numpy reductions of a few hundred pixels).
+    """
+    n = yy.size
+    sx = 0
+    sy = 0
+    sc = 0.0
+    x0, x1, y0, y1 = xx[0], xx[0], yy[0], yy[0]
+    for k in range(n):
+        x, y = xx[k], yy[k]
+        sx += x
+        sy += y
+        sc += signed[y, x]
+        x0, x1 = min(x0, x), max(x1, x)
+        y0, y1 = min(y0, y), max(y1, y)
+    xc, yc = sx / n, sy / n
+    m20 = m02 = m11 = 0.0
+    for k in range(n):
+        dx, dy = xx[k] - xc, yy[k] - yc
+        m20 += dx * dx
+        m02 += dy * dy
+        m11 += dx * dy
+    return xc, yc, x0, x1, y0, y1, m20 / n, m02 / n, m11 / n, sc / n
+
+
+def _outer_edge(prof, lo, hi, direction, noise):
+    """Position (index into prof) of the outer edge of a cell on its axis line.
+
+    Parameters
+    ----------
+    prof : (K,) ndarray
+        Contrast along the line (positive inside the cell).
+    lo, hi : int
+        First and last index of the mask on the line.
+    direction : +1 or -1
+        +1: the edge at ``hi`` (outer side is towards larger index), -1: at ``lo``.
+    noise : float
+        Noise of one profile sample (contrast units).
+
+    Returns
+    -------
+    edge : float
+        Index (sub-pixel); NaN when the profile has no edge there.
+    shift : float
+        For a rim line: the correction to add for the pull of the body
+        (:func:`_rim_shift`, signed, for an outline crossed at right angles); 0 for a
+        step edge.
+    """
+    k = len(prof)
+    edge_i = hi if direction > 0 else lo
+    # A rim: the outermost local maximum from 10 px inside the mask edge to 2 px
+    # outside it that reaches 60 % of the window's highest and stands above the
+    # plateau 4 px inside it.  (Where the line crosses the outline obliquely, the
+    # thresholded mask's blurred edge reaches up to ~8 px beyond the rim along it.)
+    if direction > 0:
+        a, b = max(edge_i - 10, lo), min(edge_i + 2, k - 1)
+    else:
+        a, b = max(edge_i - 2, 0), min(edge_i + 10, hi)
+    seg = prof[a:b + 1]
+    if seg.size == 0:
+        return float("nan"), 0.0
+    top = float(seg.max())
+    order = range(b, a - 1, -1) if direction > 0 else range(a, b + 1)
+    for i in order:
+        if not (0 < i < k - 1 and prof[i] > prof[i - 1] and prof[i] >= prof[i + 1] and prof[i] >= 0.6 * top):
+            continue
+        if not (lo < i < hi or a < i < b):
+            continue
+        inner = prof[i - 4 * direction] if 0 <= i - 4 * direction < k else prof[i]
+        if prof[i] - inner > 2.0 * noise:
+            return _gauss_vertex(prof, i), direction * _rim_shift(prof, i, direction)
+        break  # only the outermost maximum can be the rim (the next ones: noise on a plateau)
+    # No rim line: the maximum within 5 px of the mask edge is the plateau.
+    if direction > 0:
+        a = max(edge_i - 5, lo)
+    else:
+        b = min(edge_i + 5, hi)
+    i = int(np.argmax(prof[a:b + 1])) + a
+    # A step edge: half of the plateau contrast, crossed on the outer flank.
+    level = 0.5 * prof[i]
+    j = i
+    while 0 <= j + direction < k and prof[j + direction] > level:
+        j += direction
+    n = j + direction
+    if not 0 <= n < k:
+        return float("nan"), 0.0
+    y0, y1 = prof[j], prof[n]
+    frac = (y0 - level) / (y0 - y1) if y0 != y1 else 0.5
+    return float(j + direction * frac), 0.0
+
+
+def _rim_shift(prof, i, direction):
+    """How far the body pulls the maximum of a rim line inwards (px, >= 0).
+
+    The outline carries a rim line (Gaussian, width w) and the body contrast B starts
+    there as a step, smoothed over about a pixel.  The slope of that step moves the
+    maximum of rim + body inwards by about ``B w^2 / R`` (R the rim's height), as
+    long as that stays within the step's half-width (0.5 px).  B is the body 3-5 px
+    inside, R the peak minus B / 2, and w from the outer flank: the half-height
+    crossing of the rim lies 1.18 w outside its centre.
+    """
+    k = len(prof)
+    inner = sorted(float(prof[j]) for j in (i - 3 * direction, i - 4 * direction, i - 5 * direction) if 0 <= j < k)
+    if not inner:
+        return 0.0
+    m = len(inner) // 2  # the median of 1-3 values (np.median's call costs more than the rest)
+    body = max(inner[m] if len(inner) % 2 else 0.5 * (inner[m - 1] + inner[m]), 0.0)
+    rim = prof[i] - 0.5 * body
+    if rim <= 0:
+        return 0.0
+    level = 0.5 * prof[i]
+    j = i
+    while 0 <= j + direction < k and prof[j + direction] > level:
+        j += direction
+    n = j + direction
+    if not 0 <= n < k or prof[j] == prof[n]:
+        return 0.0
+    half = abs(j - i) + (prof[j] - level) / (prof[j] - prof[n])
+    w = half / 1.1774
+    return float(body * w * w / rim)
+
+
+def _parabola(p, i):
+    a, b, c = p[i - 1], p[i], p[i + 1]
+    den = a - 2 * b + c
+    return 0.0 if den >= 0 else 0.5 * (a - c) / den
+
+
+def _rim_peaks(prof, lo, hi, noise):
+    """Positions (sub-pixel index into prof) of the strong rim lines on the line.
+
+    Local maxima above 60 % of the largest that stand out of their surroundings by
+    a prominence of at least a quarter of the largest and 4 noise sigmas (the body of
+    a thick cell is flat with noise bumps, not rims).
+    """
+    seg = prof[max(lo - 1, 0):hi + 2]
+    off = max(lo - 1, 0)
+    if seg.size < 3 or seg.max() <= 3 * noise:
+        return np.array([], float)
+    top = float(seg.max())
+    peaks = _find_peaks(np.ascontiguousarray(seg, dtype=np.float64), 0.6 * top, max(0.25 * top, 4 * noise), 3)
+    return np.array([_gauss_vertex(prof, off + i) for i in peaks], float)
+
+
+@numba.njit(cache=True, nogil=True)
+def _mirror_asymmetry(signed, own, yy, xx, mrows):
+    """``sum|c - c'| / sum(c + c')`` over a cell's pixels, c' its contrast at the mirror row.
+
+    ``c = max(signed, 0)`` on the cell's pixels (rows ``yy``, columns ``xx`` of the box),
+    ``c'`` that of the cell (0 off its mask) at rows ``mrows``, same columns, read
+    bilinearly (0 beyond the box's rows); pixels whose mirror (nearest pixel) is off the
+    mask add their whole ``c``.  The values of ``map_coordinates`` (order 1 and 0,
+    mode "constant") in one loop, summed in double precision.
+    """
+    rows = signed.shape[0]
+    num = 0.0
+    den = 0.0
+    for k in range(yy.size):
+        c = xx[k]
+        cv = max(float(signed[yy[k], c]), 0.0)
+        r = mrows[k]
+        cm = 0.0
+        inside = False
+        if 0.0 <= r <= rows - 1.0:
+            r0 = min(int(r), rows - 1)
+            r1 = min(r0 + 1, rows - 1)
+            f = r - r0
+            v0 = max(float(signed[r0, c]), 0.0) if own[r0, c] else 0.0
+            v1 = max(float(signed[r1, c]), 0.0) if own[r1, c] else 0.0
+            cm = (1.0 - f) * v0 + f * v1
+            inside = own[int(math.floor(r + 0.5)), c]
+        den += cv + cm
+        num += abs(cv - cm) if inside else cv
+    return min(num / den, 1.0) if den > 0 else 0.0
+
+
+def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axis=True, clip=(-np.inf, np.inf),
+             noise_finite=False):
+    """Measurements of one cell given its pixels (rows yy, columns xx).
+
+    ``clip``: columns beyond which the axial profile is zeroed (the neighbours of a
+    cell cut out of a train).  ``noise_finite``: ``sig_c`` has no NaN.
+    """
+    rows = signed.shape[0]
+    area = int(yy.size)
+    xc, yc, x0, x1, y0, y1, mu20, mu02, mu11, mean_c = _moments(yy, xx, signed)
+    x0, x1, y0, y1 = int(x0), int(x1), int(y0), int(y1)
+    partial_lo = x0 <= 0
+    partial_hi = x1 >= cols - 1
+    # The cell's own box, with room for the mirror image and the profile.
+    c0, c1 = max(x0 - 10, 0), min(x1 + 11, cols)
+    own = np.zeros((rows, c1 - c0), bool)
+    own[yy, xx - c0] = True
+    # Mirror asymmetry about the channel axis and the centroid's offset from it.
+    ay = float(axis_y(xc))
+    mirror_rows = 2.0 * axis_y(xx.astype(float)) - yy
+    asym = _mirror_asymmetry(signed[:, c0:c1], own, yy, xx - c0, np.asarray(mirror_rows, float))
+    skew = 0.5 * math.degrees(math.atan2(2 * mu11, abs(mu20 - mu02) + 1e-12))
+    if mu20 < mu02:
+        skew = -skew  # principal axis nearest y: its rotation has the opposite sign
+    skew -= math.degrees(math.atan(tilt)) if mu20 >= mu02 else -math.degrees(math.atan(tilt))
+    # Axial profile along the channel axis (no walls: the centroid's row), averaged
+    # over the band rows.
+    xs = np.arange(max(x0 - 8, 0), min(x1 + 9, cols), dtype=float)
+    line = np.ascontiguousarray(axis_y(xs) if on_axis else yc + tilt * (xs - xc), dtype=np.float64)
+    prof = _band_profile(signed, line, xs, int(band_px))
+    noise = _median(sig_c[y0:y1 + 1, x0:x1 + 1], noise_finite) / math.sqrt(2 * band_px + 1)
+    args = (prof, signed, own, c0, line, xs, int(band_px), noise, mean_c, float(clip[0]), float(clip[1]))
+    _, wide, lo, _, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all() else _axis_python)(*args)
+    nose = tail = float("nan")
+    if lo >= 0:
+        # Where the line crosses the outline obliquely, the rim looks wider along it
+        # by 1 / cos(angle): the formula's shift from the width along the line is
+        # 1 / cos^2 too large across the outline, where it is capped at the step's
+        # half-width (0.5 px), and the shift across the outline is 1 / cos larger along
+        # the line (see _rim_shift).
+        # (only where it changes the edge: not for a step edge, shift 0, nor for an
+        # edge cut by the border, which is NaN)
+        nan = float("nan")
+        cos_hi, cos_lo = _crossing_cos(signed, [e_hi if s_hi != 0 and not partial_hi else nan,
+                                                e_lo if s_lo != 0 and not partial_lo else nan], xs, line)
+        e_hi += math.copysign(min(abs(s_hi) * cos_hi**2, 0.5), s_hi) / cos_hi
+        e_lo += math.copysign(min(abs(s_lo) * cos_lo**2, 0.5), s_lo) / cos_lo
+        if partial_hi:
+            e_hi = float("nan")
+        if partial_lo:
+            e_lo = float("nan")
+        nose_i, tail_i = (e_hi, e_lo) if down > 0 else (e_lo, e_hi)
+        nose = float(xs[0] + nose_i) if np.isfinite(nose_i) else float("nan")
+        tail = float(xs[0] + tail_i) if np.isfinite(tail_i) else float("nan")
+    return {
+        "x": xc, "y": yc, "nose_x": nose, "rear_x": tail, "tail_x": tail,
+        "area": area, "extent_y": int(y1 - y0 + 1), "asymmetry": asym, "offset_y": yc - ay,
+        "skew_deg": float(skew), "contrast": mean_c,
+        "partial": bool(partial_lo or partial_hi), "n_rims": int(rims.size), "rims": rims,
+        "profile_x0": float(xs[0]), "profile": wide.astype(np.float32),
+        "profile_noise": noise * math.sqrt((2 * band_px + 1) / (6 * band_px + 1)),
+    }
+
+
+def _axis_python(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, clip1):
+    """:func:`_axis_edges` in Python and numpy, for a profile that is not finite
+    everywhere (NaN pixels in the frame), whose comparisons and maxima the compiled
+    version does not reproduce."""
+    # the mask's extent on the line itself (the outer band rows reach further where
+    # the line crosses the outline obliquely)
+    inm = ndimage.map_coordinates(own.astype(float), [line, xs - c0], order=0, mode="constant")
+    on = np.flatnonzero(inm > 0)
+    if on.size and prof[on].max() < max(5.0 * noise, 0.5 * mean_c):
+        # Only the blurred halo of the outline reaches the axis: the cell does not
+        # cross it (nose and tail NaN, as in the truth of ptv.synth).
+        on = on[:0]
+    if not on.size:
+        return prof, np.zeros_like(prof), -1, -1, float("nan"), 0.0, float("nan"), 0.0, np.array([], float)
+    lo, hi = int(on[0]), int(on[-1])
+    # Keep the profile to this cell: zero beyond 3 px outside its own mask.
+    keep = np.zeros_like(prof, bool)
+    keep[max(lo - 3, 0):hi + 4] = True
+    keep &= (xs >= clip0) & (xs <= clip1)
+    prof = np.where(keep, prof, 0.0)
+    e_hi, s_hi = _outer_edge(prof, lo, hi, +1, noise)
+    e_lo, s_lo = _outer_edge(prof, lo, hi, -1, noise)
+    rims = _rim_peaks(prof, lo, hi, noise) + xs[0]
+    # The dimple is a faint feature: a wider band (it moves little across rows),
+    # kept for the track, which averages it over frames (dimple_position).
+    wide = np.where(keep, _band_profile(signed, line, xs, 3 * half), 0.0)
+    return prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims
+
+
+def _crossing_cos(image, idx, xs, line):
+    """|cos| of the angle between the line and the outline's normal at profile indices.
+
+    The gradient of the image smoothed by a Gaussian (sigma 1 px) on a small patch
+    around each point (OpenCV's blur and Sobel, as ``scipy.ndimage.gaussian_filter``
+    and ``sobel`` with mode "reflect", a fraction of their call overhead), read
+    bilinearly at the point.
+    """
+    out = []
+    for i in idx:
+        if not np.isfinite(i):
+            out.append(1.0)
+            continue
+        j = min(max(int(math.floor(i)), 0), xs.size - 2) if xs.size > 1 else 0
+        f = min(max(i - j, 0.0), 1.0) if xs.size > 1 else 0.0  # np.interp at i (clamped)
+        x = float(xs[j] + f * (xs[min(j + 1, xs.size - 1)] - xs[j]))
+        y = float(line[j] + f * (line[min(j + 1, xs.size - 1)] - line[j]))
+        r0, c0 = int(max(y - 4, 0)), int(max(x - 4, 0))
+        patch = np.ascontiguousarray(image[r0:int(y) + 6, c0:int(x) + 6], dtype=np.float64)
+        if min(patch.shape) < 3:
+            out.append(1.0)
+            continue
+        sm = cv2.GaussianBlur(patch, (9, 9), 1.0, borderType=cv2.BORDER_REFLECT)
+        gx = cv2.Sobel(sm, cv2.CV_64F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
+        gy = cv2.Sobel(sm, cv2.CV_64F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)
+        vx, vy = _bilinear2(gx, gy, y - r0, x - c0)
+        norm = math.hypot(vx, vy)
+        out.append(abs(vx) / norm if norm > 0 else 1.0)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _bilinear2(a, b, py, px):
+    """``a`` and ``b`` (same shape) at (py, px) by bilinear interpolation, clamped to
+    the array (mode "nearest")."""
+    h, w = a.shape
+    py, px = _pymin(_pymax(py, 0.0), h - 1.0), _pymin(_pymax(px, 0.0), w - 1.0)
+    i = min(int(py), h - 2) if h > 1 else 0
+    j = min(int(px), w - 2) if w > 1 else 0
+    fy, fx = py - i, px - j
+    i1, j1 = min(i + 1, h - 1), min(j + 1, w - 1)
+    va = (1 - fy) * ((1 - fx) * a[i, j] + fx * a[i, j1]) + fy * ((1 - fx) * a[i1, j] + fx * a[i1, j1])
+    vb = (1 - fy) * ((1 - fx) * b[i, j] + fx * b[i, j1]) + fy * ((1 - fx) * b[i1, j] + fx * b[i1, j1])
+    return float(va), float(vb)
+
+
+def _split_columns(m):
+    """Columns at which to cut a component that holds a train of touching cells, and
+    whether the cut is on a shared rim.
+
+    Its axis line crosses 2 rim lines per cell: with 2n rims (cells apart, or their
+    silhouettes overlapping) the cut lies at the weakest contrast between rims 2k
+    and 2k + 1; with an odd count, touching cells share a rim, and the cut is at the
+    shared one (the strongest of the interior rims, where two rim lines add up).
+    """
+    rims = m["rims"]
+    if rims.size < 3:
+        return [], False
+    prof = m["profile"]
+    x0 = m["profile_x0"]
+    if rims.size % 2 == 0:
+        cuts = []
+        for k in range(1, rims.size - 1, 2):
+            a, b = int(round(rims[k] - x0)), int(round(rims[k + 1] - x0))
+            seg = prof[a:b + 1]
+            cuts.append(x0 + a + int(np.argmin(seg)) if seg.size else 0.5 * (rims[k] + rims[k + 1]))
+        return [float(c) for c in cuts], False
+    inner = rims[1:-1]
+    heights = prof[np.clip(np.round(inner - x0).astype(int), 0, prof.size - 1)]
+    return [float(inner[int(np.argmax(heights))])], True
