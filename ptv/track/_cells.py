@@ -28,7 +28,7 @@ _UM_PER_MM = 1000.0
 
 
 # -- linking ---------------------------------------------------------------------------------
-def link_cells(cells, *, max_disp_px=25.0, memory=3):
+def link_cells(cells, *, max_disp_px=25.0, memory=3, fragment_px=None, view_px=None, max_gap=30):
     """Give each detected cell a track id (column ``cell``), frame to frame.
 
     Parameters
@@ -40,13 +40,28 @@ def link_cells(cells, *, max_disp_px=25.0, memory=3):
         track (its last position plus its last displacement per frame times the
         frames elapsed).
     memory : int
-        A track not seen for more than this many frames ends.
+        A track not seen for more than this many frames ends (but see ``view_px``).
+    fragment_px : float, optional
+        A detection left over after the assignment of a frame, not cut out of a train
+        of touching cells (``split``) nor cut by the image border (``partial``), whose
+        centroid lies within this distance (px, along x and across) of the detection
+        given to a track in the same frame is a fragment of that cell (a cell drawn
+        faintly, or a tracer's shadow that cut it in two): it gets that track's id and
+        ``fragment`` True.  None: no fragments (every detection is a cell).
+    view_px : (float, float), optional
+        The columns the cells are seen in (first, last).  A cell is not born in the
+        middle of the channel: a track whose predicted position is still more than
+        ``max_disp_px`` inside the view is kept for up to ``max_gap`` frames (its
+        prediction from its mean velocity), so that a cell missed for a while (lamp
+        flicker, defocus, a faint appearance) keeps its id when it is seen again.
+    max_gap : int
+        With ``view_px``: the longest gap bridged inside the view (frames).
 
     Returns
     -------
     DataFrame
         A copy of ``cells`` with an integer ``cell`` column, ids 0, 1, ... in order of
-        first appearance.
+        first appearance (and a bool ``fragment`` column with ``fragment_px``).
 
     Notes
     -----
@@ -58,8 +73,13 @@ def link_cells(cells, *, max_disp_px=25.0, memory=3):
     """
     df = cells.copy()
     df["cell"] = pd.Series(np.full(len(df), -1, np.int64), index=df.index)
+    if fragment_px is not None:
+        df["fragment"] = pd.Series(np.zeros(len(df), bool), index=df.index)
     if len(df) == 0:
         return df
+    if fragment_px is not None or view_px is not None:
+        return _link_cells_holding(df, max_disp_px=max_disp_px, memory=memory, fragment_px=fragment_px,
+                                   view_px=view_px, max_gap=max_gap)
     # tracks: [id, last frame, x, y, vx, vy] (Python floats: a frame holds a few cells,
     # and numpy's per-call cost on arrays of two was most of the linking time)
     tracks = []
@@ -109,6 +129,87 @@ def link_cells(cells, *, max_disp_px=25.0, memory=3):
                 ids[order_l[g0 + i]] = next_id
                 next_id += 1
     df["cell"] = ids
+    return df
+
+
+def _link_cells_holding(df, *, max_disp_px, memory, fragment_px, view_px, max_gap):
+    """:func:`link_cells` with fragments and gaps bridged inside the view (see there).
+
+    The same assignment per frame; in addition each track keeps its first position,
+    so that after a gap longer than ``memory`` its position is predicted from its mean
+    velocity (a cell's speed is steady; the last displacement alone carries the noise
+    of two positions, which a long gap multiplies)."""
+    big = 1e6
+    order = np.argsort(df["frame"].to_numpy(), kind="stable")
+    frames = df["frame"].to_numpy()[order]
+    pos = df[["x", "y"]].to_numpy(float)[order]
+    split = df["split"].to_numpy(bool)[order] if "split" in df else np.zeros(len(df), bool)
+    partial = df["partial"].to_numpy(bool)[order] if "partial" in df else np.zeros(len(df), bool)
+    ids = np.full(len(df), -1, np.int64)
+    frag = np.zeros(len(df), bool)
+    bounds = [0, *(np.flatnonzero(np.diff(frames)) + 1).tolist(), len(order)]
+    tracks = []  # [id, last frame, x, y, vx, vy, first frame, first x, first y]
+    next_id = 0
+    lo, hi = (float(view_px[0]), float(view_px[1])) if view_px is not None else (None, None)
+
+    def predict(t, f):
+        dt = f - t[1]
+        if dt > memory + 1 and t[1] - t[6] >= 5:  # a long gap: the mean velocity
+            span = t[1] - t[6]
+            return t[2] + (t[2] - t[7]) / span * dt, t[3] + (t[3] - t[8]) / span * dt
+        return t[2] + t[4] * dt, t[3] + t[5] * dt
+
+    def alive(t, f):
+        if f - t[1] <= memory + 1:
+            return True
+        if lo is None or f - t[1] > max_gap:
+            return False
+        x = predict(t, f)[0]
+        return lo + max_disp_px < x < hi - max_disp_px
+
+    for g0, g1 in zip(bounds[:-1], bounds[1:]):
+        f = int(frames[g0])
+        tracks = [t for t in tracks if alive(t, f)]
+        n = g1 - g0
+        assigned = [-1] * n
+        if tracks:
+            pred = np.array([predict(t, f) for t in tracks])
+            cost = np.linalg.norm(pos[g0:g1, None, :] - pred[None, :, :], axis=-1)
+            c = np.where(cost <= max_disp_px, cost, big)
+            r, k = optimize.linear_sum_assignment(c)
+            for i, j in zip(r.tolist(), k.tolist()):
+                if c[i, j] < big:
+                    assigned[i] = j
+        owner = [-1] * n  # fragments: the detection of the track they belong to
+        if fragment_px is not None:
+            taken = [i for i in range(n) if assigned[i] >= 0]
+            for i in range(n):
+                if assigned[i] >= 0 or split[g0 + i] or partial[g0 + i] or not taken:
+                    continue
+                d = [max(abs(pos[g0 + i, 0] - pos[g0 + q, 0]), abs(pos[g0 + i, 1] - pos[g0 + q, 1])) for q in taken]
+                q = int(np.argmin(d))
+                if d[q] <= fragment_px:
+                    owner[i] = taken[q]
+        for i in range(n):
+            j = assigned[i]
+            x, y = float(pos[g0 + i, 0]), float(pos[g0 + i, 1])
+            row = order[g0 + i]
+            if j >= 0:
+                t = tracks[j]
+                dt = f - t[1]
+                t[4], t[5] = (x - t[2]) / dt, (y - t[3]) / dt
+                t[1], t[2], t[3] = f, x, y
+                ids[row] = t[0]
+            elif owner[i] >= 0:
+                ids[row] = tracks[assigned[owner[i]]][0]
+                frag[row] = True
+            else:
+                tracks.append([next_id, f, x, y, 0.0, 0.0, f, x, y])
+                ids[row] = next_id
+                next_id += 1
+    df["cell"] = ids
+    if fragment_px is not None:
+        df["fragment"] = frag
     return df
 
 
@@ -249,6 +350,8 @@ def classify_shape(asymmetry, offset_y_um, skew_deg=None):
 
 # -- per-cell summary ------------------------------------------------------------------------
 _MAX_CELL_LENGTH_UM = 12.0  # a red blood cell (8 um across) is at most ~10 um long in a capillary
+_FRAGMENT_UM = 6.0  # fragments of one cell lie within this distance of each other (centroids)
+_DEFAULT_UM_PER_PX = 0.23  # without a pixel size: a 60x objective on a high-speed camera
 
 
 def _flag_merged(df, max_length_px=None):
@@ -542,16 +645,28 @@ def finish_tracks(detections, *, um_per_px=None, fps=None, flow_direction="+x", 
     -------
     CellTracks
     """
-    cells = link_cells(detections, max_disp_px=max_disp_px, memory=memory)
+    # fragments of one cell: centroids within 6 um (half the length of the longest
+    # cell, a slipper, is ~4.5 um; two cells of a pair that are both seen are each
+    # assigned to their own track first, so only left-over detections are fragments)
+    frag_px = _FRAGMENT_UM / (um_per_px if um_per_px else _DEFAULT_UM_PER_PX)
+    shape = getattr(background, "shape", None)
+    view = (0.0, float(shape[1] - 1)) if shape is not None else None
+    cells = link_cells(detections, max_disp_px=max_disp_px, memory=memory, fragment_px=frag_px, view_px=view)
     if len(cells):
-        cells["merged"] = _flag_merged(cells, _MAX_CELL_LENGTH_UM / um_per_px if um_per_px else None)
+        merged = _flag_merged(cells, _MAX_CELL_LENGTH_UM / um_per_px if um_per_px else None)
+        # a frame where a cell was seen in pieces measures none of them whole
+        frag = cells["fragment"].to_numpy(bool)
+        pieces = pd.MultiIndex.from_arrays([cells["frame"], cells["cell"]])
+        hit = pieces.isin(pieces[frag])
+        cells["merged"] = merged | frag | hit
     else:
         cells["merged"] = pd.Series(dtype=bool)
-    summary = cell_summary(cells, um_per_px=um_per_px, fps=fps, flow_direction=flow_direction)
+    whole = cells[~cells["fragment"]] if len(cells) else cells
+    summary = cell_summary(whole, um_per_px=um_per_px, fps=fps, flow_direction=flow_direction)
     if len(cells):
         cells = _apply_rear(cells, summary, 1.0 if flow_direction == "+x" else -1.0)
     cells = cells.drop(columns=[c for c in ("profile", "profile_x0", "profile_noise") if c in cells])
-    gaps, pairs = cell_gaps(cells, um_per_px=um_per_px, fps=fps, flow_direction=flow_direction)
+    gaps, pairs = cell_gaps(cells[~cells["fragment"]], um_per_px=um_per_px, fps=fps, flow_direction=flow_direction)
     cells["t_s"] = cells["frame"] / fps if fps else np.nan
     for c in ("x", "nose_x", "rear_x", "tail_x"):
         cells[f"{c}_um"] = cells[c] * um_per_px if um_per_px else np.nan

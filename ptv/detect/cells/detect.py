@@ -69,6 +69,11 @@ CELL_COLUMNS = ("frame", "x", "y", "nose_x", "rear_x", "tail_x", "area", "extent
 
 _POLARITIES = ("dark", "bright", "both")
 
+_MIN_CELL_LENGTH_UM = 2.5
+"""No red cell is shorter than this along the channel axis (um; a croissant in a 10 x
+12 um channel is 3.5-4.5 um from its nose to the rear of its rim, a slipper 8-10 um):
+a train is not cut into parts shorter than that."""
+
 
 def _empty_table():
     cols = {c: pd.Series(dtype=float) for c in CELL_COLUMNS}
@@ -275,6 +280,8 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _SQUARE3, dst=work.get("opened", mask.shape, np.uint8))
     if min_area_px is None:
         min_area_px = 6.0 / um_per_px**2 if um_per_px else 100.0
+    # the shortest red cell along the channel axis, for the cuts of a train
+    min_part_px = _MIN_CELL_LENGTH_UM / (um_per_px if um_per_px else 0.23)
     # the components big enough to be cells once their holes are filled, in raster
     # order of their first pixel (as ndimage.label numbers them), each one's pixels in
     # raster order
@@ -294,7 +301,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
         yy = yy + p0
         parts = [(yy, xx)]
         whole = _measure(yy, xx, **geom)
-        cuts, shared = _split_columns(whole) if whole["n_rims"] >= 3 else ([], False)
+        cuts, shared = _split_columns(whole, min_part_px) if whole["n_rims"] >= 3 else ([], False)
         clips = [(-np.inf, np.inf)]
         if cuts:
             edges = [-np.inf, *cuts, np.inf]

@@ -349,7 +349,7 @@ def _bilinear2(a, b, py, px):
     return float(va), float(vb)
 
 
-def _split_columns(m):
+def _split_columns(m, min_part_px=0.0):
     """Columns at which to cut a component that holds a train of touching cells, and
     whether the cut is on a shared rim.
 
@@ -357,6 +357,11 @@ def _split_columns(m):
     silhouettes overlapping) the cut lies at the weakest contrast between rims 2k
     and 2k + 1; with an odd count, touching cells share a rim, and the cut is at the
     shared one (the strongest of the interior rims, where two rim lines add up).
+
+    No cut leaves a part shorter than ``min_part_px`` along the axis (from its first to
+    its last rim): a dark tracer touching a cell, or sitting in its cup, adds a peak to
+    the axis line that is no rim of a second cell, and a part between it and a rim is
+    shorter than any red cell.
     """
     rims = m["rims"]
     if rims.size < 3:
@@ -369,7 +374,12 @@ def _split_columns(m):
             a, b = int(round(rims[k] - x0)), int(round(rims[k + 1] - x0))
             seg = prof[a:b + 1]
             cuts.append(x0 + a + int(np.argmin(seg)) if seg.size else 0.5 * (rims[k] + rims[k + 1]))
+        if any(rims[k + 1] - rims[k] < min_part_px for k in range(0, rims.size, 2)):
+            return [], False
         return [float(c) for c in cuts], False
     inner = rims[1:-1]
     heights = prof[np.clip(np.round(inner - x0).astype(int), 0, prof.size - 1)]
-    return [float(inner[int(np.argmax(heights))])], True
+    cut = float(inner[int(np.argmax(heights))])
+    if cut - rims[0] < min_part_px or rims[-1] - cut < min_part_px:
+        return [], False
+    return [cut], True
