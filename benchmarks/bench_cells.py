@@ -2,6 +2,13 @@
 
 Run:  python benchmarks/bench_cells.py [VIDEO.avi ...]   (default: sample_videos/*.avi)
       python benchmarks/bench_cells.py --against DIR [--scene] [VIDEO.avi ...]
+      python benchmarks/bench_cells.py --appearance [--against DIR]
+
+``--appearance``: pairs at d = 10 um and a slipper rendered by tests/_cellfoot.py
+(numpy, independent of ptv.synth) in five looks (filled, dark rim only, bright halo,
+low contrast, a shallow depth of field's section), with flicker, vignetting, a 16-bit
+camera and tracers touching the cells: cell ids, shape classes, d_RBC error and the
+median nose and rear errors, for an older package (``--against``) and this one.
 
 With ``--against DIR`` (a directory holding an older ``ptv`` package, e.g. from
 ``git archive <commit> ptv``) it prints instead, for each video, the ms per frame of
@@ -169,6 +176,77 @@ def compare(against, paths, rounds=3):
     print(f"  before: {old['pkg']}\n  now:    {new['pkg']}")
 
 
+APPEAR = r"""
+import json, sys, warnings
+sys.path.insert(0, sys.argv[1]) if sys.argv[1] else None
+sys.path.insert(0, sys.argv[2])
+import numpy as np
+import pandas as pd
+import _cellfoot as cf
+import ptv
+from ptv.detect import detect_cells_block, estimate_background, find_walls
+from ptv.track._cells import finish_tracks
+warnings.simplefilter("ignore")
+name, kw = sys.argv[3], json.loads(sys.argv[4])
+cells = cf.pair(10.0) if name.startswith("pair") else [cf.Cell("slipper", -15.0, 1.3, 12.0)]
+frames, truth = cf.render(cells, **kw)
+truth = pd.DataFrame(truth)
+bg = estimate_background(frames, n_frames=len(frames), warn=False)
+walls = find_walls(bg, um_per_px=cf.UM, warn=False)
+det, _, _ = detect_cells_block(frames, bg, walls, um_per_px=cf.UM)
+res = finish_tracks(det, um_per_px=cf.UM, fps=cf.FPS, background=bg, walls=walls)
+c = res.cells[~res.cells.partial & ~res.cells.merged]
+err = []
+for f, g in truth.groupby("frame"):
+    d = c[c.frame == f]
+    for r in g.itertuples():
+        if len(d):
+            j = int(np.argmin(np.abs(d.nose_x.to_numpy() - r.nose_x)))
+            if abs(d.nose_x.iloc[j] - r.nose_x) < 8:
+                err.append((d.nose_x.iloc[j] - r.nose_x, d.rear_x.iloc[j] - r.rear_x))
+err = np.array(err) if err else np.full((1, 2), np.nan)
+d_true = None
+if len(cells) == 2:
+    t0 = truth[truth.frame == 0].sort_values("cell")
+    d_true = (t0.rear_x.iloc[1] - t0.nose_x.iloc[0]) * cf.UM
+d = float(res.pairs.sort_values("n_frames").d_mean_um.iloc[-1]) if len(res.pairs) else float("nan")
+print(json.dumps({"ids": int(len(res.summary)), "shapes": ",".join(res.summary["shape"]),
+                  "d_err_um": d - d_true if d_true else None, "nose_px": float(np.nanmedian(err[:, 0])),
+                  "rear_px": float(np.nanmedian(err[:, 1])), "rear": ",".join(res.summary.rear_method)}))
+"""
+
+CASES = [("pair filled", {"style": "filled"}), ("pair rim", {"style": "rim"}), ("pair halo", {"style": "halo"}),
+         ("pair low", {"style": "low"}), ("pair section", {"style": "section"}),
+         ("pair filled flicker 5%", {"style": "filled", "flicker": 0.05}),
+         ("pair filled vignetting 20%", {"style": "filled", "vignetting": 0.2}),
+         ("pair filled 16-bit", {"style": "filled", "bits": 16}),
+         ("pair filled tracers", {"style": "filled", "tracers_touching": True}),
+         ("pair rim tracers flicker 3%", {"style": "rim", "tracers_touching": True, "flicker": 0.03}),
+         ("pair low flicker 5% noisy", {"style": "low", "flicker": 0.05, "photons": 1200}),
+         ("pair low tracers flicker noisy", {"style": "low", "tracers_touching": True, "flicker": 0.05,
+                                             "photons": 1200}),
+         ("pair halo flicker vignetting", {"style": "halo", "flicker": 0.05, "vignetting": 0.2}),
+         ("pair section tracers", {"style": "section", "tracers_touching": True}),
+         ("slipper filled", {"style": "filled"}), ("slipper section", {"style": "section"})]
+
+
+def appearance(against):
+    """The appearance matrix of tests/_cellfoot.py (footage rendered without ptv.synth):
+    per case, cell ids (2 for a pair, 1 for a slipper), shape classes, the d_RBC error
+    and the median nose and rear errors (px); with ``against``, before and now."""
+    rows = []
+    for name, kw in CASES:
+        row = {"case": name}
+        for tag, pkg in (("before", against), ("now", "")) if against else (("now", ""),):
+            out = subprocess.run([sys.executable, "-c", APPEAR, pkg, str(ROOT / "tests"), name, json.dumps(kw)],
+                                 capture_output=True, text=True, check=True)
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            row.update({f"{k} {tag}" if against else k: v for k, v in r.items()})
+        rows.append(row)
+        print(pd.DataFrame([row]).to_string(index=False, header=len(rows) == 1, float_format=lambda x: f"{x:.2f}"),
+              flush=True)
+
+
 def _scene(tmp):
     """The 80 x 1024 croissant scene of benchmarks/bench_pipeline.py, written into ``tmp``."""
     from ptv.synth import make_scene, write_synthetic
@@ -179,6 +257,9 @@ def _scene(tmp):
 
 
 def main(argv):
+    if "--appearance" in argv:
+        i = argv.index("--against") if "--against" in argv else None
+        return appearance(argv[i + 1] if i is not None else None)
     if argv[:1] == ["--against"]:
         against, argv = argv[1], argv[2:]
         scene = "--scene" in argv

@@ -10,7 +10,6 @@ vignetting and a 16-bit camera.
 import functools
 import warnings
 
-import numpy as np
 import pandas as pd
 import pytest
 
@@ -76,6 +75,11 @@ def test_a_cell_missed_for_a_while_inside_the_view_keeps_its_id():
     ("filled", {"bits": 16}),
     ("filled", {"tracers_touching": True}),
     ("rim", {"tracers_touching": True, "flicker": 0.03}),  # was 20 ids: tracers split the rims
+    # contrast ~0.07 on a noisy camera (3 % per px) with 5 % flicker: found in pieces or
+    # not at all by the fine threshold (0 cells before), whole by the coarse look; the
+    # noise's own asymmetry (0.33) made them slippers
+    ("low", {"flicker": 0.05, "photons": 1200.0}),
+    ("low", {"flicker": 0.05, "photons": 1200.0, "tracers_touching": True}),
 ])
 def test_two_cells_two_ids_two_croissants(style, kw):
     res, truth = _tracks(style, **kw)
@@ -84,4 +88,20 @@ def test_two_cells_two_ids_two_croissants(style, kw):
     # ids), and each is called a croissant
     assert len(s) == 2, s[["cell", "n_frames", "first_frame", "last_frame"]]
     assert list(s["shape"]) == ["croissant", "croissant"]
-    assert len(res.pairs) == 1
+    if kw.get("photons", 2500.0) >= 2500.0:
+        assert len(res.pairs) == 1
+    # (at contrast 0.07 with 3 % noise per px no frame shows an edge on the axis above 5
+    # noise sigmas: no gap is measured, rather than a wrong one)
+
+
+def test_cells_keep_their_outline_where_the_fine_threshold_finds_them_whole():
+    # the coarse look takes over only where the fine mask holds a cell in pieces: on a
+    # cell seen well the masks, and so every measurement, are those of the fine one
+    frames, _ = cf.render(cf.pair(10.0), style="filled", n_frames=120)
+    bg = estimate_background(frames, n_frames=120, warn=False)
+    walls = find_walls(bg, um_per_px=cf.UM, warn=False)
+    a, la, _ = detect_cells_block(frames[60:90], bg, walls, um_per_px=cf.UM)
+    b, lb, _ = detect_cells_block(frames[60:90], bg, walls, um_per_px=cf.UM, faint=False)
+    assert len(a) == len(b) > 0
+    assert (la == lb).all()
+    pd.testing.assert_frame_equal(a.drop(columns="profile"), b.drop(columns="profile"))

@@ -15,7 +15,9 @@ Method, per frame:
    dark cells, bright cells, or both (``|z|``: a dark rim with a bright halo).
 3. Morphology: an opening (3 x 3) removes single-pixel noise, holes are filled,
    components smaller than ``min_area_px`` (tracers, noise) are dropped, and only
-   the channel (between the walls, 2 px beyond them) is searched.
+   the channel (between the walls, 2 px beyond them) is searched.  A faint cell that
+   the threshold finds only in pieces is taken whole from the residual smoothed over
+   2.5 px (``faint``).
 4. Per cell: the centroid of the mask, its area, the rows it spans (``extent_y``),
    its mirror asymmetry about the channel axis, the offset of the centroid from the
    axis and the skew of its second moments; and along the channel axis (the row
@@ -87,7 +89,7 @@ def _empty_table():
 
 def detect_cells(frame, background, walls=None, *, frame_index=0, polarity="both", threshold=5.0,
                  smooth_px=1.0, min_area_px=None, um_per_px=None, band_px=1, flow_direction="+x",
-                 saturation=None):
+                 saturation=None, faint=True):
     """Segment the cells of one frame and measure them.
 
     Parameters
@@ -119,6 +121,10 @@ def detect_cells(frame, background, walls=None, *, frame_index=0, polarity="both
     saturation : float, optional
         Value of a clipped pixel (default: the dtype's maximum for integer frames).
         A frame with more than half of its channel pixels clipped yields no cells.
+    faint : bool
+        Also look for faint cells on the residual smoothed over 2.5 px: a cell that the
+        threshold finds only in pieces, or not at all, is taken whole from there (see
+        ``_faint_cells``); cells found well keep their outline.
 
     Returns
     -------
@@ -131,8 +137,8 @@ def detect_cells(frame, background, walls=None, *, frame_index=0, polarity="both
         on the axis (the outline here, see the module notes); ``area`` (px, the thresholded mask,
         which includes the rim's outer flank), ``extent_y`` (rows spanned, px);
         ``asymmetry``: ``sum|c(y) - c(y')| / sum(c(y) + c(y'))`` over the cell with
-        ``y'`` the mirror row about the channel axis (0 for a mirror-symmetric cell,
-        1 for one entirely on one side); ``offset_y``: centroid minus axis row (px);
+        ``y'`` the mirror row about the channel axis, less what noise alone gives
+        (0 for a mirror-symmetric cell, 1 for one entirely on one side); ``offset_y``: centroid minus axis row (px);
         ``skew_deg``: rotation of the mask's principal axes from x and y (degrees,
         0 for a mirror-symmetric cell); ``contrast``: mean ``(B - I) / B`` in the
         mask; ``partial``: the cell touches the left or right image border (its
@@ -151,7 +157,7 @@ def detect_cells(frame, background, walls=None, *, frame_index=0, polarity="both
     rows, _, labels = _detect(frame, background, walls, frame_index=frame_index, polarity=polarity,
                            threshold=threshold, smooth_px=smooth_px, min_area_px=min_area_px,
                            um_per_px=um_per_px, band_px=band_px, flow_direction=flow_direction,
-                           saturation=saturation)
+                           saturation=saturation, faint=faint)
     return _table(rows), labels
 
 
@@ -211,7 +217,7 @@ def detect_cells_block(frames, background, walls=None, *, start=0, margin_px=Non
 
 def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", threshold=5.0,
             smooth_px=1.0, min_area_px=None, um_per_px=None, band_px=1, flow_direction="+x",
-            saturation=None, out=None, work=None):
+            saturation=None, faint=True, out=None, work=None):
     """Body of :func:`detect_cells`: the rows (dicts), the cells' pixels and the label image.
 
     ``parts``: ``(label, rows, columns)`` of each cell's pixels.  The label image is
@@ -287,9 +293,12 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     # raster order
     words = mask.view(np.uint64) if mask.shape[1] % 8 == 0 and mask.flags.c_contiguous else _NO_WORDS
     yy_all, xx_all, offs = _big_components(mask, words, float(min_area_px), True)
-    if offs.size == 1:
-        return [], [], labels
     comps = [(yy_all[offs[q]:offs[q + 1]], xx_all[offs[q]:offs[q + 1]]) for q in range(offs.size - 1)]
+    if smooth_px > 0 and faint:
+        comps = _faint_cells(contrast[p0:p1], sig_c[p0:p1], _POLARITIES.index(polarity), comps, thr / zs_noise,
+                             inside[p0:p1] if inside is not None else None, float(min_area_px), work)
+    if not comps:
+        return [], [], labels
     # Profiles of the cells' contrast use the polarity's sign (bright cells: -c).
     signed = contrast if polarity != "bright" else np.negative(contrast, out=contrast)
     geom = dict(signed=signed, sig_c=sig_c, axis_y=axis_y, tilt=tilt, band_px=band_px, down=down, cols=cols,
@@ -321,6 +330,72 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
             next_label += 1
             res.append(r)
     return res, parts_out, labels
+
+
+_COARSE_PX = 2.5
+"""Smoothing (px) of the second, coarser look for faint cells (:func:`_faint_cells`)."""
+_CORE = np.ones((2 * 5 + 1, 1), np.uint8)  # the coarse look stays 3 px inside the walls
+
+
+def _faint_cells(contrast, sig_c, mode, comps, thr_sigma, inside, min_area_px, work):
+    """The components, with those of faint cells taken from a coarser smoothing.
+
+    A cell of low contrast (~0.1 on a noisy camera) rises above the threshold of the
+    finely smoothed residual only in pieces; smoothed over ``_COARSE_PX`` (the noise of
+    the smoothed residual falls as 1 / smoothing, a cell is 15-40 px across) it is one
+    component.  Each component of that coarse mask (thresholded at the same number of
+    its own noise sigmas, holes filled, 3 px inside the walls, whose dark lines the
+    coarse smoothing spreads) replaces what the fine mask holds of it when that is no
+    component of at least ``min_area_px`` or a single one covering less than half of
+    it; where the fine mask holds two or more such components, they stay (two cells
+    near each other, which the coarse smoothing may bridge; or pieces of one cell,
+    which the track stage joins), and so does a fine component that covers half of its
+    coarse one or more (a cell seen well: its outline from the fine mask, as before).
+    A coarse component alone must be 1.5 times the smallest cell (a defocused tracer's
+    blob grows in the coarse mask).  Components in raster order of their first pixel.
+    """
+    # the signed residual (B - I) / sigma, smoothed, then given the polarity's sign (the
+    # absolute value of noise, smoothed, would stand above zero everywhere)
+    z = np.divide(contrast, sig_c, out=work.get("zsigned", contrast.shape, np.float32), dtype=np.float32)
+    np.nan_to_num(z, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+    zc = cv2.GaussianBlur(z, (0, 0), _COARSE_PX, dst=work.get("zc", z.shape, np.float32),
+                          borderType=cv2.BORDER_REFLECT)
+    if mode == 1:
+        np.negative(zc, out=zc)
+    elif mode == 2:
+        np.abs(zc, out=zc)
+    thr = np.float32(thr_sigma / (2.0 * math.sqrt(math.pi) * _COARSE_PX))
+    core = cv2.erode(inside.view(np.uint8), _CORE, borderType=cv2.BORDER_REPLICATE).view(bool) if inside is not None \
+        else _all_true(zc.shape)
+    m2 = work.get("mask2", zc.shape, np.uint8)
+    _threshold(zc, thr, core, m2)
+    words = m2.view(np.uint64) if m2.shape[1] % 8 == 0 and m2.flags.c_contiguous else _NO_WORDS
+    yy2, xx2, offs2 = _big_components(m2, words, min_area_px, True)
+    if offs2.size == 1:
+        return comps
+    owner = work.get("owner", z.shape, np.int32)
+    owner[...] = 0
+    for k, (yy, xx) in enumerate(comps):
+        owner[yy, xx] = k + 1
+    drop = set()
+    add = []
+    for q in range(offs2.size - 1):
+        cy, cx = yy2[offs2[q]:offs2[q + 1]], xx2[offs2[q]:offs2[q + 1]]
+        own = owner[cy, cx]
+        inner = np.unique(own[own > 0])
+        if inner.size >= 2:
+            continue
+        if inner.size == 1 and np.count_nonzero(own) >= 0.5 * cy.size:
+            continue
+        if inner.size == 0 and cy.size < 1.5 * min_area_px:
+            continue
+        drop.update(int(k) - 1 for k in inner)
+        add.append((cy, cx))
+    if not add:
+        return comps
+    out = [c for k, c in enumerate(comps) if k not in drop] + add
+    out.sort(key=lambda c: (int(c[0][0]), int(c[1][0])))
+    return out
 
 
 _INT_COLUMNS = frozenset(("frame", "area", "extent_y", "n_rims", "label"))

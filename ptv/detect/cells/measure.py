@@ -231,6 +231,15 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     ay = float(axis_y(xc))
     mirror_rows = 2.0 * axis_y(xx.astype(float)) - yy
     asym = _mirror_asymmetry(signed[:, c0:c1], own, yy, xx - c0, np.asarray(mirror_rows, float))
+    # Noise alone makes a cell look asymmetric: |c - c'| of two noisy pixels of a
+    # mirror-symmetric cell is about sigma (the mirror value is interpolated, the
+    # clipping at 0 takes some off), against c + c' = 2 C; on a faint cell (C ~ 0.05 on
+    # a noisy camera) that is 0.3, a slipper's.  The expected part, 0.4 sigma / C, is
+    # taken off (0.03-0.04 on the sample videos, whose croissants show 0.05 and
+    # slippers 0.6).
+    sig_px = _median(sig_c[y0:y1 + 1, x0:x1 + 1], noise_finite)
+    if mean_c > 0 and math.isfinite(sig_px):
+        asym = max(asym - 0.4 * sig_px / mean_c, 0.0)
     skew = 0.5 * math.degrees(math.atan2(2 * mu11, abs(mu20 - mu02) + 1e-12))
     if mu20 < mu02:
         skew = -skew  # principal axis nearest y: its rotation has the opposite sign
@@ -240,7 +249,7 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     xs = np.arange(max(x0 - 8, 0), min(x1 + 9, cols), dtype=float)
     line = np.ascontiguousarray(axis_y(xs) if on_axis else yc + tilt * (xs - xc), dtype=np.float64)
     prof = _band_profile(signed, line, xs, int(band_px))
-    noise = _median(sig_c[y0:y1 + 1, x0:x1 + 1], noise_finite) / math.sqrt(2 * band_px + 1)
+    noise = sig_px / math.sqrt(2 * band_px + 1)
     args = (prof, signed, own, c0, line, xs, int(band_px), noise, mean_c, float(clip[0]), float(clip[1]))
     _, wide, lo, _, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all() else _axis_python)(*args)
     nose = tail = float("nan")
