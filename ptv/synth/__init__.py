@@ -18,7 +18,18 @@ scenes rendered here:
   with the cells);
 * optics and camera (:class:`Optics`, :class:`Camera`): magnification, bright field or
   fluorescence, a spot that widens and dims with defocus, motion blur over the
-  exposure, shot and read noise, 8- or 16-bit output, optional vignetting and flicker;
+  exposure, shot and read noise, 8- or 16-bit output;
+* an appearance matrix standing for footage made by other setups (each option
+  documented with what it stands for; the defaults are ptv.synth's own look, bit for
+  bit, and no option changes the ground truth): walls as a dark line, a bright halo,
+  a step to darker or brighter PDMS, or out of view (``Optics.wall_style``,
+  ``outside_level``); vignetting, lamp flicker, jitter, a gradient along x and a slow
+  drift (``vignetting``, ``flicker``, ``flicker_jitter``, ``gradient_x``, ``drift``);
+  cells filled, rim only, with a bright halo, faint, or through a shallow depth of
+  field (``Optics.cell_style``); tracers as Gaussians or with defocus rings
+  (``Optics.tracer_style``); 8-bit, sCMOS-like 16-bit and 12-in-16-bit cameras with
+  offset and gain, and saturation (:meth:`Camera.preset`, ``adc_bits``,
+  ``full_scale_fraction``); MJPEG and H.264 files (``write_synthetic(fmt=...)``);
 * ground truth per frame (tracers and cells, pixel columns after trackpy) and the scene
   parameters (true orbit period, v_RBC, d_RBC, seed, optics) in the sidecar TOML.
 
@@ -36,13 +47,18 @@ tracer-localisation tests live in :mod:`ptv.synth._spots` (:func:`render_spots`,
 
 from ptv.synth._cells import CellSpec, cell_axis_extent, cell_sdf
 from ptv.synth._flow import FrozenFlow, KinematicFlow, PoiseuilleFlow, advect, period_law_estimate
-from ptv.synth._optics import Camera, Optics
-from ptv.synth._scene import (CELL_COLUMNS, SCENE_KINDS, TRACER_COLUMNS, GroundTruth, Scene, iter_render,
-                              make_scene, render, write_synthetic)
+from ptv.synth._encode import h264_encoder
+from ptv.synth._optics import CAMERA_PRESETS, CELL_STYLES, TRACER_STYLES, WALL_STYLES, Camera, Optics
+from ptv.synth._scene import (APPEARANCE_CAMERA, APPEARANCE_OPTICS, CELL_COLUMNS, SCENE_KINDS, TRACER_COLUMNS,
+                              GroundTruth, Scene, iter_render, make_scene, render, write_synthetic)
 from ptv.synth._spots import SpotCRB, render_spots, spot_crb, spot_expectation
 
 __all__ = [
+    "APPEARANCE_CAMERA",
+    "APPEARANCE_OPTICS",
+    "CAMERA_PRESETS",
     "CELL_COLUMNS",
+    "CELL_STYLES",
     "Camera",
     "CellSpec",
     "FrozenFlow",
@@ -54,9 +70,12 @@ __all__ = [
     "Scene",
     "SpotCRB",
     "TRACER_COLUMNS",
+    "TRACER_STYLES",
+    "WALL_STYLES",
     "advect",
     "cell_axis_extent",
     "cell_sdf",
+    "h264_encoder",
     "iter_render",
     "make_scene",
     "period_law_estimate",

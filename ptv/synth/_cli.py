@@ -16,6 +16,7 @@ documented kinematic stand-in, not a Stokes solution."""
 
 def register(subparsers):
     """Add the ``synth`` subcommand to an argparse ``subparsers`` object."""
+    from ptv.synth._optics import CAMERA_PRESETS, CELL_STYLES, TRACER_STYLES, WALL_STYLES
     from ptv.synth._scene import SCENE_KINDS
 
     p = subparsers.add_parser("synth", help="render a synthetic video with ground truth", description=_HELP)
@@ -50,12 +51,50 @@ def register(subparsers):
                    help="exposure per frame (s, default half the frame interval)")
     p.add_argument("--bits", type=int, choices=(8, 16), default=None, dest="bit_depth",
                    help="bit depth (16 needs a .tif output)")
+    g = p.add_argument_group("appearance", "how the footage looks (defaults: ptv.synth's own look)")
+    g.add_argument("--walls", choices=WALL_STYLES, default=None, dest="wall_style",
+                   help="channel walls: dark refraction line (default), bright halo, step to the PDMS level, "
+                        "or none (walls out of view)")
+    g.add_argument("--outside-level", type=float, default=None, dest="outside_level",
+                   help="PDMS beyond the walls relative to the plasma (default 0.85; > 1: brighter)")
+    g.add_argument("--wall-contrast", type=float, default=None, dest="wall_contrast",
+                   help="depth of the wall line, twice the height of the halo (0-1, default 0.55)")
+    g.add_argument("--vignetting", type=float, default=None, help="illumination fall-off to the corners (0-1)")
+    g.add_argument("--flicker", type=float, default=None, help="lamp flicker amplitude (relative, 0-1)")
+    g.add_argument("--flicker-hz", type=float, default=None, dest="flicker_hz", help="flicker frequency (Hz, 100)")
+    g.add_argument("--jitter", type=float, default=None, dest="flicker_jitter",
+                   help="random frame-to-frame illumination jitter (relative rms)")
+    g.add_argument("--gradient", type=float, default=None, dest="gradient_x",
+                   help="linear illumination gradient along x (relative change across the frame)")
+    g.add_argument("--drift", type=float, default=None,
+                   help="lamp drift over the video (relative change from the first to the last frame)")
+    g.add_argument("--cells", choices=CELL_STYLES, default=None, dest="cell_style",
+                   help="cell look: filled (default), rim, halo, low contrast, section (shallow depth of field)")
+    g.add_argument("--cell-contrast", type=float, default=None, dest="cell_contrast",
+                   help="darkening of a thick cell body (0-1, default 0.3)")
+    g.add_argument("--rim-contrast", type=float, default=None, dest="rim_contrast",
+                   help="darkening along the cell outline (0-1, default 0.45)")
+    g.add_argument("--tracer-style", choices=TRACER_STYLES, default=None, dest="tracer_style",
+                   help="tracer images: gaussian (default) or rings (defocus rings in bright field)")
+    g.add_argument("--camera", choices=tuple(CAMERA_PRESETS), default=None, dest="camera",
+                   help="camera preset: 8bit (default), scmos (16-bit, offset 100), highspeed12 (12 bits in 16)")
+    g.add_argument("--gain", type=float, default=None, dest="gain_adu_per_e", help="counts per electron")
+    g.add_argument("--offset", type=float, default=None, dest="offset_adu", help="camera offset (counts)")
+    g.add_argument("--read-noise", type=float, default=None, dest="read_noise_e", help="read noise (electrons rms)")
+    g.add_argument("--adc-bits", type=int, default=None, dest="adc_bits",
+                   help="ADC resolution stored in the --bits container (e.g. 12 in 16)")
+    g.add_argument("--full-scale", type=float, default=None, dest="full_scale_fraction",
+                   help="background level as a fraction of full scale (default 0.6; ~1: saturated)")
+    g.add_argument("--codec", choices=("raw", "mjpeg", "h264"), default=None,
+                   help="compression: raw (default; .avi or .tif), mjpeg (.avi), h264 (.mp4)")
+    g.add_argument("--quality", type=int, default=None, help="MJPEG JPEG quality (1-100, default 75)")
+    g.add_argument("--crf", type=int, default=None, help="H.264 constant rate factor (0-51, default 23)")
     p.set_defaults(func=run)
 
 
 def run(args):
     """Render the scene the parsed ``args`` describe; return the exit code (0)."""
-    from ptv.synth._scene import make_scene, write_synthetic
+    from ptv.synth._scene import APPEARANCE_CAMERA, APPEARANCE_OPTICS, make_scene, write_synthetic
 
     if args.frames < 1:
         raise InputError(f"--frames must be at least 1, not {args.frames}")
@@ -73,9 +112,16 @@ def run(args):
             params["mean_velocity_mm_s"] = params["v_rbc_mm_s"]
     if args.size is not None:
         params["frame_shape"] = tuple(args.size)
+    for name in APPEARANCE_OPTICS + APPEARANCE_CAMERA + ("camera",):
+        params[name] = getattr(args, name, None)
     params = {k: v for k, v in params.items() if v is not None}
+    codec = getattr(args, "codec", None)
+    fmt = codec if codec in ("mjpeg", "h264") else None  # None: from the suffix
+    if codec == "raw":
+        fmt = "tiff" if args.output.lower().endswith((".tif", ".tiff")) else "avi"
     scene = make_scene(args.scene, **params)
-    paths = write_synthetic(args.output, scene, args.frames, seed=args.seed)
+    paths = write_synthetic(args.output, scene, args.frames, seed=args.seed, fmt=fmt,
+                            quality=getattr(args, "quality", None), crf=getattr(args, "crf", None))
     if not getattr(args, "quiet", False):
         print(f"wrote {paths['video']} ({args.frames} frames), {paths['sidecar'].name}, "
               f"{paths['tracers'].name}, {paths['cells'].name}")

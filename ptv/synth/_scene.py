@@ -25,16 +25,24 @@ from ptv.bim._duct import duct_profile
 from ptv.errors import InputError
 from ptv.synth._cells import CellSpec, cell_axis_extent, cell_bounds, cell_sdf
 from ptv.synth._flow import KinematicFlow, PoiseuilleFlow, period_law_estimate
-from ptv.synth._optics import Camera, Optics, add_spots, background_rows, digitize, spot_sigma_px, vignetting_map
+from ptv.synth._optics import (Camera, Optics, add_rings, add_spots, background_rows, digitize, illumination_map,
+                               lamp_factor, ring_spots, spot_sigma_px)
 from ptv.synth._sprites import CellSprite
 from ptv.synth._tracers import Tracers, as_velocity
 
 __all__ = ["Scene", "GroundTruth", "make_scene", "iter_render", "render", "write_synthetic",
-           "SCENE_KINDS", "TRACER_COLUMNS", "CELL_COLUMNS"]
+           "SCENE_KINDS", "TRACER_COLUMNS", "CELL_COLUMNS", "APPEARANCE_OPTICS", "APPEARANCE_CAMERA"]
 
 SCENE_KINDS = ("croissant", "slipper", "cluster", "poiseuille")
 _DEFAULT_SPEED = {"croissant": 2.83, "slipper": 6.50, "cluster": 3.64, "poiseuille": 2.83}
 _UM_PER_MM = 1000.0
+
+# Appearance fields of Optics and Camera that make_scene and ``ptv synth`` take flat.
+APPEARANCE_OPTICS = ("wall_style", "wall_contrast", "outside_level", "vignetting", "flicker", "flicker_hz",
+                     "flicker_jitter", "gradient_x", "drift", "cell_style", "cell_contrast", "rim_contrast",
+                     "tracer_style", "tracer_contrast", "ring_slope", "focus_z_um")
+APPEARANCE_CAMERA = ("background_e", "gain_adu_per_e", "offset_adu", "read_noise_e", "adc_bits",
+                     "full_scale_fraction")
 
 TRACER_COLUMNS = ("frame", "particle", "x", "y", "z_um", "x_um", "y_um", "t_s", "in_focus",
                   "trapped", "sigma_px")
@@ -152,8 +160,9 @@ class Scene:
             raise InputError("trapped_tracers needs a pair of cells (kind 'cluster')")
         if self.flow is not None and not (callable(self.flow) or hasattr(self.flow, "velocity")):
             raise InputError("Scene.flow must have a velocity(points_um, t_s) method or be such a callable")
-        if rows * self.um_per_px < self.channel_width_um:
-            raise InputError(f"{rows} rows of {self.um_per_px:.3f} um do not show the {self.channel_width_um} um channel")
+        if rows * self.um_per_px < self.channel_width_um and self.optics.wall_style != "none":
+            raise InputError(f"{rows} rows of {self.um_per_px:.3f} um do not show the {self.channel_width_um} um "
+                             "channel (a frame inside a wider channel needs Optics.wall_style='none')")
 
     @property
     def um_per_px(self):
@@ -175,6 +184,18 @@ class Scene:
     def y_axis_px(self):
         """Image row of the channel axis."""
         return (self.frame_shape[0] - 1) / 2.0
+
+    @property
+    def walls_px(self):
+        """Rows of the two channel walls (top, bottom: y = -+width/2), exact, in px.
+
+        The wall is the middle of the dark line (``wall_style`` "line"), of the bright
+        band ("halo"), or the half-way point of the step ("step"); with "none" they are
+        where the walls would be (outside the frame when the frame lies inside the
+        channel).
+        """
+        half = self.channel_width_um / 2.0 / self.um_per_px
+        return (self.y_axis_px - half, self.y_axis_px + half)
 
     def gaps_um(self):
         """Interior gaps d_RBC between consecutive cells on the channel axis (um)."""
@@ -269,7 +290,16 @@ def make_scene(kind, **params):
         ``hairpin_tracers`` (croissant and slipper: 3 and 2),
         ``vortex_period_s``, ``decay_um``, ``diffusion_um2_s`` (0), ``channel_width_um``,
         ``channel_depth_um``,
-        and ``optics`` / ``camera`` objects (overridden by the flat options).
+        and ``optics`` / ``camera`` objects (overridden by the flat options; ``camera``
+        may also be a :meth:`Camera.preset` name: "8bit", "scmos", "highspeed12").
+        The appearance options of :class:`Optics` and :class:`Camera` are accepted
+        flat as well (see ``APPEARANCE_OPTICS`` and ``APPEARANCE_CAMERA``):
+        ``wall_style``, ``wall_contrast``, ``outside_level``, ``vignetting``,
+        ``flicker``, ``flicker_hz``, ``flicker_jitter``, ``gradient_x``, ``drift``,
+        ``cell_style``, ``cell_contrast``, ``rim_contrast``, ``tracer_style``,
+        ``tracer_contrast``, ``ring_slope``, ``focus_z_um``; ``background_e``,
+        ``gain_adu_per_e``, ``offset_adu``, ``read_noise_e``, ``adc_bits``,
+        ``full_scale_fraction``.  None leaves a field as it is.
 
     Returns
     -------
@@ -280,7 +310,12 @@ def make_scene(kind, **params):
     p = dict(params)
     optics = p.pop("optics", None) or Optics()
     camera = p.pop("camera", None) or Camera()
-    opt_changes, cam_changes = {}, {}
+    if isinstance(camera, str):
+        camera = Camera.preset(camera)
+    opt_changes = {k: p.pop(k) for k in APPEARANCE_OPTICS if k in p}
+    cam_changes = {k: p.pop(k) for k in APPEARANCE_CAMERA if k in p}
+    opt_changes = {k: v_ for k, v_ in opt_changes.items() if v_ is not None}
+    cam_changes = {k: v_ for k, v_ in cam_changes.items() if v_ is not None}
     if p.get("um_per_px") is not None:
         um = float(p.pop("um_per_px"))
         if not (np.isfinite(um) and um > 0):
@@ -355,6 +390,9 @@ def _params(scene, n_frames, seed):
     d["n_frames"] = int(n_frames)
     d["fps"] = scene.fps
     d["um_per_px"] = scene.um_per_px
+    top, bottom = scene.walls_px
+    d["walls_px"] = [top, bottom]
+    d["walls_in_view"] = bool(top >= -0.5 and bottom <= scene.frame_shape[0] - 0.5)
     if seed is not None:
         d["seed"] = int(seed)
     if len(scene.cells) > 1:
@@ -412,9 +450,15 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
     # Static parts of the image.
     base = background_rows(rows, y_axis_px=scene.y_axis_px, um_per_px=s, width_um=scene.channel_width_um,
                            optics=opt)[:, None] * np.ones((1, cols))
-    if opt.vignetting:
-        base = base * vignetting_map((rows, cols), opt.vignetting)
+    field = illumination_map((rows, cols), opt)  # vignetting and gradient (1.0 if neither)
+    if opt.vignetting or opt.gradient_x:
+        base = base * field
     phase = float(rng_flicker.uniform(0, 2 * np.pi))
+    # per-frame lamp jitter, drawn for the whole video at once (frame k's draw does
+    # not depend on the chunking); the flicker stream draws nothing else
+    jitter = (opt.flicker_jitter * rng_flicker.standard_normal(n_frames) if opt.flicker_jitter
+              else np.zeros(n_frames))
+    rings = opt.tracer_style == "rings"
     sigma0_px = opt.sigma0_um / s
     peak = opt.tracer_contrast
     mass = peak * 2 * np.pi * sigma0_px**2  # conserved with defocus
@@ -444,7 +488,7 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
             shift = v_cells * _UM_PER_MM * t
             for sp in sprites:
                 sp.apply(trans, shift, s)
-            illum = 1.0 + opt.flicker * math.sin(2 * np.pi * 100.0 * t + phase)
+            illum = lamp_factor(k, n_frames, opt, phase=2 * np.pi * opt.flicker_hz * t + phase, jitter=jitter[k])
             # Tracers: spots at the sampled positions of the exposure.
             xpx = p[:, 0] / s
             ypx = scene.y_axis_px + p[:, 1] / s
@@ -454,18 +498,25 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
             spots = np.zeros((rows, cols))
             if vis.any():
                 path = p[vis][None, :, :2] + offsets[:, None, None] * _UM_PER_MM * u[vis][None, :, :2]
-                add_spots(spots, (path[..., 0] / s).ravel(), (scene.y_axis_px + path[..., 1] / s).ravel(),
-                          np.tile(sig, n_exp), np.full(n_exp * int(vis.sum()), mass / n_exp))
+                px_x, px_y = (path[..., 0] / s).ravel(), (scene.y_axis_px + path[..., 1] / s).ravel()
+                if not rings:
+                    add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.full(n_exp * int(vis.sum()), mass / n_exp))
+                else:
+                    core, radius, width, ring_peak = ring_spots(p[vis, 2] - opt.focus_z_um, opt, s)
+                    add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.tile(core * mass / n_exp, n_exp))
+                    add_rings(spots, px_x, px_y, np.tile(radius, n_exp), np.tile(width, n_exp),
+                              np.tile(ring_peak / n_exp, n_exp))
             if opt.mode == "bright_field":
                 mu = cam.background_e * illum * base * trans * np.clip(1.0 - spots, 0.0, None)
             else:
                 bg = opt.fluorescence_background * cam.background_e * base / base.max()
                 shade = 1.0 - 0.3 * (1.0 - trans)
-                vign = vignetting_map((rows, cols), opt.vignetting) if opt.vignetting else 1.0
-                mu = illum * (bg * shade + cam.background_e * spots * vign)
+                mu = illum * (bg * shade + cam.background_e * spots * field)
             frames[k - start] = digitize(mu, cam, rng_noise)
             # Ground truth.
             inside = (xpx >= -0.5) & (xpx <= cols - 0.5)
+            if rows * s < scene.channel_width_um:  # a frame inside a wider channel
+                inside &= (ypx >= -0.5) & (ypx <= rows - 0.5)
             if inside.any():
                 trapped = (flow.trapped(p[inside] - np.array([shift, 0.0, 0.0])) if is_kin
                            else np.zeros(int(inside.sum()), bool))
@@ -555,23 +606,34 @@ def render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
     return np.concatenate(chunks), truth
 
 
-def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, container_fps=None):
+def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, container_fps=None,
+                    quality=None, crf=None):
     """Write a synthetic video, its sidecar TOML and its ground truth.
 
     Parameters
     ----------
     path : path
-        Video file (``.avi`` or ``.tif``/``.tiff``).
+        Video file (``.avi``, ``.tif``/``.tiff``; ``.mp4``/``.mkv`` for H.264).
     scene : Scene
     n_frames : int
     seed : int
         Seed of ``numpy.random.default_rng`` (recorded in the sidecar).
-    fmt : {"avi", "tiff"} or None
-        Container; None: from the suffix.  AVI holds 8-bit frames only.
+    fmt : {"avi", "tiff", "mjpeg", "h264"} or None
+        ``"avi"``: uncompressed 8-bit AVI; ``"tiff"``: lossless multi-page TIFF (8 or
+        16 bit); ``"mjpeg"``: motion-JPEG AVI (every frame a JPEG, as camera software
+        and frame grabbers save); ``"h264"``: H.264 (as videos re-encoded for
+        sharing; needs PyAV or an OpenCV build with an H.264 encoder, see
+        :mod:`ptv.synth._encode`).  None: from the suffix (.tif/.tiff: TIFF, .mp4/.mkv:
+        H.264, else raw AVI).  The compressed formats hold 8-bit frames; the ground
+        truth is that of the frames before compression.
     chunk_frames : int
         Frames rendered at a time (memory use does not grow with ``n_frames``).
     container_fps : float, optional
-        Playback rate to store in an AVI header instead of the acquisition rate.
+        Playback rate to store in the container instead of the acquisition rate.
+    quality : int, optional
+        MJPEG only: JPEG quality 1-100 (default 75).
+    crf : int, optional
+        H.264 only: constant rate factor 0-51 (default 23).
 
     Returns
     -------
@@ -583,13 +645,20 @@ def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, c
     """
     from ptv.io import Acquisition, atomic_path, write_avi, write_sidecar, write_tiff
 
+    from ptv.synth._encode import DEFAULT_CRF, DEFAULT_QUALITY, write_compressed
+
     path = Path(path)
+    suffix = path.suffix.lower()
     if fmt is None:
-        fmt = "tiff" if path.suffix.lower() in (".tif", ".tiff") else "avi"
-    if fmt not in ("avi", "tiff"):
-        raise InputError(f"fmt must be 'avi' or 'tiff', not {fmt!r}")
-    if fmt == "avi" and scene.camera.bit_depth != 8:
-        raise InputError("the AVI writer stores 8-bit frames: use a .tif path for 16-bit output")
+        fmt = "tiff" if suffix in (".tif", ".tiff") else "h264" if suffix in (".mp4", ".mkv") else "avi"
+    if fmt not in ("avi", "tiff", "mjpeg", "h264"):
+        raise InputError(f"fmt must be 'avi', 'tiff', 'mjpeg' or 'h264', not {fmt!r}")
+    if fmt != "tiff" and scene.camera.bit_depth != 8:
+        raise InputError(f"the {fmt.upper()} writer stores 8-bit frames: use a .tif path for 16-bit output")
+    if fmt != "mjpeg" and quality is not None:
+        raise InputError("quality applies to fmt='mjpeg' only")
+    if fmt != "h264" and crf is not None:
+        raise InputError("crf applies to fmt='h264' only")
     collected_t, collected_c = [], []
 
     def frames():
@@ -600,8 +669,10 @@ def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, c
 
     if fmt == "avi":
         write_avi(path, frames(), fps=scene.fps, container_fps=container_fps)
-    else:
+    elif fmt == "tiff":
         write_tiff(path, frames())
+    else:
+        write_compressed(path, frames(), codec=fmt, fps=container_fps or scene.fps, quality=quality, crf=crf)
     stem = path.with_suffix("")
     out = {"video": path, "tracers": Path(f"{stem}.tracers.parquet"), "cells": Path(f"{stem}.cells.parquet")}
     for key, dfs in (("tracers", collected_t), ("cells", collected_c)):
@@ -609,6 +680,10 @@ def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, c
         with atomic_path(out[key]) as tmp:
             df.to_parquet(tmp, index=False)
     params = _params(scene, n_frames, seed)
+    if fmt == "mjpeg":
+        params["compression"] = {"codec": "mjpeg", "quality": DEFAULT_QUALITY if quality is None else int(quality)}
+    elif fmt == "h264":
+        params["compression"] = {"codec": "h264", "crf": DEFAULT_CRF if crf is None else int(crf)}
     sig = scene.optics.sigma0_um / scene.um_per_px
     acq = Acquisition(fps=scene.fps, um_per_px=scene.um_per_px, channel_width_um=scene.channel_width_um,
                       channel_depth_um=scene.channel_depth_um, flow_direction="+x",

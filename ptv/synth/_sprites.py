@@ -25,6 +25,9 @@ class CellSprite:
         (x0, x1), (y0, y1), _ = cell_bounds(cell)
         motion = scene.v_rbc_mm_s * _UM_PER_MM * scene.camera.exposure
         pad = 4 * scene.optics.sigma0_um + 1.5 * s + 0.6
+        style = scene.optics.cell_style
+        if style in ("halo", "section"):  # the halo and the faint blur reach further out
+            pad += 2.0
         xs = np.arange(x0 - pad - motion / 2, x1 + pad + motion / 2, fine)
         rows = scene.frame_shape[0]
         r0 = max(int(math.floor(scene.y_axis_px + (y0 - pad) / s)) - 1, 0)
@@ -35,10 +38,15 @@ class CellSprite:
         nz = 64
         zs = -b + (np.arange(nz) + 0.5) * (2 * b / nz)
         thick = np.zeros((len(ys), len(xs)))
+        section = np.zeros_like(thick) if style == "section" else None
+        half_dof = scene.optics.depth_of_field_um / 2
         for z in zs:  # 64 slices through the depth, each fully vectorized
             X, Y = np.meshgrid(xs, ys)
             pts = np.stack([X, Y, np.full_like(X, z)], -1)
-            thick += (cell_sdf(cell, pts) < 0) * (2 * b / nz)
+            slab = (cell_sdf(cell, pts) < 0) * (2 * b / nz)
+            thick += slab
+            if section is not None and abs(z - scene.optics.focus_z_um) <= half_dof:
+                section += slab
         inside = thick > 0
         # Truth from the unblurred projection: outline centroid and rear end.
         wsum = inside.sum()
@@ -48,7 +56,7 @@ class CellSprite:
         row = int(np.argmin(np.abs(ys - cell.y_um)))
         self.tail_um = float(xs[np.nonzero(inside[row])[0][0]])
         c = cell_contrast_template(thick, fine_um=fine, optics=scene.optics,
-                                   blur_um=scene.optics.sigma0_um, motion_um=motion)
+                                   blur_um=scene.optics.sigma0_um, motion_um=motion, section=section)
         # Integrate over the pixel: mean of the 5 sub-rows, centred 5-sample box along x.
         c = c.reshape(r1 - r0, _OVERSAMPLE, -1).mean(axis=1)
         self.contrast = uniform_filter1d(c, _OVERSAMPLE, axis=1, mode="constant")
