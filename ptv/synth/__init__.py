@@ -50,7 +50,8 @@ from ptv.synth._flow import FrozenFlow, KinematicFlow, PoiseuilleFlow, advect, p
 from ptv.synth._encode import h264_encoder
 from ptv.synth._optics import CAMERA_PRESETS, CELL_STYLES, TRACER_STYLES, WALL_STYLES, Camera, Optics
 from ptv.synth._scene import (APPEARANCE_CAMERA, APPEARANCE_OPTICS, CELL_COLUMNS, SCENE_KINDS, TRACER_COLUMNS,
-                              GroundTruth, Scene, iter_render, make_scene, render, write_synthetic)
+                              GroundTruth, Scene, iter_render, iter_render_looks, make_scene, render,
+                              write_synthetic)
 from ptv.synth._spots import SpotCRB, render_spots, spot_crb, spot_expectation
 
 __all__ = [
@@ -77,6 +78,7 @@ __all__ = [
     "cell_sdf",
     "h264_encoder",
     "iter_render",
+    "iter_render_looks",
     "make_scene",
     "period_law_estimate",
     "render",

@@ -30,7 +30,7 @@ from ptv.synth._optics import (Camera, Optics, add_rings, add_spots, background_
 from ptv.synth._sprites import CellSprite
 from ptv.synth._tracers import Tracers, as_velocity
 
-__all__ = ["Scene", "GroundTruth", "make_scene", "iter_render", "render", "write_synthetic",
+__all__ = ["Scene", "GroundTruth", "make_scene", "iter_render", "iter_render_looks", "render", "write_synthetic",
            "SCENE_KINDS", "TRACER_COLUMNS", "CELL_COLUMNS", "APPEARANCE_OPTICS", "APPEARANCE_CAMERA"]
 
 SCENE_KINDS = ("croissant", "slipper", "cluster", "poiseuille")
@@ -428,40 +428,143 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
     cells : DataFrame
         Ground truth of those frames (``CELL_COLUMNS``).
     """
+    for frames, tdf, cdf in iter_render_looks(scene, [scene], n_frames, seed=seed, rng=rng,
+                                              chunk_frames=chunk_frames):
+        yield frames[0], tdf, cdf
+
+
+# Fields that set where things are and what the ground truth says: the looks rendered
+# together by iter_render_looks must agree on them (everything else is appearance).
+_GEOMETRY_OPTICS = ("magnification", "numerical_aperture", "wavelength_um", "focus_z_um", "psf_sigma_um",
+                    "defocus_um", "depth_of_field_um", "tracer_diameter_um")
+_GEOMETRY_CAMERA = ("pixel_um", "fps", "exposure_s")
+
+
+def _check_looks(scene, looks):
+    out = []
+    for look in looks:
+        if not isinstance(look, Scene):
+            raise InputError(f"looks must be Scene objects, not {type(look).__name__}")
+        same = (all(getattr(look.optics, k) == getattr(scene.optics, k) for k in _GEOMETRY_OPTICS)
+                and all(getattr(look.camera, k) == getattr(scene.camera, k) for k in _GEOMETRY_CAMERA)
+                and dataclasses.replace(look, optics=scene.optics, camera=scene.camera) == scene)
+        if not same:
+            raise InputError("the looks of iter_render_looks may differ from the scene in appearance only "
+                             f"(Optics and Camera fields other than {_GEOMETRY_OPTICS + _GEOMETRY_CAMERA})")
+        out.append(look)
+    return out
+
+
+class _Look:
+    """The image-forming part of one look of a scene: static background, cell sprites,
+    tracer spots, lamp and camera; its own noise and flicker streams."""
+
+    def __init__(self, look, n_frames, rng_noise, rng_flicker):
+        self.scene = look
+        opt, cam = look.optics, look.camera
+        rows, cols = look.frame_shape
+        s = look.um_per_px
+        self.n_frames = n_frames
+        self.rng_noise = rng_noise
+        base = background_rows(rows, y_axis_px=look.y_axis_px, um_per_px=s, width_um=look.channel_width_um,
+                               optics=opt)[:, None] * np.ones((1, cols))
+        self.field = illumination_map((rows, cols), opt)  # vignetting and gradient (1.0 if neither)
+        if opt.vignetting or opt.gradient_x:
+            base = base * self.field
+        self.base = base
+        self.phase = float(rng_flicker.uniform(0, 2 * np.pi))
+        # per-frame lamp jitter, drawn for the whole video at once (frame k's draw does
+        # not depend on the chunking); the flicker stream draws nothing else
+        self.jitter = (opt.flicker_jitter * rng_flicker.standard_normal(n_frames) if opt.flicker_jitter
+                       else np.zeros(n_frames))
+        self.sprites = [CellSprite(look, c, i) for i, c in enumerate(look.cells)]
+        sigma0_px = opt.sigma0_um / s
+        self.mass = opt.tracer_contrast * 2 * np.pi * sigma0_px**2  # conserved with defocus
+        self.rings = opt.tracer_style == "rings"
+
+    def frame(self, k, t, shift, px_x, px_y, sig, dz, n_exp):
+        """Camera counts of frame ``k``: spots at the exposure's sampled positions."""
+        look = self.scene
+        opt, cam = look.optics, look.camera
+        rows, cols = look.frame_shape
+        s = look.um_per_px
+        trans = np.ones((rows, cols))
+        for sp in self.sprites:
+            sp.apply(trans, shift, s)
+        illum = lamp_factor(k, self.n_frames, opt, phase=2 * np.pi * opt.flicker_hz * t + self.phase,
+                            jitter=self.jitter[k])
+        spots = np.zeros((rows, cols))
+        if len(sig):
+            m = self.mass
+            if not self.rings:
+                add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.full(n_exp * len(sig), m / n_exp))
+            else:
+                core, radius, width, ring_peak = ring_spots(dz, opt, s)
+                add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.tile(core * m / n_exp, n_exp))
+                add_rings(spots, px_x, px_y, np.tile(radius, n_exp), np.tile(width, n_exp),
+                          np.tile(ring_peak / n_exp, n_exp))
+        if opt.mode == "bright_field":
+            mu = cam.background_e * illum * self.base * trans * np.clip(1.0 - spots, 0.0, None)
+        else:
+            bg = opt.fluorescence_background * cam.background_e * self.base / self.base.max()
+            shade = 1.0 - 0.3 * (1.0 - trans)
+            mu = illum * (bg * shade + cam.background_e * spots * self.field)
+        return digitize(mu, cam, self.rng_noise)
+
+
+def iter_render_looks(scene, looks, n_frames, *, seed=None, rng=None, chunk_frames=64):
+    """Render several looks of one scene in one pass: the same motion, other appearances.
+
+    Parameters
+    ----------
+    scene : Scene
+        Sets the motion and the ground truth.
+    looks : sequence of Scene
+        The scene with other appearance options (``dataclasses.replace(scene,
+        optics=..., camera=...)`` changing only appearance fields: wall, cell and
+        tracer styles, contrasts, illumination, camera noise, gain, bit depth); the
+        tracers' and cells' motion is computed once for all of them.
+    n_frames, seed, rng, chunk_frames
+        As :func:`iter_render`.  With ``seed``, look ``i`` is bit for bit
+        ``render(looks[i], n_frames, seed=seed)``.
+
+    Yields
+    ------
+    frames : list of (m, rows, cols) ndarray
+        One chunk per look, in the order of ``looks``.
+    tracers, cells : DataFrame
+        Ground truth of those frames (shared by every look).
+    """
     n_frames = int(n_frames)
     if n_frames < 1:
         raise InputError(f"n_frames must be at least 1, not {n_frames}")
     if int(chunk_frames) < 1:
         raise InputError(f"chunk_frames must be at least 1, not {chunk_frames}")
+    looks = _check_looks(scene, looks)
+    if not looks:
+        raise InputError("iter_render_looks needs at least one look")
     if rng is None:
         rng = np.random.default_rng(seed)
     rng_tracers, rng_noise, rng_flicker = rng.spawn(3)
+    streams = []
+    for i in range(len(looks)):
+        if i == 0 or seed is None:
+            streams.append((rng_noise, rng_flicker) if i == 0 else tuple(rng_noise.spawn(2)))
+        else:  # the streams a render of this look alone with the same seed would use
+            streams.append(tuple(np.random.default_rng(seed).spawn(3)[1:]))
+    imagers = [_Look(look, n_frames, *st) for look, st in zip(looks, streams)]
     cam, opt = scene.camera, scene.optics
     rows, cols = scene.frame_shape
     s = scene.um_per_px
     flow = _build_flow(scene)
     v_cells = scene.v_rbc_mm_s if scene.cells else 0.0
-    sprites = [CellSprite(scene, c, i) for i, c in enumerate(scene.cells)]
+    sprites = imagers[0].sprites if looks[0] is scene else [CellSprite(scene, c, i)
+                                                            for i, c in enumerate(scene.cells)]
     on_axis = [_axis_truth(c, scene.channel_depth_um) for c in scene.cells]  # (rear, nose, tail) um
     view_len = cols * s
     x_in = min([0.0] + [cell_bounds(c)[0][0] for c in scene.cells]) - 6 * scene.decay_um - 10.0
     x_out = view_len + 6 * scene.decay_um + 10.0
     tracers = Tracers(scene, flow, rng_tracers, x_in, x_out, scene.cells)
-    # Static parts of the image.
-    base = background_rows(rows, y_axis_px=scene.y_axis_px, um_per_px=s, width_um=scene.channel_width_um,
-                           optics=opt)[:, None] * np.ones((1, cols))
-    field = illumination_map((rows, cols), opt)  # vignetting and gradient (1.0 if neither)
-    if opt.vignetting or opt.gradient_x:
-        base = base * field
-    phase = float(rng_flicker.uniform(0, 2 * np.pi))
-    # per-frame lamp jitter, drawn for the whole video at once (frame k's draw does
-    # not depend on the chunking); the flicker stream draws nothing else
-    jitter = (opt.flicker_jitter * rng_flicker.standard_normal(n_frames) if opt.flicker_jitter
-              else np.zeros(n_frames))
-    rings = opt.tracer_style == "rings"
-    sigma0_px = opt.sigma0_um / s
-    peak = opt.tracer_contrast
-    mass = peak * 2 * np.pi * sigma0_px**2  # conserved with defocus
     # Motion blur of tracers: the exposure is sampled at n_exp points on the straight
     # path through the mid-exposure position (the path curves negligibly within it).
     fastest = max(2.2 * scene.mean_velocity, 2.0 * v_cells, 1e-9)
@@ -473,9 +576,10 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
     t_prev = 0.0
     u = as_velocity(flow)(tracers.p, 0.0) if len(tracers.p) else np.zeros((0, 3))
     is_kin = isinstance(flow, KinematicFlow)
+    narrow = rows * s < scene.channel_width_um  # a frame inside a wider channel
     for start in range(0, n_frames, int(chunk_frames)):
         stop = min(start + int(chunk_frames), n_frames)
-        frames = np.empty((stop - start, rows, cols), cam.dtype)
+        chunks = [np.empty((stop - start, rows, cols), im.scene.camera.dtype) for im in imagers]
         trows, crows = [], []
         for k in range(start, stop):
             t = k / cam.fps
@@ -483,39 +587,24 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
                 u = tracers.advance(t_prev, t)
             t_prev = t
             p = tracers.p
-            # Cells.
-            trans = np.ones((rows, cols))
             shift = v_cells * _UM_PER_MM * t
-            for sp in sprites:
-                sp.apply(trans, shift, s)
-            illum = lamp_factor(k, n_frames, opt, phase=2 * np.pi * opt.flicker_hz * t + phase, jitter=jitter[k])
             # Tracers: spots at the sampled positions of the exposure.
             xpx = p[:, 0] / s
             ypx = scene.y_axis_px + p[:, 1] / s
             margin = 6
             vis = (xpx > -margin) & (xpx < cols - 1 + margin)
             sig = spot_sigma_px(p[vis, 2] - opt.focus_z_um, opt, s)
-            spots = np.zeros((rows, cols))
             if vis.any():
                 path = p[vis][None, :, :2] + offsets[:, None, None] * _UM_PER_MM * u[vis][None, :, :2]
                 px_x, px_y = (path[..., 0] / s).ravel(), (scene.y_axis_px + path[..., 1] / s).ravel()
-                if not rings:
-                    add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.full(n_exp * int(vis.sum()), mass / n_exp))
-                else:
-                    core, radius, width, ring_peak = ring_spots(p[vis, 2] - opt.focus_z_um, opt, s)
-                    add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.tile(core * mass / n_exp, n_exp))
-                    add_rings(spots, px_x, px_y, np.tile(radius, n_exp), np.tile(width, n_exp),
-                              np.tile(ring_peak / n_exp, n_exp))
-            if opt.mode == "bright_field":
-                mu = cam.background_e * illum * base * trans * np.clip(1.0 - spots, 0.0, None)
             else:
-                bg = opt.fluorescence_background * cam.background_e * base / base.max()
-                shade = 1.0 - 0.3 * (1.0 - trans)
-                mu = illum * (bg * shade + cam.background_e * spots * field)
-            frames[k - start] = digitize(mu, cam, rng_noise)
+                px_x = px_y = np.zeros(0)
+            dz = p[vis, 2] - opt.focus_z_um
+            for im, chunk in zip(imagers, chunks):
+                chunk[k - start] = im.frame(k, t, shift, px_x, px_y, sig, dz, n_exp)
             # Ground truth.
             inside = (xpx >= -0.5) & (xpx <= cols - 0.5)
-            if rows * s < scene.channel_width_um:  # a frame inside a wider channel
+            if narrow:
                 inside &= (ypx >= -0.5) & (ypx <= rows - 0.5)
             if inside.any():
                 trapped = (flow.trapped(p[inside] - np.array([shift, 0.0, 0.0])) if is_kin
@@ -541,7 +630,7 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
                 })
         tdf = pd.concat(trows, ignore_index=True) if trows else _empty(TRACER_COLUMNS)
         cdf = pd.DataFrame(crows, columns=list(CELL_COLUMNS)) if crows else _empty(CELL_COLUMNS)
-        yield frames, tdf[list(TRACER_COLUMNS)], cdf
+        yield chunks, tdf[list(TRACER_COLUMNS)], cdf
 
 
 def _axis_truth(spec, depth_um):

@@ -25,10 +25,15 @@ class CellSprite:
         (x0, x1), (y0, y1), _ = cell_bounds(cell)
         motion = scene.v_rbc_mm_s * _UM_PER_MM * scene.camera.exposure
         pad = 4 * scene.optics.sigma0_um + 1.5 * s + 0.6
-        style = scene.optics.cell_style
-        if style in ("halo", "section"):  # the halo and the faint blur reach further out
-            pad += 2.0
         xs = np.arange(x0 - pad - motion / 2, x1 + pad + motion / 2, fine)
+        style = scene.optics.cell_style
+        if style in ("halo", "section"):
+            # The halo and the faint blur reach further out: 2 um more on every side.
+            # The grid is extended around the default one, whose points stay the very
+            # same numbers, so the truth read from it (centroid, tail) is unchanged.
+            n = int(math.ceil(2.0 / fine))
+            xs = np.concatenate([xs[0] - fine * np.arange(n, 0, -1), xs, xs[-1] + fine * np.arange(1, n + 1)])
+            pad += 2.0
         rows = scene.frame_shape[0]
         r0 = max(int(math.floor(scene.y_axis_px + (y0 - pad) / s)) - 1, 0)
         r1 = min(int(math.ceil(scene.y_axis_px + (y1 + pad) / s)) + 2, rows)
