@@ -1,0 +1,394 @@
+"""ptv.analyze_video over the appearance matrix of ptv.synth: footage ptv was not made for (issue 15).
+
+Run:  python benchmarks/bench_robustness.py [--quick] [--frames N] [--cases a,b,...] [--keep DIR]
+
+A pair of croissants at d_RBC = 10 um (80 x 1024 px for 540 frames, 80 x 640 for the
+270 of ``--quick``; 0.228 um/px, 9000 frames/s, v_RBC 3.0 mm/s: the pair crosses 180 um
+in 540 frames and stays in view, and no pixel is covered by a cell for more than a
+quarter of the video, as the background median needs; orbit period imposed at 30 ms,
+so 540 frames show two turns and 270 one; 6 trapped tracers, 20 tracers in view) is
+rendered once with every look of the matrix (``ptv.synth.iter_render_looks``: the
+motion, hence the ground truth, is the same for all of them; each look is what
+``render`` gives for it alone with the same seed), one axis at a time from the
+baseline (ptv.synth's own look: dark wall lines, filled cells, Gaussian tracers, 8 bit
+raw), then a few combinations.  Besides the pair, a single croissant (baseline) and a
+duct without cells (baseline and step walls), and a pair filmed through a frame
+narrower than the channel (walls out of view: 44 rows = 10 um of the 12 um channel).
+All at v = 3.0 mm/s.
+
+Each video is written as a user would have it (raw AVI, 16-bit TIFF, MJPEG AVI or
+H.264 MP4) **without** a sidecar, and opened with only what a user knows of the
+acquisition: fps, um/px, channel width and depth (tracer polarity "auto"; with
+``--polarity given`` the true one, as a sidecar would give it, which isolates the
+other axes from the choice of polarity).  Then ``ptv.analyze_video(video,
+processes=1)`` and, per case:
+
+* walls: rows of the walls found at the middle column against the truth
+  (``Scene.walls_px``), max error (px); from ``summary["walls_px"]`` when the
+  pipeline reports it, otherwise ``ptv.detect.find_walls`` on the pipeline's
+  background with the pipeline's plausibility test (tilt <= 5 deg, width within 15 %
+  of channel_width_um / um_per_px), which is what the pipeline used.  "oov": walls out
+  of view and none found (right);
+* polarity chosen (summary) against the truth (dark in bright field);
+* cells: ids in the summary against the true count, their shapes, d_RBC error (um);
+* recall: in-focus truth tracers at least 1 um from every cell outline (the truth
+  silhouettes, ``bench_near_cells.silhouettes``) and 3 px from the frame's ends,
+  found by a track position within 1 px in the same frame;
+* link recall and precision: ``ptv.track.link_accuracy`` on the tracks, each position
+  given the id of the truth tracer within 1 px (a unique false id if none): the
+  detection errors count against precision;
+* dprec: fraction of track positions within 1 px of a truth tracer;
+* period error: ``summary["period_s"]`` against the imposed 30 ms.
+
+The goals of issue 15 are printed beside the numbers (``*`` marks a miss): walls within
+1 px, polarity right, cells and d_RBC right (+-0.3 um), recall >= 0.95, link recall >=
+0.93, link precision >= 0.98 (>= 0.95 compressed), period within 5 %.  Many cases are
+expected to fail on the code of December 2026: this benchmark is there to show which.
+``--quick``: 270 frames (one orbit), and a shorter list of cases.
+"""
+
+import argparse
+import dataclasses
+import math
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import ptv  # noqa: E402
+from ptv.io import write_avi, write_tiff  # noqa: E402
+from ptv.synth import Camera, iter_render_looks, make_scene  # noqa: E402
+from ptv.synth._encode import h264_encoder, write_compressed  # noqa: E402
+from ptv.track import link_accuracy  # noqa: E402
+
+SEED = 15
+D_RBC = 10.0
+PERIOD_S = 0.030
+V_RBC = 3.0
+ROWS = 80
+GOALS = {"walls_px": 1.0, "d_rbc_um": 0.3, "recall": 0.95, "link_recall": 0.93, "precision": 0.98,
+         "precision_compressed": 0.95, "period": 0.05}
+
+# name: (scene, appearance options of make_scene, container, codec option)
+PAIR_CASES = {
+    "baseline": ({}, "avi", None),
+    "walls-halo": ({"wall_style": "halo"}, "avi", None),
+    "walls-step-dark": ({"wall_style": "step", "outside_level": 0.7}, "avi", None),
+    "walls-step-bright": ({"wall_style": "step", "outside_level": 1.3}, "avi", None),
+    "walls-line-on-step": ({"outside_level": 0.6}, "avi", None),
+    "vignetting-20": ({"vignetting": 0.2}, "avi", None),
+    "flicker-5": ({"flicker": 0.05}, "avi", None),
+    "jitter-2": ({"flicker_jitter": 0.02}, "avi", None),
+    "gradient-30": ({"gradient_x": 0.3}, "avi", None),
+    "drift-20": ({"drift": 0.2}, "avi", None),
+    "scmos-16bit": ({"camera": "scmos"}, "tiff", None),
+    "12-in-16bit": ({"camera": "highspeed12"}, "tiff", None),
+    "saturated": ({"full_scale_fraction": 0.97}, "avi", None),
+    "mjpeg-q75": ({}, "mjpeg", 75),
+    "h264-crf23": ({}, "h264", 23),
+    "cells-rim": ({"cell_style": "rim"}, "avi", None),
+    "cells-halo": ({"cell_style": "halo"}, "avi", None),
+    "cells-low": ({"cell_style": "low"}, "avi", None),
+    "cells-section": ({"cell_style": "section"}, "avi", None),
+    "tracers-rings": ({"tracer_style": "rings"}, "avi", None),
+    "fluorescence": ({"mode": "fluorescence"}, "avi", None),
+    # combinations
+    "step+flicker+16bit": ({"wall_style": "step", "outside_level": 0.7, "flicker": 0.05, "camera": "scmos"},
+                           "tiff", None),
+    "rings+mjpeg": ({"tracer_style": "rings"}, "mjpeg", 75),
+    "section+vignetting": ({"cell_style": "section", "vignetting": 0.2}, "avi", None),
+    "line+flicker3+vign15": ({"flicker": 0.03, "vignetting": 0.15}, "avi", None),
+    "halo-walls+mjpeg": ({"wall_style": "halo"}, "mjpeg", 75),
+}
+QUICK_PAIR = ("baseline", "walls-halo", "walls-step-dark", "walls-step-bright", "vignetting-20", "flicker-5",
+              "scmos-16bit", "saturated", "mjpeg-q75", "h264-crf23", "cells-rim", "cells-halo", "cells-section",
+              "tracers-rings", "fluorescence", "step+flicker+16bit", "rings+mjpeg", "section+vignetting")
+# other scenes: name: (kind, scene options, appearance options, container)
+OTHER_CASES = {
+    "croissant": ("croissant", {"cell_x_um": 30.0}, {}, "avi"),
+    "duct": ("poiseuille", {}, {}, "avi"),
+    "duct-step": ("poiseuille", {}, {"wall_style": "step", "outside_level": 0.7}, "avi"),
+    "walls-out-of-view": ("cluster", {"rows": 44}, {"wall_style": "none"}, "avi"),
+}
+QUICK_OTHER = ("croissant", "duct", "duct-step", "walls-out-of-view")
+
+
+def pair_scene(cols, rows=ROWS, **look):
+    return make_scene("cluster", d_rbc_um=D_RBC, v_rbc_mm_s=V_RBC, vortex_period_s=PERIOD_S, cell_x_um=30.0,
+                      trapped_tracers=6, tracers_in_view=20, frame_shape=(rows, cols), **look)
+
+
+def write_video(path, frames, container, option, fps):
+    """Write ``frames`` (array or memmap) as a user would have them; return the path."""
+    if container == "avi":
+        write_avi(path.with_suffix(".avi"), iter(frames), fps=fps)
+        return path.with_suffix(".avi")
+    if container == "tiff":
+        write_tiff(path.with_suffix(".tif"), iter(frames))
+        return path.with_suffix(".tif")
+    if container == "mjpeg":
+        write_compressed(path.with_suffix(".avi"), iter(frames), codec="mjpeg", fps=fps, quality=option)
+        return path.with_suffix(".avi")
+    write_compressed(path.with_suffix(".mp4"), iter(frames), codec="h264", fps=fps, crf=option)
+    return path.with_suffix(".mp4")
+
+
+def render_group(base, looks, n_frames, workdir, prefix):
+    """Render the looks of one scene in one pass into .npy memmaps; return paths and truth."""
+    files = [workdir / f"{prefix}-{i}.npy" for i in range(len(looks))]
+    maps = [np.lib.format.open_memmap(f, mode="w+", dtype=lk.camera.dtype, shape=(n_frames, *lk.frame_shape))
+            for f, lk in zip(files, looks)]
+    tl, cl = [], []
+    k = 0
+    for chunks, tdf, cdf in iter_render_looks(base, looks, n_frames, seed=SEED):
+        for m, c in zip(maps, chunks):
+            m[k:k + len(c)] = c
+        k += len(chunks[0])
+        tl.append(tdf)
+        cl.append(cdf)
+    for m in maps:
+        m.flush()
+    del maps
+    return files, pd.concat(tl, ignore_index=True), pd.concat(cl, ignore_index=True)
+
+
+def walls_found(result, video, scene):
+    """(top, bottom) rows at the middle column as the pipeline used them, or None."""
+    from ptv.detect import estimate_background, find_walls
+
+    rows, cols = scene.frame_shape
+    xm = (cols - 1) / 2
+    w = result.summary.get("walls_px")
+    if w is not None:  # reported by the pipeline ([top, bottom] at x = 0, optional tilt)
+        if isinstance(w, dict):
+            top, bottom, tilt = w.get("top"), w.get("bottom"), w.get("tilt", 0.0) or 0.0
+        else:
+            top, bottom = w[0], w[1]
+            tilt = w[2] if len(w) > 2 else 0.0
+        if top is None or bottom is None:
+            return None
+        return top + tilt * xm, bottom + tilt * xm
+    bg = result.background if result.background is not None else estimate_background(video, warn=False).image
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        walls = find_walls(bg, um_per_px=scene.um_per_px, channel_width_um=scene.channel_width_um, warn=False)
+    plausible = bool(walls) and abs(walls.tilt_deg) <= 5.0 and (
+        walls.um_per_px_from_width is None or abs(walls.um_per_px_from_width / scene.um_per_px - 1) <= 0.15)
+    if not plausible:
+        return None
+    return float(walls.top[0] + walls.top[1] * xm), float(walls.bottom[0] + walls.bottom[1] * xm)
+
+
+def score(result, video, scene, truth_t, truth_c, compressed):
+    from bench_near_cells import silhouettes
+
+    s = result.summary
+    rows, cols = scene.frame_shape
+    out = {}
+    # walls
+    true_top, true_bot = scene.walls_px
+    in_view = true_top >= -0.5 and true_bot <= rows - 0.5
+    found = walls_found(result, video, scene)
+    if found is None:
+        out["walls"] = "oov" if not in_view else "none"
+        out["walls_ok"] = not in_view
+    elif not in_view:
+        out["walls"] = "false"
+        out["walls_ok"] = False
+    else:
+        err = max(abs(found[0] - true_top), abs(found[1] - true_bot))
+        out["walls"] = f"{err:.2f}"
+        out["walls_ok"] = err <= GOALS["walls_px"]
+    # polarity
+    out["polarity"] = s.get("polarity")
+    out["polarity_ok"] = s.get("polarity") == scene.optics.polarity
+    # cells
+    n_true = len(scene.cells)
+    cells = s.get("cells") or []
+    out["cells"] = f"{len(cells)}/{n_true}"
+    shapes_ok = all(c.get("shape") == "croissant" for c in cells)
+    out["cells_ok"] = len(cells) == n_true and shapes_ok
+    if not shapes_ok:
+        out["cells"] += "!"
+    if n_true >= 2:
+        d = s.get("d_rbc_um")
+        true_d = scene.gaps_um()[0]
+        out["d_err"] = f"{d - true_d:+.2f}" if d is not None else "-"
+        out["d_ok"] = d is not None and abs(d - true_d) <= GOALS["d_rbc_um"]
+    else:
+        out["d_err"], out["d_ok"] = "", True
+    # tracers
+    tracks = result.tracks.reset_index(drop=True)
+    y0_um = -scene.y_axis_px * scene.um_per_px
+    specs = list(scene.cells)
+    sil = silhouettes(truth_c, specs, scene.frame_shape, scene.um_per_px, y0_um) if specs else {}
+    n_want = n_hit = 0
+    tid = np.full(len(tracks), -1, dtype=np.int64)
+    near = np.zeros(len(tracks), bool)
+    tr_by_frame = {int(f): g for f, g in truth_t.groupby("frame")}
+    for f, g in tracks.groupby("frame"):
+        t = tr_by_frame.get(int(f))
+        if t is None or len(t) == 0:
+            continue
+        d, j = cKDTree(t[["x", "y"]].to_numpy()).query(g[["x", "y"]].to_numpy(), distance_upper_bound=1.0)
+        ok = np.isfinite(d)
+        idx = g.index.to_numpy()
+        pos = tracks.index.get_indexer(idx)
+        tid[pos[ok]] = t["particle"].to_numpy()[j[ok]]
+        near[pos[ok]] = True
+    false_ids = -1 - np.arange(len(tracks))
+    tid = np.where(near, tid, false_ids)
+    tracks_by_frame = {int(f): g[["x", "y"]].to_numpy() for f, g in tracks.groupby("frame")}
+    for f, t in tr_by_frame.items():
+        want = t["in_focus"].to_numpy() & (t["x"].to_numpy() >= 3) & (t["x"].to_numpy() <= cols - 4)
+        if f in sil:
+            dist = sil[f]
+            iy = np.clip(np.rint(t["y"].to_numpy()).astype(int), 0, rows - 1)
+            ix = np.clip(np.rint(t["x"].to_numpy()).astype(int), 0, cols - 1)
+            want &= dist[iy, ix] >= 1.0
+        if not want.any():
+            continue
+        n_want += int(want.sum())
+        pts = tracks_by_frame.get(f)
+        if pts is None or len(pts) == 0:
+            continue
+        d, _ = cKDTree(pts).query(t[["x", "y"]].to_numpy()[want], distance_upper_bound=1.0)
+        n_hit += int(np.isfinite(d).sum())
+    out["recall"] = n_hit / n_want if n_want else float("nan")
+    out["recall_ok"] = out["recall"] >= GOALS["recall"]
+    if len(tracks):
+        acc = link_accuracy(tracks.assign(true_id=tid), memory=3)
+        out["link_recall"], out["precision"] = acc["recall"], acc["precision"]
+        out["dprec"] = float(near.mean())
+    else:
+        out["link_recall"] = out["precision"] = out["dprec"] = float("nan")
+    out["link_recall_ok"] = out["link_recall"] >= GOALS["link_recall"]
+    goal_p = GOALS["precision_compressed"] if compressed else GOALS["precision"]
+    out["precision_ok"] = out["precision"] >= goal_p
+    # period
+    if n_true >= 2:
+        per = s.get("period_s")
+        out["period"] = f"{per / PERIOD_S - 1:+.1%}" if per else "-"
+        out["period_ok"] = bool(per) and abs(per / PERIOD_S - 1) <= GOALS["period"]
+        out["n_orbits"] = len(s.get("orbits") or [])
+    else:
+        out["period"], out["period_ok"], out["n_orbits"] = "", True, ""
+    out["notes"] = s.get("notes") or []
+    return out
+
+
+def analyse(path, scene, truth_t, truth_c, compressed, polarity):
+    video = ptv.open_video(path, fps=scene.fps, um_per_px=scene.um_per_px,
+                           channel_width_um=scene.channel_width_um, channel_depth_um=scene.channel_depth_um)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = ptv.analyze_video(video, processes=1,
+                                   polarity=scene.optics.polarity if polarity == "given" else "auto")
+    dt = time.perf_counter() - t0
+    out = score(result, video, scene, truth_t, truth_c, compressed)
+    out["time_s"] = dt
+    return out
+
+
+def fmt_row(name, r):
+    def mark(ok):
+        return " " if ok else "*"
+
+    def num(v):
+        return "  nan" if not np.isfinite(v) else f"{v:.3f}"
+
+    return (f"{name:22s} {r['walls']:>6s}{mark(r['walls_ok'])} {str(r['polarity']):>6s}{mark(r['polarity_ok'])} "
+            f"{r['cells']:>5s}{mark(r['cells_ok'])} {r['d_err']:>6s}{mark(r['d_ok'])} "
+            f"{num(r['recall'])}{mark(r['recall_ok'])} {num(r['link_recall'])}{mark(r['link_recall_ok'])} "
+            f"{num(r['precision'])}{mark(r['precision_ok'])} {num(r['dprec'])}  "
+            f"{r['period']:>7s}{mark(r['period_ok'])} {str(r['n_orbits']):>3s} {r['time_s']:5.1f}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="270 frames and fewer cases")
+    ap.add_argument("--frames", type=int, default=None, help="frames per video (default 540, quick 270)")
+    ap.add_argument("--cases", default=None, help="comma-separated case names (default: all, or the quick list)")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the videos in this folder")
+    ap.add_argument("--notes", action="store_true", help="print the pipeline's notes of every case")
+    ap.add_argument("--polarity", choices=("auto", "given"), default="auto",
+                    help="auto (default: as a user without a sidecar) or given (the true polarity passed, "
+                         "as a sidecar would: isolates the other axes)")
+    args = ap.parse_args(argv)
+    n_frames = args.frames or (270 if args.quick else 540)
+    cols = 640 if n_frames <= 300 else 1024  # the pair in view throughout (30 um + 3 mm/s x duration + 22 um)
+    if args.cases:
+        wanted = args.cases.split(",")
+        unknown = sorted(set(wanted) - set(PAIR_CASES) - set(OTHER_CASES))
+        if unknown:
+            ap.error(f"unknown case {unknown[0]!r}; cases: {', '.join(list(PAIR_CASES) + list(OTHER_CASES))}")
+    else:
+        wanted = list(QUICK_PAIR + QUICK_OTHER) if args.quick else list(PAIR_CASES) + list(OTHER_CASES)
+    h264 = h264_encoder()
+    if h264 is None and "h264-crf23" in wanted:
+        print("h264-crf23: skipped (no H.264 encoder: install PyAV)")
+        wanted.remove("h264-crf23")
+    workdir = args.keep or Path(tempfile.mkdtemp(prefix="bench_robustness."))
+    workdir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    groups = []  # (base scene, [(name, look scene, container, option)])
+    pair = [(n, pair_scene(cols, **PAIR_CASES[n][0]), *PAIR_CASES[n][1:]) for n in PAIR_CASES if n in wanted]
+    if pair:
+        groups.append((pair_scene(cols), pair))
+    for n in OTHER_CASES:
+        if n not in wanted:
+            continue
+        kind, scene_opts, look, container = OTHER_CASES[n]
+        if kind == "cluster":
+            sc = pair_scene(cols, **scene_opts, **look)
+        else:
+            sc = make_scene(kind, frame_shape=(ROWS, cols), tracers_in_view=20, v_rbc_mm_s=V_RBC, **scene_opts,
+                            **look)
+        groups.append((sc, [(n, sc, container, None)]))
+    print(f"bench_robustness: {n_frames} frames per video, {ROWS} x {cols} px (pair d_RBC {D_RBC} um, "
+          f"v_RBC {V_RBC} mm/s, period {PERIOD_S * 1e3:.0f} ms), seed {SEED}; polarity {args.polarity}; "
+          f"H.264 encoder: {h264}; "
+          f"videos in {workdir}")
+    print("goals: walls <= 1 px, polarity right, cells right (ids/true, ! a wrong shape), d_RBC +-0.3 um, "
+          "recall >= 0.95, link recall >= 0.93, link precision >= 0.98 (0.95 compressed), period +-5 %; * = missed")
+    head = (f"{'case':22s} {'walls':>7s} {'polar':>7s} {'cells':>6s} {'d_err':>7s} {'recall':>6s} "
+            f"{'lrec':>6s} {'lprec':>6s} {'dprec':>5s}  {'period':>8s} {'orb':>3s} {'t_s':>5s}")
+    rows_out = []
+    for base, cases in groups:
+        t0 = time.perf_counter()
+        files, truth_t, truth_c = render_group(base, [c[1] for c in cases], n_frames, workdir,
+                                               cases[0][0] if len(cases) == 1 else "pair")
+        t_render = time.perf_counter() - t0
+        print(f"\nrendered {len(cases)} look(s) of the {base.kind} scene ({base.frame_shape[0]} x "
+              f"{base.frame_shape[1]}) in {t_render:.0f} s", flush=True)
+        print(head)
+        for (name, look, container, option), f in zip(cases, files):
+            frames = np.load(f, mmap_mode="r")
+            path = write_video(workdir / name, frames, container, option, look.fps)
+            del frames
+            f.unlink()
+            r = analyse(path, look, truth_t, truth_c, container in ("mjpeg", "h264"), args.polarity)
+            rows_out.append((name, r))
+            print(fmt_row(name, r), flush=True)
+    n_ok = {k: sum(r[f"{k}_ok"] for _, r in rows_out) for k in
+            ("walls", "polarity", "cells", "d", "recall", "link_recall", "precision", "period")}
+    print(f"\n{len(rows_out)} cases; goal met in: " + ", ".join(f"{k} {v}/{len(rows_out)}" for k, v in n_ok.items()))
+    all_ok = [n for n, r in rows_out if all(r[f"{k}_ok"] for k in n_ok)]
+    print(f"cases meeting every goal: {len(all_ok)}/{len(rows_out)}" + (f" ({', '.join(all_ok)})" if all_ok else ""))
+    if args.notes:
+        for name, r in rows_out:
+            for note in r["notes"]:
+                print(f"  {name}: {note}")
+    print(f"total {time.perf_counter() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
