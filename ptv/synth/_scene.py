@@ -25,16 +25,24 @@ from ptv.bim._duct import duct_profile
 from ptv.errors import InputError
 from ptv.synth._cells import CellSpec, cell_axis_extent, cell_bounds, cell_sdf
 from ptv.synth._flow import KinematicFlow, PoiseuilleFlow, period_law_estimate
-from ptv.synth._optics import Camera, Optics, add_spots, background_rows, digitize, spot_sigma_px, vignetting_map
+from ptv.synth._optics import (Camera, Optics, add_rings, add_spots, background_rows, digitize, illumination_map,
+                               lamp_factor, ring_spots, spot_sigma_px)
 from ptv.synth._sprites import CellSprite
 from ptv.synth._tracers import Tracers, as_velocity
 
-__all__ = ["Scene", "GroundTruth", "make_scene", "iter_render", "render", "write_synthetic",
-           "SCENE_KINDS", "TRACER_COLUMNS", "CELL_COLUMNS"]
+__all__ = ["Scene", "GroundTruth", "make_scene", "iter_render", "iter_render_looks", "render", "write_synthetic",
+           "SCENE_KINDS", "TRACER_COLUMNS", "CELL_COLUMNS", "APPEARANCE_OPTICS", "APPEARANCE_CAMERA"]
 
 SCENE_KINDS = ("croissant", "slipper", "cluster", "poiseuille")
 _DEFAULT_SPEED = {"croissant": 2.83, "slipper": 6.50, "cluster": 3.64, "poiseuille": 2.83}
 _UM_PER_MM = 1000.0
+
+# Appearance fields of Optics and Camera that make_scene and ``ptv synth`` take flat.
+APPEARANCE_OPTICS = ("wall_style", "wall_contrast", "outside_level", "vignetting", "flicker", "flicker_hz",
+                     "flicker_jitter", "gradient_x", "drift", "cell_style", "cell_contrast", "rim_contrast",
+                     "tracer_style", "tracer_contrast", "ring_slope", "focus_z_um")
+APPEARANCE_CAMERA = ("background_e", "gain_adu_per_e", "offset_adu", "read_noise_e", "adc_bits",
+                     "full_scale_fraction")
 
 TRACER_COLUMNS = ("frame", "particle", "x", "y", "z_um", "x_um", "y_um", "t_s", "in_focus",
                   "trapped", "sigma_px")
@@ -152,8 +160,9 @@ class Scene:
             raise InputError("trapped_tracers needs a pair of cells (kind 'cluster')")
         if self.flow is not None and not (callable(self.flow) or hasattr(self.flow, "velocity")):
             raise InputError("Scene.flow must have a velocity(points_um, t_s) method or be such a callable")
-        if rows * self.um_per_px < self.channel_width_um:
-            raise InputError(f"{rows} rows of {self.um_per_px:.3f} um do not show the {self.channel_width_um} um channel")
+        if rows * self.um_per_px < self.channel_width_um and self.optics.wall_style != "none":
+            raise InputError(f"{rows} rows of {self.um_per_px:.3f} um do not show the {self.channel_width_um} um "
+                             "channel (a frame inside a wider channel needs Optics.wall_style='none')")
 
     @property
     def um_per_px(self):
@@ -175,6 +184,18 @@ class Scene:
     def y_axis_px(self):
         """Image row of the channel axis."""
         return (self.frame_shape[0] - 1) / 2.0
+
+    @property
+    def walls_px(self):
+        """Rows of the two channel walls (top, bottom: y = -+width/2), exact, in px.
+
+        The wall is the middle of the dark line (``wall_style`` "line"), of the bright
+        band ("halo"), or the half-way point of the step ("step"); with "none" they are
+        where the walls would be (outside the frame when the frame lies inside the
+        channel).
+        """
+        half = self.channel_width_um / 2.0 / self.um_per_px
+        return (self.y_axis_px - half, self.y_axis_px + half)
 
     def gaps_um(self):
         """Interior gaps d_RBC between consecutive cells on the channel axis (um)."""
@@ -269,7 +290,16 @@ def make_scene(kind, **params):
         ``hairpin_tracers`` (croissant and slipper: 3 and 2),
         ``vortex_period_s``, ``decay_um``, ``diffusion_um2_s`` (0), ``channel_width_um``,
         ``channel_depth_um``,
-        and ``optics`` / ``camera`` objects (overridden by the flat options).
+        and ``optics`` / ``camera`` objects (overridden by the flat options; ``camera``
+        may also be a :meth:`Camera.preset` name: "8bit", "scmos", "highspeed12").
+        The appearance options of :class:`Optics` and :class:`Camera` are accepted
+        flat as well (see ``APPEARANCE_OPTICS`` and ``APPEARANCE_CAMERA``):
+        ``wall_style``, ``wall_contrast``, ``outside_level``, ``vignetting``,
+        ``flicker``, ``flicker_hz``, ``flicker_jitter``, ``gradient_x``, ``drift``,
+        ``cell_style``, ``cell_contrast``, ``rim_contrast``, ``tracer_style``,
+        ``tracer_contrast``, ``ring_slope``, ``focus_z_um``; ``background_e``,
+        ``gain_adu_per_e``, ``offset_adu``, ``read_noise_e``, ``adc_bits``,
+        ``full_scale_fraction``.  None leaves a field as it is.
 
     Returns
     -------
@@ -280,7 +310,12 @@ def make_scene(kind, **params):
     p = dict(params)
     optics = p.pop("optics", None) or Optics()
     camera = p.pop("camera", None) or Camera()
-    opt_changes, cam_changes = {}, {}
+    if isinstance(camera, str):
+        camera = Camera.preset(camera)
+    opt_changes = {k: p.pop(k) for k in APPEARANCE_OPTICS if k in p}
+    cam_changes = {k: p.pop(k) for k in APPEARANCE_CAMERA if k in p}
+    opt_changes = {k: v_ for k, v_ in opt_changes.items() if v_ is not None}
+    cam_changes = {k: v_ for k, v_ in cam_changes.items() if v_ is not None}
     if p.get("um_per_px") is not None:
         um = float(p.pop("um_per_px"))
         if not (np.isfinite(um) and um > 0):
@@ -355,6 +390,9 @@ def _params(scene, n_frames, seed):
     d["n_frames"] = int(n_frames)
     d["fps"] = scene.fps
     d["um_per_px"] = scene.um_per_px
+    top, bottom = scene.walls_px
+    d["walls_px"] = [top, bottom]
+    d["walls_in_view"] = bool(top >= -0.5 and bottom <= scene.frame_shape[0] - 0.5)
     if seed is not None:
         d["seed"] = int(seed)
     if len(scene.cells) > 1:
@@ -390,34 +428,143 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
     cells : DataFrame
         Ground truth of those frames (``CELL_COLUMNS``).
     """
+    for frames, tdf, cdf in iter_render_looks(scene, [scene], n_frames, seed=seed, rng=rng,
+                                              chunk_frames=chunk_frames):
+        yield frames[0], tdf, cdf
+
+
+# Fields that set where things are and what the ground truth says: the looks rendered
+# together by iter_render_looks must agree on them (everything else is appearance).
+_GEOMETRY_OPTICS = ("magnification", "numerical_aperture", "wavelength_um", "focus_z_um", "psf_sigma_um",
+                    "defocus_um", "depth_of_field_um", "tracer_diameter_um")
+_GEOMETRY_CAMERA = ("pixel_um", "fps", "exposure_s")
+
+
+def _check_looks(scene, looks):
+    out = []
+    for look in looks:
+        if not isinstance(look, Scene):
+            raise InputError(f"looks must be Scene objects, not {type(look).__name__}")
+        same = (all(getattr(look.optics, k) == getattr(scene.optics, k) for k in _GEOMETRY_OPTICS)
+                and all(getattr(look.camera, k) == getattr(scene.camera, k) for k in _GEOMETRY_CAMERA)
+                and dataclasses.replace(look, optics=scene.optics, camera=scene.camera) == scene)
+        if not same:
+            raise InputError("the looks of iter_render_looks may differ from the scene in appearance only "
+                             f"(Optics and Camera fields other than {_GEOMETRY_OPTICS + _GEOMETRY_CAMERA})")
+        out.append(look)
+    return out
+
+
+class _Look:
+    """The image-forming part of one look of a scene: static background, cell sprites,
+    tracer spots, lamp and camera; its own noise and flicker streams."""
+
+    def __init__(self, look, n_frames, rng_noise, rng_flicker):
+        self.scene = look
+        opt, cam = look.optics, look.camera
+        rows, cols = look.frame_shape
+        s = look.um_per_px
+        self.n_frames = n_frames
+        self.rng_noise = rng_noise
+        base = background_rows(rows, y_axis_px=look.y_axis_px, um_per_px=s, width_um=look.channel_width_um,
+                               optics=opt)[:, None] * np.ones((1, cols))
+        self.field = illumination_map((rows, cols), opt)  # vignetting and gradient (1.0 if neither)
+        if opt.vignetting or opt.gradient_x:
+            base = base * self.field
+        self.base = base
+        self.phase = float(rng_flicker.uniform(0, 2 * np.pi))
+        # per-frame lamp jitter, drawn for the whole video at once (frame k's draw does
+        # not depend on the chunking); the flicker stream draws nothing else
+        self.jitter = (opt.flicker_jitter * rng_flicker.standard_normal(n_frames) if opt.flicker_jitter
+                       else np.zeros(n_frames))
+        self.sprites = [CellSprite(look, c, i) for i, c in enumerate(look.cells)]
+        sigma0_px = opt.sigma0_um / s
+        self.mass = opt.tracer_contrast * 2 * np.pi * sigma0_px**2  # conserved with defocus
+        self.rings = opt.tracer_style == "rings"
+
+    def frame(self, k, t, shift, px_x, px_y, sig, dz, n_exp):
+        """Camera counts of frame ``k``: spots at the exposure's sampled positions."""
+        look = self.scene
+        opt, cam = look.optics, look.camera
+        rows, cols = look.frame_shape
+        s = look.um_per_px
+        trans = np.ones((rows, cols))
+        for sp in self.sprites:
+            sp.apply(trans, shift, s)
+        illum = lamp_factor(k, self.n_frames, opt, phase=2 * np.pi * opt.flicker_hz * t + self.phase,
+                            jitter=self.jitter[k])
+        spots = np.zeros((rows, cols))
+        if len(sig):
+            m = self.mass
+            if not self.rings:
+                add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.full(n_exp * len(sig), m / n_exp))
+            else:
+                core, radius, width, ring_peak = ring_spots(dz, opt, s)
+                add_spots(spots, px_x, px_y, np.tile(sig, n_exp), np.tile(core * m / n_exp, n_exp))
+                add_rings(spots, px_x, px_y, np.tile(radius, n_exp), np.tile(width, n_exp),
+                          np.tile(ring_peak / n_exp, n_exp))
+        if opt.mode == "bright_field":
+            mu = cam.background_e * illum * self.base * trans * np.clip(1.0 - spots, 0.0, None)
+        else:
+            bg = opt.fluorescence_background * cam.background_e * self.base / self.base.max()
+            shade = 1.0 - 0.3 * (1.0 - trans)
+            mu = illum * (bg * shade + cam.background_e * spots * self.field)
+        return digitize(mu, cam, self.rng_noise)
+
+
+def iter_render_looks(scene, looks, n_frames, *, seed=None, rng=None, chunk_frames=64):
+    """Render several looks of one scene in one pass: the same motion, other appearances.
+
+    Parameters
+    ----------
+    scene : Scene
+        Sets the motion and the ground truth.
+    looks : sequence of Scene
+        The scene with other appearance options (``dataclasses.replace(scene,
+        optics=..., camera=...)`` changing only appearance fields: wall, cell and
+        tracer styles, contrasts, illumination, camera noise, gain, bit depth); the
+        tracers' and cells' motion is computed once for all of them.
+    n_frames, seed, rng, chunk_frames
+        As :func:`iter_render`.  With ``seed``, look ``i`` is bit for bit
+        ``render(looks[i], n_frames, seed=seed)``.
+
+    Yields
+    ------
+    frames : list of (m, rows, cols) ndarray
+        One chunk per look, in the order of ``looks``.
+    tracers, cells : DataFrame
+        Ground truth of those frames (shared by every look).
+    """
     n_frames = int(n_frames)
     if n_frames < 1:
         raise InputError(f"n_frames must be at least 1, not {n_frames}")
     if int(chunk_frames) < 1:
         raise InputError(f"chunk_frames must be at least 1, not {chunk_frames}")
+    looks = _check_looks(scene, looks)
+    if not looks:
+        raise InputError("iter_render_looks needs at least one look")
     if rng is None:
         rng = np.random.default_rng(seed)
     rng_tracers, rng_noise, rng_flicker = rng.spawn(3)
+    streams = []
+    for i in range(len(looks)):
+        if i == 0 or seed is None:
+            streams.append((rng_noise, rng_flicker) if i == 0 else tuple(rng_noise.spawn(2)))
+        else:  # the streams a render of this look alone with the same seed would use
+            streams.append(tuple(np.random.default_rng(seed).spawn(3)[1:]))
+    imagers = [_Look(look, n_frames, *st) for look, st in zip(looks, streams)]
     cam, opt = scene.camera, scene.optics
     rows, cols = scene.frame_shape
     s = scene.um_per_px
     flow = _build_flow(scene)
     v_cells = scene.v_rbc_mm_s if scene.cells else 0.0
-    sprites = [CellSprite(scene, c, i) for i, c in enumerate(scene.cells)]
+    sprites = imagers[0].sprites if looks[0] is scene else [CellSprite(scene, c, i)
+                                                            for i, c in enumerate(scene.cells)]
     on_axis = [_axis_truth(c, scene.channel_depth_um) for c in scene.cells]  # (rear, nose, tail) um
     view_len = cols * s
     x_in = min([0.0] + [cell_bounds(c)[0][0] for c in scene.cells]) - 6 * scene.decay_um - 10.0
     x_out = view_len + 6 * scene.decay_um + 10.0
     tracers = Tracers(scene, flow, rng_tracers, x_in, x_out, scene.cells)
-    # Static parts of the image.
-    base = background_rows(rows, y_axis_px=scene.y_axis_px, um_per_px=s, width_um=scene.channel_width_um,
-                           optics=opt)[:, None] * np.ones((1, cols))
-    if opt.vignetting:
-        base = base * vignetting_map((rows, cols), opt.vignetting)
-    phase = float(rng_flicker.uniform(0, 2 * np.pi))
-    sigma0_px = opt.sigma0_um / s
-    peak = opt.tracer_contrast
-    mass = peak * 2 * np.pi * sigma0_px**2  # conserved with defocus
     # Motion blur of tracers: the exposure is sampled at n_exp points on the straight
     # path through the mid-exposure position (the path curves negligibly within it).
     fastest = max(2.2 * scene.mean_velocity, 2.0 * v_cells, 1e-9)
@@ -429,9 +576,10 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
     t_prev = 0.0
     u = as_velocity(flow)(tracers.p, 0.0) if len(tracers.p) else np.zeros((0, 3))
     is_kin = isinstance(flow, KinematicFlow)
+    narrow = rows * s < scene.channel_width_um  # a frame inside a wider channel
     for start in range(0, n_frames, int(chunk_frames)):
         stop = min(start + int(chunk_frames), n_frames)
-        frames = np.empty((stop - start, rows, cols), cam.dtype)
+        chunks = [np.empty((stop - start, rows, cols), im.scene.camera.dtype) for im in imagers]
         trows, crows = [], []
         for k in range(start, stop):
             t = k / cam.fps
@@ -439,33 +587,25 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
                 u = tracers.advance(t_prev, t)
             t_prev = t
             p = tracers.p
-            # Cells.
-            trans = np.ones((rows, cols))
             shift = v_cells * _UM_PER_MM * t
-            for sp in sprites:
-                sp.apply(trans, shift, s)
-            illum = 1.0 + opt.flicker * math.sin(2 * np.pi * 100.0 * t + phase)
             # Tracers: spots at the sampled positions of the exposure.
             xpx = p[:, 0] / s
             ypx = scene.y_axis_px + p[:, 1] / s
             margin = 6
             vis = (xpx > -margin) & (xpx < cols - 1 + margin)
             sig = spot_sigma_px(p[vis, 2] - opt.focus_z_um, opt, s)
-            spots = np.zeros((rows, cols))
             if vis.any():
                 path = p[vis][None, :, :2] + offsets[:, None, None] * _UM_PER_MM * u[vis][None, :, :2]
-                add_spots(spots, (path[..., 0] / s).ravel(), (scene.y_axis_px + path[..., 1] / s).ravel(),
-                          np.tile(sig, n_exp), np.full(n_exp * int(vis.sum()), mass / n_exp))
-            if opt.mode == "bright_field":
-                mu = cam.background_e * illum * base * trans * np.clip(1.0 - spots, 0.0, None)
+                px_x, px_y = (path[..., 0] / s).ravel(), (scene.y_axis_px + path[..., 1] / s).ravel()
             else:
-                bg = opt.fluorescence_background * cam.background_e * base / base.max()
-                shade = 1.0 - 0.3 * (1.0 - trans)
-                vign = vignetting_map((rows, cols), opt.vignetting) if opt.vignetting else 1.0
-                mu = illum * (bg * shade + cam.background_e * spots * vign)
-            frames[k - start] = digitize(mu, cam, rng_noise)
+                px_x = px_y = np.zeros(0)
+            dz = p[vis, 2] - opt.focus_z_um
+            for im, chunk in zip(imagers, chunks):
+                chunk[k - start] = im.frame(k, t, shift, px_x, px_y, sig, dz, n_exp)
             # Ground truth.
             inside = (xpx >= -0.5) & (xpx <= cols - 0.5)
+            if narrow:
+                inside &= (ypx >= -0.5) & (ypx <= rows - 0.5)
             if inside.any():
                 trapped = (flow.trapped(p[inside] - np.array([shift, 0.0, 0.0])) if is_kin
                            else np.zeros(int(inside.sum()), bool))
@@ -490,7 +630,7 @@ def iter_render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
                 })
         tdf = pd.concat(trows, ignore_index=True) if trows else _empty(TRACER_COLUMNS)
         cdf = pd.DataFrame(crows, columns=list(CELL_COLUMNS)) if crows else _empty(CELL_COLUMNS)
-        yield frames, tdf[list(TRACER_COLUMNS)], cdf
+        yield chunks, tdf[list(TRACER_COLUMNS)], cdf
 
 
 def _axis_truth(spec, depth_um):
@@ -555,23 +695,34 @@ def render(scene, n_frames, *, seed=None, rng=None, chunk_frames=64):
     return np.concatenate(chunks), truth
 
 
-def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, container_fps=None):
+def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, container_fps=None,
+                    quality=None, crf=None):
     """Write a synthetic video, its sidecar TOML and its ground truth.
 
     Parameters
     ----------
     path : path
-        Video file (``.avi`` or ``.tif``/``.tiff``).
+        Video file (``.avi``, ``.tif``/``.tiff``; ``.mp4``/``.mkv`` for H.264).
     scene : Scene
     n_frames : int
     seed : int
         Seed of ``numpy.random.default_rng`` (recorded in the sidecar).
-    fmt : {"avi", "tiff"} or None
-        Container; None: from the suffix.  AVI holds 8-bit frames only.
+    fmt : {"avi", "tiff", "mjpeg", "h264"} or None
+        ``"avi"``: uncompressed 8-bit AVI; ``"tiff"``: lossless multi-page TIFF (8 or
+        16 bit); ``"mjpeg"``: motion-JPEG AVI (every frame a JPEG, as camera software
+        and frame grabbers save); ``"h264"``: H.264 (as videos re-encoded for
+        sharing; needs PyAV or an OpenCV build with an H.264 encoder, see
+        :mod:`ptv.synth._encode`).  None: from the suffix (.tif/.tiff: TIFF, .mp4/.mkv:
+        H.264, else raw AVI).  The compressed formats hold 8-bit frames; the ground
+        truth is that of the frames before compression.
     chunk_frames : int
         Frames rendered at a time (memory use does not grow with ``n_frames``).
     container_fps : float, optional
-        Playback rate to store in an AVI header instead of the acquisition rate.
+        Playback rate to store in the container instead of the acquisition rate.
+    quality : int, optional
+        MJPEG only: JPEG quality 1-100 (default 75).
+    crf : int, optional
+        H.264 only: constant rate factor 0-51 (default 23).
 
     Returns
     -------
@@ -583,13 +734,20 @@ def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, c
     """
     from ptv.io import Acquisition, atomic_path, write_avi, write_sidecar, write_tiff
 
+    from ptv.synth._encode import DEFAULT_CRF, DEFAULT_QUALITY, write_compressed
+
     path = Path(path)
+    suffix = path.suffix.lower()
     if fmt is None:
-        fmt = "tiff" if path.suffix.lower() in (".tif", ".tiff") else "avi"
-    if fmt not in ("avi", "tiff"):
-        raise InputError(f"fmt must be 'avi' or 'tiff', not {fmt!r}")
-    if fmt == "avi" and scene.camera.bit_depth != 8:
-        raise InputError("the AVI writer stores 8-bit frames: use a .tif path for 16-bit output")
+        fmt = "tiff" if suffix in (".tif", ".tiff") else "h264" if suffix in (".mp4", ".mkv") else "avi"
+    if fmt not in ("avi", "tiff", "mjpeg", "h264"):
+        raise InputError(f"fmt must be 'avi', 'tiff', 'mjpeg' or 'h264', not {fmt!r}")
+    if fmt != "tiff" and scene.camera.bit_depth != 8:
+        raise InputError(f"the {fmt.upper()} writer stores 8-bit frames: use a .tif path for 16-bit output")
+    if fmt != "mjpeg" and quality is not None:
+        raise InputError("quality applies to fmt='mjpeg' only")
+    if fmt != "h264" and crf is not None:
+        raise InputError("crf applies to fmt='h264' only")
     collected_t, collected_c = [], []
 
     def frames():
@@ -600,8 +758,10 @@ def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, c
 
     if fmt == "avi":
         write_avi(path, frames(), fps=scene.fps, container_fps=container_fps)
-    else:
+    elif fmt == "tiff":
         write_tiff(path, frames())
+    else:
+        write_compressed(path, frames(), codec=fmt, fps=container_fps or scene.fps, quality=quality, crf=crf)
     stem = path.with_suffix("")
     out = {"video": path, "tracers": Path(f"{stem}.tracers.parquet"), "cells": Path(f"{stem}.cells.parquet")}
     for key, dfs in (("tracers", collected_t), ("cells", collected_c)):
@@ -609,6 +769,10 @@ def write_synthetic(path, scene, n_frames, *, seed, fmt=None, chunk_frames=64, c
         with atomic_path(out[key]) as tmp:
             df.to_parquet(tmp, index=False)
     params = _params(scene, n_frames, seed)
+    if fmt == "mjpeg":
+        params["compression"] = {"codec": "mjpeg", "quality": DEFAULT_QUALITY if quality is None else int(quality)}
+    elif fmt == "h264":
+        params["compression"] = {"codec": "h264", "crf": DEFAULT_CRF if crf is None else int(crf)}
     sig = scene.optics.sigma0_um / scene.um_per_px
     acq = Acquisition(fps=scene.fps, um_per_px=scene.um_per_px, channel_width_um=scene.channel_width_um,
                       channel_depth_um=scene.channel_depth_um, flow_direction="+x",
