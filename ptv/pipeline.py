@@ -884,6 +884,16 @@ class _CellStage:
                     "confidence": float(r.confidence), "v_stderr_mm_s": float(r.v_stderr_mm_s)}
                    for r in good.itertuples()]
         cells = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"])].copy()
+        pairs = self.tracks.pairs
+        if len(pairs):
+            lead = int(pairs.sort_values("n_frames", ascending=False)["lead"].iloc[0])
+            row = summary[summary["cell"] == lead]
+            if len(row) and row["shape"].iloc[0] == "croissant" and row["rear_method"].iloc[0] == "outline":
+                # the rear surface of a croissant is the bottom of its dimple, inside the
+                # outline; where it does not show (a dark rim only, no body contrast),
+                # d_RBC ends at the outline
+                self.notes.append("d_rbc_um ends at the outline of the leading croissant (the bottom of its "
+                                  "dimple was not seen): the gap to its rear surface is larger, by 1.5-2.5 um")
         return cells, records
 
     def gap_um(self):

@@ -105,3 +105,4 @@ def test_cells_keep_their_outline_where_the_fine_threshold_finds_them_whole():
     assert len(a) == len(b) > 0
     assert (la == lb).all()
     pd.testing.assert_frame_equal(a.drop(columns="profile"), b.drop(columns="profile"))
+

@@ -602,8 +602,11 @@ class CellTracks:
     ----------
     cells : DataFrame
         Per frame per cell (px and frames; ``cell`` the track id; ``merged`` and
-        ``partial`` flags; ``t_s``, ``x_um``, ``nose_x_um``, ``rear_x_um`` when the
-        acquisition is known).
+        ``partial`` flags; ``fragment``: a piece of a cell seen in pieces in that
+        frame, which carries the cell's id and is no cell of its own (the frame's rows
+        of that cell are all flagged ``merged``, so that no measurement comes from a
+        piece); ``t_s``, ``x_um``, ``nose_x_um``, ``rear_x_um`` when the acquisition
+        is known).
     summary : DataFrame
         Per cell (:func:`cell_summary`).
     gaps : DataFrame
@@ -625,6 +628,12 @@ class CellTracks:
 def finish_tracks(detections, *, um_per_px=None, fps=None, flow_direction="+x", max_disp_px=25.0, memory=3,
                   background=None, walls=None):
     """Link per-frame detections and compute summaries (the table half of :func:`track_cells`).
+
+    The linking keeps one id per cell while it is in view: pieces of a cell near the
+    detection of its track in the same frame are its fragments (within 6 um), and a
+    cell missed for up to 30 frames inside the view (the image width from
+    ``background``) keeps its id (:func:`link_cells`).  Summaries and gaps are computed
+    without the fragments.
 
     For a pipeline that also locates tracers: stream the frames with
     :func:`ptv.detect.iter_detect_cells` (which yields each frame, its cells and

@@ -274,6 +274,11 @@ def _axis_edges(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, cli
         hi = -1
     if lo < 0:
         return prof, np.zeros(k), -1, -1, np.nan, 0.0, np.nan, 0.0, np.empty(0)
+    # a bright halo around the cell is in the mask (polarity "both"), not in the cell
+    while hi > lo and prof[hi] < -2.0 * noise:
+        hi -= 1
+    while lo < hi and prof[lo] < -2.0 * noise:
+        lo += 1
     for j in range(k):
         if not (_pymax(lo - 3, 0) <= j < hi + 4 and xs[j] >= clip0 and xs[j] <= clip1):
             prof[j] = 0.0

@@ -298,6 +298,12 @@ def _axis_python(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, cl
     if not on.size:
         return prof, np.zeros_like(prof), -1, -1, float("nan"), 0.0, float("nan"), 0.0, np.array([], float)
     lo, hi = int(on[0]), int(on[-1])
+    # A bright halo around the cell is in the mask (polarity "both"), not in the cell:
+    # its edges are where the dark part ends.
+    while hi > lo and prof[hi] < -2.0 * noise:
+        hi -= 1
+    while lo < hi and prof[lo] < -2.0 * noise:
+        lo += 1
     # Keep the profile to this cell: zero beyond 3 px outside its own mask.
     keep = np.zeros_like(prof, bool)
     keep[max(lo - 3, 0):hi + 4] = True
