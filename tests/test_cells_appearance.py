@@ -21,7 +21,9 @@ from ptv.track._cells import finish_tracks, link_cells
 
 @functools.lru_cache(maxsize=None)
 def _tracks(style, *, d_um=10.0, **kw):
-    frames, truth = cf.render(cf.pair(d_um), style=style, **kw)
+    # 160 frames at 3.6 mm/s (1.7 px/frame): the pair passes through the view, each pixel
+    # covered in ~12 % of the frames (the background still shows in the rest)
+    frames, truth = cf.render(cf.pair(d_um), style=style, n_frames=160, v_mm_s=3.6, **kw)
     bg = estimate_background(frames, n_frames=len(frames), warn=False)  # a halo is brighter: warns
     walls = find_walls(bg, um_per_px=cf.UM, warn=False)
     assert walls
