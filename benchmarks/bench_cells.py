@@ -93,8 +93,7 @@ import numpy as np
 import pandas as pd
 import ptv
 import ptv.pipeline
-from ptv.detect import estimate_background, find_walls
-from ptv.detect.cells import detect_cells_block
+from ptv.detect import detect_cells_block, estimate_background, find_walls
 from ptv.track._cells import finish_tracks
 cv2.setNumThreads(1)
 video = ptv.open_video(sys.argv[2])
