@@ -31,7 +31,7 @@ other jobs: load average 15-20, so wall clock is 5-7x a quiet machine's; one run
   quiet-machine figure (49 s lazy) that is ~35 s: the goal of <= 15 s for a first run
   is NOT met.  Where the rest goes (numba's timers, ``llvm_lock`` per kernel): 25
   kernels, ~2/3 numba's typing and lowering, ~1/3 LLVM; the largest are
-  track._link._run (23 %), analysis._sigmoid._fit_scaled (19 %), detect._cells._axis_edges
+  track._link._run (23 %), analysis._sigmoid._fit_scaled (19 %), detect.cells.axial._axis_edges
   (14 %), _big_components, _refine._mle_kernel, _link._components.  Two of them
   compiled twice (_start_kernel, _mle_kernel: 'A' and 'C' id arrays), now once.
   error_model="numpy" does not make them cheaper (measured on _fit_scaled: 13.9 s
