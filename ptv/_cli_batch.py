@@ -30,8 +30,7 @@ def register(subparsers):
                        help="worker processes of the local Dask cluster (default: the cores)")
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="an existing Dask scheduler (tcp://host:port) whose workers see these files")
-    # also after the subcommand (SUPPRESS: absent, it leaves `ptv -q batch` as it was)
-    p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress bar")
+    # -q/--quiet and --debug after the subcommand come from ptv.cli, for every subcommand
     p.add_argument("--force", action="store_true", help="analyze every video again, ignoring finished outputs")
     p.add_argument("--group-by", default=None, dest="group_by", metavar="LABEL",
                    help="a manifest label column naming the speed groups (default: clusters of v_RBC)")
