@@ -1,6 +1,5 @@
 """``ptv batch INPUT... -o OUT``: a whole campaign on Dask (exit 3 when some videos failed)."""
 
-import argparse
 import sys
 
 __all__ = ["register", "run"]
