@@ -383,7 +383,8 @@ def test_make_scene_flat_options_and_presets():
 def test_cli_appearance_options(tmp_path):
     out = tmp_path / "p.tif"
     assert ptv.cli.main(["-q", "synth", "poiseuille", "-o", str(out), "-n", "3", "--size", "64", "64",
-                         "--walls", "step", "--outside-level", "1.2", "--cells", "rim", "--tracer-style", "rings",
+                         "--wall-style", "step", "--outside-level", "1.2", "--cell-style", "rim",
+                         "--tracer-style", "rings",
                          "--camera", "scmos", "--flicker", "0.03", "--gradient", "0.1", "--drift", "0.05"]) == 0
     side = read_sidecar(out)
     assert side["optics"]["wall_style"] == "step" and side["optics"]["outside_level"] == 1.2

@@ -52,7 +52,7 @@ def register(subparsers):
     p.add_argument("--bits", type=int, choices=(8, 16), default=None, dest="bit_depth",
                    help="bit depth (16 needs a .tif output)")
     g = p.add_argument_group("appearance", "how the footage looks (defaults: ptv.synth's own look)")
-    g.add_argument("--walls", choices=WALL_STYLES, default=None, dest="wall_style",
+    g.add_argument("--wall-style", choices=WALL_STYLES, default=None, dest="wall_style",
                    help="channel walls: dark refraction line (default), bright halo, step to the PDMS level, "
                         "or none (walls out of view)")
     g.add_argument("--outside-level", type=float, default=None, dest="outside_level",
@@ -68,7 +68,7 @@ def register(subparsers):
                    help="linear illumination gradient along x (relative change across the frame)")
     g.add_argument("--drift", type=float, default=None,
                    help="lamp drift over the video (relative change from the first to the last frame)")
-    g.add_argument("--cells", choices=CELL_STYLES, default=None, dest="cell_style",
+    g.add_argument("--cell-style", choices=CELL_STYLES, default=None, dest="cell_style",
                    help="cell look: filled (default), rim, halo, low contrast, section (shallow depth of field)")
     g.add_argument("--cell-contrast", type=float, default=None, dest="cell_contrast",
                    help="darkening of a thick cell body (0-1, default 0.3)")
