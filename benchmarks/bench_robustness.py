@@ -48,8 +48,7 @@ expected to fail on the code of December 2026: this benchmark is there to show w
 """
 
 import argparse
-import dataclasses
-import math
+import shutil
 import sys
 import tempfile
 import time
@@ -64,7 +63,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import ptv  # noqa: E402
 from ptv.io import write_avi, write_tiff  # noqa: E402
-from ptv.synth import Camera, iter_render_looks, make_scene  # noqa: E402
+from ptv.synth import iter_render_looks, make_scene  # noqa: E402
 from ptv.synth._encode import h264_encoder, write_compressed  # noqa: E402
 from ptv.track import link_accuracy  # noqa: E402
 
@@ -338,6 +337,14 @@ def main(argv=None):
         wanted.remove("h264-crf23")
     workdir = args.keep or Path(tempfile.mkdtemp(prefix="bench_robustness."))
     workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        run(args, wanted, n_frames, cols, h264, workdir)
+    finally:
+        if args.keep is None:
+            shutil.rmtree(workdir, ignore_errors=True)
+
+
+def run(args, wanted, n_frames, cols, h264, workdir):
     t_start = time.perf_counter()
     groups = []  # (base scene, [(name, look scene, container, option)])
     pair = [(n, pair_scene(cols, **PAIR_CASES[n][0]), *PAIR_CASES[n][1:]) for n in PAIR_CASES if n in wanted]
@@ -355,8 +362,7 @@ def main(argv=None):
         groups.append((sc, [(n, sc, container, None)]))
     print(f"bench_robustness: {n_frames} frames per video, {ROWS} x {cols} px (pair d_RBC {D_RBC} um, "
           f"v_RBC {V_RBC} mm/s, period {PERIOD_S * 1e3:.0f} ms), seed {SEED}; polarity {args.polarity}; "
-          f"H.264 encoder: {h264}; "
-          f"videos in {workdir}")
+          f"H.264 encoder: {h264}" + (f"; videos in {workdir}" if args.keep else ""))
     print("goals: walls <= 1 px, polarity right, cells right (ids/true, ! a wrong shape), d_RBC +-0.3 um, "
           "recall >= 0.95, link recall >= 0.93, link precision >= 0.98 (0.95 compressed), period +-5 %; * = missed")
     head = (f"{'case':22s} {'walls':>7s} {'polar':>7s} {'cells':>6s} {'d_err':>7s} {'recall':>6s} "
