@@ -185,9 +185,17 @@ def walls_found(result, video, scene):
     return float(walls.top[0] + walls.top[1] * xm), float(walls.bottom[0] + walls.bottom[1] * xm)
 
 
-def score(result, video, scene, truth_t, truth_c, compressed):
+def cell_distance_maps(scene, truth_c):
+    """Per frame, the distance (um) of every pixel from the truth cells' outlines (once per scene)."""
     from bench_near_cells import silhouettes
 
+    if not scene.cells:
+        return {}
+    return silhouettes(truth_c, list(scene.cells), scene.frame_shape, scene.um_per_px,
+                       -scene.y_axis_px * scene.um_per_px)
+
+
+def score(result, video, scene, truth_t, sil, compressed):
     s = result.summary
     rows, cols = scene.frame_shape
     out = {}
@@ -225,9 +233,6 @@ def score(result, video, scene, truth_t, truth_c, compressed):
         out["d_err"], out["d_ok"] = "", True
     # tracers
     tracks = result.tracks.reset_index(drop=True)
-    y0_um = -scene.y_axis_px * scene.um_per_px
-    specs = list(scene.cells)
-    sil = silhouettes(truth_c, specs, scene.frame_shape, scene.um_per_px, y0_um) if specs else {}
     n_want = n_hit = 0
     tid = np.full(len(tracks), -1, dtype=np.int64)
     near = np.zeros(len(tracks), bool)
@@ -283,7 +288,7 @@ def score(result, video, scene, truth_t, truth_c, compressed):
     return out
 
 
-def analyse(path, scene, truth_t, truth_c, compressed, polarity):
+def analyse(path, scene, truth_t, sil, compressed, polarity):
     video = ptv.open_video(path, fps=scene.fps, um_per_px=scene.um_per_px,
                            channel_width_um=scene.channel_width_um, channel_depth_um=scene.channel_depth_um)
     t0 = time.perf_counter()
@@ -292,7 +297,7 @@ def analyse(path, scene, truth_t, truth_c, compressed, polarity):
         result = ptv.analyze_video(video, processes=1,
                                    polarity=scene.optics.polarity if polarity == "given" else "auto")
     dt = time.perf_counter() - t0
-    out = score(result, video, scene, truth_t, truth_c, compressed)
+    out = score(result, video, scene, truth_t, sil, compressed)
     out["time_s"] = dt
     return out
 
@@ -375,13 +380,14 @@ def run(args, wanted, n_frames, cols, h264, workdir):
         t_render = time.perf_counter() - t0
         print(f"\nrendered {len(cases)} look(s) of the {base.kind} scene ({base.frame_shape[0]} x "
               f"{base.frame_shape[1]}) in {t_render:.0f} s", flush=True)
+        sil = cell_distance_maps(base, truth_c)
         print(head)
         for (name, look, container, option), f in zip(cases, files):
             frames = np.load(f, mmap_mode="r")
             path = write_video(workdir / name, frames, container, option, look.fps)
             del frames
             f.unlink()
-            r = analyse(path, look, truth_t, truth_c, container in ("mjpeg", "h264"), args.polarity)
+            r = analyse(path, look, truth_t, sil, container in ("mjpeg", "h264"), args.polarity)
             rows_out.append((name, r))
             print(fmt_row(name, r), flush=True)
     n_ok = {k: sum(r[f"{k}_ok"] for _, r in rows_out) for k in
