@@ -45,6 +45,20 @@ The goals of issue 15 are printed beside the numbers (``*`` marks a miss): walls
 0.93, link precision >= 0.98 (>= 0.95 compressed), period within 5 %.  Many cases are
 expected to fail on the code of December 2026: this benchmark is there to show which.
 ``--quick``: 270 frames (one orbit), and a shorter list of cases.
+
+Measured on the code of 18 December 2026 (before the detector fixes of issue 15;
+``--quick``, 22 cases, 308 s on the shared 2-core machine at load ~3: the render of
+the 18 pair looks 49 s, each analysis 1-22 s; under load 15 the same took ~25 min):
+one case meets every goal (the duct).  Polarity "auto" picks bright for the dark
+tracers in 14 of 22 cases (baseline included; the bundled sample_videos/cluster.avi
+with ``polarity="auto"`` too: bright, period 2.9 ms), and then no track lies on a
+tracer; walls as a step (darker or brighter PDMS), in fluorescence and out of view are
+not found, so no cell detection runs (0/2 cells, link precision 0.50-0.69 from static
+edges); H.264 gives 14 cell ids for 2; rings give 18-19 cell ids; rim, halo and
+section cells give d_RBC off by -2.4, -1.8 and +1.3 um.  With ``--polarity given``
+(10 cases): link recall >= 0.995 and precision >= 0.994 wherever walls are found,
+period within 3 % on the baseline, flicker, 16 bit, MJPEG and section cells; in-focus
+recall 0.91-0.94 (goal 0.95) on every pair look; rings 0.80.
 """
 
 import argparse
