@@ -45,11 +45,24 @@ The goals of issue 15 are printed beside the numbers (``*`` marks a miss): walls
 0.93, link precision >= 0.98 (>= 0.95 compressed), period within 5 %.  Many cases are
 expected to fail on the code of December 2026: this benchmark is there to show which.
 ``--quick``: 270 frames (one orbit), and a shorter list of cases.
+
+Measured on the code of 18 December 2026 (before the detector fixes of issue 15;
+``--quick``, 22 cases, 308 s on the shared 2-core machine at load ~3: the render of
+the 18 pair looks 49 s, each analysis 1-22 s; under load 15 the same took ~25 min):
+one case meets every goal (the duct).  Polarity "auto" picks bright for the dark
+tracers in 14 of 22 cases (baseline included; the bundled sample_videos/cluster.avi
+with ``polarity="auto"`` too: bright, period 2.9 ms), and then no track lies on a
+tracer; walls as a step (darker or brighter PDMS), in fluorescence and out of view are
+not found, so no cell detection runs (0/2 cells, link precision 0.50-0.69 from static
+edges); H.264 gives 14 cell ids for 2; rings give 18-19 cell ids; rim, halo and
+section cells give d_RBC off by -2.4, -1.8 and +1.3 um.  With ``--polarity given``
+(10 cases): link recall >= 0.995 and precision >= 0.994 wherever walls are found,
+period within 3 % on the baseline, flicker, 16 bit, MJPEG and section cells; in-focus
+recall 0.91-0.94 (goal 0.95) on every pair look; rings 0.80.
 """
 
 import argparse
-import dataclasses
-import math
+import shutil
 import sys
 import tempfile
 import time
@@ -64,7 +77,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import ptv  # noqa: E402
 from ptv.io import write_avi, write_tiff  # noqa: E402
-from ptv.synth import Camera, iter_render_looks, make_scene  # noqa: E402
+from ptv.synth import iter_render_looks, make_scene  # noqa: E402
 from ptv.synth._encode import h264_encoder, write_compressed  # noqa: E402
 from ptv.track import link_accuracy  # noqa: E402
 
@@ -186,9 +199,17 @@ def walls_found(result, video, scene):
     return float(walls.top[0] + walls.top[1] * xm), float(walls.bottom[0] + walls.bottom[1] * xm)
 
 
-def score(result, video, scene, truth_t, truth_c, compressed):
+def cell_distance_maps(scene, truth_c):
+    """Per frame, the distance (um) of every pixel from the truth cells' outlines (once per scene)."""
     from bench_near_cells import silhouettes
 
+    if not scene.cells:
+        return {}
+    return silhouettes(truth_c, list(scene.cells), scene.frame_shape, scene.um_per_px,
+                       -scene.y_axis_px * scene.um_per_px)
+
+
+def score(result, video, scene, truth_t, sil, compressed):
     s = result.summary
     rows, cols = scene.frame_shape
     out = {}
@@ -226,9 +247,6 @@ def score(result, video, scene, truth_t, truth_c, compressed):
         out["d_err"], out["d_ok"] = "", True
     # tracers
     tracks = result.tracks.reset_index(drop=True)
-    y0_um = -scene.y_axis_px * scene.um_per_px
-    specs = list(scene.cells)
-    sil = silhouettes(truth_c, specs, scene.frame_shape, scene.um_per_px, y0_um) if specs else {}
     n_want = n_hit = 0
     tid = np.full(len(tracks), -1, dtype=np.int64)
     near = np.zeros(len(tracks), bool)
@@ -284,7 +302,7 @@ def score(result, video, scene, truth_t, truth_c, compressed):
     return out
 
 
-def analyse(path, scene, truth_t, truth_c, compressed, polarity):
+def analyse(path, scene, truth_t, sil, compressed, polarity):
     video = ptv.open_video(path, fps=scene.fps, um_per_px=scene.um_per_px,
                            channel_width_um=scene.channel_width_um, channel_depth_um=scene.channel_depth_um)
     t0 = time.perf_counter()
@@ -293,7 +311,7 @@ def analyse(path, scene, truth_t, truth_c, compressed, polarity):
         result = ptv.analyze_video(video, processes=1,
                                    polarity=scene.optics.polarity if polarity == "given" else "auto")
     dt = time.perf_counter() - t0
-    out = score(result, video, scene, truth_t, truth_c, compressed)
+    out = score(result, video, scene, truth_t, sil, compressed)
     out["time_s"] = dt
     return out
 
@@ -338,6 +356,14 @@ def main(argv=None):
         wanted.remove("h264-crf23")
     workdir = args.keep or Path(tempfile.mkdtemp(prefix="bench_robustness."))
     workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        run(args, wanted, n_frames, cols, h264, workdir)
+    finally:
+        if args.keep is None:
+            shutil.rmtree(workdir, ignore_errors=True)
+
+
+def run(args, wanted, n_frames, cols, h264, workdir):
     t_start = time.perf_counter()
     groups = []  # (base scene, [(name, look scene, container, option)])
     pair = [(n, pair_scene(cols, **PAIR_CASES[n][0]), *PAIR_CASES[n][1:]) for n in PAIR_CASES if n in wanted]
@@ -355,8 +381,7 @@ def main(argv=None):
         groups.append((sc, [(n, sc, container, None)]))
     print(f"bench_robustness: {n_frames} frames per video, {ROWS} x {cols} px (pair d_RBC {D_RBC} um, "
           f"v_RBC {V_RBC} mm/s, period {PERIOD_S * 1e3:.0f} ms), seed {SEED}; polarity {args.polarity}; "
-          f"H.264 encoder: {h264}; "
-          f"videos in {workdir}")
+          f"H.264 encoder: {h264}" + (f"; videos in {workdir}" if args.keep else ""))
     print("goals: walls <= 1 px, polarity right, cells right (ids/true, ! a wrong shape), d_RBC +-0.3 um, "
           "recall >= 0.95, link recall >= 0.93, link precision >= 0.98 (0.95 compressed), period +-5 %; * = missed")
     head = (f"{'case':22s} {'walls':>7s} {'polar':>7s} {'cells':>6s} {'d_err':>7s} {'recall':>6s} "
@@ -369,13 +394,14 @@ def main(argv=None):
         t_render = time.perf_counter() - t0
         print(f"\nrendered {len(cases)} look(s) of the {base.kind} scene ({base.frame_shape[0]} x "
               f"{base.frame_shape[1]}) in {t_render:.0f} s", flush=True)
+        sil = cell_distance_maps(base, truth_c)
         print(head)
         for (name, look, container, option), f in zip(cases, files):
             frames = np.load(f, mmap_mode="r")
             path = write_video(workdir / name, frames, container, option, look.fps)
             del frames
             f.unlink()
-            r = analyse(path, look, truth_t, truth_c, container in ("mjpeg", "h264"), args.polarity)
+            r = analyse(path, look, truth_t, sil, container in ("mjpeg", "h264"), args.polarity)
             rows_out.append((name, r))
             print(fmt_row(name, r), flush=True)
     n_ok = {k: sum(r[f"{k}_ok"] for _, r in rows_out) for k in
