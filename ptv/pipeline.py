@@ -843,8 +843,9 @@ class _CellStage:
                 # the rear surface of a croissant is the bottom of its dimple, inside the
                 # outline; where it does not show (a dark rim only, no body contrast),
                 # d_RBC ends at the outline
-                self.notes.append("d_rbc_um ends at the outline of the leading croissant (the bottom of its "
-                                  "dimple was not seen): the gap to its rear surface is larger, by 1.5-2.5 um")
+                self.notes.append("d_rbc_um ends at the outline of the leading croissant, where no dimple was seen "
+                                  "inside it: if its rear surface lies deeper (as in the paper's croissants), the gap "
+                                  "is larger, by up to 1.5-2.5 um")
         return cells, records
 
     def gap_um(self):

@@ -334,6 +334,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
 
 _COARSE_PX = 2.5
 """Smoothing (px) of the second, coarser look for faint cells (:func:`_faint_cells`)."""
+_FAINT_MIN_AREA = 4.0  # a coarse component's least area, in units of min_area_px
 _CORE = np.ones((2 * 5 + 1, 1), np.uint8)  # the coarse look stays 3 px inside the walls
 
 
@@ -351,8 +352,8 @@ def _faint_cells(contrast, sig_c, mode, comps, thr_sigma, inside, min_area_px, w
     near each other, which the coarse smoothing may bridge; or pieces of one cell,
     which the track stage joins), and so does a fine component that covers half of its
     coarse one or more (a cell seen well: its outline from the fine mask, as before).
-    A coarse component alone must be 1.5 times the smallest cell (a defocused tracer's
-    blob grows in the coarse mask).  Components in raster order of their first pixel.
+    A coarse component must be 4 times the smallest cell (a defocused tracer's blob
+    grows in the coarse mask).  Components in raster order of their first pixel.
     """
     # the signed residual (B - I) / sigma, smoothed, then given the polarity's sign (the
     # absolute value of noise, smoothed, would stand above zero everywhere)
@@ -387,7 +388,10 @@ def _faint_cells(contrast, sig_c, mode, comps, thr_sigma, inside, min_area_px, w
             continue
         if inner.size == 1 and np.count_nonzero(own) >= 0.5 * cy.size:
             continue
-        if inner.size == 0 and cy.size < 1.5 * min_area_px:
+        # a faint cell is cell-sized: at least 4 x the smallest cell (24 um^2 at the
+        # default 6 um^2, half a red cell's projected outline); the blob of a bead
+        # 5 um out of focus, spread by the coarse smoothing, stays under ~17 um^2
+        if cy.size < _FAINT_MIN_AREA * min_area_px:
             continue
         drop.update(int(k) - 1 for k in inner)
         add.append((cy, cx))
