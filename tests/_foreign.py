@@ -95,7 +95,9 @@ def _background(s):
     elif s.wall == "line":
         b = (1.0 - 0.10 * step) * (1 - 0.45 * np.exp(-0.5 * (d / 0.35) ** 2))
     elif s.wall == "halo":
-        b = (1.0 - 0.20 * step) * (1 + 0.35 * np.exp(-0.5 * ((d + 0.3) / 0.3) ** 2))
+        # a bright line on the interface (the Becke line of a bright-field image in focus)
+        # over a darker outside
+        b = (1.0 - 0.20 * step) * (1 + 0.35 * np.exp(-0.5 * (d / 0.3) ** 2))
     elif s.wall == "none":
         b = np.ones_like(y)
     else:
