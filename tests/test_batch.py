@@ -507,7 +507,7 @@ def test_command_on_worker_processes_killed_and_resumed(clips, cluster, folder_r
     for d in out.iterdir():
         if not d.name.startswith("."):  # each video's folder in place is whole
             assert sorted(p.name for p in d.iterdir()) == ["cells.parquet", "figures", "provenance.json",
-                                                          "summary.json", "tracks.parquet"]
+                                                          "report.html", "summary.json", "tracks.parquet"]
     resumed = run_campaign(folder, out, scheduler=cluster)
     t = resumed.table.set_index("name")
     assert list(t.index) == names and t["status"].eq("ok").all()
