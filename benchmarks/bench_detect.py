@@ -421,7 +421,7 @@ def main():
     # false alarms on pure noise at the default threshold
     n_noise = max(20, args.frames)
     n_false = 0
-    for i in range(n_noise):
+    for _i in range(n_noise):
         bg = rng.uniform(5, 10)
         img = rng.poisson(bg, size=(512, 512)).astype(np.uint16)
         n_false += len(ptv.locate_tracers(img, DIAMETER, polarity="bright"))

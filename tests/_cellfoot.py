@@ -158,7 +158,7 @@ def render(cells, *, style="filled", n_frames=240, shape=(80, 320), v_mm_s=2.5, 
         img = np.where(outside, 1.0, img)  # the cells stay inside the channel
         mu = base * img
         if tracers_touching:
-            for k, (c, (_, _, nose, rear)) in enumerate(zip(cells, temps)):
+            for k, (_c, (_, _, nose, rear)) in enumerate(zip(cells, temps)):
                 x_ref = truth[-len(cells) + k][2]
                 for xt, yt in ((x_ref + nose / UM + 1.5, ax + 0.3), (x_ref + rear / UM - 2.0, ax - 0.4)):
                     mu *= 1 - 0.35 * np.exp(-0.5 * ((xx - xt) ** 2 + (yy - yt) ** 2) / 1.1**2)

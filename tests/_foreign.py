@@ -170,7 +170,7 @@ def render(s=ForeignScene()):
                 dark[:, c0:c1] += _cell_darkening(XX[:, c0:c1], YY[:, c0:c1], nose, s)
         img = img * (1 - np.clip(dark, 0, 0.9))
         # tracers, motion-blurred over the exposure
-        spots_x, spots_y, spots_z, ids, trapped = [], [], [], [], []
+        spots_x, spots_y, spots_z = [], [], []
         for j in range(n_sub):
             tj = t + (j + 0.5) / n_sub * exposure - exposure / 2
             pts = []

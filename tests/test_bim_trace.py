@@ -127,7 +127,7 @@ def test_tracers_through_a_table_follow_the_direct_ones(moving_sphere):
     seeds = np.array([[3.0, 0.8, 0.0], [3.0, 1.5, 0.0]])
     direct = s.trace(seeds, 0.01, n_samples=40, zero_out_of_plane="z")
     fast = s.trace(seeds, 0.01, n_samples=40, zero_out_of_plane="z", table=tab)
-    for k, g in fast.groupby("seed"):
+    for _k, g in fast.groupby("seed"):
         psi = _stream_function(g.x_um.to_numpy(), g.y_um.to_numpy(), g.z_um.to_numpy())
         # The exact paths conserve the Stokes stream function; the mesh (0.3% in
         # velocity) and the table (0.2% beyond one spacing) keep it within 2%.

@@ -83,7 +83,7 @@ def test_near_labels_and_bodies_against_the_distance_transform():
     # the nearest body pixel (distance_transform_edt on the whole image) where it is
     # within the margin.  Where two cells are equally near a pixel either may be given.
     rng = np.random.default_rng(2)
-    for t in range(60):
+    for _t in range(60):
         shape = (int(rng.integers(20, 60)), int(rng.integers(20, 90)))
         lab = _labels(rng, shape, int(rng.integers(0, 5)))
         body_px = float(rng.choice([0.0, 2.0, 4.0]))

@@ -45,7 +45,7 @@ def test_link_keeps_ids_through_gaps_and_fast_motion():
             rows.append({"frame": f, "x": 60 + 3.2 * f, "y": 40.5})
     df = link_cells(pd.DataFrame(rows), max_disp_px=5.0)
     assert df["cell"].nunique() == 2
-    for cid, g in df.groupby("cell"):
+    for _cid, g in df.groupby("cell"):
         assert np.ptp(g.x - 3.2 * g.frame) < 1e-9  # each id follows one straight track
 
 

@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from ptv.detect import estimate_background, locate_block
-from ptv.detect._noise import camera_noise, fit_photon_transfer
+from ptv.detect._noise import fit_photon_transfer
 
 from _camera import background_image, camera, spots_image
 

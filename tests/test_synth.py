@@ -209,7 +209,7 @@ def test_bad_scene_input_raises_input_error():
     with pytest.raises(InputError):
         make_scene("cluster", d_rbc_um=-1.0)
     with pytest.raises(InputError):
-        CellSpec("croissant", y_um=4.0).__class__  # constructing is fine ...
+        _ = CellSpec("croissant", y_um=4.0)  # constructing is fine ...
         KinematicFlow([CellSpec("croissant", y_um=4.0)], v_rbc_mm_s=1.0)  # ... touching a wall is not
     with pytest.raises(InputError):
         CellSpec("discocyte")

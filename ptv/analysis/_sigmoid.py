@@ -322,7 +322,7 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
     run = 0
     prev0 = prev1 = 0.0
     it = 0
-    for it in range(_MAX_ITER):
+    for it in range(_MAX_ITER):  # noqa: B007 (the count is read after the loop)
         a00, a01, a11, g0, g1 = out[2], out[3], out[4], out[5], out[6]
         top = max(a00, a11)
         if not top > 0.0 or cost == 0.0:

@@ -60,7 +60,7 @@ from numba import njit, prange
 
 from . import _kernels as K
 from ._membrane import MembraneMechanics
-from ._solver import SELF_ORDER, _Mesh
+from ._solver import _Mesh
 
 __all__ = ["ElasticFlow", "stable_time_step", "vertex_normals", "volume", "area", "second_moment"]
 

@@ -25,8 +25,8 @@ from ptv.errors import InputError
 
 from . import _noise
 
-__all__ = ["Background", "BackgroundWarning", "ChannelWalls", "ChannelScaleWarning", "estimate_background",
-           "find_walls"]
+# ChannelWalls and find_walls live in ptv.detect._walls (reached here through __getattr__)
+__all__ = ["Background", "BackgroundWarning", "ChannelScaleWarning", "estimate_background"]
 
 _MAX_STACK_BYTES = 256 * 2**20  # the frame sample held at once for the median
 _MAD_TO_SIGMA = 1.4826

@@ -815,7 +815,6 @@ def _ring_features(img, p, diameter, noise_model, mask, level):
     cy = np.concatenate([p.cy, oy])
     cx = np.concatenate([p.cx, ox])
     sig = np.abs(p.f[cy, cx])
-    own = np.arange(len(cy)) < len(p.cy)
     h, w = img.shape
     R = int(math.ceil(float(diameter) / 2.0)) + 3
     rmax = float(diameter) / 2.0 + 1.0

@@ -393,7 +393,7 @@ class KinematicFlow:
         self._bump_A = self._passing_bump() if passing else np.zeros(len(self._s0))
         # Slipper rear vortices: bumps in G behind the tail, on the tail side.
         self._bumps = []
-        for c, (x0, x1) in zip(self.cells, self._bounds):
+        for c, (x0, _x1) in zip(self.cells, self._bounds):
             if c.shape == "slipper" and rear_vortex > 0:
                 # Behind the body, 1 um further from the axis than its centre: psi gets a
                 # local maximum about 4 um behind the tail: a closed vortex ~6 x 2.4 um.

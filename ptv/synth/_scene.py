@@ -461,7 +461,7 @@ class _Look:
 
     def __init__(self, look, n_frames, rng_noise, rng_flicker):
         self.scene = look
-        opt, cam = look.optics, look.camera
+        opt = look.optics
         rows, cols = look.frame_shape
         s = look.um_per_px
         self.n_frames = n_frames

@@ -681,7 +681,7 @@ def split_at_jumps(tracks, *, max_jump, x="x", y="y", frame="frame", id="particl
     next_id = int(out[id].max()) + 1
     new = out[id].to_numpy().copy()
     pos = {k: i for i, k in enumerate(out.index)}
-    for pid, g in out.sort_values(frame).groupby(id, sort=False):
+    for _pid, g in out.sort_values(frame).groupby(id, sort=False):
         if len(g) < 3:
             continue
         f = g[frame].to_numpy(float)
