@@ -61,13 +61,10 @@ class Comparison:
     def save(self, directory):
         """Write ``compare.json`` and ``figures/`` into ``directory`` (atomically); the Path."""
         from ptv.io import atomic_directory
-        from ptv.pipeline import _jsonable
 
         directory = Path(directory)
         with atomic_directory(directory) as tmp:
-            with open(tmp / "compare.json", "w") as fh:
-                json.dump(_jsonable(self.summary), fh, indent=2, allow_nan=False)
-                fh.write("\n")
+            _write_json(tmp / "compare.json", self.summary)
             self.simulated.to_parquet(tmp / "simulated_tracks.parquet", index=False)
             _figures(self, tmp / "figures")
         return directory
@@ -89,18 +86,24 @@ class CampaignComparison:
     def save(self, directory):
         """``compare.json``, ``figures/period_law.png`` and one folder per compared video."""
         from ptv.io import atomic_directory
-        from ptv.pipeline import _jsonable
 
         directory = Path(directory)
         with atomic_directory(directory) as tmp:
-            with open(tmp / "compare.json", "w") as fh:
-                json.dump(_jsonable(self.summary), fh, indent=2, allow_nan=False)
-                fh.write("\n")
+            _write_json(tmp / "compare.json", self.summary)
             for name, comp in self.videos.items():
                 comp.save(tmp / name)
             (tmp / "figures").mkdir()
             _campaign_figure(self.summary, tmp / "figures" / "period_law.png")
         return directory
+
+
+def _write_json(path, obj):
+    """``obj`` as JSON (NaN refused, numpy values as Python's), as summary.json is written."""
+    from ptv.pipeline import _jsonable
+
+    with open(path, "w") as fh:
+        json.dump(_jsonable(obj), fh, indent=2, allow_nan=False)
+        fh.write("\n")
 
 
 # --------------------------------------------------------------------------- loading
