@@ -315,7 +315,8 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
     trial = np.empty(2)
     step = np.empty(2)
     free = np.empty(2, dtype=np.bool_)
-    cost = _projected(tau, vs, ws, x[0], x[1], e, out, True)
+    # np.bool_(...) rather than True/False: a literal flag compiles _projected twice
+    cost = _projected(tau, vs, ws, x[0], x[1], e, out, np.bool_(True))
     lam = 1e-3
     nu = 2.0
     held = 0
@@ -355,7 +356,7 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
                 step[1] = -g1 / m11
             trial[0] = min(max(x[0] + step[0], lo[0]), hi[0])
             trial[1] = min(max(x[1] + step[1], lo[1]), hi[1])
-            c_new = _projected(tau, vs, ws, trial[0], trial[1], e, trial_out, False)
+            c_new = _projected(tau, vs, ws, trial[0], trial[1], e, trial_out, np.bool_(False))
             if c_new <= cost:
                 accepted = True
                 break
@@ -383,7 +384,7 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
             while m <= 1024.0:
                 y0 = min(max(x[0] + m * du0, lo[0]), hi[0])
                 y1 = min(max(x[1] + m * du1, lo[1]), hi[1])
-                c_y = _projected(tau, vs, ws, y0, y1, e, trial_out, False)
+                c_y = _projected(tau, vs, ws, y0, y1, e, trial_out, np.bool_(False))
                 if not c_y < c_new:
                     break
                 trial[0], trial[1], c_new = y0, y1, c_y
@@ -399,7 +400,7 @@ def _polish(tau, vs, ws, c0, lw0, lo, hi):
         old_cost = cost
         x[0] = trial[0]
         x[1] = trial[1]
-        cost = _projected(tau, vs, ws, x[0], x[1], e, out, True)
+        cost = _projected(tau, vs, ws, x[0], x[1], e, out, np.bool_(True))
         if small_step or (reduction <= _FTOL * old_cost and abs(predicted) <= _FTOL * old_cost):
             break
     return np.array([out[0], out[1], x[0], x[1]]), cost, it
@@ -509,14 +510,16 @@ def _fit_scaled(tau, vs, ws, log_w_min, log_w_max, h_min):
         if p[3] <= log_w_min + _ON_BOUND:
             if cost < cost_edge:
                 cost_edge = cost
-                p_edge[:] = p
+                for q in range(4):  # not p_edge[:] = p: that compiles numba's shape-error path (~3 s)
+                    p_edge[q] = p[q]
         else:
             # an end within a factor _NEAR_STEP of the sharpest width is most often a
             # crawl towards the step that stopped short: the search goes on
             resolved = resolved or p[3] > log_w_min + _NEAR_STEP
             if cost < cost_in:
                 cost_in = cost
-                p_in[:] = p
+                for q in range(4):
+                    p_in[q] = p[q]
     return p_in, p_edge
 
 

@@ -233,7 +233,7 @@ def _sorted_mad(srt, med):
     for i in range(n):
         m = med[i]
         row = srt[i]
-        p = _first_at_least(row, m, True)  # the first sample >= m
+        p = _first_at_least(row, m, np.bool_(True))  # the first sample >= m
         a = _kth_deviation(row, m, p, lo_rank + 1)
         if lo_rank != hi_rank:
             out[i] = (a + _kth_deviation(row, m, p, hi_rank + 1)) * half
@@ -284,8 +284,8 @@ def _window_median(srt, sig, top_rank):
     for i in range(n):
         row = srt[i]
         top = np.float32(row[top_rank])
-        j0 = _first_at_least(row, top - four * sig[i], True)
-        j1 = _first_at_least(row, top + four * sig[i], False)
+        j0 = _first_at_least(row, top - four * sig[i], np.bool_(True))  # not literals: one compile
+        j1 = _first_at_least(row, top + four * sig[i], np.bool_(False))
         cnt = max(j1 - j0, 1)
         a = np.float32(row[min(j0 + (cnt - 1) // 2, k - 1)])
         b = np.float32(row[min(j0 + cnt // 2, k - 1)])

@@ -128,8 +128,9 @@ def _pairs(xs, s, e, nact, pred, radius, r2, out):
                     cap *= 2
                     prow2 = np.empty(cap, np.int64)
                     pcol2 = np.empty(cap, np.int64)
-                    prow2[:n_pairs] = prow[:n_pairs]
-                    pcol2[:n_pairs] = pcol[:n_pairs]
+                    for q in range(n_pairs):  # element by element: a slice copy compiles numba's
+                        prow2[q] = prow[q]    # shape-error path (~3 s on a cold first run)
+                        pcol2[q] = pcol[q]
                     prow, pcol = prow2, pcol2
                 prow[n_pairs] = a
                 pcol[n_pairs] = j
@@ -306,7 +307,7 @@ def _run(fi, resume, fr, starts, xs, memory, search_range, r2, has_prior, brute_
         t = fr[s]
         if resume == 0:
             # tracks missed for more than memory frames end (they never come back)
-            nact = 0
+            nact = np.int64(0)  # not a literal 0: _predict and _pairs would compile twice
             for a in range(state[1]):
                 if t - last[act[a]] <= memory + 1:
                     act[nact] = act[a]

@@ -47,7 +47,17 @@ def _find_peaks(x, hmin, pmin, distance):
             k += 1
     peaks = peaks[:k]
     keep = np.ones(k, np.bool_)
-    order = np.argsort(x[peaks], kind="mergesort")  # stable, as numpy's sort of < 16 items
+    # the peaks by height, stable (as np.argsort(kind="mergesort"), whose compilation
+    # costs ~1.5 s on a cold first run; a few dozen peaks at most: insertion sort)
+    order = np.arange(k)
+    for q in range(1, k):
+        j = order[q]
+        h = x[peaks[j]]
+        r = q - 1
+        while r >= 0 and x[peaks[order[r]]] > h:
+            order[r + 1] = order[r]
+            r -= 1
+        order[r + 1] = j
     for q in range(k - 1, -1, -1):
         j = order[q]
         if not keep[j]:
@@ -282,8 +292,10 @@ def _axis_edges(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, cli
     for j in range(k):
         if not (_pymax(lo - 3, 0) <= j < hi + 4 and xs[j] >= clip0 and xs[j] <= clip1):
             prof[j] = 0.0
-    e_hi, s_hi = _nb_outer_edge(prof, lo, hi, 1, noise)
-    e_lo, s_lo = _nb_outer_edge(prof, lo, hi, -1, noise)
+    # np.int64(+-1), not a bare constant: numba would compile one specialisation per literal
+    # (Literal[int](1) and (-1)), ~2 s more on a cold first run
+    e_hi, s_hi = _nb_outer_edge(prof, lo, hi, np.int64(1), noise)
+    e_lo, s_lo = _nb_outer_edge(prof, lo, hi, np.int64(-1), noise)
     rims = _nb_rim_peaks(prof, lo, hi, noise) + xs[0]
     wide = _band_profile(signed, line, xs, 3 * half)
     for j in range(k):
