@@ -23,6 +23,7 @@ import inspect
 import json
 import logging
 import math
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -298,8 +299,15 @@ def _execute(jobs, *, workers, scheduler):
     bar = progress(total=len(jobs), desc="videos", unit="video")
     try:
         token = f"{time.time_ns():x}"
-        futures = {client.submit(run_job, job, key=f"ptv-batch-{job['name']}-{token}", pure=False): i
-                   for i, job in jobs.items()}
+        # the largest inputs first (Dask runs higher priorities first): the longest tasks do
+        # not start last and leave one worker busy while the others idle at the end
+        by_size = sorted(jobs.items(), key=lambda kv: -kv[1]["key"]["size_bytes"])
+        futures = {client.submit(run_job, job, key=f"ptv-batch-{job['name']}-{token}", pure=False,
+                                 priority=len(by_size) - rank): i
+                   for rank, (i, job) in enumerate(by_size)}
+        # while the workers run, this process is idle: what the campaign's files need
+        # afterwards (Parquet, the figure, the report: ~1 s of imports) is imported now
+        threading.Thread(target=_preload_writers, daemon=True).start()
         for fut in as_completed(futures, loop=client.loop):
             i = futures[fut]
             if fut.status == "finished":
@@ -319,6 +327,17 @@ def _execute(jobs, *, workers, scheduler):
             client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _preload_writers():
+    try:
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+
+        import ptv.report  # noqa: F401
+    except Exception:  # only a head start: _write imports them again and reports any error
+        pass
 
 
 def _task_failure(exc):

@@ -69,6 +69,26 @@ def versions():
     return out
 
 
+def _match_threads_to_worker():
+    """In a Dask worker, OpenCV's thread pool as large as the worker's threads.
+
+    A campaign runs one video per worker thread, as many as the machine has cores
+    (LocalCluster: one single-threaded process per core); OpenCV's own pool, one
+    thread per core by default, would then put cores x cores threads on the cores,
+    and on two cores the two workers ran 12 % slower than the videos one at a time.
+    Outside a worker (a test calling run_job) nothing changes.
+    """
+    try:
+        from distributed import get_worker
+
+        nthreads = get_worker().state.nthreads
+    except (ImportError, ValueError, AttributeError):
+        return
+    import cv2
+
+    cv2.setNumThreads(max(1, int(nthreads)))
+
+
 def run_job(job):
     """Analyse one video (a Dask task); return its campaign row and its orbits.
 
@@ -93,6 +113,7 @@ def run_job(job):
     if multiprocessing.parent_process() is not None:
         # a worker process shares the terminal: the campaign's bar over videos is the one shown
         set_quiet(True)
+    _match_threads_to_worker()
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     out = Path(job["out"])
