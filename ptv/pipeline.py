@@ -687,8 +687,11 @@ class _CellStage:
     # the bumps of touching tracers): the thresholded mask already covers the dark rim
     # (0.5 um beyond the outline); benchmarks/bench_near_cells.py measures no rim
     # detection on the samples down to 0 px, and the tracers 1-2 um from a cell
-    # recovered from 0.78 to 0.85 going from 2 px to 1 px (issue 4)
-    margin_px = 1.0
+    # recovered from 0.78 to 0.85 going from 2 px to 1 px (issue 4); the body alone (0 px):
+    # the blob's body already reaches ~0.5 um beyond the cell's outline, and in-focus
+    # recall 1-1.5 um from the outline on bench_robustness's baseline pair rose from 0.54
+    # to 0.76 from 1 px to 0 px, link precision unchanged (0.996; issue 15)
+    margin_px = 0.0
     min_area_um2 = 10.0
     min_travel_um = 2.0
     min_speed_mm_s = 0.2

@@ -18,8 +18,10 @@ from ptv.synth._spots import random_spot_positions, render_spots
 
 
 def _peaks_by_dilation(f, sign, level, separation, mask):
-    """The former candidate search: OpenCV dilation (erosion) and a comparison."""
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * separation + 1, 2 * separation + 1))
+    """The former candidate search: OpenCV dilation (erosion) by the disc of radius
+    ``separation`` (dx^2 + dy^2 <= separation^2, as trackpy's) and a comparison."""
+    r = np.arange(-separation, separation + 1)
+    k = ((r[:, None] ** 2 + r[None, :] ** 2) <= separation**2).astype(np.uint8)
     if sign > 0:
         hit = (f >= cv2.dilate(f, k, borderType=cv2.BORDER_REPLICATE)) & (f > level)
     else:

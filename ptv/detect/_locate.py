@@ -385,9 +385,9 @@ def _excess(z, mask, level):
 def _peaks(f, sign, level, separation, mask):
     """Local extrema of ``sign * f`` above ``level`` (strict: a plateau gives several).
 
-    A pixel is a candidate when no pixel of the elliptical neighbourhood of radius
-    ``separation`` (OpenCV's structuring element, clipped at the image edges) is
-    higher (for ``sign < 0``: lower); the pixels in raster order.  That is what a
+    A pixel is a candidate when no pixel of the disc of radius ``separation``
+    (:func:`_disc_offsets`, clipped at the image edges) is higher (for ``sign < 0``:
+    lower); the pixels in raster order.  That is what a
     dilation (or erosion) of the whole frame and a comparison give, but only the few
     pixels above the level are tested (the dilation cost 10 % of a frame).
     """
@@ -398,18 +398,25 @@ def _peaks(f, sign, level, separation, mask):
     if pts is None:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
     pts = pts.reshape(-1, 2)
-    dy, dx = _ellipse_offsets(int(separation))
+    dy, dx = _disc_offsets(int(separation))
     keep = _is_extremum(f, float(sign), pts, dy, dx)
     pts = pts[keep].astype(np.intp)
     return pts[:, 1], pts[:, 0]
 
 
 @functools.lru_cache(maxsize=8)
-def _ellipse_offsets(separation):
-    """(dy, dx) offsets of OpenCV's elliptical structuring element of radius ``separation``."""
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * separation + 1, 2 * separation + 1))
-    dy, dx = np.nonzero(k)
-    return (dy - separation).astype(np.int64), (dx - separation).astype(np.int64)
+def _disc_offsets(separation):
+    """(dy, dx) offsets of the disc of radius ``separation`` (dx^2 + dy^2 <= separation^2).
+
+    The disc, as trackpy's, not OpenCV's elliptical element: for a radius of 2 that
+    also holds (1, 2) and (2, 1), 2.24 px away, and hid the second of two tracers
+    2-2.3 px apart (in-focus recall 0.94 -> 0.96 on bench_robustness's baseline pair,
+    whose trapped tracers often pass that close).
+    """
+    r = np.arange(-separation, separation + 1)
+    dy, dx = np.meshgrid(r, r, indexing="ij")
+    disc = dy**2 + dx**2 <= separation**2
+    return dy[disc].astype(np.int64), dx[disc].astype(np.int64)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -467,17 +474,21 @@ class _Prepared:
     """Everything about one frame that does not depend on the candidates' refinement."""
 
 
-def _filtered_frame(img, diameter, sigma, noise_model, out=None):
+def _filtered_frame(img, diameter, sigma, noise_model, out=None, exclude=None):
     """The matched-filtered frame ``f`` (before normalization), its box mean, image32.
 
     (The box mean and image32, the float32 image filtered, are None for 8- and 16-bit
     unsigned frames without the Anscombe transform: they are filtered as they are,
-    while the box sums fit in int32.)
+    while the box sums fit in int32.)  ``exclude``: pixels (an (M, N) bool array, e.g.
+    the cells) left out of the box mean (:func:`_filtered_excluding`).
     """
     sigma_k = float(sigma) if sigma is not None else float(diameter) / 5.0
     box = 2 * int(round(diameter)) + 1
     gain, offset, read_var, name = noise_model
-    if name != "poisson" and img.dtype in _FILTER_AS_IS and box * box * np.iinfo(img.dtype).max < 2**31:
+    if exclude is not None and not exclude.any():
+        exclude = None
+    if (exclude is None and name != "poisson" and img.dtype in _FILTER_AS_IS
+            and box * box * np.iinfo(img.dtype).max < 2**31):
         f, bg = _filtered_int(img, sigma_k, box, out)
         return f, bg, None, sigma_k, box
     img32 = img.astype(np.float32)  # a copy: the caller's array is never touched
@@ -495,8 +506,37 @@ def _filtered_frame(img, diameter, sigma, noise_model, out=None):
         # (generalized Anscombe with read noise: sqrt(k + 3/8 + read^2), read in electrons)
         img32 += np.float32(0.375 + (read_var / gain**2 if gain > 0 else 0.0))
         cv2.sqrt(img32, dst=img32)
-    f, bg = _filtered(img32, sigma_k, box, out)
+    if exclude is not None:
+        f, bg = _filtered_excluding(img32, sigma_k, box, exclude, out)
+    else:
+        f, bg = _filtered(img32, sigma_k, box, out)
     return f, bg, img32, sigma_k, box
+
+
+# a pixel's local mean leaves out the excluded pixels when at least this fraction of its
+# box is left (elsewhere, deep inside an excluded region, the plain box mean)
+_MIN_KEPT = 0.25
+
+
+def _filtered_excluding(img32, sigma_k, box, exclude, out=None):
+    """:func:`_filtered` with the box mean taken over the pixels not in ``exclude`` only.
+
+    A dark cell's edge within the box (11 px for 1 um tracers at 0.23 um/px) lowers
+    the plain box mean by up to half the cell's contrast, and a dark tracer 1-1.5 um
+    from the outline then loses most of its significance (in-focus recall 0.34 there,
+    ``benchmarks/bench_robustness.py``): the mean of the box's plasma pixels is the
+    level the tracer is seen against.  Where fewer than ``_MIN_KEPT`` of the box's
+    pixels are left, the plain box mean.
+    """
+    k = _gauss_ksize(sigma_k)
+    g = cv2.GaussianBlur(img32, (k, k), sigma_k, borderType=cv2.BORDER_REFLECT)
+    keep = (~exclude).astype(np.float32)
+    plain = cv2.blur(img32, (box, box), borderType=cv2.BORDER_REFLECT)
+    frac = cv2.blur(keep, (box, box), borderType=cv2.BORDER_REFLECT)
+    kept = cv2.blur(img32 * keep, (box, box), borderType=cv2.BORDER_REFLECT)
+    use = frac >= _MIN_KEPT
+    bg = np.where(use, kept / np.maximum(frac, _MIN_KEPT), plain).astype(np.float32)
+    return np.subtract(g, bg, out=out), bg
 
 
 def _noise_sample(f, inv_gain, mask, plan=None):
@@ -593,13 +633,14 @@ def _static_of(background):
 
 
 def _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model, out=None, plan=None,
-             static=None):
+             static=None, exclude=None):
     """Candidates of one frame: the significance map ``p.f`` (in ``out`` if given), the
     polarity ``p.sign``, the candidates ``p.cy, p.cx`` and their ``p.signif``.
 
     ``plan``: ``_plan(mask)`` if the caller has it (a block's frames share a mask).
+    ``exclude``: pixels left out of the local mean (:func:`_filtered_excluding`).
     """
-    f, bg, img32, sigma_k, box = _filtered_frame(img, diameter, sigma, noise_model, out)
+    f, bg, img32, sigma_k, box = _filtered_frame(img, diameter, sigma, noise_model, out, exclude=exclude)
     inv_gain = _inv_noise_gain(img.shape, sigma_k, box)
     name = noise_model[3]
     if static is not None and static.image.shape == img.shape:
@@ -881,11 +922,12 @@ def _ring_features(img, p, diameter, noise_model, mask, level):
 
 def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma, fit_sigma,
                    noise, gain, offset, read_noise, saturation, separation, max_iter, split,
-                   noise_model=None, background=None):
+                   noise_model=None, background=None, exclude=None):
     """Core of :func:`locate_tracers`: a dict of column arrays and the attrs dict.
 
     ``noise_model`` may be given, estimated once for a block of frames
-    (:func:`locate_block`).
+    (:func:`locate_block`); ``exclude``: pixels left out of the detection filter's
+    local mean (:func:`_filtered_excluding`).
     """
     img, mask = _check(image, diameter, polarity, mask, refine, noise)
     if fit_sigma and refine != "mle":
@@ -896,7 +938,7 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
     if noise_model is None:
         noise_model = _noise_model(img, mask, noise, gain, offset, read_noise)
     p = _prepare(img, diameter, polarity, mask, float(threshold), sigma, separation, noise_model,
-                 static=_static_of(background))
+                 static=_static_of(background), exclude=exclude)
     sigma_guess = float(sigma) if sigma is not None else float(diameter) / 5.0
     r = max(2, int(math.ceil(3.0 * sigma_guess)))
     attrs = {"polarity": "bright" if p.sign > 0 else "dark", "noise": noise_model[3],
@@ -1236,7 +1278,7 @@ def _segment_pairs(cy, cx, seg, r):
     return pairs if len(pairs) else None
 
 
-def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts):
+def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts, excludes=None):
     """:func:`_locate_arrays` on the frames ``ks`` of ``block`` with a given ``sigma``.
 
     The same numbers as frame by frame, with the windows, the fits and the shape
@@ -1270,7 +1312,8 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         nm = noise_model if noise_model is not None else _noise_model(
             img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"])
         preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t],
-                              plan=plan, static=_static_of(opts.get("background"))))
+                              plan=plan, static=_static_of(opts.get("background")),
+                              exclude=None if excludes is None else excludes[k]))
         models.append(nm)
         imgs.append(img)
         fmasks.append(mask)
@@ -1407,7 +1450,11 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     sigma : float, optional
     near : (T, M, N) int ndarray, optional
         A label image per frame (e.g. from ``ptv.detect.cells.detect_cells_block``):
-        adds the column ``near_label``, its value at each spot's nearest pixel.
+        adds the column ``near_label``, its value at each spot's nearest pixel.  Its
+        nonzero pixels (the blobs), and with a mask the pixels outside it, are then
+        left out of the local mean the detection filter subtracts, so that a tracer
+        next to a dark cell or a wall is seen against the plasma around it, not
+        against the cell's edge or the PDMS beyond the wall.
     **options
         Other options of :func:`locate_tracers` (not ``frame``).
 
@@ -1438,12 +1485,22 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         imgs, sample_masks = [im for im, _ in sample], [m for _, m in sample]
         noise_model = _noise_model_of(imgs, sample_masks, opts["noise"], opts["gain"], opts["offset"],
                                       opts["read_noise"])
+    # the blobs (cells) of ``near`` and the pixels outside the mask (beyond the channel's
+    # walls) are left out of the detection filter's local mean (_filtered_excluding): a
+    # dark cell's edge in it hid the tracers 1-1.5 um from the cell, and PDMS brighter
+    # than the plasma made a dark ridge 2-3 px inside each wall whose noise peaks were
+    # linked into tracks (bench_robustness's walls-step-bright: link precision 0.93)
+    excludes = None
+    if near is not None:
+        near = near if isinstance(near, np.ndarray) else np.asarray(near)
+        excludes = [near[k] > 0 if masks[k] is None else (near[k] > 0) | ~masks[k] for k in range(n_frames)]
     out, counts = [], []
     k = 0
     while k < n_frames and sigma is None:
         # until a frame with candidates decides the polarity and sigma: frame by frame
         cols, attrs = _locate_arrays(block[k], diameter, polarity=polarity, mask=masks[k], sigma=sigma,
-                                     noise_model=noise_model, **opts)
+                                     noise_model=noise_model, exclude=None if excludes is None else excludes[k],
+                                     **opts)
         out.append(cols)
         counts.append(len(cols["x"]))
         if attrs.get("n_candidates", 0) > 0:
@@ -1454,7 +1511,8 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     step = max(1, _BATCH_BYTES // max(1, 4 * block.shape[1] * block.shape[2]))
     for a in range(k, n_frames, step):
         cols, n_per = _locate_batch(block, range(a, min(a + step, n_frames)), diameter, polarity=polarity,
-                                    masks=masks, sigma=sigma, noise_model=noise_model, opts=opts)
+                                    masks=masks, sigma=sigma, noise_model=noise_model, opts=opts,
+                                    excludes=excludes)
         out.append(cols)
         counts.extend(int(c) for c in n_per)
     merged = {c: np.concatenate([o[c] for o in out]) if out else np.zeros(0) for c in COLUMNS}
@@ -1465,6 +1523,5 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         h, w = block.shape[1:]
         iy = np.clip(np.rint(merged["y"]).astype(int), 0, h - 1)
         ix = np.clip(np.rint(merged["x"]).astype(int), 0, w - 1)
-        near = near if isinstance(near, np.ndarray) else np.asarray(near)
         df["near_label"] = near[frame - int(start), iy, ix]
     return df, polarity, sigma
