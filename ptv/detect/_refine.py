@@ -604,10 +604,10 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
     cy, cx : (n,) int ndarray
         Window centres in the image (needed with ``pairs``).
     saturation : float, optional
-        Clipping level: besides the clipped pixels (``wt = 0``), pixels whose model
-        expectation comes within 4 noise standard deviations of it are left out (and
-        set to 0 in ``wt``, which is modified), since their unclipped values are a
-        censored, low-biased sample.
+        Clipping level: besides the clipped pixels (``wt = 0``), for bright spots
+        (``sign > 0``) pixels whose model expectation comes within 4 noise standard
+        deviations of it are left out (and set to 0 in ``wt``, which is modified),
+        since their unclipped values are a censored, low-biased sample.
 
     Returns
     -------
@@ -636,8 +636,16 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
         cy, cx = np.ascontiguousarray(cy, np.int64), np.ascontiguousarray(cx, np.int64)  # one specialisation
     gain, offset, read_var = (float(v) for v in noise)
     sat_cut = np.inf
-    if saturation is not None:
-        # four standard deviations below the clipping level (Poisson: sqrt of it)
+    if saturation is not None and sign > 0:
+        # four standard deviations below the clipping level (Poisson: sqrt of it).  Only
+        # for bright spots: a dark spot's own pixels lie below its background, and a
+        # background within 4 sd of clipping (a lamp set near full scale) would leave
+        # the window only the spot's pixels, no level to fit it against (saturated
+        # footage: 90 of 266 candidates rejected, in-focus recall 0.68,
+        # bench_robustness's "saturated").  The clipped pixels stay out (wt = 0), and
+        # the background's unclipped values, a censored sample low by about
+        # sd * phi(z) / Phi(z) (0.6 counts for the bench's z = 1.6), bias the level
+        # alone, the same in every pixel
         sat_cut = float(saturation) - 4.0 * math.sqrt(max(gain * (saturation - offset) + read_var, 0.0))
     steps = np.zeros(n, dtype=np.int64)
     fit_mle.last_iterations = _mle_kernel(
