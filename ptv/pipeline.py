@@ -378,8 +378,9 @@ class _ChunkWork:
             polarity = _decide_polarity(block, diameter, stage.core(diameter), near, opts) or polarity
         if sigma is None and near is not None and polarity != "auto":
             sigma = _decide_sigma(block, diameter, stage.core(diameter), near, polarity, opts)
+        exclude = stage.exclusion(near, masks) if near is not None else None
         f, polarity, sigma = locate_block(block, diameter, polarity=polarity, mask=masks, start=start,
-                                          sigma=sigma, near=near, **opts)
+                                          sigma=sigma, near=near, exclude=exclude, **opts)
         _release_free_memory()
         return cells_found, f, polarity, sigma
 
@@ -797,6 +798,27 @@ class _CellStage:
         cells, _, near = detect_cells_block(block, self.bg, self.walls, start=start, margin_px=self.margin_px,
                                             um_per_px=self.acq.um_per_px, flow_direction="+x")
         return cells, [self.inside] * len(block), near
+
+    # blobs of at least this projected area are left out of the tracers' local mean (a red
+    # cell's is 30-50 um^2; bright-field rings of tracers, segmented as blobs, 6-22 um^2,
+    # which, left out, made their ring pixels significant: link precision 0.86)
+    exclude_min_area_um2 = 25.0
+
+    def exclusion(self, near, masks):
+        """Per frame the pixels left out of the tracer detector's local mean: the cell-sized
+        blobs of ``near`` and the pixels outside the channel (``masks``), or None."""
+        min_px = self.exclude_min_area_um2 / self.acq.um_per_px**2
+        out = []
+        for k in range(len(near)):
+            lab = near[k]
+            counts = np.bincount(lab.ravel())
+            big = np.flatnonzero(counts >= min_px)
+            big = big[big > 0]
+            ex = np.isin(lab, big) if len(big) else np.zeros(lab.shape, bool)
+            if masks[k] is not None:
+                ex |= ~masks[k]
+            out.append(ex)
+        return out
 
     def core(self, diameter):
         """The channel without a band of max(8 px, 1.5 diameters) along the walls (or None)."""

@@ -1,7 +1,8 @@
 """The detection filter's local mean without the cells and the walls' outside (issue 15).
 
-``locate_block(..., near=labels, mask=channel)`` leaves the blobs of ``near`` and the
-pixels outside ``mask`` out of the box mean the matched filter subtracts.  A dark cell
+``locate_block(..., exclude=masks)`` leaves the pixels of ``exclude`` (in
+``ptv.analyze_video``: the cell-sized blobs and the outside of the channel) out of the
+box mean the matched filter subtracts.  A dark cell
 edge within the box (11 px for the default 1 um tracers at 0.23 um/px) otherwise
 lowers that mean, and a dark tracer 1-1.5 um from the cell loses most of its
 significance; PDMS brighter than the plasma raises it, and the plasma 2-3 px inside
@@ -34,16 +35,16 @@ def _blurred(level, sigma):
 
 def test_tracer_next_to_a_dark_cell_is_found():
     # a cell (level 90) from x = 60 on, its edge blurred over ~3 px, as the bench's;
-    # its segmented blob (near > 0) from x = 58 (blobs reach beyond the half-level);
+    # its segmented blob (excluded) from x = 58 (blobs reach beyond the half-level);
     # five tracers at x = 55.5, 4.5 px from the half-level edge (1 um at 0.23 um/px)
     level = np.full((48, 96), PLASMA)
     level[:, 60:] = 90.0
     level = _blurred(level, 1.5)
     spots = np.array([[55.5, y] for y in (8.2, 16.4, 24.1, 32.3, 40.0)])
     frames = _frames(level, spots, 6, seed=1)
-    near = np.zeros(frames.shape, np.int32)
-    near[:, :, 58:] = 1
-    found, _, _ = locate_block(frames, 5, polarity="dark", sigma=0.7, near=near)
+    exclude = np.zeros(frames.shape, bool)
+    exclude[:, :, 58:] = True
+    found, _, _ = locate_block(frames, 5, polarity="dark", sigma=0.7, exclude=exclude)
     n_hit = n_plain = 0
     for k, fr in enumerate(frames):
         f = found[found["frame"] == k]
@@ -66,8 +67,7 @@ def test_bright_pdms_beyond_the_walls_gives_no_tracers():
     frames = _frames(level, [], 20, seed=2)
     mask = np.zeros(level.shape, bool)
     mask[11:49] = True
-    near = np.zeros(frames.shape, np.int32)
-    found, _, _ = locate_block(frames, 5, polarity="dark", sigma=0.7, mask=mask, near=near)
+    found, _, _ = locate_block(frames, 5, polarity="dark", sigma=0.7, mask=mask, exclude=[~mask] * len(frames))
     plain, _, _ = locate_block(frames, 5, polarity="dark", sigma=0.7, mask=mask)
     # 20 frames x 7600 px at threshold 6 sd: ~1e-5 false alarms expected from noise
     assert len(found) == 0

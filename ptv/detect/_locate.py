@@ -1419,7 +1419,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
 
 
 def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma=None, near=None,
-                 **options):
+                 exclude=None, **options):
     """:func:`locate_tracers` on a block of frames, as ``ptv.analyze_video`` calls it.
 
     Frame by frame the spots of :func:`locate_tracers` (``frame = start + k``), in one
@@ -1450,11 +1450,13 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     sigma : float, optional
     near : (T, M, N) int ndarray, optional
         A label image per frame (e.g. from ``ptv.detect.cells.detect_cells_block``):
-        adds the column ``near_label``, its value at each spot's nearest pixel.  Its
-        nonzero pixels (the blobs), and with a mask the pixels outside it, are then
-        left out of the local mean the detection filter subtracts, so that a tracer
-        next to a dark cell or a wall is seen against the plasma around it, not
-        against the cell's edge or the PDMS beyond the wall.
+        adds the column ``near_label``, its value at each spot's nearest pixel.
+    exclude : (T, M, N) bool ndarray, or a sequence of T (M, N) masks (or None), optional
+        Pixels left out of the local mean the detection filter subtracts (the box
+        mean over the rest of the box; ``ptv.analyze_video`` gives the cells and the
+        outside of the channel), so that a tracer next to a dark cell or a wall is
+        seen against the plasma around it, not against the cell's edge or the PDMS
+        beyond the wall.
     **options
         Other options of :func:`locate_tracers` (not ``frame``).
 
@@ -1485,15 +1487,12 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         imgs, sample_masks = [im for im, _ in sample], [m for _, m in sample]
         noise_model = _noise_model_of(imgs, sample_masks, opts["noise"], opts["gain"], opts["offset"],
                                       opts["read_noise"])
-    # the blobs (cells) of ``near`` and the pixels outside the mask (beyond the channel's
-    # walls) are left out of the detection filter's local mean (_filtered_excluding): a
-    # dark cell's edge in it hid the tracers 1-1.5 um from the cell, and PDMS brighter
-    # than the plasma made a dark ridge 2-3 px inside each wall whose noise peaks were
-    # linked into tracks (bench_robustness's walls-step-bright: link precision 0.93)
     excludes = None
-    if near is not None:
-        near = near if isinstance(near, np.ndarray) else np.asarray(near)
-        excludes = [near[k] > 0 if masks[k] is None else (near[k] > 0) | ~masks[k] for k in range(n_frames)]
+    if exclude is not None:
+        excludes = [None if e is None else np.asarray(e, dtype=bool) for e in exclude]
+        if len(excludes) != n_frames or any(e is not None and e.shape != block.shape[1:] for e in excludes):
+            raise InputError(f"exclude must hold one (M, N) mask per frame of the block ({n_frames} of "
+                             f"{block.shape[1:]}).")
     out, counts = [], []
     k = 0
     while k < n_frames and sigma is None:
@@ -1523,5 +1522,6 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         h, w = block.shape[1:]
         iy = np.clip(np.rint(merged["y"]).astype(int), 0, h - 1)
         ix = np.clip(np.rint(merged["x"]).astype(int), 0, w - 1)
+        near = near if isinstance(near, np.ndarray) else np.asarray(near)
         df["near_label"] = near[frame - int(start), iy, ix]
     return df, polarity, sigma
