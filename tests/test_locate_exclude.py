@@ -86,3 +86,24 @@ def test_two_tracers_2_24_px_apart_are_two():
         d = cKDTree(f[["x", "y"]].to_numpy()).query(spots)[0]
         # both within 0.3 px (their fits overlap: ~4 x the single-spot CRB of ~0.05 px)
         assert np.all(d < 0.3), d
+
+
+def test_pipeline_leaves_out_cell_sized_blobs_and_the_outside():
+    # what ptv.analyze_video excludes: blobs of >= 25 um^2 (a red cell's projection is
+    # 30-50 um^2; 481 px at 0.228 um/px) and the pixels outside the channel mask; not
+    # a smaller blob (bright-field tracer rings are segmented as blobs of 6-22 um^2)
+    from types import SimpleNamespace
+
+    from ptv.pipeline import _CellStage
+
+    near = np.zeros((2, 60, 120), np.int32)
+    near[0, 10:40, 10:40] = 3  # 900 px: a cell
+    near[0, 20:35, 60:75] = 5  # 225 px: a tracer's ring
+    near[1, 20:35, 60:75] = 1
+    mask = np.zeros((60, 120), bool)
+    mask[5:55] = True
+    stage = SimpleNamespace(exclude_min_area_um2=25.0, acq=SimpleNamespace(um_per_px=0.228))
+    ex = _CellStage.exclusion(stage, near, [mask, None])
+    assert ex[0][10:40, 10:40].all() and not ex[0][20:35, 60:75].any()
+    assert ex[0][:5].all() and ex[0][55:].all() and ex[0][5:10, 50:].sum() == 0
+    assert not ex[1].any()
