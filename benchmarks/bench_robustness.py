@@ -63,6 +63,27 @@ section cells give d_RBC off by -2.4, -1.8 and +1.3 um.  With ``--polarity given
 (10 cases): link recall >= 0.995 and precision >= 0.994 wherever walls are found,
 period within 3 % on the baseline, flicker, 16 bit, MJPEG and section cells; in-focus
 recall 0.91-0.94 (goal 0.95) on every pair look; rings 0.80.
+
+On the code of 23 December 2026 (``--quick``, polarity auto, side by side with the
+code before the tracer fixes of that day, each row before -> after): cases meeting
+every goal 3/22 -> 13/22.  In-focus recall: baseline 0.918 -> 0.961, the plain looks
+(walls, illumination, 16 bit, MJPEG, rim and section cells) 0.91-0.96 -> 0.96-0.98,
+saturated 0.653 -> 0.963 (link precision 0.980 -> 0.996), cells-halo 0.769 -> 0.857,
+tracers-rings 0.788 -> 0.906, rings+mjpeg 0.744 -> 0.890, single croissant 0.369 ->
+0.981 (0.371 with its tracers within 1 um of a wall, ``rec_w``: the bench's count
+before that day); link recall >= 0.996 and precision >= 0.995 wherever walls and
+cells are right.  What did it: the detection filter's local mean without the cells'
+blobs and the pixels beyond the walls (``locate_block(exclude=)``), the candidate
+neighbourhood a disc (two tracers 2.24 px apart were one), the cell margin 0 px and
+the censoring cut of the fit for bright spots only (see their comments).  Misses left:
+tracers within 1 um of a wall (on the wall's line), pairs of tracers under 2 px
+apart; the misses of cells-halo and of the rings not analysed yet.  The full run
+(540 frames, 80 x 1024), five cases, before -> after, recall (rec_w) and link
+precision: baseline 0.935 (0.916) -> 0.965 (0.946), 0.998 -> 0.998; walls-step-bright
+0.939 -> 0.964, 0.857 -> 0.999; saturated 0.717 (0.702) -> 0.972 (0.952), 0.984 ->
+0.999; cells-halo 0.762 -> 0.834, 0.989 -> 0.998; tracers-rings 0.883 -> 0.940, 0.999
+-> 0.999 (``--cases baseline,walls-step-bright,saturated,cells-halo,tracers-rings``,
+247-259 s each).
 """
 
 import argparse
