@@ -155,6 +155,9 @@ def cell_sdf(spec, points_um):
         Zero on the surface, negative inside; its magnitude approximates the
         Euclidean distance near the surface (within a factor of about 2).
     """
+    mesh_sdf = getattr(spec, "sdf", None)  # a body given as a mesh (ptv.synth._mesh_cells)
+    if mesh_sdf is not None:
+        return mesh_sdf(points_um)
     x, y, z = _local(spec, points_um)
     fn = _croissant_sdf if spec.shape == "croissant" else _slipper_sdf
     return fn(x, y, z) * spec.scale

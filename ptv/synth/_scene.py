@@ -227,7 +227,8 @@ class Scene:
             "decay_um": self.decay_um,
             "diffusion_um2_s": self.diffusion_um2_s,
             "cells": [c.to_dict() for c in self.cells],
-            "flow": ("custom velocity field" if self.flow is not None else
+            "flow": (self.flow.describe() if hasattr(self.flow, "describe") else
+                     "custom velocity field" if self.flow is not None else
                      "duct Poiseuille series" if not self.cells else
                      "kinematic stand-in (ptv.synth._flow.KinematicFlow), not a Stokes solution"),
         }
@@ -337,6 +338,17 @@ def make_scene(kind, **params):
     slip_y = p.pop("slipper_y_um", 1.2)
     slip_tilt = p.pop("slipper_tilt_deg", -8.0)
     frame_shape = tuple(p.pop("frame_shape", None) or (80, 1024))
+    bim_opts = {k: p.pop(k) for k in ("bim_element_size_um", "bim_table_step_um") if k in p}
+    use_bim = isinstance(p.get("flow"), str)
+    if use_bim:
+        if p.pop("flow") != "bim":
+            raise InputError("flow must be a velocity field object or 'bim'")
+        if kind not in ("croissant", "cluster"):
+            raise InputError(f"flow='bim' draws croissants: scene kinds 'croissant' and 'cluster', not {kind!r}")
+        if p.get("mean_velocity_mm_s") is not None:
+            raise InputError("with flow='bim' the mean flow follows from v_rbc_mm_s (Stokes flow is linear in it)")
+    elif bim_opts:
+        raise InputError(f"{sorted(bim_opts)[0]} applies to flow='bim' only")
     scene_keys = {"mean_velocity_mm_s", "tracers_in_view", "trapped_tracers", "trapped_max_z_um",
                   "passing_tracers", "hairpin_tracers",
                   "trapped_clearance_um", "vortex_period_s",
@@ -350,8 +362,9 @@ def make_scene(kind, **params):
         cell_x = 0.3 * width_px
     cell_x = float(cell_x)
     cells = []
+    body = _bim_body(bim_opts) if use_bim else None
     if kind == "croissant":
-        c = CellSpec("croissant")
+        c = CellSpec("croissant") if body is None else _mesh_cell(body)
         cells = [c.moved(cell_x - cell_axis_extent(c)[1])]
     elif kind == "slipper":
         c = CellSpec("slipper", y_um=float(slip_y), tilt_deg=float(slip_tilt))
@@ -363,16 +376,50 @@ def make_scene(kind, **params):
         d = 8.0 if d_rbc is None else float(d_rbc)
         if not (np.isfinite(d) and d > 0.5):
             raise InputError(f"d_rbc_um must be a gap larger than 0.5 um, not {d!r}")
-        lead = CellSpec("croissant")
+        lead = CellSpec("croissant") if body is None else _mesh_cell(body)
         lead = lead.moved(cell_x - cell_axis_extent(lead)[1])
-        trail = CellSpec("croissant")
+        trail = CellSpec("croissant") if body is None else _mesh_cell(body)
         trail = trail.moved(cell_axis_extent(lead)[0] - d - cell_axis_extent(trail)[1])
         cells = [trail, lead]
         extra.setdefault("trapped_tracers", 4)
     if kind == "poiseuille":
         extra.setdefault("mean_velocity_mm_s", v)
+    if use_bim:
+        extra = _bim_extra(extra, body, cells, v, bim_opts)
     return Scene(kind=kind, cells=tuple(cells), v_rbc_mm_s=v, frame_shape=frame_shape,
                  optics=optics, camera=camera, **extra)
+
+
+def _bim_body(opts):
+    """The ptv.bim croissant both the flow is solved for and the cells are drawn from."""
+    from ptv import bim
+
+    return bim.croissant(element_size_um=opts.get("bim_element_size_um"))
+
+
+def _mesh_cell(shape):
+    from ptv.synth._mesh_cells import mesh_cell
+
+    return mesh_cell(shape, kind="croissant")
+
+
+def _bim_extra(extra, body, cells, v, opts):
+    """Scene options of a bim-flow scene: the solved, tabulated flow; its trapped tracers."""
+    from ptv.synth._bim_flow import BimFlow
+
+    extra = dict(extra)
+    n_trap = int(extra.pop("trapped_tracers", 0) or 0)
+    for name in ("passing_tracers", "hairpin_tracers"):  # seeded in the kinematic flow only
+        extra[name] = 0
+    step = opts.get("bim_table_step_um")
+    table = {} if step is None else {"table_step_um": float(step),
+                                     "table_step_z_um": (float(step), max(0.6, 2.4 * float(step)))}
+    flow = BimFlow([body] * len(cells), [(c.x_um, c.y_um, c.z_um) for c in cells], v,
+                   width_um=extra.get("channel_width_um", 12.0), depth_um=extra.get("channel_depth_um", 10.0),
+                   trapped_tracers=n_trap, clearance_um=extra.get("trapped_clearance_um", 0.5), **table)
+    extra["flow"] = flow
+    extra["mean_velocity_mm_s"] = flow.scale
+    return extra
 
 
 def _build_flow(scene):
@@ -398,6 +445,8 @@ def _params(scene, n_frames, seed):
     if len(scene.cells) > 1:
         if scene.vortex_period_s is not None:
             d["vortex_period_s"] = float(scene.vortex_period_s)
+        elif getattr(scene.flow, "orbit_periods_s", None):  # the bim flow's seeded orbits
+            d["vortex_period_s"] = float(np.median(scene.flow.orbit_periods_s))
         elif scene.flow is None:  # what KinematicFlow imposes by default
             per = [period_law_estimate(g, scene.v_rbc_mm_s) for g in scene.gaps_um()]
             d["vortex_period_s"] = per[0] if len(per) == 1 else per
@@ -565,6 +614,12 @@ def iter_render_looks(scene, looks, n_frames, *, seed=None, rng=None, chunk_fram
     x_in = min([0.0] + [cell_bounds(c)[0][0] for c in scene.cells]) - 6 * scene.decay_um - 10.0
     x_out = view_len + 6 * scene.decay_um + 10.0
     tracers = Tracers(scene, flow, rng_tracers, x_in, x_out, scene.cells)
+    seeded = np.zeros(0, int)
+    if len(getattr(flow, "seeds_um", ())):  # a flow's own trapped tracers (BimFlow), after the random ones
+        seeded = np.arange(len(tracers.p), len(tracers.p) + len(flow.seeds_um))
+        tracers.p = np.concatenate([tracers.p, flow.seeds_um])
+        tracers.ids = np.concatenate([tracers.ids, seeded])
+        tracers.next_id = int(tracers.ids.max()) + 1
     # Motion blur of tracers: the exposure is sampled at n_exp points on the straight
     # path through the mid-exposure position (the path curves negligibly within it).
     fastest = max(2.2 * scene.mean_velocity, 2.0 * v_cells, 1e-9)
@@ -608,7 +663,7 @@ def iter_render_looks(scene, looks, n_frames, *, seed=None, rng=None, chunk_fram
                 inside &= (ypx >= -0.5) & (ypx <= rows - 0.5)
             if inside.any():
                 trapped = (flow.trapped(p[inside] - np.array([shift, 0.0, 0.0])) if is_kin
-                           else np.zeros(int(inside.sum()), bool))
+                           else np.isin(tracers.ids[inside], seeded))
                 trows.append(pd.DataFrame({
                     "frame": k, "particle": tracers.ids[inside], "x": xpx[inside], "y": ypx[inside],
                     "z_um": p[inside, 2], "x_um": p[inside, 0], "y_um": p[inside, 1], "t_s": t,
