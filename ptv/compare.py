@@ -173,21 +173,28 @@ def _measured_outline(cells, um_per_px):
 
 
 def _outline(shape):
-    """The shape's projected length (axis nose to rearmost point), width and axis thickness (um)."""
+    """The shape's projected length (axis nose to the outline's rear edge on the axis row, as
+    the cell table's ``tail_x``), width and axis thickness (nose to rear surface) (um)."""
     rear, front = shape.axis_extent()
     lo, hi = shape.extent()
-    return {"length": float(front - lo[0]), "width": float(hi[1] - lo[1]), "axis": float(front - rear)}
+    return {"length": float(front - _tail_on_axis_row(shape)), "width": float(hi[1] - lo[1]),
+            "axis": float(front - rear)}
 
 
 def _model_shape(kind, measured, notes):
-    """The parametric shape of a class, scaled in x and y to the measured projected outline.
+    """The parametric shape of a class, scaled along the axis to the measured projected outline.
 
     The class's parametric shape (:func:`ptv.bim.croissant` or :func:`ptv.bim.slipper`)
     is stretched along the axis so that its projected length (nose on the axis to the
-    rearmost point of the outline) is the measured one, and across so that its width
-    is; the depth is kept (a projection does not show it).  The axial thickness (nose
-    to rear surface on the axis) is not fitted: its model/measured difference is
-    reported as the fit's residual.  Stretches outside 0.75-1.33 are refused (the
+    outline's rear edge on the axis row, both sub-pixel outer edges in the cell table)
+    is the measured one.  The width is not fitted: the cell table's ``extent_y`` counts
+    the rows of the thresholded mask, which includes the rim's outer flank (on
+    bim-flow synthetic video of a known mesh it is 1.8 um, 22 %, too wide,
+    ``benchmarks/bench_closed_loop.py``), and a cell 1.8 um wider in a 12 um duct
+    closes most of the gap beside it; the width's model/measured difference is
+    reported (``width_residual_um``).  The depth is kept (a projection does not show
+    it).  The axial thickness (nose to rear surface on the axis) is not fitted either:
+    its residual is reported too.  Stretches outside 0.75-1.33 are refused (the
     detection, not the shape, is then in doubt) and the shape is used as it is.
     """
     from ptv import bim
@@ -202,7 +209,7 @@ def _model_shape(kind, measured, notes):
         notes.append("no measured outline: the parametric shape as it is")
         return shape, fit
     sx = measured["length"] / model["length"]
-    sy = measured["width"] / model["width"]
+    sy = 1.0  # the mask's width is biased (see above): not fitted
     if not (0.75 <= sx <= 1.33 and 0.75 <= sy <= 1.33):
         notes.append(f"measured outline ({measured['length']:.2f} x {measured['width']:.2f} um) is far from "
                      f"the {name} model's ({model['length']:.2f} x {model['width']:.2f} um): shape not scaled")
@@ -210,7 +217,8 @@ def _model_shape(kind, measured, notes):
     shape = _stretched(shape, (sx, sy, 1.0))
     fitted = _outline(shape)
     fit.update(stretch=[float(sx), float(sy), 1.0], fitted=fitted,
-               axis_residual_um=float(fitted["axis"] - measured["axis"]))
+               axis_residual_um=float(fitted["axis"] - measured["axis"]),
+               width_residual_um=float(fitted["width"] - measured["width"]))
     return shape, fit
 
 
@@ -266,6 +274,13 @@ def scene_from_analysis(summary, cells, *, notes=None):
         fits = [fits[i] for i in order]
         _, front_t = shapes[0].axis_extent()
         rear_l, _ = shapes[1].axis_extent()
+        if _rear_at_outline(cells, fits[1]["cell"]):
+            # the analysis found no dimple in the leading cell: its d_RBC ends at the
+            # outline's rear edge on the axis row, not at the rear surface on the axis
+            rear_l = _tail_on_axis_row(shapes[1])
+            fits[1]["gap_ends_at"] = "outline"
+            notes.append("the measured d_RBC ends at the leading cell's outline (no dimple seen): the simulated "
+                         "leading cell's projected rear edge on the axis row is placed there")
         cells_bim = [bim.Cell(shapes[0], position_um=(-0.5 * d - front_t, 0, 0)),
                      bim.Cell(shapes[1], position_um=(0.5 * d - rear_l, 0, 0))]
     else:
@@ -278,6 +293,27 @@ def scene_from_analysis(summary, cells, *, notes=None):
                                                      "width_from": "walls" if found else "acquisition"},
             "frame": "gap centre at x = 0" if len(shapes) == 2 else "cell centroid at x = 0"}
     return scene, info
+
+
+def _rear_at_outline(cells, cid):
+    """True if the cell table's rear surface of cell ``cid`` is its outline's rear edge (no dimple found)."""
+    if not {"rear_x", "tail_x", "cell"} <= set(cells.columns):
+        return False
+    g = cells[cells["cell"] == cid]
+    dr = (g["rear_x"] - g["tail_x"]).to_numpy(float)
+    dr = dr[np.isfinite(dr)]
+    return bool(len(dr) and np.median(np.abs(dr)) < 1e-6)
+
+
+def _tail_on_axis_row(shape):
+    """Rear-most x (um) of the shape's projection along z on the row y = 0 (flat triangles)."""
+    p = shape.vertices[shape.triangles]  # (m, 3, 3)
+    a, b = p, np.roll(p, -1, axis=1)
+    ya, yb = a[..., 1], b[..., 1]
+    cross = (ya <= 0) != (yb <= 0)
+    w = np.where(cross, ya / np.where(cross, ya - yb, 1.0), 0.0)
+    x = a[..., 0] + w * (b[..., 0] - a[..., 0])
+    return float(x[cross].min()) if cross.any() else float(shape.extent()[0][0])
 
 
 def _upstream_first(cells, ids):
@@ -319,7 +355,7 @@ def _measured_seeds(summary, tracks, *, max_seeds):
     return g[g["particle"].isin(keep)].rename(columns={"x": "x_um", "y": "y_um"}), kind
 
 
-def _trace(sol, seeds, durations, scale, *, three_d, n_samples=120):
+def _trace(sol, seeds, durations, scale, *, three_d, n_samples=120, table=None):
     """Trace seeds (m, 3) for their durations (s, at the measured speed), scaled flow.
 
     The solution is at a mean flow of 1 mm/s; at ``scale`` times that flow a tracer
@@ -329,19 +365,33 @@ def _trace(sol, seeds, durations, scale, *, three_d, n_samples=120):
     """
     durations = np.maximum(np.asarray(durations, float), 1e-4)
     tr = sol.trace(seeds, duration_s=float(durations.max()) * scale, frame="comoving", cell=0,
-                   n_samples=n_samples, zero_out_of_plane=None if three_d else "z")
+                   n_samples=n_samples, zero_out_of_plane=None if three_d else "z",
+                   table=None if three_d else table)
     tr["t_s"] = tr["t_s"] / scale
     keep = tr["t_s"].to_numpy() <= durations[tr["seed"].to_numpy()] * (1 + 1e-9) + 1.0 / n_samples * durations.max()
     return tr[keep].reset_index(drop=True)
 
 
 def _velocities(tr):
-    """vx along each simulated tracer from its sampled positions (mm/s)."""
+    """vx along each simulated tracer from its sampled positions (mm/s).
+
+    The very estimator the measured tracks' velocities come from
+    (:func:`ptv.analysis.velocity` with :func:`ptv.track.comoving`'s window and order),
+    on tracers sampled at the measured frame interval, so that its smoothing bias
+    is the same on both sides.
+    """
+    import inspect
+
+    from ptv.analysis import velocity
+    from ptv.track import comoving
+
+    par = inspect.signature(comoving).parameters
+    window, order = par["window"].default, par["order"].default
     out = []
     for _, g in tr.groupby("particle", sort=False):
         t = g["t_s"].to_numpy()
         x = g["x_um"].to_numpy()
-        v = np.gradient(x, t) * 1e-3 if len(t) > 2 else np.full(len(t), np.nan)
+        v = velocity(t, x, window=window, order=order) if len(t) >= order + 2 else np.full(len(t), np.nan)
         out.append(pd.Series(v, index=g.index))
     return pd.concat(out) if out else pd.Series(dtype=float)
 
@@ -396,6 +446,11 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                          "would not keep its gap")
 
     measured, kind = _measured_seeds(summary, tracks, max_seeds=max_seeds)
+    # the central plane on a grid: the streamline figure, and a table the plane traces
+    # interpolate in (one evaluation per grid point instead of one per tracer and step)
+    plane, table = _central_plane(sol, scene, measured if measured is not None else pd.DataFrame(columns=["x_um"]),
+                                  element_size_um)
+    plane[["vx_mm_s", "vy_mm_s", "vz_mm_s"]] *= scale
     experiment = {"v_rbc_mm_s": v_rbc, "d_rbc_um": summary.get("d_rbc_um"),
                   "period_s": summary.get("period_s"), "period_stderr_s": summary.get("period_stderr_s")}
     sim_tracks = pd.DataFrame(columns=["particle", "run", "t_s", "x_um", "y_um", "z_um"])
@@ -410,13 +465,16 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
         if three_d:
             notes.append("virtual tracers traced in 3D from the central plane (z = 0 at the start)")
         runs = []
-        tr = _trace(sol, seeds, span.to_numpy(), scale, three_d=three_d)
+        # sampled at the measured frame interval: the velocities of both come from one estimator
+        fps = summary.get("fps") or _acquisition_value(summary, "fps", 0.0)
+        n_track = int(round(float(span.max()) * fps)) + 1 if fps > 0 else 120
+        tr = _trace(sol, seeds, span.to_numpy(), scale, three_d=three_d, n_samples=max(n_track, 8), table=table)
         tr["run"] = "track"
         runs.append(tr)
         if kind == "pair":
             T_meas = summary.get("period_s") or float(2 * span.max())
             tr = _trace(sol, seeds, np.full(len(seeds), orbit_turns * T_meas), scale, three_d=three_d,
-                        n_samples=240)
+                        n_samples=240, table=table)
             tr["run"] = "orbit"
             runs.append(tr)
         sim = pd.concat(runs, ignore_index=True)
@@ -460,7 +518,7 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                 difference["sigmoid_width_ratio_median"] = float(np.median(both["width_s_meas"] / both["width_s_sim"]))
 
     # the co-moving field, measured (binned) against simulated, where both have data
-    plane, flow = None, None
+    flow = None
     xcol, ycol = ("x_gap_um", "y_gap_um") if kind == "pair" and "x_gap_um" in tracks else ("x_rel_um", "y_rel_um")
     vel = tracks.dropna(subset=[xcol, ycol, "vx_rel_mm_s", "vy_rel_mm_s"]) if xcol in tracks else tracks.iloc[:0]
     if len(vel) >= 10:
@@ -484,12 +542,6 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                 difference["velocity_rms_mm_s"] = rms
                 difference["velocity_rms_rel"] = rms / v_rbc
                 difference["velocity_bins"] = int(du.size)
-    # the central plane, for the streamline figure
-    ext = _plane_extent(scene, measured)
-    gx = np.arange(ext[0], ext[1] + 1e-9, 0.2)  # 0.2 um: the cells' outlines drawn smoothly
-    gy = np.linspace(ext[2], ext[3], int(np.ceil((ext[3] - ext[2]) / 0.2)) + 1)
-    plane = sol.field(gx, gy, plane="xy", frame="comoving", cell=0, zero_out_of_plane=True)
-    plane[["vx_mm_s", "vy_mm_s", "vz_mm_s"]] *= scale
 
     summary_out = {"scene": info, "experiment": experiment, "simulation": simulation, "difference": difference,
                    "notes": notes, "analysis": {"video": summary.get("video"), "n_frames": summary.get("n_frames")}}
@@ -564,6 +616,36 @@ def _sigmoid_summary(fits):
     return {"n_fitted": int(len(ok)), "n_tracks": int(len(fits)),
             "median_amplitude_mm_s": float(ok["amplitude_mm_s"].abs().median()) if len(ok) else None,
             "median_width_s": float(ok["width_s"].median()) if len(ok) else None}
+
+
+def _central_plane(sol, scene, measured, element_size_um):
+    """(plane DataFrame as ``Solution.field`` gives it, co-moving with cell 0, at the unit
+    flow; a plane ``VelocityTable`` of the lab velocity on the same grid).
+
+    Grid step 0.2 um (the cells' outlines drawn smoothly; the table's interpolation
+    error in the periods is about 1 % there, docs/bim.md), a quarter of a finer element
+    size, so that a finer resolution refines both.
+    """
+    from ptv.bim import VelocityTable
+
+    step = 0.2 if element_size_um is None else min(0.2, 0.25 * float(element_size_um))
+    ext = _plane_extent(scene, measured)
+    gx = np.arange(ext[0], ext[1] + 1e-9, step)
+    gy = np.linspace(ext[2], ext[3], int(np.ceil((ext[3] - ext[2]) / step)) + 1)
+    X, Y = np.meshgrid(gx, gy)
+    pts = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    vel = sol.velocity(pts)  # lab frame, u varying fastest
+    table = VelocityTable(sol, (gx, gy, np.zeros(1)), vel.reshape(len(gy), len(gx), 3).transpose(1, 0, 2)[:, :, None])
+    co = vel - sol.cell_velocity_mm_s[0]
+    co[:, 2] = 0.0  # the central plane: the out-of-plane component is zero by symmetry
+    inside = np.full(len(pts), -1)
+    from ptv.bim._solver import _inside
+
+    for c, sl in enumerate(sol._mesh.cell_slices):
+        inside[_inside(pts, sol._mesh.nodes[sl, :6])] = c
+    plane = pd.DataFrame({"x_um": pts[:, 0], "y_um": pts[:, 1], "z_um": pts[:, 2], "vx_mm_s": co[:, 0],
+                          "vy_mm_s": co[:, 1], "vz_mm_s": co[:, 2], "in_cell": inside})
+    return plane, table
 
 
 def _plane_extent(scene, measured):

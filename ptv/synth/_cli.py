@@ -11,7 +11,8 @@ parameters, so 'ptv analyze' needs no flags) and its ground truth
 (<stem>.tracers.parquet, <stem>.cells.parquet).  Defaults follow Yaya et al. (2021):
 croissant 2.83 mm/s, slipper 6.50 mm/s, cluster of two croissants at 3.64 mm/s,
 9000 frames/s, 0.228 um/px, about 30 tracers in view.  The flow near cells is a
-documented kinematic stand-in, not a Stokes solution."""
+documented kinematic stand-in, not a Stokes solution; with --flow bim (croissant,
+cluster) it is a ptv.bim boundary-integral solution around cells drawn from its meshes."""
 
 
 def register(subparsers):
@@ -43,6 +44,14 @@ def register(subparsers):
                    help="cluster: extra tracers seeded on closed orbits between the cells (default 4)")
     p.add_argument("--cell-x", type=float, default=None, dest="cell_x_um",
                    help="x of the front cell's nose at t = 0 (um, default 30%% into the frame)")
+    p.add_argument("--flow", choices=("kinematic", "bim"), default=None,
+                   help="croissant and cluster: the flow near the cells: the kinematic stand-in (default) or a "
+                        "ptv.bim boundary-integral Stokes solution, the cells drawn from its meshes (slow: solves "
+                        "and tabulates the scene first)")
+    p.add_argument("--bim-element-size", type=float, default=None, dest="bim_element_size_um",
+                   help="--flow bim: boundary-element size of the cells (um, default 0.8)")
+    p.add_argument("--bim-table-step", type=float, default=None, dest="bim_table_step_um",
+                   help="--flow bim: grid step of the tabulated field (um, default 0.25)")
     p.add_argument("--diffusion", type=float, default=None, dest="diffusion_um2_s",
                    help="Brownian diffusion of the tracers (um^2/s, default 0; 1.5 for 250 nm beads in plasma)")
     p.add_argument("--mode", choices=("bright_field", "fluorescence"), default=None,
@@ -110,6 +119,13 @@ def run(args):
     if args.scene == "poiseuille":
         if params["mean_velocity_mm_s"] is None and params["v_rbc_mm_s"] is not None:
             params["mean_velocity_mm_s"] = params["v_rbc_mm_s"]
+    flow = getattr(args, "flow", None)
+    if flow == "bim":
+        params["flow"] = "bim"
+        for name in ("bim_element_size_um", "bim_table_step_um"):
+            params[name] = getattr(args, name, None)
+    elif getattr(args, "bim_element_size_um", None) is not None or getattr(args, "bim_table_step_um", None) is not None:
+        raise InputError("--bim-element-size and --bim-table-step apply to --flow bim only")
     if args.size is not None:
         params["frame_shape"] = tuple(args.size)
     for name in APPEARANCE_OPTICS + APPEARANCE_CAMERA + ("camera",):

@@ -291,6 +291,13 @@ def make_scene(kind, **params):
         ``hairpin_tracers`` (croissant and slipper: 3 and 2),
         ``vortex_period_s``, ``decay_um``, ``diffusion_um2_s`` (0), ``channel_width_um``,
         ``channel_depth_um``,
+        ``flow`` (a velocity field object, or ``"bim"``: croissant and cluster only, the
+        cells drawn from a :func:`ptv.bim.croissant` mesh and the tracers carried by the
+        boundary-integral solution of that scene, free cells in the duct, scaled so that
+        the trailing cell moves at ``v_rbc_mm_s``, see :class:`ptv.synth._bim_flow.BimFlow`;
+        ``trapped_tracers`` are then seeded in the central plane on closed orbits of
+        that flow, no passing or hairpin tracers), ``bim_element_size_um`` (0.8) and
+        ``bim_table_step_um`` (0.25),
         and ``optics`` / ``camera`` objects (overridden by the flat options; ``camera``
         may also be a :meth:`Camera.preset` name: "8bit", "scmos", "highspeed12").
         The appearance options of :class:`Optics` and :class:`Camera` are accepted
@@ -339,6 +346,7 @@ def make_scene(kind, **params):
     slip_tilt = p.pop("slipper_tilt_deg", -8.0)
     frame_shape = tuple(p.pop("frame_shape", None) or (80, 1024))
     bim_opts = {k: p.pop(k) for k in ("bim_element_size_um", "bim_table_step_um") if k in p}
+    bim_opts = {k: v_ for k, v_ in bim_opts.items() if v_ is not None}
     use_bim = isinstance(p.get("flow"), str)
     if use_bim:
         if p.pop("flow") != "bim":

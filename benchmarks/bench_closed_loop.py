@@ -1,0 +1,209 @@
+"""The closed loop at video level: bim-flow synthetic videos, analysed, compared with their own simulation.
+
+    python benchmarks/bench_closed_loop.py [--cases pair6 pair10 pair14 single] [--fine 0.6]
+
+Each case renders a ``ptv synth`` video whose tracers are carried by a ``ptv.bim``
+flow around cells drawn from the very meshes it was solved for
+(``make_scene(kind, flow="bim")``), runs ``ptv analyze`` on it, then ``ptv compare``
+at the default resolution (timed) and at a finer one (``--fine``: the error of the
+default), and once more on the analysis with the true scene put in (d_RBC and the
+cells' outline from the ground truth: the "oracle" column separates the scene
+reconstruction's error from the rest of the chain).  Printed per case:
+
+* v_RBC: the video's true cell speed against the measured one (goal 1 %);
+* d_RBC true / measured, and the width of the cells' outline true / measured;
+* per orbit seen >= 0.8 turn: measured period over compare's simulated one (goal
+  1 +- 0.05), over the true period of that very tracer (its ground-truth path traced in
+  the flow that made the video: the analysis' own error) and over compare's with the
+  oracle scene;
+* the co-moving field's RMS difference / v_RBC where both have data (goal <= 10 %);
+* single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
+* the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
+"""
+
+import argparse
+import copy
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+CASES = {"pair6": ("cluster", 6.0), "pair10": ("cluster", 10.0), "pair14": ("cluster", 14.0),
+         "single": ("croissant", None)}
+
+
+def _true_period(flow, gt, track, fps):
+    """Orbit period (s) of the ground-truth tracer behind a measured track, traced in the video's flow."""
+    from ptv.analysis import orbit_periods
+    from ptv.synth._flow import follow_comoving
+
+    f0 = int(track["frame"].min())
+    first = track[track["frame"] == f0].iloc[0]
+    g = gt[gt["frame"] == f0]
+    if not len(g):
+        return None
+    k = int(np.argmin(np.hypot(g["x"] - first["x"], g["y"] - first["y"])))
+    if np.hypot(g["x"].iloc[k] - first["x"], g["y"].iloc[k] - first["y"]) > 1.5:
+        return None
+    t0 = f0 / fps
+    p = np.array([[g["x_um"].iloc[k] - flow.v * 1e3 * t0, g["y_um"].iloc[k], g["z_um"].iloc[k]]])
+    T = float(track["t_s"].max() - track["t_s"].min()) * 3.0 + 0.01
+    n = 600
+    path = follow_comoving(flow, p, T / n, n)
+    tr = pd.DataFrame({"particle": 0, "t_s": np.arange(n + 1) * T / n, "x": path[:, 0, 0], "y": path[:, 0, 1]})
+    fit = orbit_periods(tr, x="x", y="y", t="t_s", id="particle")
+    return float(fit["period_s"].iloc[0]) if bool(fit["success"].iloc[0]) else None
+
+
+def _oracle(analysis, scene):
+    """The analysis with the true d_RBC and the cells' true outline (length, width, rear) put in."""
+    from ptv.compare import _tail_on_axis_row
+    from ptv.pipeline import Analysis
+    from ptv.synth._cells import cell_axis_extent
+
+    summary = copy.deepcopy(analysis.summary)
+    cells = analysis.cells.copy()
+    um = summary["um_per_px"]
+    gaps = scene.gaps_um()
+    if gaps and summary.get("d_rbc_um") is not None:
+        summary["d_rbc_um"] = float(gaps[0])
+    spec = scene.cells[0]
+    body = scene.flow.shapes[0]
+    rear, nose = cell_axis_extent(spec)
+    lo, hi = body.extent()
+    cells["extent_y"] = (hi[1] - lo[1]) / um
+    cells["tail_x"] = cells["nose_x"] - (body.axis_extent()[1] - _tail_on_axis_row(body)) / um
+    cells["rear_x"] = cells["nose_x"] - (nose - rear) / um
+    tracks = analysis.tracks
+    if gaps and analysis.summary.get("d_rbc_um") is not None and "x_gap_um" in tracks:
+        # the measured gap frame is centred on the measured gap: re-centre on the true one
+        tracks = tracks.assign(x_gap_um=tracks["x_gap_um"] - 0.5 * (gaps[0] - analysis.summary["d_rbc_um"]))
+    return Analysis(cells=cells, tracks=tracks, summary=summary)
+
+
+def run_case(name, args, tmp):
+    from ptv.compare import compare
+    from ptv.pipeline import analyze_video
+    from ptv.synth import make_scene, write_synthetic
+
+    kind, d = CASES[name]
+    t0 = time.perf_counter()
+    opts = {"d_rbc_um": d} if d else {}
+    scene = make_scene(kind, flow="bim", cell_x_um=args.cell_x, **opts)
+    t_scene = time.perf_counter() - t0
+    fps, v = scene.fps, scene.v_rbc_mm_s
+    view = scene.frame_shape[1] * scene.um_per_px
+    in_view = int((view - args.cell_x - 2.0) / (v * 1e3) * fps)
+    if scene.flow.orbit_periods_s:
+        n = min(int(np.ceil(1.15 * max(scene.flow.orbit_periods_s) * fps)), in_view)
+    else:
+        n = min(300, in_view)
+    path = tmp / f"{name}.avi"
+    write_synthetic(path, scene, n, seed=args.seed)
+    gt = pd.read_parquet(tmp / f"{name}.tracers.parquet")
+    t1 = time.perf_counter()
+    a = analyze_video(path, processes=1)
+    t_an = time.perf_counter() - t1
+    a.save(tmp / name, figures=False)  # for re-runs of compare (printed at the end)
+    res = {"name": name, "frames": n, "scene_s": t_scene, "analyze_s": t_an, "v_true": v,
+           "v_meas": a.summary.get("v_rbc_mm_s"), "d_true": scene.gaps_um()[0] if d else None,
+           "d_meas": a.summary.get("d_rbc_um"), "notes": list(a.summary.get("notes", []))}
+    body = scene.flow.shapes[0]
+    res["width_true"] = float(np.ptp(body.vertices[:, 1]))
+    runs = {}
+    for label, h, an in (("default", None, a), ("fine", args.fine, a), ("oracle", None, None)):
+        if label == "oracle":
+            an = _oracle(a, scene)
+        t2 = time.perf_counter()
+        try:
+            c = compare(an, element_size_um=h)
+        except Exception as exc:  # a failed compare is a result of the loop, printed
+            runs[label] = {"error": f"{type(exc).__name__}: {exc}"}
+            continue
+        runs[label] = {"time_s": time.perf_counter() - t2, "summary": c.summary}
+    res["runs"] = runs
+    s = runs["default"].get("summary")
+    if s:
+        fits = s["scene"]["cells"]
+        res["width_meas"] = fits[0]["measured"]["width"] if fits[0].get("measured") else None
+    # the true period of each measured orbit's tracer
+    true_T = {}
+    for o in a.summary.get("orbits") or []:
+        tr = a.tracks[a.tracks["particle"] == o["particle"]]
+        true_T[o["particle"]] = _true_period(scene.flow, gt, tr, fps)
+    res["true_T"] = true_T
+    return res
+
+
+def _fmt(x, f="{:.3f}"):
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
+
+
+def report(res):
+    print(f"\n== {res['name']}: {res['frames']} frames; scene (solve + table) {res['scene_s']:.0f} s, "
+          f"analyze {res['analyze_s']:.0f} s")
+    dv = (res["v_meas"] - res["v_true"]) / res["v_true"] if res["v_meas"] else None
+    print(f"v_RBC true {res['v_true']:.3f} measured {_fmt(res['v_meas'])} mm/s (rel {_fmt(dv, '{:+.4f}')}, goal 1 %)")
+    print(f"d_RBC true {_fmt(res['d_true'], '{:.2f}')} measured {_fmt(res['d_meas'], '{:.2f}')} um; "
+          f"outline width true {res['width_true']:.2f} measured {_fmt(res.get('width_meas'), '{:.2f}')} um")
+    runs = res["runs"]
+    for label, r in runs.items():
+        if "error" in r:
+            print(f"compare {label}: {r['error']}")
+    per = {}
+    for label in ("default", "fine", "oracle"):
+        s = runs[label].get("summary")
+        for o in (s or {}).get("difference", {}).get("period_ratio", []):
+            per.setdefault(o["particle"], {"frac": o["fraction_observed"], "T": o["period_measured_s"]})[label] = \
+                o["period_simulated_s"]
+    if per:
+        print(f"{'orbit':>6} {'seen':>5} {'T_meas ms':>9} {'/T_sim':>7} {'/T_true':>8} {'/T_oracle':>10} "
+              f"{'T_sim |dT|/T vs fine':>21}")
+        for pid, o in per.items():
+            tt = res["true_T"].get(pid)
+            r = [None if o.get(k) is None else o["T"] / o[k] for k in ("default",)]
+            rt = None if tt is None else o["T"] / tt
+            ro = None if o.get("oracle") is None else o["T"] / o["oracle"]
+            err = (None if o.get("default") is None or o.get("fine") is None
+                   else abs(o["default"] - o["fine"]) / o["fine"])
+            flag = "" if o["frac"] >= 0.8 else "  (< 0.8 turn: no goal)"
+            print(f"{pid:>6} {o['frac']:5.2f} {1e3 * o['T']:9.2f} {_fmt(r[0]):>7} {_fmt(rt):>8} {_fmt(ro):>10} "
+                  f"{_fmt(err, '{:.4f}'):>21}{flag}")
+    for label in ("default", "fine", "oracle"):
+        s = runs[label].get("summary")
+        if not s:
+            continue
+        diff, sim = s["difference"], s["simulation"]
+        amp = diff.get("sigmoid_amplitude_ratio_median")
+        print(f"compare {label:>7}: {runs[label]['time_s']:6.1f} s, h {_fmt(sim.get('element_size_um'), '{}')}, "
+              f"{sim['n_unknowns']} unknowns, mean flow {sim['mean_velocity_mm_s']:.4f} mm/s, field RMS/v_RBC "
+              f"{_fmt(diff.get('velocity_rms_rel'))} ({diff.get('velocity_bins', 0)} bins)"
+              + ("" if amp is None else f", sigmoid amplitude ratio {amp:.3f}"))
+    for note in res["notes"]:
+        print(f"  analysis note: {note}")
+    for note in (runs["default"].get("summary") or {}).get("notes", []):
+        print(f"  compare note: {note}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--fine", type=float, default=0.6, help="finer element size (um) for the error of the default")
+    ap.add_argument("--cell-x", type=float, default=40.0, dest="cell_x", help="front cell's nose at t = 0 (um)")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="ptv_loop_"))
+    for name in args.cases:
+        report(run_case(name, args, tmp))
+        sys.stdout.flush()
+    print(f"\nvideos and analyses in {tmp}")
+    print("goals: period ratio 1 +- 0.05 (orbits >= 0.8 turn), v_RBC 1 %, field RMS <= 10 % of v_RBC, "
+          "sigmoid amplitudes 10 %, compare < 2 min per pair")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
