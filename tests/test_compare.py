@@ -17,7 +17,7 @@ import pytest
 from ptv import bim
 from ptv.analysis import orbit_periods
 from ptv.cli import main
-from ptv.compare import compare, scene_from_analysis
+from ptv.compare import _tail_on_axis_row, compare, scene_from_analysis
 from ptv.errors import InputError
 from ptv.pipeline import Analysis
 
@@ -32,7 +32,8 @@ def _outline_px(shape, position):
     rear, front = shape.axis_extent()
     lo, hi = shape.extent()
     x = position[0]
-    return {"nose_x": (x + front) / UM, "rear_x": (x + rear) / UM, "tail_x": (x + lo[0]) / UM,
+    # tail_x: the outline's rear edge on the axis row, as the cell table defines it
+    return {"nose_x": (x + front) / UM, "rear_x": (x + rear) / UM, "tail_x": (x + _tail_on_axis_row(shape)) / UM,
             "extent_y": (hi[1] - lo[1]) / UM, "x": (x + shape.centroid()[0]) / UM}
 
 
