@@ -33,7 +33,7 @@ def loop(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("loop")
     scene = make_scene("cluster", flow="bim", bim_element_size_um=H, bim_table_step_um=STEP, d_rbc_um=D,
-                       v_rbc_mm_s=V, frame_shape=(80, 640), cell_x_um=25.0, trapped_tracers=3)
+                       v_rbc_mm_s=V, frame_shape=(80, 640), cell_x_um=25.0, trapped_tracers=3, fps=4500.0)
     view = scene.frame_shape[1] * scene.um_per_px
     in_view = (view - 25.0 - 2.0) / (V * 1e3)  # s until the leading cell leaves the frame
     n = int(min(1.1 * max(scene.flow.orbit_periods_s), in_view) * scene.fps)
