@@ -29,6 +29,7 @@ from ptv.errors import InputError
 __all__ = ["CampaignComparison", "Comparison", "compare", "scene_from_analysis"]
 
 _MIN_BIN_COUNT = 3  # bins of the measured flow map with fewer samples are not compared
+_NEAR_CELL_UM = 6.0  # a single cell's seeds come within this of its centroid (a croissant is 3-4 um long)
 
 
 @dataclasses.dataclass
@@ -342,9 +343,13 @@ def _measured_seeds(summary, tracks, *, max_seeds):
         g = tracks.dropna(subset=["x_rel_um", "vx_rel_mm_s"])
         if not len(g):
             return None, "single"
-        # the longest co-moving tracks: the tracers that pass the cell
+        # the longest co-moving tracks among those that come near the cell (within
+        # _NEAR_CELL_UM of its centroid along the axis): the tracers that pass it or turn
+        # in front of it (a long track far from the cell fits no sigmoid, only noise)
+        near = g.groupby("particle")["x_rel_um"].agg(lambda x: float(np.min(np.abs(x))))
         n = g.groupby("particle")["t_s"].agg(lambda t: t.max() - t.min())
-        ids = list(n.sort_values(ascending=False).index[:max_seeds])
+        close = near.index[near <= _NEAR_CELL_UM]
+        ids = list(n.loc[close if len(close) else n.index].sort_values(ascending=False).index[:max_seeds])
         g = g[g["particle"].isin(ids)]
         g = pd.DataFrame({"particle": g["particle"], "t_s": g["t_s"], "x": g["x_rel_um"], "y": g["y_rel_um"]})
         kind = "single"
@@ -516,6 +521,11 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                 difference["sigmoid_amplitude_ratio_median"] = float(np.median(
                     both["amplitude_mm_s_meas"] / both["amplitude_mm_s_sim"]))
                 difference["sigmoid_width_ratio_median"] = float(np.median(both["width_s_meas"] / both["width_s_sim"]))
+                amp = difference["sigmoid_amplitude_ratio_median"]
+                if not 0.5 <= amp <= 2.0:
+                    notes.append(f"measured and simulated sigmoid amplitudes differ {amp:.3g}-fold: the virtual "
+                                 "tracers start in the central plane, a measured tracer may have been at another "
+                                 "depth (its flow differs; the video does not show z)")
 
     # the co-moving field, measured (binned) against simulated, where both have data
     flow = None
