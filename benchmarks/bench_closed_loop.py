@@ -19,6 +19,21 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * the co-moving field's RMS difference / v_RBC where both have data (goal <= 10 %);
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
+
+Measured (2026-12-23, this 2-core machine shared with other jobs; default element
+size 0.8 um on both sides, the synthetic flow's table at 0.25 um; ratios are
+measured / simulated, orbits seen >= 0.8 turn only):
+
+    case    v_RBC meas/true  d true/meas  T/T_sim        T/T_true       T/T_oracle     field RMS  compare
+    pair6   1.0000           6.00/3.71    (no orbit >= 0.8 turn: 3 partial, 0.35 turn, T/T_true 0.60-0.64)  2.0 %   35 s
+    pair10  1.0000           10.00/7.71   0.984 0.976    0.994 0.994    0.984 0.972    2.8 %      46 s
+    pair14  1.0000           14.00/11.71  0.981 0.982    1.000 1.000    0.973 0.976    7.8 %      57 s
+    single  1.0000           -            sigmoid amplitude ratio nonsense (-1.2e3)    39 %       22 s
+
+compare's mean flow / the video's: 0.9978 in all four; T_sim changes by 0.1-0.3 %
+from h = 0.8 to 0.6 um (which takes 2-2.6x the time).  The single cell fails the
+field and sigmoid goals: its measured tracers are at every depth, the simulated
+field and virtual tracers in the central plane.
 """
 
 import argparse
@@ -110,7 +125,8 @@ def run_case(name, args, tmp):
     a.save(tmp / name, figures=False)  # for re-runs of compare (printed at the end)
     res = {"name": name, "frames": n, "scene_s": t_scene, "analyze_s": t_an, "v_true": v,
            "v_meas": a.summary.get("v_rbc_mm_s"), "d_true": scene.gaps_um()[0] if d else None,
-           "d_meas": a.summary.get("d_rbc_um"), "notes": list(a.summary.get("notes", []))}
+           "d_meas": a.summary.get("d_rbc_um"), "notes": list(a.summary.get("notes", [])),
+           "mean_true": scene.flow.scale}
     body = scene.flow.shapes[0]
     res["width_true"] = float(np.ptp(body.vertices[:, 1]))
     runs = {}
@@ -179,7 +195,8 @@ def report(res):
         diff, sim = s["difference"], s["simulation"]
         amp = diff.get("sigmoid_amplitude_ratio_median")
         print(f"compare {label:>7}: {runs[label]['time_s']:6.1f} s, h {_fmt(sim.get('element_size_um'), '{}')}, "
-              f"{sim['n_unknowns']} unknowns, mean flow {sim['mean_velocity_mm_s']:.4f} mm/s, field RMS/v_RBC "
+              f"{sim['n_unknowns']} unknowns, mean flow {sim['mean_velocity_mm_s']:.4f} mm/s "
+              f"(true {res['mean_true']:.4f}), field RMS/v_RBC "
               f"{_fmt(diff.get('velocity_rms_rel'))} ({diff.get('velocity_bins', 0)} bins)"
               + ("" if amp is None else f", sigmoid amplitude ratio {amp:.3f}"))
     for note in res["notes"]:

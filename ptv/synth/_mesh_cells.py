@@ -1,7 +1,7 @@
 """Cells of a synthetic scene drawn from a closed triangle mesh (a :mod:`ptv.bim` shape).
 
 :class:`MeshCellSpec` is a :class:`~ptv.synth.CellSpec` whose body is a closed,
-outward-oriented triangulated surface (for example ``ptv.bim.croissant().`` its
+outward-oriented triangulated surface (for example a ``ptv.bim.croissant()``: its
 vertices, triangles and edge midpoints) instead of ptv.synth's parametric croissant.
 Everything in :mod:`ptv.synth` that reads a cell's body goes through
 :func:`ptv.synth._cells.cell_sdf`, which hands a mesh cell to :meth:`MeshCellSpec.sdf`,
