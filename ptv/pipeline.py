@@ -673,6 +673,25 @@ def _given_walls(walls, acq, frame_shape):
     return out.mirrored(frame_shape[1]) if acq.flow_direction == "-x" else out
 
 
+def _walls_out_of_view(motion, *, min_share=0.25, edge_level=0.25):
+    """Whether the frame lies inside a channel whose walls are out of view, and cells pass.
+
+    Things move over the whole height of the image (the occupancy of the four outermost
+    rows at each edge reaches ``edge_level`` times that of the busiest row: inside a
+    channel the flow reaches every row, beyond a wall nothing moves; the outermost row
+    itself sees little, the detection's own border) and a cell-sized
+    dark blob moves in at least ``min_share`` of the sampled frames (cells pass through
+    the view; a few tracers alone do not make such blobs).
+    """
+    if motion is None or not motion.n_frames or motion.blob_frames < min_share * motion.n_frames:
+        return False
+    rows = np.asarray(motion.occupancy, float).mean(axis=1)
+    if rows.size < 8 or not rows.max() > 0:
+        return False
+    edge = min(rows[:4].max(), rows[-4:].max())
+    return bool(edge >= edge_level * rows.max())
+
+
 class _CellStage:
     """Background model, channel walls and cell segmentation, fed chunk by chunk.
 
@@ -729,9 +748,20 @@ class _CellStage:
         # dirt, and no cell detection runs (the scene is tracers only)
         self.active = plausible
         if not plausible and self.motion is not None and self.motion.blob_frames:
-            self.warnings.append(f"no channel walls found: {self.walls_reason}; pass --walls TOP BOTTOM "
-                                 f"(cell-sized dark blobs move in {self.motion.blob_frames} of "
-                                 f"{self.motion.n_frames} sampled frames)")
+            if _walls_out_of_view(self.motion):
+                # the frame is inside the channel (things move over its whole height) and
+                # cell-sized dark blobs move in most frames: the cells are detected over
+                # the whole frame, its middle row taken for the channel axis (nose, rear
+                # and the mirror symmetry of the shape class are measured about it)
+                self.active = True
+                self.warnings.append(f"no channel walls in view: {self.walls_reason}; cells detected over the "
+                                     f"whole frame (cell-sized dark blobs move in {self.motion.blob_frames} of "
+                                     f"{self.motion.n_frames} sampled frames), the middle row taken for the "
+                                     "channel axis (shape class and d_rbc_um assume it); pass --walls TOP BOTTOM")
+            else:
+                self.warnings.append(f"no channel walls found: {self.walls_reason}; pass --walls TOP BOTTOM "
+                                     f"(cell-sized dark blobs move in {self.motion.blob_frames} of "
+                                     f"{self.motion.n_frames} sampled frames)")
         self.detections = []
         self.tracks = None
 
