@@ -61,7 +61,7 @@ from ptv.errors import InputError
 from .masks import BODY_PX, _near_from_parts
 from .measure import _measure, _split_columns
 from .segment import (_NO_WORDS, _SQUARE3, _Buffers, _all_true, _background_arrays, _big_components, _channel,
-                      _flatfield, _gain, _threshold)
+                      _flatfield, _gain, _noise_floor, _threshold)
 
 __all__ = ["detect_cells", "detect_cells_block", "iter_detect_cells", "CELL_COLUMNS"]
 
@@ -70,6 +70,14 @@ CELL_COLUMNS = ("frame", "x", "y", "nose_x", "rear_x", "tail_x", "area", "extent
                 "profile", "profile_noise")
 
 _POLARITIES = ("dark", "bright", "both")
+
+_MIN_CONTRAST = 0.03
+"""A cell's pixels differ from the background by at least this fraction of the light
+(smoothed over ``smooth_px``): red cells absorb or refract 5-50 % of it (the faintest
+look, weak absorption in red light, ~7 %).  The threshold in noise units does not go
+below it where the background's temporal noise is smaller (H.264 repeats static blocks
+exactly: sigma 0.2 % of the level there, while the blocks it re-codes around a moving
+cell change by 1-5 % and became hundreds of cells)."""
 
 _MIN_CELL_LENGTH_UM = 2.5
 """No red cell is shorter than this along the channel axis (um; a croissant in a 10 x
@@ -241,6 +249,12 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     if saturation is None and integer:
         saturation = np.iinfo(raw.dtype).max
     bg, sig_c, sig_z, (bg_finite, sig_c_finite) = _background_arrays(background)
+    zs_noise = 1.0 / (2.0 * math.sqrt(math.pi) * smooth_px) if smooth_px > 0 else 1.0
+    # the thresholds are not let fall below a contrast floor (compressed video, see
+    # _noise_floor): the fine one at _MIN_CONTRAST, the coarse look's at half of it
+    sig_z, sig_c_coarse = _noise_floor(background, sig_c, sig_z, (_MIN_CONTRAST, threshold * zs_noise),
+                                       (0.5 * _MIN_CONTRAST, threshold / (2.0 * math.sqrt(math.pi) * _COARSE_PX)))
+
     if walls is not None and walls:
         inside, band = _channel(walls, raw.shape)
         tilt = walls.tilt
@@ -277,7 +291,6 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
                               dst=work.get("zs", z.shape, np.float32), borderType=cv2.BORDER_REFLECT)
     else:
         zs = z
-    zs_noise = 1.0 / (2.0 * math.sqrt(math.pi) * smooth_px) if smooth_px > 0 else 1.0
     thr = threshold * zs_noise
     # the comparison in numpy's type for ``zs > thr`` (a Python float takes zs's dtype)
     thr = np.result_type(zs, thr).type(thr)
@@ -295,7 +308,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     yy_all, xx_all, offs = _big_components(mask, words, float(min_area_px), True)
     comps = [(yy_all[offs[q]:offs[q + 1]], xx_all[offs[q]:offs[q + 1]]) for q in range(offs.size - 1)]
     if smooth_px > 0 and faint:
-        comps = _faint_cells(contrast[p0:p1], sig_c[p0:p1], _POLARITIES.index(polarity), comps, thr / zs_noise,
+        comps = _faint_cells(contrast[p0:p1], sig_c_coarse[p0:p1], _POLARITIES.index(polarity), comps, thr / zs_noise,
                              inside[p0:p1] if inside is not None else None, float(min_area_px), work)
     if not comps:
         return [], [], labels

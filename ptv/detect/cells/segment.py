@@ -10,6 +10,7 @@ noise-normalized residual (:func:`_flatfield`), the thresholded mask
 
 import math
 
+import cv2
 import numba
 import numpy as np
 
@@ -231,6 +232,51 @@ def _background_arrays(background):
     finite = (bool(np.isfinite(bg).all()), bool(np.isfinite(sig_c).all()))
     _BG_CACHE[key] = (background.image, background.sigma, bg, sig_c, sig_z, finite)
     return bg, sig_c, sig_z, finite
+
+
+_FLOOR_CACHE = {}
+_EDGE_SHIFT_PX = 0.25
+"""A static edge of the scene (a wall line) may shift by this much between frames (a
+block re-coded by a compressed video, a vibration): gradient x shift is no cell."""
+
+
+def _noise_floor(background, sig_c, sig_z, fine, coarse):
+    """``sig_z`` and ``sig_c`` raised so that no threshold falls below a contrast floor.
+
+    ``fine = (c_min, thr)``: the fine look thresholds ``(B - I) / sig_z`` smoothed at
+    ``thr``; there ``sig_z >= B max(c_min, e / B) / thr`` makes a pixel exceed it only
+    where the smoothed contrast exceeds ``c_min`` and the change ``e`` an edge of the
+    background shifted by ``_EDGE_SHIFT_PX`` makes (gradient x shift).  ``coarse``: the
+    same for the coarse look, on ``sig_c`` (contrast units).  Cached per background;
+    the arrays themselves where no pixel is below its floor (the results are then
+    unchanged, bit for bit).
+
+    A red cell removes a few per cent of the light at least; the background's temporal
+    noise can be far smaller than what the frames differ from it by where nothing moves
+    (a compressed video repeats the static blocks of a scene exactly, sigma ~0.2 % of
+    the level, and re-codes those around a moving object and along the wall lines with
+    errors of 1-5 %).
+    """
+    key = (id(background.image), id(background.sigma), tuple(map(float, fine)), tuple(map(float, coarse)))
+    hit = _FLOOR_CACHE.get(key)
+    if hit is not None and hit[0] is background.image and hit[1] is background.sigma:
+        return hit[2:]
+    b32 = np.ascontiguousarray(np.maximum(background.image, 1e-3), np.float32)
+    sm = cv2.GaussianBlur(b32, (0, 0), 1.0, borderType=cv2.BORDER_REFLECT)
+    grad = np.hypot(cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT),
+                    cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)) / 8.0
+    # the largest over 3 x 3: the blur of the smoothing spreads the change of an edge
+    edge_c = cv2.dilate(grad, np.ones((3, 3), np.uint8)) * np.float32(_EDGE_SHIFT_PX) / b32
+    fz = b32 * np.maximum(np.float32(fine[0]), edge_c) / np.float32(fine[1])
+    fc = np.maximum(np.float32(coarse[0]), edge_c) / np.float32(coarse[1])
+    out_z = sig_z if not (sig_z < fz).any() else np.maximum(sig_z, fz.astype(sig_z.dtype))
+    out_c = sig_c if not (sig_c < fc).any() else np.maximum(sig_c, fc.astype(sig_c.dtype))
+    for arr in (out_z, out_c):
+        arr.flags.writeable = False
+    if len(_FLOOR_CACHE) >= 4:
+        _evict(_FLOOR_CACHE)
+    _FLOOR_CACHE[key] = (background.image, background.sigma, out_z, out_c)
+    return out_z, out_c
 
 
 def _channel(walls, shape):
