@@ -711,6 +711,7 @@ class _CellStage:
     min_area_um2 = 10.0
     min_travel_um = 2.0
     min_speed_mm_s = 0.2
+    min_area_ratio = 0.6
 
     def __init__(self, video, acq, walls=None):
         from ptv.detect import estimate_background, find_walls, motion_map
@@ -855,7 +856,23 @@ class _CellStage:
         speed = np.abs(good["v_mm_s"].to_numpy())
         moving = (speed >= self.min_speed_mm_s) & (speed > 5 * good["v_stderr_mm_s"].to_numpy())
         blobs = int(np.count_nonzero(area_um2 >= 0.5 * self.min_area_um2))  # cell-sized, if small
-        good = good[(area_um2 >= self.min_area_um2) & (travel_um >= self.min_travel_um) & moving]
+        keep = (area_um2 >= self.min_area_um2) & (travel_um >= self.min_travel_um) & moving
+        # The red cells of one video are alike in size (their volumes spread by ~13 %,
+        # a croissant's and a slipper's outlines by less than 1.4x): a moving blob under
+        # 0.6 of the largest one's area (on its complete frames) is no cell (the defocus
+        # rings of tracers, 0.3-0.5 of a cell, moving with the plasma or trapped between
+        # the cells)
+        whole = self.tracks.cells[~self.tracks.cells["merged"] & ~self.tracks.cells["partial"]]
+        area_whole = whole.groupby("cell")["area"].median().reindex(good["cell"]).to_numpy() * um**2
+        area_whole = np.where(np.isfinite(area_whole), area_whole, area_um2)
+        if keep.any():
+            small = area_whole < self.min_area_ratio * float(np.max(area_whole[keep]))
+            if (keep & small).any():
+                self.notes.append(f"{int(np.count_nonzero(keep & small))} moving dark blobs under "
+                                  f"{self.min_area_ratio:g} of the largest cell's area not taken for cells "
+                                  "(defocused tracers)")
+            keep &= ~small
+        good = good[keep]
         if blobs and not len(good):
             self.warnings.append(f"no cells found: {blobs} cell-sized dark blobs tracked in the channel, none big "
                                  "and moving "
