@@ -430,9 +430,9 @@ def _cell_summary_rows(cells, rows, cols, *, um_per_px, fps, flow_direction, min
         sgn = 1.0 if flow_direction == "+x" else -1.0
         depth, method = length, "outline"
         if shape == "croissant" and len(good) >= min_frames and "profile" in good:
-            d = _dimple_depth(good, sgn, sgn * length)
+            d, how = _dimple_depth(good, sgn, sgn * length)
             if np.isfinite(d):
-                depth, method = sgn * d, "dimple"
+                depth, method = sgn * d, how
         rows.append({
             "cell": int(cid), "n_frames": int(len(g)), "n_complete": int(len(good)),
             "n_merged": int(g["merged"].sum()),
@@ -480,7 +480,7 @@ def _dimple_depth(good, sgn, length):
     from ptv.detect.cells import dimple_position
 
     if not np.isfinite(length) or length < 10:
-        return float("nan")
+        return float("nan"), ""
     grid = np.arange(-(length + 5.0), 5.0 + 1e-9, 0.25)
     acc = np.zeros_like(grid)
     n = 0
@@ -497,11 +497,46 @@ def _dimple_depth(good, sgn, length):
         noises.append(pn)
         n += 1
     if n < 5:
-        return float("nan")
+        return float("nan"), ""
     mean = acc / n
     noise = float(np.median(noises)) / math.sqrt(n)
     k = dimple_position(grid, mean, -length, 0.0, noise)
-    return -k if np.isfinite(k) else float("nan")
+    if np.isfinite(k):
+        return -k, "dimple"
+    k = _section_rear(grid, mean, -length, noise)
+    return (-k, "dimple (section)") if np.isfinite(k) else (float("nan"), "")
+
+
+def _section_rear(u, prof, u_tail, noise, *, min_band_px=4.0):
+    """Rear surface of a cup seen through a shallow depth of field, or NaN.
+
+    Focused on the channel's mid-plane, the axis line is in focus: the body on it, from
+    the rear surface (the bottom of the dimple) to the nose, is dark, and the cup's
+    walls behind it, out of focus, are faint.  The rear surface is the edge where the
+    dark part starts: the steepest rise of the mean profile (the inflection of the
+    blurred step) between 3 px in front of the tail and ``min_band_px`` behind the nose
+    (a rim line at the nose is 1-2 px wide), when it is a step from faint to dark: at
+    most 0.25 of the profile's top 2 px behind it, rising by at least 0.35 of it to 2 px
+    in front, and by more than 10 noise sigmas.  (Behind the bottom of a filled cup the
+    contrast falls only slowly: no such step; there :func:`dimple_position` finds the
+    kink.)  ``u`` increases downstream, the nose at 0.
+    """
+    sel = np.flatnonzero((u >= u_tail + 3.0) & (u <= -min_band_px))
+    cell = (u >= u_tail) & (u <= 0.0)
+    if sel.size < 3 or not cell.any():
+        return float("nan")
+    top = float(prof[cell].max())
+    g = np.gradient(prof, u)
+    i = int(sel[np.argmax(g[sel])])
+    x = float(u[i])
+    if 0 < i < u.size - 1:  # the vertex of the slope's parabola
+        den = g[i - 1] - 2.0 * g[i] + g[i + 1]
+        if den < 0:
+            x += float(np.clip(0.5 * (g[i - 1] - g[i + 1]) / den, -0.5, 0.5)) * float(u[i + 1] - u[i])
+    front, behind = float(np.interp(x + 2.0, u, prof)), float(np.interp(x - 2.0, u, prof))
+    if behind <= 0.25 * top and front - behind >= 0.35 * top and front - behind > 10.0 * noise:
+        return x
+    return float("nan")
 
 
 def _apply_rear(cells, summary, sgn=1.0):

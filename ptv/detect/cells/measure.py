@@ -103,7 +103,10 @@ def _outer_edge(prof, lo, hi, direction, noise):
         if not (lo < i < hi or a < i < b):
             continue
         inner = prof[i - 4 * direction] if 0 <= i - 4 * direction < k else prof[i]
-        if prof[i] - inner > 2.0 * noise:
+        # a rim is a line (~1 um wide): it falls off 2 px inside too; a dark band as wide
+        # as the in-focus section of a cell (a shallow depth of field) has a flat top there
+        near = prof[i - 2 * direction] if 0 <= i - 2 * direction < k else prof[i]
+        if prof[i] - inner > 2.0 * noise and prof[i] - near > 2.0 * noise:
             return _gauss_vertex(prof, i), direction * _rim_shift(prof, i, direction)
         break  # only the outermost maximum can be the rim (the next ones: noise on a plateau)
     # No rim line: the maximum within 5 px of the mask edge is the plateau.
