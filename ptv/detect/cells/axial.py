@@ -195,10 +195,11 @@ def _nb_outer_edge(prof, lo, hi, direction, noise):
         if not (lo < i < hi or a < i < b):
             continue
         inner = prof[i - 4 * direction] if 0 <= i - 4 * direction < k else prof[i]
-        # a rim is a line (~1 um wide): it falls off 2 px inside too; a dark band as wide
-        # as the in-focus section of a cell (a shallow depth of field) has a flat top there
+        # a rim is a line (~1 um wide): 2 px inside it has fallen by half its height
+        # (more than 0.15 of the peak); a dark band as wide as the in-focus section of a
+        # cell (a shallow depth of field) has a flat top there
         near = prof[i - 2 * direction] if 0 <= i - 2 * direction < k else prof[i]
-        if prof[i] - inner > 2.0 * noise and prof[i] - near > 2.0 * noise:
+        if prof[i] - inner > 2.0 * noise and prof[i] - near > _pymax(2.0 * noise, 0.15 * prof[i]):
             return _nb_gauss_vertex(prof, i), direction * _nb_rim_shift(prof, i, direction)
         break
     if direction > 0:
@@ -210,6 +211,13 @@ def _nb_outer_edge(prof, lo, hi, direction, noise):
         if prof[j] > prof[i]:
             i = j
     level = 0.5 * prof[i]
+    # a bright halo outside (a phase-like look): the edge is halfway from the body to it
+    out_min = 0.0
+    for q in range(1, 5):
+        if 0 <= edge_i + direction * q < k:
+            out_min = _pymin(out_min, prof[edge_i + direction * q])
+    if out_min < -0.25 * prof[i]:
+        level = 0.5 * (prof[i] + out_min)
     j = i
     while 0 <= j + direction < k and prof[j + direction] > level:
         j += direction
@@ -277,7 +285,21 @@ def _axis_edges(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, cli
         hi = -1
     if lo < 0:
         return prof, np.zeros(k), -1, -1, np.nan, 0.0, np.nan, 0.0, np.empty(0)
-    # a bright halo around the cell is in the mask (polarity "both"), not in the cell
+    # a bright halo around the cell is in the mask (polarity "both"), not in the cell:
+    # the cell ends inside the innermost halo sample among the outer 8 of the mask
+    # (beyond the halo, the smoothing may carry the mask over background samples)
+    m = -1
+    for j in range(hi, _pymax(hi - 8, lo) - 1, -1):
+        if prof[j] < -2.0 * noise:
+            m = j
+    if m > lo:
+        hi = m - 1
+    m = -1
+    for j in range(lo, _pymin(lo + 8, hi) + 1):
+        if prof[j] < -2.0 * noise:
+            m = j
+    if 0 <= m < hi:
+        lo = m + 1
     while hi > lo and prof[hi] < -2.0 * noise:
         hi -= 1
     while lo < hi and prof[lo] < -2.0 * noise:

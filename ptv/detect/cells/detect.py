@@ -71,13 +71,16 @@ CELL_COLUMNS = ("frame", "x", "y", "nose_x", "rear_x", "tail_x", "area", "extent
 
 _POLARITIES = ("dark", "bright", "both")
 
-_MIN_CONTRAST = 0.03
+_MIN_CONTRAST = 0.015
 """A cell's pixels differ from the background by at least this fraction of the light
 (smoothed over ``smooth_px``): red cells absorb or refract 5-50 % of it (the faintest
 look, weak absorption in red light, ~7 %).  The threshold in noise units does not go
 below it where the background's temporal noise is smaller (H.264 repeats static blocks
 exactly: sigma 0.2 % of the level there, while the blocks it re-codes around a moving
-cell change by 1-5 % and became hundreds of cells)."""
+cell change by 1-5 % and became hundreds of cells).  With the floor on what a static
+edge changes by when it shifts (``segment._EDGE_SHIFT_PX``), 1.5 % keeps H.264 (CRF 23)
+at two cells; on an uncompressed camera (noise >= 1 % of the level) the floor does not
+bind and nothing changes."""
 
 _MIN_CELL_LENGTH_UM = 2.5
 """No red cell is shorter than this along the channel axis (um; a croissant in a 10 x

@@ -103,10 +103,11 @@ def _outer_edge(prof, lo, hi, direction, noise):
         if not (lo < i < hi or a < i < b):
             continue
         inner = prof[i - 4 * direction] if 0 <= i - 4 * direction < k else prof[i]
-        # a rim is a line (~1 um wide): it falls off 2 px inside too; a dark band as wide
-        # as the in-focus section of a cell (a shallow depth of field) has a flat top there
+        # a rim is a line (~1 um wide): 2 px inside it has fallen by half its height
+        # (more than 0.15 of the peak); a dark band as wide as the in-focus section of a
+        # cell (a shallow depth of field) has a flat top there
         near = prof[i - 2 * direction] if 0 <= i - 2 * direction < k else prof[i]
-        if prof[i] - inner > 2.0 * noise and prof[i] - near > 2.0 * noise:
+        if prof[i] - inner > 2.0 * noise and prof[i] - near > max(2.0 * noise, 0.15 * prof[i]):
             return _gauss_vertex(prof, i), direction * _rim_shift(prof, i, direction)
         break  # only the outermost maximum can be the rim (the next ones: noise on a plateau)
     # No rim line: the maximum within 5 px of the mask edge is the plateau.
@@ -117,6 +118,11 @@ def _outer_edge(prof, lo, hi, direction, noise):
     i = int(np.argmax(prof[a:b + 1])) + a
     # A step edge: half of the plateau contrast, crossed on the outer flank.
     level = 0.5 * prof[i]
+    # a bright halo outside (a phase-like look): the edge is halfway from the body to it
+    outside = [prof[edge_i + direction * q] for q in range(1, 5) if 0 <= edge_i + direction * q < k]
+    out_min = min([0.0, *outside])
+    if out_min < -0.25 * prof[i]:
+        level = 0.5 * (prof[i] + out_min)
     j = i
     while 0 <= j + direction < k and prof[j + direction] > level:
         j += direction
@@ -303,6 +309,12 @@ def _axis_python(prof, signed, own, c0, line, xs, half, noise, mean_c, clip0, cl
     lo, hi = int(on[0]), int(on[-1])
     # A bright halo around the cell is in the mask (polarity "both"), not in the cell:
     # its edges are where the dark part ends.
+    halo = np.flatnonzero(prof[max(hi - 8, lo):hi + 1] < -2.0 * noise)
+    if halo.size and max(hi - 8, lo) + halo[0] > lo:
+        hi = max(hi - 8, lo) + int(halo[0]) - 1
+    halo = np.flatnonzero(prof[lo:min(lo + 8, hi) + 1] < -2.0 * noise)
+    if halo.size and lo + halo[-1] < hi:
+        lo = lo + int(halo[-1]) + 1
     while hi > lo and prof[hi] < -2.0 * noise:
         hi -= 1
     while lo < hi and prof[lo] < -2.0 * noise:
