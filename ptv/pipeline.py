@@ -888,11 +888,22 @@ class _CellStage:
             row = summary[summary["cell"] == lead]
             if len(row) and row["shape"].iloc[0] == "croissant" and row["rear_method"].iloc[0] == "outline":
                 # the rear surface of a croissant is the bottom of its dimple, inside the
-                # outline; where it does not show (a dark rim only, no body contrast),
-                # d_RBC ends at the outline
-                self.notes.append("d_rbc_um ends at the outline of the leading croissant, where no dimple was seen "
-                                  "inside it: if its rear surface lies deeper (as in the paper's croissants), the gap "
-                                  "is larger, by up to 1.5-2.5 um")
+                # outline; where it does not show (a dark rim only, no body contrast; a
+                # compressed video's smoothing), d_RBC ends at the outline: a lower bound.
+                # The rear surface lies between the rear outline and the nose, behind the
+                # cup's front wall (~1 um thick on the axis): the gap is at most the cell's
+                # axial length less 1 um larger
+                d = self.gap_um()
+                length = float(row["length_um"].iloc[0])
+                if d is not None and math.isfinite(length):
+                    hi = d + max(length - 1.0, 0.0)
+                    self.warnings.append(
+                        f"d_rbc_um {d:.2f} um ends at the outline of the leading croissant: its rear surface (the "
+                        "bottom of its dimple) is not seen in this look; the true gap lies between "
+                        f"{d:.2f} and {hi:.2f} um (the rear surface lies inside its {length:.1f} um axial length)")
+                else:
+                    self.warnings.append("d_rbc_um ends at the outline of the leading croissant, where no dimple was "
+                                         "seen inside it: the gap may be larger, by up to the cell's axial length")
         return cells, records
 
     def gap_um(self):

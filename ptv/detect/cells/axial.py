@@ -195,11 +195,7 @@ def _nb_outer_edge(prof, lo, hi, direction, noise):
         if not (lo < i < hi or a < i < b):
             continue
         inner = prof[i - 4 * direction] if 0 <= i - 4 * direction < k else prof[i]
-        # a rim is a line (~1 um wide): 2 px inside it has fallen by half its height
-        # (more than 0.15 of the peak); a dark band as wide as the in-focus section of a
-        # cell (a shallow depth of field) has a flat top there
-        near = prof[i - 2 * direction] if 0 <= i - 2 * direction < k else prof[i]
-        if prof[i] - inner > 2.0 * noise and prof[i] - near > _pymax(2.0 * noise, 0.15 * prof[i]):
+        if prof[i] - inner > 2.0 * noise:
             return _nb_gauss_vertex(prof, i), direction * _nb_rim_shift(prof, i, direction)
         break
     if direction > 0:

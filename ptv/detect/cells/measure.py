@@ -59,7 +59,7 @@ def _moments(yy, xx, signed):
     return xc, yc, x0, x1, y0, y1, m20 / n, m02 / n, m11 / n, sc / n
 
 
-def _outer_edge(prof, lo, hi, direction, noise):
+def _outer_edge(prof, lo, hi, direction, noise, allow_rim=True):
     """Position (index into prof) of the outer edge of a cell on its axis line.
 
     Parameters
@@ -72,6 +72,8 @@ def _outer_edge(prof, lo, hi, direction, noise):
         +1: the edge at ``hi`` (outer side is towards larger index), -1: at ``lo``.
     noise : float
         Noise of one profile sample (contrast units).
+    allow_rim : bool
+        False: the edge is taken as a step edge (see :func:`_flat_band`).
 
     Returns
     -------
@@ -103,11 +105,7 @@ def _outer_edge(prof, lo, hi, direction, noise):
         if not (lo < i < hi or a < i < b):
             continue
         inner = prof[i - 4 * direction] if 0 <= i - 4 * direction < k else prof[i]
-        # a rim is a line (~1 um wide): 2 px inside it has fallen by half its height
-        # (more than 0.15 of the peak); a dark band as wide as the in-focus section of a
-        # cell (a shallow depth of field) has a flat top there
-        near = prof[i - 2 * direction] if 0 <= i - 2 * direction < k else prof[i]
-        if prof[i] - inner > 2.0 * noise and prof[i] - near > max(2.0 * noise, 0.15 * prof[i]):
+        if allow_rim and prof[i] - inner > 2.0 * noise:
             return _gauss_vertex(prof, i), direction * _rim_shift(prof, i, direction)
         break  # only the outermost maximum can be the rim (the next ones: noise on a plateau)
     # No rim line: the maximum within 5 px of the mask edge is the plateau.
@@ -132,6 +130,21 @@ def _outer_edge(prof, lo, hi, direction, noise):
     y0, y1 = prof[j], prof[n]
     frac = (y0 - level) / (y0 - y1) if y0 != y1 else 0.5
     return float(j + direction * frac), 0.0
+
+
+def _flat_band(prof, e, direction, noise):
+    """Whether the line at profile index ``e`` (the outermost maximum taken for a rim) is
+    the flat top of a band: a rim line (~1 um wide) crossed at right angles falls from
+    its peak at once, by at least a quarter of its fall over 4 px (and 2 noise sigmas)
+    within 2 px; a dark band as wide as the in-focus section of a cell, or a flat body
+    whose noise made a maximum near its edge, is flat there first."""
+    k = len(prof)
+    i = int(round(e)) if np.isfinite(e) else -1
+    if not (0 <= i - 4 * direction < k and 0 <= i < k):
+        return False
+    fall4 = prof[i] - prof[i - 4 * direction]
+    fall2 = prof[i] - prof[i - 2 * direction]
+    return bool(fall4 > 2.0 * noise and fall2 < max(0.25 * fall4, 2.0 * noise))
 
 
 def _rim_shift(prof, i, direction):
@@ -260,7 +273,8 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     prof = _band_profile(signed, line, xs, int(band_px))
     noise = sig_px / math.sqrt(2 * band_px + 1)
     args = (prof, signed, own, c0, line, xs, int(band_px), noise, mean_c, float(clip[0]), float(clip[1]))
-    _, wide, lo, _, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all() else _axis_python)(*args)
+    prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all()
+                                                        else _axis_python)(*args)
     nose = tail = float("nan")
     if lo >= 0:
         # Where the line crosses the outline obliquely, the rim looks wider along it
@@ -273,6 +287,12 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
         nan = float("nan")
         cos_hi, cos_lo = _crossing_cos(signed, [e_hi if s_hi != 0 and not partial_hi else nan,
                                                 e_lo if s_lo != 0 and not partial_lo else nan], xs, line)
+        # a "rim" crossed at right angles whose top is flat is the in-focus band of a
+        # shallow depth of field: a step edge (an oblique crossing widens a rim line)
+        if s_hi != 0 and cos_hi >= 0.8 and _flat_band(prof, e_hi, +1, noise):
+            e_hi, s_hi = _outer_edge(prof, lo, hi, +1, noise, allow_rim=False)
+        if s_lo != 0 and cos_lo >= 0.8 and _flat_band(prof, e_lo, -1, noise):
+            e_lo, s_lo = _outer_edge(prof, lo, hi, -1, noise, allow_rim=False)
         e_hi += math.copysign(min(abs(s_hi) * cos_hi**2, 0.5), s_hi) / cos_hi
         e_lo += math.copysign(min(abs(s_lo) * cos_lo**2, 0.5), s_lo) / cos_lo
         if partial_hi:
