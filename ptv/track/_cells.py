@@ -517,7 +517,9 @@ def _section_rear(u, prof, u_tail, noise, *, min_band_px=4.0):
     blurred step) between 3 px in front of the tail and ``min_band_px`` behind the nose
     (a rim line at the nose is 1-2 px wide), when it is a step from faint to dark: at
     most 0.25 of the profile's top 2 px behind it, rising by at least 0.35 of it to 2 px
-    in front, and by more than 10 noise sigmas.  (Behind the bottom of a filled cup the
+    in front, and by more than 10 noise sigmas, its slope falling to under half its peak
+    in front of it before the range ends (not the inner flank of the nose's rim line,
+    which reaches into the range on a rim-only cell).  (Behind the bottom of a filled cup the
     contrast falls only slowly: no such step; there :func:`dimple_position` finds the
     kink.)  ``u`` increases downstream, the nose at 0.
     """
@@ -528,6 +530,11 @@ def _section_rear(u, prof, u_tail, noise, *, min_band_px=4.0):
     top = float(prof[cell].max())
     g = np.gradient(prof, u)
     i = int(sel[np.argmax(g[sel])])
+    # a step of its own: the slope falls to under half its peak between it and the end of
+    # the range (not the inner flank of the nose's rim line reaching into it)
+    ahead = g[i:sel[-1] + 1]
+    if not ahead.size or ahead.min() >= 0.5 * g[i]:
+        return float("nan")
     x = float(u[i])
     if 0 < i < u.size - 1:  # the vertex of the slope's parabola
         den = g[i - 1] - 2.0 * g[i] + g[i + 1]
