@@ -239,7 +239,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     # drop detections on or within margin_px of an accepted cell (rim and body features;
     # blobs that were not accepted as cells, beads or dirt, mask nothing): a row mask per
     # chunk, the chunks' tables kept as they are until the tracks are gathered from them
-    parts, empty = _off_cell_parts(features, _accepted_labels(cell_table))
+    masked = _accepted_labels(cell_table) | (cell_stage.defocused if cell_stage else set())
+    parts, empty = _off_cell_parts(features, masked)
     diagnostics = cell_stage.snapshot(video, cell_table, parts) if cell_stage else {}
     n_features = sum(int(keep.sum()) for _, keep in parts)
     if n_features == 0 and len(cell_table) == 0:
@@ -765,6 +766,7 @@ class _CellStage:
                                      f"{self.motion.n_frames} sampled frames)")
         self.detections = []
         self.tracks = None
+        self.defocused = set()  # (frame, label) of moving blobs too small for cells
 
     def _plausible(self, walls):
         um = self.acq.um_per_px
@@ -871,6 +873,12 @@ class _CellStage:
                 self.notes.append(f"{int(np.count_nonzero(keep & small))} moving dark blobs under "
                                   f"{self.min_area_ratio:g} of the largest cell's area not taken for cells "
                                   "(defocused tracers)")
+                # a defocused tracer's rings give no usable position (the in-focus ones
+                # are small spots, not cell-sized blobs): its detections are dropped, as
+                # on a cell
+                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][keep & small])]
+                self.defocused = set(zip(rows["frame"].to_numpy(np.int64).tolist(),
+                                         rows["label"].to_numpy(np.int64).tolist()))
             keep &= ~small
         good = good[keep]
         if blobs and not len(good):
