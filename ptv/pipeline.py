@@ -239,7 +239,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     # drop detections on or within margin_px of an accepted cell (rim and body features;
     # blobs that were not accepted as cells, beads or dirt, mask nothing): a row mask per
     # chunk, the chunks' tables kept as they are until the tracks are gathered from them
-    parts, empty = _off_cell_parts(features, _accepted_labels(cell_table))
+    masked = _accepted_labels(cell_table) | (cell_stage.defocused if cell_stage else set())
+    parts, empty = _off_cell_parts(features, masked)
     diagnostics = cell_stage.snapshot(video, cell_table, parts) if cell_stage else {}
     n_features = sum(int(keep.sum()) for _, keep in parts)
     if n_features == 0 and len(cell_table) == 0:
@@ -674,6 +675,25 @@ def _given_walls(walls, acq, frame_shape):
     return out.mirrored(frame_shape[1]) if acq.flow_direction == "-x" else out
 
 
+def _walls_out_of_view(motion, *, min_share=0.25, edge_level=0.25):
+    """Whether the frame lies inside a channel whose walls are out of view, and cells pass.
+
+    Things move over the whole height of the image (the occupancy of the four outermost
+    rows at each edge reaches ``edge_level`` times that of the busiest row: inside a
+    channel the flow reaches every row, beyond a wall nothing moves; the outermost row
+    itself sees little, the detection's own border) and a cell-sized
+    dark blob moves in at least ``min_share`` of the sampled frames (cells pass through
+    the view; a few tracers alone do not make such blobs).
+    """
+    if motion is None or not motion.n_frames or motion.blob_frames < min_share * motion.n_frames:
+        return False
+    rows = np.asarray(motion.occupancy, float).mean(axis=1)
+    if rows.size < 8 or not rows.max() > 0:
+        return False
+    edge = min(rows[:4].max(), rows[-4:].max())
+    return bool(edge >= edge_level * rows.max())
+
+
 class _CellStage:
     """Background model, channel walls and cell segmentation, fed chunk by chunk.
 
@@ -696,6 +716,7 @@ class _CellStage:
     min_area_um2 = 10.0
     min_travel_um = 2.0
     min_speed_mm_s = 0.2
+    min_area_ratio = 0.6
 
     def __init__(self, video, acq, walls=None):
         from ptv.detect import estimate_background, find_walls, motion_map
@@ -733,11 +754,23 @@ class _CellStage:
         # dirt, and no cell detection runs (the scene is tracers only)
         self.active = plausible
         if not plausible and self.motion is not None and self.motion.blob_frames:
-            self.warnings.append(f"no channel walls found: {self.walls_reason}; pass --walls TOP BOTTOM "
-                                 f"(cell-sized dark blobs move in {self.motion.blob_frames} of "
-                                 f"{self.motion.n_frames} sampled frames)")
+            if _walls_out_of_view(self.motion):
+                # the frame is inside the channel (things move over its whole height) and
+                # cell-sized dark blobs move in most frames: the cells are detected over
+                # the whole frame, its middle row taken for the channel axis (nose, rear
+                # and the mirror symmetry of the shape class are measured about it)
+                self.active = True
+                self.warnings.append(f"no channel walls in view: {self.walls_reason}; cells detected over the "
+                                     f"whole frame (cell-sized dark blobs move in {self.motion.blob_frames} of "
+                                     f"{self.motion.n_frames} sampled frames), the middle row taken for the "
+                                     "channel axis (shape class and d_rbc_um assume it); pass --walls TOP BOTTOM")
+            else:
+                self.warnings.append(f"no channel walls found: {self.walls_reason}; pass --walls TOP BOTTOM "
+                                     f"(cell-sized dark blobs move in {self.motion.blob_frames} of "
+                                     f"{self.motion.n_frames} sampled frames)")
         self.detections = []
         self.tracks = None
+        self.defocused = set()  # (frame, label) of moving blobs too small for cells
 
     def _plausible(self, walls):
         um = self.acq.um_per_px
@@ -850,7 +883,29 @@ class _CellStage:
         speed = np.abs(good["v_mm_s"].to_numpy())
         moving = (speed >= self.min_speed_mm_s) & (speed > 5 * good["v_stderr_mm_s"].to_numpy())
         blobs = int(np.count_nonzero(area_um2 >= 0.5 * self.min_area_um2))  # cell-sized, if small
-        good = good[(area_um2 >= self.min_area_um2) & (travel_um >= self.min_travel_um) & moving]
+        keep = (area_um2 >= self.min_area_um2) & (travel_um >= self.min_travel_um) & moving
+        # The red cells of one video are alike in size (their volumes spread by ~13 %,
+        # a croissant's and a slipper's outlines by less than 1.4x): a moving blob under
+        # 0.6 of the largest one's area (on its complete frames) is no cell (the defocus
+        # rings of tracers, 0.3-0.5 of a cell, moving with the plasma or trapped between
+        # the cells)
+        whole = self.tracks.cells[~self.tracks.cells["merged"] & ~self.tracks.cells["partial"]]
+        area_whole = whole.groupby("cell")["area"].median().reindex(good["cell"]).to_numpy() * um**2
+        area_whole = np.where(np.isfinite(area_whole), area_whole, area_um2)
+        if keep.any():
+            small = area_whole < self.min_area_ratio * float(np.max(area_whole[keep]))
+            if (keep & small).any():
+                self.notes.append(f"{int(np.count_nonzero(keep & small))} moving dark blobs under "
+                                  f"{self.min_area_ratio:g} of the largest cell's area not taken for cells "
+                                  "(defocused tracers)")
+                # a defocused tracer's rings give no usable position (the in-focus ones
+                # are small spots, not cell-sized blobs): its detections are dropped, as
+                # on a cell
+                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][keep & small])]
+                self.defocused = set(zip(rows["frame"].to_numpy(np.int64).tolist(),
+                                         rows["label"].to_numpy(np.int64).tolist()))
+            keep &= ~small
+        good = good[keep]
         if blobs and not len(good):
             self.warnings.append(f"no cells found: {blobs} cell-sized dark blobs tracked in the channel, none big "
                                  "and moving "
@@ -866,11 +921,22 @@ class _CellStage:
             row = summary[summary["cell"] == lead]
             if len(row) and row["shape"].iloc[0] == "croissant" and row["rear_method"].iloc[0] == "outline":
                 # the rear surface of a croissant is the bottom of its dimple, inside the
-                # outline; where it does not show (a dark rim only, no body contrast),
-                # d_RBC ends at the outline
-                self.notes.append("d_rbc_um ends at the outline of the leading croissant, where no dimple was seen "
-                                  "inside it: if its rear surface lies deeper (as in the paper's croissants), the gap "
-                                  "is larger, by up to 1.5-2.5 um")
+                # outline; where it does not show (a dark rim only, no body contrast; a
+                # compressed video's smoothing), d_RBC ends at the outline: a lower bound.
+                # The rear surface lies between the rear outline and the nose, behind the
+                # cup's front wall (~1 um thick on the axis): the gap is at most the cell's
+                # axial length less 1 um larger
+                d = self.gap_um()
+                length = float(row["length_um"].iloc[0])
+                if d is not None and math.isfinite(length):
+                    hi = d + max(length - 1.0, 0.0)
+                    self.warnings.append(
+                        f"d_rbc_um {d:.2f} um ends at the outline of the leading croissant: its rear surface (the "
+                        "bottom of its dimple) is not seen in this look; the true gap lies between "
+                        f"{d:.2f} and {hi:.2f} um (the rear surface lies inside its {length:.1f} um axial length)")
+                else:
+                    self.warnings.append("d_rbc_um ends at the outline of the leading croissant, where no dimple was "
+                                         "seen inside it: the gap may be larger, by up to the cell's axial length")
         return cells, records
 
     def gap_um(self):
