@@ -48,8 +48,8 @@ def test_time_step_beyond_the_stability_limit_is_refused():
     m = E.make_mechanics(cell.shape, cell.reference_shape, cell.membrane)
     dt = E.stable_time_step(m, cell.shape.vertices, 1.0)
     with pytest.raises(InputError, match="stability limit"):
-        bim.settle(scene, time_step_s=1.5 * dt, duration_s=10 * dt)
-    r = bim.settle(scene, time_step_s=0.9 * dt, duration_s=2.5 * 0.9 * dt)
+        bim.settle(scene, time_step_s=1.5 * dt, duration_s=10 * dt, scheme="explicit")
+    r = bim.settle(scene, time_step_s=0.9 * dt, duration_s=2.5 * 0.9 * dt, scheme="explicit")
     assert r and r.info["steps"] == 3
 
 
@@ -59,11 +59,11 @@ def test_stable_at_the_limit_and_stops_cleanly_beyond(monkeypatch):
     cell, _ = _perturbed_capsule()
     scene = bim.Scene([cell], viscosity_mpa_s=1.0)
     monkeypatch.setattr(E, "DT_SAFETY", 1.0)
-    r = bim.settle(scene, max_steps=25)
+    r = bim.settle(scene, max_steps=25, scheme="explicit")
     assert np.all(np.isfinite(r.shapes[0].vertices))
     assert abs(r.history.area_um2.iloc[-1] / r.history.area_um2.iloc[0] - 1) < 0.01
     monkeypatch.setattr(E, "DT_SAFETY", 4.0)   # 8 x the old formula: far beyond
-    r = bim.settle(scene, max_steps=25)
+    r = bim.settle(scene, max_steps=25, scheme="explicit")
     assert not r
     assert "area" in r.reason or "non-finite" in r.reason
     assert np.all(np.isfinite(r.shapes[0].vertices))

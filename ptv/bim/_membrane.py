@@ -272,7 +272,9 @@ class MembraneMechanics:
 
     # -- shear and area -----------------------------------------------------------
     def _strain(self, x):
-        p = x[self.triangles]
+        return self._strain_p(x[self.triangles])
+
+    def _strain_p(self, p):
         d = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], axis=2)  # (m, 3, 2)
         F = d @ self.Dinv
         Cg = np.einsum("mki,mkj->mij", F, F)
@@ -300,10 +302,10 @@ class MembraneMechanics:
             return np.inf
         return float((self.A0 * self._W(I1, I2)[0]).sum())
 
-    def elastic_forces(self, x):
-        """-dE/dx of the shear + area energy (n, 3) pN."""
-        x = np.asarray(x, float)
-        F, Cg, detC, I1, I2 = self._strain(x)
+    def _triangle_gradients(self, p):
+        """dE_t/dp (m, 3, 3) of each triangle's shear + area energy at corner
+        positions p (m, 3, 3): [triangle, corner, coordinate]."""
+        F, Cg, detC, I1, I2 = self._strain_p(p)
         _, dW1, dW2 = self._W(I1, I2)
         Cinv = np.empty_like(Cg)
         Cinv[:, 0, 0] = Cg[:, 1, 1]; Cinv[:, 1, 1] = Cg[:, 0, 0]
@@ -311,12 +313,51 @@ class MembraneMechanics:
         Cinv /= detC[:, None, None]
         P = 2 * dW1[:, None, None] * F + (2 * dW2 * detC)[:, None, None] * (F @ Cinv)
         g = self.A0[:, None, None] * (P @ np.transpose(self.Dinv, (0, 2, 1)))  # dE/d(x1-x0), d(x2-x0)
+        return np.stack([-(g[:, :, 0] + g[:, :, 1]), g[:, :, 0], g[:, :, 1]], axis=1)
+
+    def elastic_forces(self, x):
+        """-dE/dx of the shear + area energy (n, 3) pN."""
+        x = np.asarray(x, float)
+        g = self._triangle_gradients(x[self.triangles])
         f = np.zeros_like(x)
-        t = self.triangles
-        np.add.at(f, t[:, 1], -g[:, :, 0])
-        np.add.at(f, t[:, 2], -g[:, :, 1])
-        np.add.at(f, t[:, 0], g[:, :, 0] + g[:, :, 1])
+        for k in range(3):
+            np.add.at(f, self.triangles[:, k], -g[:, k])
         return f
+
+    def elastic_hessian(self, x, step=1e-6, psd=False):
+        """Hessian d^2E/dx^2 (3n, 3n) of the shear + area energy (pN/um), row and
+        column 3 i + d for vertex i, coordinate d.
+
+        Assembled from the 9 x 9 Hessians of the triangles, each from central
+        differences of its exact gradient (all triangles at once: 18 gradient
+        evaluations), with a step of ``step`` times the mean edge: relative error
+        ~ step^2 from truncation plus ~1e-16 / step from round-off, ~1e-10 at the
+        default (checked against differences of the forces in the tests).  Used as
+        the Jacobian of the semi-implicit time step, where an error of 1e-6 would
+        not matter either.  ``psd=True`` projects every triangle's 9 x 9 block onto
+        the positive semi-definite cone (negative eigenvalues set to zero: the
+        "projected Newton" Hessian of Teran, Sifakis, Irving & Fedkiw 2005): the
+        exact Hessian of a membrane under compression is indefinite (its buckling
+        modes), and a time-step Jacobian with such modes can be singular."""
+        x = np.asarray(x, float)
+        t = self.triangles
+        p = x[t]
+        eps = step * float(np.linalg.norm(p[:, 1] - p[:, 0], axis=1).mean())
+        Ht = np.empty((len(t), 9, 9))
+        for c in range(9):
+            k, d = divmod(c, 3)
+            dp = np.zeros_like(p)
+            dp[:, k, d] = eps
+            Ht[:, :, c] = ((self._triangle_gradients(p + dp) - self._triangle_gradients(p - dp))
+                           / (2 * eps)).reshape(len(t), 9)
+        Ht = 0.5 * (Ht + np.transpose(Ht, (0, 2, 1)))
+        if psd:
+            w, v = np.linalg.eigh(Ht)
+            Ht = np.einsum("mik,mk,mjk->mij", v, np.maximum(w, 0.0), v)
+        idx = (3 * t[:, :, None] + np.arange(3)[None, None, :]).reshape(len(t), 9)
+        H = np.zeros((3 * self.n, 3 * self.n))
+        np.add.at(H, (idx[:, :, None], idx[:, None, :]), Ht)
+        return H
 
     # -- bending (Juelicher) -------------------------------------------------------
     def _bending_parts(self, x):

@@ -11,6 +11,7 @@ import numpy as np
 from ptv.errors import InputError
 
 from . import _elastic as E
+from . import _implicit as IM
 from . import _kernels as K
 from ._shapes import Shape
 from ._solver import Cell, Scene, Solution, _Mesh
@@ -110,7 +111,7 @@ def _centroid_velocity(x, t, u):
 
 
 def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, max_steps=20000,
-           record_every=None, tol=2e-3):
+           record_every=None, tol=2e-3, scheme="semi-implicit", flow_cfl=None):
     """Advance the elastic cells of ``scene`` until they are steady (or for ``duration_s``).
 
     Parameters
@@ -125,9 +126,19 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
         rest shape); None: the shapes' own meshes (0.8 um for red cells).  Settled
         cells (with a stored stress-free state) cannot be remeshed.
     time_step_s : float, optional
-        Explicit time step (s); default ``DT_SAFETY`` x the stability limit
-        (:func:`ptv.bim._elastic.stable_time_step`), and at most ``FLOW_CFL`` / (the
+        Time step (s); default ``DT_SAFETY`` x the scheme's stability limit
+        (:func:`ptv.bim._implicit.stable_time_step` or, explicit,
+        :func:`ptv.bim._elastic.stable_time_step`), and at most ``flow_cfl`` / (the
         background's shear rate).  A step beyond the stability limit raises InputError.
+    scheme : {"semi-implicit", "explicit"}
+        "semi-implicit" (default): the Rosenbrock-W step of :mod:`ptv.bim._implicit`
+        (in-plane elasticity linearised implicitly, bending and the couplings
+        explicit), whose limit is set by G_s and bending, not by the area modulus;
+        "explicit": Heun, limited by the area modulus (~50 x smaller steps for a red
+        cell).
+    flow_cfl : float, optional
+        Accuracy cap: at most this shear strain of the background per step
+        (default ``FLOW_CFL``).
     max_steps : int
         Step budget when ``duration_s`` is None.
     record_every : int, optional
@@ -194,7 +205,13 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
         allv = np.concatenate(xs)
         wall = ch.wall_nodes(allv[:, 0].min(), allv[:, 0].max(), 1.5 * h_cell, tol)
     flow = E.ElasticFlow(scene, mechs, wall, x_ref)
-    dt_max = min(E.stable_time_step(m, x, mu) for m, x in zip(mechs, xs))
+    if scheme not in ("semi-implicit", "explicit"):
+        raise InputError('scheme must be "semi-implicit" or "explicit"')
+    limit = IM.stable_time_step if scheme == "semi-implicit" else E.stable_time_step
+    dt_max = min(limit(m, x, mu) for m, x in zip(mechs, xs))
+    cfl = FLOW_CFL if flow_cfl is None else float(flow_cfl)
+    if not np.isfinite(cfl) or cfl <= 0:
+        raise InputError("flow_cfl must be a positive number")
     if time_step_s is not None:
         dt = float(time_step_s)
         if not np.isfinite(dt) or dt <= 0:
@@ -211,7 +228,7 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
         if ch is not None:
             rate += 4e3 * abs(scene.mean_velocity_mm_s) / ch.half_width_um
         if rate > 0:
-            dt = min(dt, FLOW_CFL / rate)
+            dt = min(dt, cfl / rate)
     n_steps = max_steps if duration_s is None else int(np.ceil(duration_s / dt))
     if duration_s is not None:
         dt = duration_s / n_steps
@@ -235,9 +252,12 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
     step = 0
     failed = False
     for step in range(1, n_steps + 1):
-        xp = [x + 1e3 * dt * u for x, u in zip(xs, us)]
-        u2, *_ = flow.solve(xp)
-        new = [x + 0.5e3 * dt * (u + v) for x, u, v in zip(xs, us, u2)]
+        if scheme == "semi-implicit":
+            new = IM.ros2_step(lambda y: flow.solve(y)[0], mechs, xs, dt, mu, us)
+        else:
+            xp = [x + 1e3 * dt * u for x, u in zip(xs, us)]
+            u2, *_ = flow.solve(xp)
+            new = [x + 0.5e3 * dt * (u + v) for x, u, v in zip(xs, us, u2)]
         new = [E.correct_volume(x, t, v0) for x, t, v0 in zip(new, tris, V0)]
         if not all(np.all(np.isfinite(x)) for x in new):
             reason, failed = f"non-finite positions at step {step} (t = {t_s:.3g} s): unstable", True
@@ -295,7 +315,7 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
     U = np.array([_centroid_velocity(x, t, u) for x, t, u in zip(xs, tris, us)])
     z = np.zeros_like(U)
     window = None if wall_now is None else (float(wall_now[:, :, 0].min()), float(wall_now[:, :, 0].max()))
-    info = {"time_step_s": dt, "stability_limit_s": dt_max, "steps": step, "t_s": t_s,
+    info = {"time_step_s": dt, "stability_limit_s": dt_max, "scheme": scheme, "steps": step, "t_s": t_s,
             "element_size_um": h_cell, "vertices": [len(x) for x in xs],
             "wall_elements": 0 if wall_now is None else len(wall_now), "window_um": window,
             "unknowns": 3 * len(mesh), "time_total_s": time.perf_counter() - t_start}
