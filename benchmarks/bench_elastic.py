@@ -17,12 +17,17 @@
 """
 
 import argparse
+import os
 import time
 
-import numpy as np
+# One BLAS thread: on the shared 2-core machine OpenBLAS's threads made a 486 x 486
+# eigh 50 x slower (14.5 s vs 0.3 s, measured); the heavy kernels are numba's.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from ptv import bim
-from ptv.bim import _elastic as E
+import numpy as np  # noqa: E402
+
+from ptv import bim  # noqa: E402
+from ptv.bim import _elastic as E  # noqa: E402
 
 DUCT = (12.0, 10.0)
 #: u_mean for v_RBC ~ 2.83 mm/s (a settling red cell moves at ~1.60 u_mean, measured).
@@ -90,21 +95,112 @@ def speed(h=1.4, duration_ms=0.5, cfls=(0.05, 0.2, 0.5)):
               f"{dt / duration_ms:10.1f}   {r.reason}")
 
 
-def settle_one(h=1.2, cfl=None, max_steps=3000):
-    print(f"## 3. red cell settled in the duct, h = {h} um, u_mean = {U_MEAN:.3f} mm/s, until steady")
+def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN):
+    """Settle in chunks of ``chunk_ms`` (each continues from the previous settled cell,
+    stress-free state kept), printing each; steady when, over the last chunk, v_RBC
+    changed by < 0.2 % and each shape measure by < 0.02 um."""
+    print(f"## 3. red cell settled in the duct, h = {h} um, u_mean = {u_mean:.3f} mm/s, chunks of {chunk_ms} ms")
+    print("  t ms  steps  v_RBC mm/s  v_RBC/u_mean  area drift  vol drift   L um   W um   H um  dimple um   time s")
+    scene = _red_cell_scene(h, u_mean)
     t0 = time.perf_counter()
-    r = bim.settle(_red_cell_scene(h), max_steps=max_steps, flow_cfl=cfl)
-    dt = time.perf_counter() - t0
-    hh = r.history
-    L, W, Hh, dimple = shape_metrics(r.shapes[0])
-    print("  vertices  steps   t ms   v_RBC mm/s  v_RBC/u_mean  area drift  vol drift   L um   W um   H um  "
-          "dimple um   time s")
-    print(f"{sum(r.info['vertices']):9d} {r.info['steps']:6d} {r.info['t_s'] * 1e3:6.2f} {hh.vx_mm_s.iloc[-1]:11.4f} "
-          f"{hh.vx_mm_s.iloc[-1] / U_MEAN:13.4f} {hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1:+11.3%} "
-          f"{hh.volume_um3.iloc[-1] / hh.volume_um3.iloc[0] - 1:+10.1e} {L:6.2f} {W:6.2f} {Hh:6.2f} {dimple:10.2f} "
-          f"{dt:8.1f}")
-    print("  ", r.reason)
+    t_ms, steps, prev, a0, v0 = 0.0, 0, None, None, None
+    while t_ms < max_ms - 1e-9:
+        r = bim.settle(scene, duration_s=chunk_ms * 1e-3, flow_cfl=cfl)
+        hh = r.history
+        if a0 is None:
+            a0, v0 = hh.area_um2.iloc[0], hh.volume_um3.iloc[0]
+        t_ms += chunk_ms
+        steps += r.info["steps"]
+        m = np.array(shape_metrics(r.shapes[0]))
+        vx = hh.vx_mm_s.iloc[-1]
+        print(f"{t_ms:6.1f} {steps:6d} {vx:11.4f} {vx / u_mean:13.4f} {hh.area_um2.iloc[-1] / a0 - 1:+11.3%} "
+              f"{hh.volume_um3.iloc[-1] / v0 - 1:+10.1e} {m[0]:6.2f} {m[1]:6.2f} {m[2]:6.2f} {m[3]:10.2f} "
+              f"{time.perf_counter() - t0:8.1f}   {'' if r else r.reason}", flush=True)
+        if not r:
+            break
+        scene = bim.Scene(r.cells, channel=scene.channel, mean_velocity_mm_s=u_mean)
+        if prev is not None and abs(vx / prev[0] - 1) < 2e-3 and np.abs(m - prev[1]).max() < 0.02:
+            print(f"   steady after {t_ms:g} ms", flush=True)
+            break
+        prev = (vx, m)
     return r
+
+
+def load_settled(path):
+    """The settled cell saved by ``--settle --save path`` (shape in the cell frame,
+    stress-free state kept)."""
+    z = np.load(path)
+    t = z["triangles"]
+    return bim.Cell(bim.Shape(z["vertices"], t, name="settled"), membrane=bim.Membrane(),
+                    reference_shape=bim.Shape(z["reference"], t, name="reference"))
+
+
+def _pair_cells(cell, d):
+    """Two copies of ``cell`` on the duct axis with interior gap d (as pair_scene)."""
+    rear, front = cell.shape.axis_extent()
+    half = 0.5 * (d + front - rear)
+    shift = -0.5 * (front + rear)
+    c0 = cell.shape.centroid()
+    return [cell.at(c0 + (-half + shift, 0, 0)), cell.at(c0 + (half + shift, 0, 0))]
+
+
+def _period(sol, d, n_seeds=9):
+    """Median trapped-orbit period (s) of tracers on a line across the free pocket
+    (the set-up of bench_bim.fig4)."""
+    from ptv.analysis import orbit_periods, trapped_tracers
+
+    u0 = sol.cell_velocity_mm_s[0, 0]
+    c_um = np.pi * (3 * (3.0 + d / 2) - np.sqrt((3 * 3.0 + d / 2) * (3.0 + 3 * d / 2)))
+    duration = 3 * c_um / (0.12 * u0 * 1e3)
+    trail, lead = (c.shape.translated(c.position_um) for c in sol.scene.cells)
+    x_seed = 0.5 * (trail.axis_extent(2.5)[1] + lead.axis_extent(2.5)[0])
+    seeds = np.column_stack([np.full(n_seeds, x_seed), np.linspace(0.5, 4.5, n_seeds), np.zeros(n_seeds)])
+    tr = sol.trace(seeds, duration, zero_out_of_plane="z", n_samples=600)
+    trapped = trapped_tracers(tr, half_gap_um=d / 2 + 1.5, id="seed")
+    per = orbit_periods(tr, id="seed").merge(trapped[["particle", "trapped"]], on="particle")
+    ok = per[per.success & per.trapped]
+    return (float(ok.period_s.median()) if len(ok) else np.nan), len(ok)
+
+
+def pair(path, gaps=(10.0, 15.0, 20.0), relax_ms=1.0, u_mean=U_MEAN):
+    """A pair of copies of the settled cell (``--settle --save``) at each gap, settled
+    together for ``relax_ms`` and frozen: T(d) and v_t / v_RBC (fit_period_law, a = 3
+    um), beside the same shapes frozen rigid (bim.solve) in the same run."""
+    from ptv.analysis import fit_period_law
+
+    cell = load_settled(path)
+    duct = bim.Channel.rectangular(*DUCT)
+    print(f"## 4. settled croissant pair, u_mean = {u_mean:.3f} mm/s, joint relaxation {relax_ms} ms")
+    print("   d um  model     v_RBC mm/s   T ms  trapped   time s")
+    res = {"elastic": [], "rigid": []}
+    for d in gaps:
+        t0 = time.perf_counter()
+        r = bim.settle(bim.Scene(_pair_cells(cell, d), channel=duct, mean_velocity_mm_s=u_mean),
+                       duration_s=relax_ms * 1e-3)
+        if not r:
+            print(f"{d:7.1f}  elastic   settle failed: {r.reason}")
+            continue
+        sol = r.solution
+        T, n = _period(sol, d)
+        v = float(sol.cell_velocity_mm_s[:, 0].mean())
+        res["elastic"].append((d, v, T))
+        print(f"{d:7.1f}  elastic  {v:11.4f} {T * 1e3:7.2f} {n:5d}/9 {time.perf_counter() - t0:9.1f}", flush=True)
+        t0 = time.perf_counter()
+        rigid = [bim.Cell(c.shape, position_um=c.position_um) for c in r.cells]
+        sol = bim.solve(bim.Scene(rigid, channel=duct, mean_velocity_mm_s=u_mean))
+        T, n = _period(sol, d)
+        v = float(sol.cell_velocity_mm_s[:, 0].mean())
+        res["rigid"].append((d, v, T))
+        print(f"{d:7.1f}  rigid    {v:11.4f} {T * 1e3:7.2f} {n:5d}/9 {time.perf_counter() - t0:9.1f}", flush=True)
+    print("model     v_t mm/s  v_t/v_RBC")
+    for k, rows in res.items():
+        if len(rows) < 2:
+            continue
+        d, v, T = (np.array(x) for x in zip(*rows))
+        fit = fit_period_law(d, T, a_um=3.0)
+        vt = fit.v_t_mm_s if fit else np.nan
+        print(f"{k:8s} {vt:9.3f} {vt / v.mean():10.3f}   {'' if fit else fit.reason}")
+    return res
 
 
 if __name__ == "__main__":
@@ -112,6 +208,7 @@ if __name__ == "__main__":
     ap.add_argument("--shear", action="store_true")
     ap.add_argument("--speed", action="store_true")
     ap.add_argument("--settle", action="store_true")
+    ap.add_argument("--pair", default=None, metavar="NPZ", help="settled cell saved by --settle --save")
     ap.add_argument("--h", type=float, default=None, help="element size (um) of --speed / --settle")
     ap.add_argument("--save", default=None, help="--settle: save the settled cell (npz) here")
     a = ap.parse_args()
@@ -119,6 +216,8 @@ if __name__ == "__main__":
         shear()
     if a.speed:
         speed(**({} if a.h is None else {"h": a.h}))
+    if a.pair:
+        pair(a.pair)
     if a.settle:
         r = settle_one(**({} if a.h is None else {"h": a.h}))
         if a.save:

@@ -140,8 +140,8 @@ def test_red_cell_in_the_duct_first_steps():
     duct = bim.Channel.rectangular(12.0, 10.0)
     cell = bim.Cell(bim.biconcave(element_size_um=1.4), membrane=bim.Membrane())
     scene = bim.Scene([cell], channel=duct, mean_velocity_mm_s=1.0)
-    r = bim.settle(scene, duration_s=4 * 8e-6)
-    assert r and r.info["steps"] >= 4
+    r = bim.settle(scene, duration_s=4 * 8e-6, time_step_s=8e-6)
+    assert r and r.info["steps"] == 4
     h = r.history
     # Mirror symmetry of the duct and the cell: no lateral drift (round-off).
     assert np.abs(h[["y_um", "z_um"]].to_numpy()).max() < 1e-9
@@ -181,7 +181,9 @@ def test_extremes_converge_or_stop_with_a_reason(case):
         mem = bim.Membrane(shear_modulus_uN_m=1e4, area_modulus_uN_m=1e6)
         scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=1.0, shear_rate_1_s=50.0)
         r = bim.settle(scene, max_steps=10)
-        assert r.info["time_step_s"] < 1e-8
+        # Semi-implicit limit 2 / (0.5 G pi / (4 mu h) + bending) ~ 1e-7 s here (the
+        # explicit one, set by K_a = 1e6, would be ~1e-9 s).
+        assert r.info["time_step_s"] < 1e-6
     else:                        # 0.2 um from the duct wall, in Poiseuille flow
         mem = bim.Membrane(shear_modulus_uN_m=1.0, area_modulus_uN_m=3.0, bending_modulus_J=0.0)
         cell = bim.Cell(bim.sphere(2.0, element_size_um=1.0), position_um=(0.0, 3.8, 0.0), membrane=mem)

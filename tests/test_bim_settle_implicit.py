@@ -102,8 +102,9 @@ def test_semi_implicit_stable_at_its_limit_and_stops_cleanly_beyond(monkeypatch)
     assert dt_i > 50 * dt_e          # K_a = 100 G_s: the explicit limit is ~100x tighter
     with pytest.raises(InputError, match="stability limit"):
         bim.settle(scene, time_step_s=1.5 * dt_i, duration_s=10 * dt_i)
-    # Measured on this capsule: stable at 1, 2 and 4 x the limit (the energy falls
-    # 100-fold from 3.0 pN um), area change below 0.1 %; blow-up at 8 x.
+    # Measured on this capsule (W refactorised every 5 steps): stable at 1 and 2 x the
+    # limit (the energy falls 100-fold from 3.0 pN um in 25 steps), area change below
+    # 0.1 %; blow-up at 4 and 8 x.  10 x must stop cleanly.
     monkeypatch.setattr(E, "DT_SAFETY", 1.0)
     r = bim.settle(scene, max_steps=12)
     x = r.shapes[0].vertices

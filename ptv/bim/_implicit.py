@@ -61,6 +61,7 @@ this is ~1-2 ms at h ~ 1 um, far above the accuracy cap on the background shear
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 from numba import njit, prange
 
 from . import _elastic as E
@@ -68,6 +69,11 @@ from . import _kernels as K
 
 __all__ = ["membrane_matrix", "self_mobility", "ros2_step", "GAMMA", "stable_time_step"]
 
+#: Clamp the symmetrised mobility's few negative eigenvalues (module docstring).
+CLAMP_MOBILITY = True
+#: Steps between refactorisations of I - gamma dt W (a W-method stays second order
+#: with a lagged W; measured in docs/bim.md).
+REFACTOR_EVERY = 5
 #: ROS2's gamma (Verwer et al. 1999).
 GAMMA = 1.0 + 1.0 / np.sqrt(2.0)
 
@@ -180,9 +186,12 @@ def self_mobility(x, t, viscosity_mpa_s):
     for k in range(3):
         np.add.at(Bq, (rows, t[:, k]), 1.0 / Ai[t[:, k]])
         np.add.at(Bt, (t[:, k], rows), At / Ai[t[:, k]])
-    S4 = S.reshape(m, 3, m, 3)
-    Mob = np.einsum("it,tasb,sj->iajb", Bt, S4, Bq, optimize=True).reshape(3 * n, 3 * n)
-    return Mob / (8 * np.pi * viscosity_mpa_s)
+    # Sparse maps (no dense BLAS: OpenBLAS threads on a loaded 2-core machine made
+    # the dense products and eigh 50 x slower, measured).
+    I3 = scipy.sparse.identity(3, format="csr")
+    Mob = scipy.sparse.kron(scipy.sparse.csr_matrix(Bt), I3) @ S
+    Mob = (scipy.sparse.kron(scipy.sparse.csr_matrix(Bq), I3).T @ Mob.T).T
+    return np.asarray(Mob) / (8 * np.pi * viscosity_mpa_s)
 
 
 def stable_time_step(mechanics, vertices, viscosity_mpa_s):
@@ -201,20 +210,26 @@ def factorise(mechanics, xs, viscosity_mpa_s, dt):
     out = []
     for m, x in zip(mechanics, xs):
         Mob = self_mobility(x, m.triangles, viscosity_mpa_s)
-        w, v = np.linalg.eigh(0.5 * (Mob + Mob.T))
-        Mob = (v * np.maximum(w, 0.0)) @ v.T
-        W = -1e3 * Mob @ m.elastic_hessian(x, psd=True)
+        Mob = 0.5 * (Mob + Mob.T)
+        if CLAMP_MOBILITY:
+            w, v = np.linalg.eigh(Mob)
+            Mob = (v * np.maximum(w, 0.0)) @ v.T
+        H = m.elastic_hessian(x, psd=True, sparse=True)
+        W = -1e3 * np.asarray((H.T @ Mob.T).T)      # Mob @ H without a dense product
         A = np.eye(len(W)) - GAMMA * dt * W
         out.append(scipy.linalg.lu_factor(A, check_finite=False))
     return out
 
 
-def ros2_step(velocities, mechanics, xs, dt, viscosity_mpa_s, us=None):
+def ros2_step(velocities, mechanics, xs, dt, viscosity_mpa_s, us=None, lus=None):
     """One ROS2 step of length dt (s) from vertex sets ``xs`` (list of (n, 3) um).
 
     ``velocities(xs)`` returns the list of vertex velocities (mm/s); ``us`` its value
-    at ``xs`` if known.  Returns the new vertex sets (no volume correction)."""
-    lus = factorise(mechanics, xs, viscosity_mpa_s, dt)
+    at ``xs`` if known; ``lus`` the factors of :func:`factorise` (for this dt) to
+    reuse, None: factorised at ``xs``.  Returns the new vertex sets (no volume
+    correction)."""
+    if lus is None:
+        lus = factorise(mechanics, xs, viscosity_mpa_s, dt)
     if us is None:
         us = velocities(xs)
     k1 = [scipy.linalg.lu_solve(lu, 1e3 * u.ravel(), check_finite=False).reshape(-1, 3) for lu, u in zip(lus, us)]

@@ -89,18 +89,21 @@ class Membrane:
     Parameters
     ----------
     shear_modulus_uN_m : float
-        G_s (uN/m).  Default 5: the value of the BI simulations of the paper's group
-        (Guckenberger et al. 2018, Soft Matter 14, 2032), within the measured range
-        2.5-9 uN/m (Henon et al. 1999; Evans & Waugh 1977; Hochmuth & Waugh 1987).
+        G_s (uN/m).  Default 5, inside the published 2-10 uN/m (which differ mainly
+        by the constitutive law; with the Skalak law 2.4-2.75 uN/m fits
+        ektacytometry and optical tweezers: pmc.ncbi.nlm.nih.gov/articles/PMC3605755);
+        a boundary-integral RBC code uses 5.3 uN/m
+        (github.com/aligurbu/SpectralBoundaryIntegralMethod.m).  docs/bim.md.
     area_modulus_uN_m : float
         Area dilatation modulus K_a = G_s (1 + 2 C) (uN/m).  Default 100 G_s = 500
         (Skalak C = 49.5).  The real bilayer is nearly inextensible (K_a ~ 3e5 uN/m,
-        Evans & Waugh 1977); simulations use K_a / G_s ~ 50-200 so that the area
-        changes by well under 1 % while the explicit time step (see
-        :func:`ptv.bim.settle`) stays affordable; the time-step limit scales as 1/K_a.
+        Evans & Waugh 1977); simulations use K_a / G_s ~ 50-200 (the code above:
+        50) so that the area changes by under 1 %; the explicit step's limit scales
+        as 1/K_a, the semi-implicit step's (the default of :func:`ptv.bim.settle`)
+        does not.
     bending_modulus_J : float
-        Helfrich kappa (J).  Default 3e-19 (Guckenberger et al. 2018; measured
-        1.8e-19 J, Evans 1983, up to ~4e-19 J).
+        Helfrich kappa (J).  Default 3e-19 (the code above uses 2e-19 J; measured
+        values ~1.8-4e-19 J).
     viscosity_ratio : float
         Inner / outer viscosity.  Only 1 is implemented (a single layer); the
         physiological 5 (Wells & Schmid-Schoenbein 1969: 6 mPa s haemoglobin vs
@@ -324,7 +327,7 @@ class MembraneMechanics:
             np.add.at(f, self.triangles[:, k], -g[:, k])
         return f
 
-    def elastic_hessian(self, x, step=1e-6, psd=False):
+    def elastic_hessian(self, x, step=1e-6, psd=False, sparse=False):
         """Hessian d^2E/dx^2 (3n, 3n) of the shear + area energy (pN/um), row and
         column 3 i + d for vertex i, coordinate d.
 
@@ -338,7 +341,8 @@ class MembraneMechanics:
         the positive semi-definite cone (negative eigenvalues set to zero: the
         "projected Newton" Hessian of Teran, Sifakis, Irving & Fedkiw 2005): the
         exact Hessian of a membrane under compression is indefinite (its buckling
-        modes), and a time-step Jacobian with such modes can be singular."""
+        modes), and a time-step Jacobian with such modes can be singular.
+        ``sparse=True`` returns a scipy.sparse CSR matrix."""
         x = np.asarray(x, float)
         t = self.triangles
         p = x[t]
@@ -355,6 +359,12 @@ class MembraneMechanics:
             w, v = np.linalg.eigh(Ht)
             Ht = np.einsum("mik,mk,mjk->mij", v, np.maximum(w, 0.0), v)
         idx = (3 * t[:, :, None] + np.arange(3)[None, None, :]).reshape(len(t), 9)
+        if sparse:
+            import scipy.sparse
+
+            rows = np.broadcast_to(idx[:, :, None], Ht.shape).ravel()
+            cols = np.broadcast_to(idx[:, None, :], Ht.shape).ravel()
+            return scipy.sparse.coo_matrix((Ht.ravel(), (rows, cols)), shape=(3 * self.n, 3 * self.n)).tocsr()
         H = np.zeros((3 * self.n, 3 * self.n))
         np.add.at(H, (idx[:, :, None], idx[:, None, :]), Ht)
         return H

@@ -253,7 +253,9 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
     failed = False
     for step in range(1, n_steps + 1):
         if scheme == "semi-implicit":
-            new = IM.ros2_step(lambda y: flow.solve(y)[0], mechs, xs, dt, mu, us)
+            if (step - 1) % IM.REFACTOR_EVERY == 0:
+                lus = IM.factorise(mechs, xs, mu, dt)
+            new = IM.ros2_step(lambda y: flow.solve(y)[0], mechs, xs, dt, mu, us, lus)
         else:
             xp = [x + 1e3 * dt * u for x, u in zip(xs, us)]
             u2, *_ = flow.solve(xp)
