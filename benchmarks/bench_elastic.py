@@ -3,17 +3,24 @@
     python benchmarks/bench_elastic.py --shear    # capsule in simple shear
     python benchmarks/bench_elastic.py --speed    # explicit vs semi-implicit step, same run
     python benchmarks/bench_elastic.py --settle   # a red cell settled in the duct
-    python benchmarks/bench_elastic.py --pair     # a settled croissant pair: T(d), v_t / v_RBC
+    python benchmarks/bench_elastic.py --pair NPZ # a settled croissant pair: T(d), v_t / v_RBC
 
 1. A spherical Skalak capsule (C = 1, no bending, viscosity ratio 1) in simple shear:
    Taylor deformation D at gamma t = 2 on three meshes, against the small-deformation
    law D = 25/12 Ca (Barthes-Biesel & Rallison 1981) and against the finest mesh.
 2. Speed: a red cell (default Membrane) released on the axis of the 12 x 10 um duct,
-   0.5 ms with the explicit Heun step at its limit (the fine-step reference) and with
+   1 ms with the explicit Heun step at its limit (the fine-step reference) and with
    the semi-implicit ROS2 step at the default and at larger strain caps: time per
    simulated ms and the difference of the final shape and speed from the reference.
-3. Settle: the red cell until steady at v_RBC ~ 2.83 mm/s: v_RBC / u_mean, area and
-   volume drift, length / width / height and the rear dimple, time.
+3. Settle: the red cell in chunks of 2 ms at v_RBC ~ 2.83 mm/s (until steady or
+   ``--max-ms``): v_RBC / u_mean, area and volume drift, length / width / height and
+   the rear dimple, centroid y / z, time; ``--save`` keeps the settled cell.
+4. Pair: two copies of the saved cell (Cell.at) at gaps 10 and 20 um, settled together
+   for 1 ms and frozen: T(d) from tracers, v_t / v_RBC from fit_period_law, beside the
+   same shapes frozen rigid, in the same run.
+
+    python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
+    python benchmarks/bench_elastic.py --pair cell.npz
 """
 
 import argparse
@@ -74,7 +81,7 @@ def shape_metrics(shape):
     return ext[0], ext[1], ext[2], ext[0] - (front - rear)
 
 
-def speed(h=1.4, duration_ms=0.5, cfls=(0.05, 0.2, 0.5)):
+def speed(h=1.4, duration_ms=1.0, cfls=(0.05, 0.2, 0.5)):
     print(f"## 2. explicit vs semi-implicit: red cell in the {DUCT[0]:g} x {DUCT[1]:g} um duct, h = {h} um, "
           f"{duration_ms} ms, u_mean = {U_MEAN:.3f} mm/s")
     print("scheme          cap   steps   dt us   vx mm/s   vs ref    max |dx| um  area drift   time s   s / sim ms")
@@ -100,7 +107,8 @@ def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN):
     stress-free state kept), printing each; steady when, over the last chunk, v_RBC
     changed by < 0.2 % and each shape measure by < 0.02 um."""
     print(f"## 3. red cell settled in the duct, h = {h} um, u_mean = {u_mean:.3f} mm/s, chunks of {chunk_ms} ms")
-    print("  t ms  steps  v_RBC mm/s  v_RBC/u_mean  area drift  vol drift   L um   W um   H um  dimple um   time s")
+    print("  t ms  steps  v_RBC mm/s  v_RBC/u_mean  area drift  vol drift   L um   W um   H um  dimple um  "
+          "y, z um        time s")
     scene = _red_cell_scene(h, u_mean)
     t0 = time.perf_counter()
     t_ms, steps, prev, a0, v0 = 0.0, 0, None, None, None
@@ -115,7 +123,8 @@ def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN):
         vx = hh.vx_mm_s.iloc[-1]
         print(f"{t_ms:6.1f} {steps:6d} {vx:11.4f} {vx / u_mean:13.4f} {hh.area_um2.iloc[-1] / a0 - 1:+11.3%} "
               f"{hh.volume_um3.iloc[-1] / v0 - 1:+10.1e} {m[0]:6.2f} {m[1]:6.2f} {m[2]:6.2f} {m[3]:10.2f} "
-              f"{time.perf_counter() - t0:8.1f}   {'' if r else r.reason}", flush=True)
+              f"{hh.y_um.iloc[-1]:+6.3f} {hh.z_um.iloc[-1]:+6.3f} {time.perf_counter() - t0:8.1f}   "
+              f"{'' if r else r.reason}", flush=True)
         if not r:
             break
         scene = bim.Scene(r.cells, channel=scene.channel, mean_velocity_mm_s=u_mean)
@@ -162,7 +171,7 @@ def _period(sol, d, n_seeds=9):
     return (float(ok.period_s.median()) if len(ok) else np.nan), len(ok)
 
 
-def pair(path, gaps=(10.0, 15.0, 20.0), relax_ms=1.0, u_mean=U_MEAN):
+def pair(path, gaps=(10.0, 20.0), relax_ms=1.0, u_mean=U_MEAN):
     """A pair of copies of the settled cell (``--settle --save``) at each gap, settled
     together for ``relax_ms`` and frozen: T(d) and v_t / v_RBC (fit_period_law, a = 3
     um), beside the same shapes frozen rigid (bim.solve) in the same run."""
@@ -211,6 +220,7 @@ if __name__ == "__main__":
     ap.add_argument("--pair", default=None, metavar="NPZ", help="settled cell saved by --settle --save")
     ap.add_argument("--h", type=float, default=None, help="element size (um) of --speed / --settle")
     ap.add_argument("--save", default=None, help="--settle: save the settled cell (npz) here")
+    ap.add_argument("--max-ms", type=float, default=40.0, help="--settle: stop after this many ms")
     a = ap.parse_args()
     if a.shear:
         shear()
@@ -219,7 +229,7 @@ if __name__ == "__main__":
     if a.pair:
         pair(a.pair)
     if a.settle:
-        r = settle_one(**({} if a.h is None else {"h": a.h}))
+        r = settle_one(max_ms=a.max_ms, **({} if a.h is None else {"h": a.h}))
         if a.save:
             c = r.cells[0]
             np.savez(a.save, vertices=c.shape.vertices, triangles=c.shape.triangles,
