@@ -72,7 +72,8 @@ def test_ros2_is_second_order():
     # A stiff capsule (K_a = 100 G_s) relaxing at rest for 20 us with 2, 4 and 8 ROS2
     # steps against 64 steps: second order for any W (Verwer et al. 1999) means the
     # error falls 4x per halving once the step resolves the fastest relaxation;
-    # measured 3.1 then 3.5 (approaching 4 as the steps shrink to 2.5 us, below the
+    # measured 3.07 then 3.47 with W factorised once per run (3.1, 3.5 refactorised
+    # every step), approaching 4 as the steps shrink to 2.5 us (below the
     # explicit limit of 16 us).  A first-order method gives 2.  (With much larger
     # steps the stiff modes are damped rather than resolved and the ratio is ~2.3-2.8
     # at these step counts: still converging, not yet asymptotic.)
@@ -82,9 +83,12 @@ def test_ros2_is_second_order():
     vel = lambda xs: flow.solve(xs)[0]  # noqa: E731
 
     def run(n):
+        # W factorised once at the start (a lagged W: still second order, and what
+        # settle does between refactorisations).
+        lus = IM.factorise([m], x0, 1.0, 2e-5 / n)
         xs = x0
         for _ in range(n):
-            xs = IM.ros2_step(vel, [m], xs, 2e-5 / n, 1.0)
+            xs = IM.ros2_step(vel, [m], xs, 2e-5 / n, 1.0, lus=lus)
         return xs[0]
 
     ref = run(64)

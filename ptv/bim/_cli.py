@@ -28,7 +28,7 @@ Scene file (TOML; every table but ``cells``/``pair`` optional)::
     [settle]                  # scenes with elastic cells: ptv.bim.settle's options
     duration_s = 0.02         # omit: until steady
     max_steps = 20000
-    time_step_s = 1e-6        # omit: 0.8 x the explicit stability limit
+    time_step_s = 1e-6        # omit: 0.8 x the stability limit (docs/bim.md)
 
     [pair]                    # ... or two free copies with an interior gap
     shape = "croissant"

@@ -34,6 +34,8 @@ invariant under that translation, so S_ww is assembled and LU-factorised once.
 
 Time stepping and its stability limit
 -------------------------------------
+(The explicit scheme, ``settle(..., scheme="explicit")``; the default semi-implicit
+step and its limit are in :mod:`ptv.bim._implicit`.)
 Heun's method (explicit RK2, second order).  The linearised dynamics is
 dx/dt = -M H x with M the (symmetric positive) Stokes mobility and H the elastic
 Hessian, so the eigenvalues are real and negative; Heun, like Euler, is stable for

@@ -217,7 +217,7 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
         if not np.isfinite(dt) or dt <= 0:
             raise InputError("time_step_s must be a positive number")
         if dt > dt_max:
-            raise InputError(f"time_step_s={dt:.3g} s exceeds the explicit stability limit {dt_max:.3g} s "
+            raise InputError(f"time_step_s={dt:.3g} s exceeds the {scheme} scheme's stability limit {dt_max:.3g} s "
                              "(docs/bim.md, 'Elastic cells'): use a smaller step or None")
     else:
         dt = E.DT_SAFETY * dt_max
