@@ -102,10 +102,11 @@ def test_capsule_in_shear_taylor_deformation():
     # no bending, in simple shear at Ca = mu gamma a / G_s = 0.05.  Small-deformation
     # theory (Barthes-Biesel & Rallison 1981): D = 5/4 (2 + nu)/(1 + nu) Ca = 25/12 Ca
     # = 0.1042.  Measured at gamma t = 2 (D is steady from gamma t ~ 1.5 to 4 to 1e-3;
-    # benchmarks/bench_elastic.py): 0.1060 (92 vertices, this test), 0.1035 (162),
-    # 0.1023 (252), converging like h^2 to ~0.101, 3 % below the linear law (its O(Ca^2)
-    # nonlinear correction).  The test checks the linear law to 3 % (measured +1.7 %)
-    # and the 252-vertex run to 5 % (this coarse mesh's error, measured +3.6 %).
+    # benchmarks/bench_elastic.py): semi-implicit step (default) 0.1065 (92 vertices,
+    # this test), 0.1041 (162), 0.1026 (252); explicit 0.1060 / 0.1035 / 0.1023;
+    # converging like h^2 to ~0.101, 3 % below the linear law (its O(Ca^2) nonlinear
+    # correction).  The test checks the linear law to 3 % (measured +2.3 %) and the
+    # 252-vertex explicit run to 5 % (this coarse mesh's error, measured +4.1 %).
     a, G, mu, Ca = 1.0, 1.0, 1.0, 0.05
     gamma = Ca * G / (mu * a) * 1e3          # 1/s (mu G-units: 1 pN/um / 1 mPa s = 1 mm/s)
     s = bim.sphere(a, element_size_um=0.5)
