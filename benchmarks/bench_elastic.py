@@ -102,7 +102,7 @@ def speed(h=1.4, duration_ms=1.0, cfls=(0.05, 0.2, 0.5)):
               f"{dt / duration_ms:10.1f}   {r.reason}")
 
 
-def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN):
+def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN, start=None):
     """Settle in chunks of ``chunk_ms`` (each continues from the previous settled cell,
     stress-free state kept), printing each; steady when, over the last chunk, v_RBC
     changed by < 0.2 % and each shape measure by < 0.02 um."""
@@ -110,6 +110,8 @@ def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN):
     print("  t ms  steps  v_RBC mm/s  v_RBC/u_mean  area drift  vol drift   L um   W um   H um  dimple um  "
           "y, z um        time s")
     scene = _red_cell_scene(h, u_mean)
+    if start is not None:      # continue from a saved settled cell (times from its save)
+        scene = bim.Scene([load_settled(start)], channel=scene.channel, mean_velocity_mm_s=u_mean)
     t0 = time.perf_counter()
     t_ms, steps, prev, a0, v0 = 0.0, 0, None, None, None
     while t_ms < max_ms - 1e-9:
@@ -221,6 +223,7 @@ if __name__ == "__main__":
     ap.add_argument("--h", type=float, default=None, help="element size (um) of --speed / --settle")
     ap.add_argument("--save", default=None, help="--settle: save the settled cell (npz) here")
     ap.add_argument("--max-ms", type=float, default=40.0, help="--settle: stop after this many ms")
+    ap.add_argument("--start", default=None, metavar="NPZ", help="--settle: continue from a saved cell")
     a = ap.parse_args()
     if a.shear:
         shear()
@@ -229,7 +232,7 @@ if __name__ == "__main__":
     if a.pair:
         pair(a.pair)
     if a.settle:
-        r = settle_one(max_ms=a.max_ms, **({} if a.h is None else {"h": a.h}))
+        r = settle_one(max_ms=a.max_ms, start=a.start, **({} if a.h is None else {"h": a.h}))
         if a.save:
             c = r.cells[0]
             np.savez(a.save, vertices=c.shape.vertices, triangles=c.shape.triangles,
