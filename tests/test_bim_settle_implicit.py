@@ -129,3 +129,29 @@ def test_scheme_and_cap_input_errors():
         bim.settle(scene, max_steps=1, scheme="implicit")
     with pytest.raises(InputError, match="flow_cfl"):
         bim.settle(scene, max_steps=1, flow_cfl=0.0)
+
+
+def test_centroid_velocity_is_translation_invariant():
+    # A field with a net flux through the surface (u = U + eps x: int u.n dS = 3 eps V)
+    # must give the same centroid velocity wherever the cell is: the flux moves the
+    # centroid by nothing for a uniform dilation about it.  (The continuum form
+    # int x (u.n) dS / V without the centroid gave c x flux / V, 1.9 % of a red cell's
+    # speed after 45 um of travel.)
+    from ptv.bim._settle import _centroid_velocity
+
+    s = bim.biconcave(element_size_um=1.4)
+    t = np.array(s.triangles)
+    x0 = np.array(s.vertices) - s.centroid()
+    U = np.array([2.0, 0.1, -0.3])
+    rng = np.random.default_rng(3)
+    for shift in (0.0, 45.0, -300.0):
+        x = x0 + [shift, 1.0, 0.0]
+        c = E.second_moment(x, t)[0]
+        u = U + 1e-3 * (x - c)
+        # Linear fields are integrated exactly on the flat triangles: round-off.
+        np.testing.assert_allclose(_centroid_velocity(x, t, u), U, atol=1e-12)
+        # A rigid translation plus a random field: the same result at every shift.
+        v = U + 0.01 * rng.standard_normal(x.shape) if shift == 0.0 else v
+        if shift == 0.0:
+            ref = _centroid_velocity(x, t, v)
+        np.testing.assert_allclose(_centroid_velocity(x, t, v), ref, atol=1e-12)

@@ -101,8 +101,14 @@ class SettleResult:
 
 
 def _centroid_velocity(x, t, u):
-    """d/dt of the volume centroid: (1/V) int_S x (u . n) dS, exact for linear x and u."""
+    """d/dt of the volume centroid c: (1/V) int_S (x - c) (u . n) dS, exact for linear
+    x and u.  (The continuum form (1/V) int x (u . n) dS assumes int u . n dS = 0; the
+    discrete flux is small but not zero (the volume correction removes its effect on
+    the shape), and without the - c it entered as c x flux / V: 1.2e-3 mm/s per um of
+    travel for a red cell, 1.9 % after 45 um, measured.)"""
     p, N = E._triangle_normals(x, t)
+    c = E.second_moment(x, t)[0]
+    p = p - c
     w = u[t]
     # int phi_a phi_b dS = A (1 + delta_ab) / 12 on a flat triangle; N = 2 A n.
     un = np.einsum("mad,md->ma", w, N) * 0.5  # (u_a . n) A
