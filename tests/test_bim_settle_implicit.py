@@ -143,15 +143,14 @@ def test_centroid_velocity_is_translation_invariant():
     t = np.array(s.triangles)
     x0 = np.array(s.vertices) - s.centroid()
     U = np.array([2.0, 0.1, -0.3])
-    rng = np.random.default_rng(3)
+    v = U + 0.01 * np.random.default_rng(3).standard_normal(x0.shape)   # random, with a net flux
+    ref = _centroid_velocity(x0, t, v)
     for shift in (0.0, 45.0, -300.0):
         x = x0 + [shift, 1.0, 0.0]
         c = E.second_moment(x, t)[0]
         u = U + 1e-3 * (x - c)
         # Linear fields are integrated exactly on the flat triangles: round-off.
         np.testing.assert_allclose(_centroid_velocity(x, t, u), U, atol=1e-12)
-        # A rigid translation plus a random field: the same result at every shift.
-        v = U + 0.01 * rng.standard_normal(x.shape) if shift == 0.0 else v
-        if shift == 0.0:
-            ref = _centroid_velocity(x, t, v)
-        np.testing.assert_allclose(_centroid_velocity(x, t, v), ref, atol=1e-12)
+        # The random field: the same result at every shift (round-off of ~300 um
+        # coordinates: 1e-10).
+        np.testing.assert_allclose(_centroid_velocity(x, t, v), ref, atol=1e-10)
