@@ -1,29 +1,48 @@
 """Elastic cells (ptv.bim.settle): accuracy and time, each beside a finer run.
 
-    python benchmarks/bench_elastic.py            # both sections
-    python benchmarks/bench_elastic.py --shear    # capsule in simple shear only
-    python benchmarks/bench_elastic.py --duct     # red cell in the 12 x 10 um duct only
+    python benchmarks/bench_elastic.py --shear    # capsule in simple shear
+    python benchmarks/bench_elastic.py --speed    # explicit vs semi-implicit step, same run
+    python benchmarks/bench_elastic.py --settle   # a red cell settled in the duct
+    python benchmarks/bench_elastic.py --pair NPZ # a settled croissant pair: T(d), v_t / v_RBC
 
 1. A spherical Skalak capsule (C = 1, no bending, viscosity ratio 1) in simple shear:
-   Taylor deformation D at gamma t = 2 (steady to 1e-3 from gamma t ~ 1.5) on three
-   meshes, against the small-deformation law D = 25/12 Ca (Barthes-Biesel & Rallison
-   1981) and against the finest mesh.
-2. A red cell (biconcave rest shape, default Membrane) released on the axis of the
-   12 x 10 um duct, u_mean chosen so that it moves at about 2.83 mm/s, settled for
-   ``--duration`` ms at two resolutions: its velocity, area and volume drift, time.
+   Taylor deformation D at gamma t = 2 on three meshes, against the small-deformation
+   law D = 25/12 Ca (Barthes-Biesel & Rallison 1981) and against the finest mesh.
+2. Speed: a red cell (default Membrane) released on the axis of the 12 x 10 um duct,
+   1 ms with the explicit Heun step at its limit (the fine-step reference) and with
+   the semi-implicit ROS2 step at the default and at larger strain caps: time per
+   simulated ms and the difference of the final shape and speed from the reference.
+3. Settle: the red cell in chunks of 2 ms at v_RBC ~ 2.83 mm/s (until steady or
+   ``--max-ms``): v_RBC / u_mean, area and volume drift, length / width / height and
+   the rear dimple, centroid y / z, time; ``--save`` keeps the settled cell.
+4. Pair: two copies of the saved cell (Cell.at) at gaps 10 and 20 um, settled together
+   for 1 ms and frozen: T(d) from tracers, v_t / v_RBC from fit_period_law, beside the
+   same shapes frozen rigid, in the same run.
+
+    python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
+    python benchmarks/bench_elastic.py --pair cell.npz
 """
 
 import argparse
+import os
 import time
 
-import numpy as np
+# One BLAS thread: on the shared 2-core machine OpenBLAS's threads made a 486 x 486
+# eigh 50 x slower (14.5 s vs 0.3 s, measured); the heavy kernels are numba's.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from ptv import bim
-from ptv.bim import _elastic as E
+import numpy as np  # noqa: E402
+
+from ptv import bim  # noqa: E402
+from ptv.bim import _elastic as E  # noqa: E402
+
+DUCT = (12.0, 10.0)
+#: u_mean for v_RBC ~ 2.83 mm/s (a settling red cell moves at ~1.60 u_mean, measured).
+U_MEAN = 2.83 / 1.60
 
 
-def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0):
-    print("## 1. spherical Skalak capsule (C = 1) in simple shear, D at gamma t = %.1f" % gamma_t)
+def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0, scheme="semi-implicit"):
+    print(f"## 1. spherical Skalak capsule (C = 1) in simple shear, D at gamma t = {gamma_t:.1f}, {scheme}")
     print(" Ca  vertices  steps      D   D/(25/12 Ca)-1  vs finest   area drift   time s")
     for Ca in Ca_list:
         res = []
@@ -34,7 +53,7 @@ def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0):
             mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0)
             scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=mu, shear_rate_1_s=gamma)
             t0 = time.perf_counter()
-            r = bim.settle(scene, duration_s=gamma_t / gamma)
+            r = bim.settle(scene, duration_s=gamma_t / gamma, scheme=scheme)
             dt = time.perf_counter() - t0
             D = E.taylor_deformation(r.shapes[0].vertices, r.shapes[0].triangles) if r else np.nan
             h_ = r.history
@@ -45,35 +64,176 @@ def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0):
                   f"{da:+11.2%} {dt:8.1f}")
 
 
-def duct(sizes=(1.2, 0.9), duration_ms=5.0, v_rbc=2.83):
-    print(f"## 2. red cell in the 12 x 10 um duct, default Membrane, {duration_ms} ms, v_RBC ~ {v_rbc} mm/s")
-    print("  h um  vertices  wall  steps    dt us   vx mm/s  area drift  vol drift  vs finer   time s")
+def _red_cell_scene(h, u_mean=U_MEAN):
+    c = bim.Cell(bim.biconcave(element_size_um=h), membrane=bim.Membrane())
+    return bim.Scene([c], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=u_mean)
+
+
+def shape_metrics(shape):
+    """Length (x), width (y), height (z) extents and the rear dimple (um): the
+    length minus the thickness on the axis through the centroid (0 for a convex
+    cell; a croissant's or parachute's rear concavity)."""
+    v = np.asarray(shape.vertices)
+    cen = E.second_moment(v, shape.triangles)[0]
+    ext = np.ptp(v, axis=0)
+    s = bim.Shape(v - cen * [0, 1, 1], shape.triangles)
+    rear, front = s.axis_extent()
+    return ext[0], ext[1], ext[2], ext[0] - (front - rear)
+
+
+def speed(h=1.4, duration_ms=1.0, cfls=(0.05, 0.2, 0.5)):
+    print(f"## 2. explicit vs semi-implicit: red cell in the {DUCT[0]:g} x {DUCT[1]:g} um duct, h = {h} um, "
+          f"{duration_ms} ms, u_mean = {U_MEAN:.3f} mm/s")
+    print("scheme          cap   steps   dt us   vx mm/s   vs ref    max |dx| um  area drift   time s   s / sim ms")
+    runs = [("explicit", None)] + [("semi-implicit", c) for c in cfls]
     out = []
-    for h in sizes:
-        c = bim.Cell(bim.biconcave(element_size_um=h), membrane=bim.Membrane())
-        # A rigid biconcave disc moves at about 1.6 u_mean on the duct axis.
-        scene = bim.Scene([c], channel=bim.Channel.rectangular(12, 10), mean_velocity_mm_s=v_rbc / 1.6)
+    for scheme, cfl in runs:
         t0 = time.perf_counter()
-        r = bim.settle(scene, duration_s=duration_ms * 1e-3)
-        dt = time.perf_counter() - t0
+        r = bim.settle(_red_cell_scene(h), duration_s=duration_ms * 1e-3, scheme=scheme, flow_cfl=cfl)
+        out.append((scheme, cfl, r, time.perf_counter() - t0))
+    ref = out[0][2]
+    xr = ref.shapes[0].vertices
+    for scheme, cfl, r, dt in out:
         hh = r.history
-        out.append((h, sum(r.info["vertices"]), r.info["wall_elements"], r.info["steps"], r.info["time_step_s"],
-                    hh.vx_mm_s.iloc[-1], hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1,
-                    hh.volume_um3.iloc[-1] / hh.volume_um3.iloc[0] - 1, dt, r))
-    vref = out[-1][5]
-    for h, nv, nw, steps, tstep, vx, da, dv, dt, r in out:
-        print(f"{h:6.2f} {nv:9d} {nw:5d} {steps:6d} {tstep * 1e6:8.2f} {vx:9.4f} {da:+11.3%} {dv:+10.1e} "
-              f"{vx / vref - 1:+9.2%} {dt:8.1f}   {r.reason}")
+        dx = np.abs(r.shapes[0].vertices - xr).max()
+        print(f"{scheme:14s} {cfl or 0:5.2f} {r.info['steps']:6d} {r.info['time_step_s'] * 1e6:7.2f} "
+              f"{hh.vx_mm_s.iloc[-1]:9.4f} {hh.vx_mm_s.iloc[-1] / ref.history.vx_mm_s.iloc[-1] - 1:+8.2%} "
+              f"{dx:12.4f} {hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1:+11.3%} {dt:8.1f} "
+              f"{dt / duration_ms:10.1f}   {r.reason}")
+
+
+def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN, start=None):
+    """Settle in chunks of ``chunk_ms`` (each continues from the previous settled cell,
+    stress-free state kept), printing each; steady when, over the last chunk, v_RBC
+    changed by < 0.2 % and each shape measure by < 0.02 um."""
+    print(f"## 3. red cell settled in the duct, h = {h} um, u_mean = {u_mean:.3f} mm/s, chunks of {chunk_ms} ms")
+    print("  t ms  steps  v_RBC mm/s  v_RBC/u_mean  area drift  vol drift   L um   W um   H um  dimple um  "
+          "y, z um        time s")
+    scene = _red_cell_scene(h, u_mean)
+    if start is not None:      # continue from a saved settled cell (times from its save)
+        scene = bim.Scene([load_settled(start)], channel=scene.channel, mean_velocity_mm_s=u_mean)
+    t0 = time.perf_counter()
+    t_ms, steps, prev, a0, v0 = 0.0, 0, None, None, None
+    while t_ms < max_ms - 1e-9:
+        r = bim.settle(scene, duration_s=chunk_ms * 1e-3, flow_cfl=cfl)
+        hh = r.history
+        if a0 is None:
+            a0, v0 = hh.area_um2.iloc[0], hh.volume_um3.iloc[0]
+        t_ms += chunk_ms
+        steps += r.info["steps"]
+        m = np.array(shape_metrics(r.shapes[0]))
+        vx = hh.vx_mm_s.iloc[-1]
+        print(f"{t_ms:6.1f} {steps:6d} {vx:11.4f} {vx / u_mean:13.4f} {hh.area_um2.iloc[-1] / a0 - 1:+11.3%} "
+              f"{hh.volume_um3.iloc[-1] / v0 - 1:+10.1e} {m[0]:6.2f} {m[1]:6.2f} {m[2]:6.2f} {m[3]:10.2f} "
+              f"{hh.y_um.iloc[-1]:+6.3f} {hh.z_um.iloc[-1]:+6.3f} {time.perf_counter() - t0:8.1f}   "
+              f"{'' if r else r.reason}", flush=True)
+        if not r:
+            break
+        scene = bim.Scene(r.cells, channel=scene.channel, mean_velocity_mm_s=u_mean)
+        if prev is not None and abs(vx / prev[0] - 1) < 2e-3 and np.abs(m - prev[1]).max() < 0.02:
+            print(f"   steady after {t_ms:g} ms", flush=True)
+            break
+        prev = (vx, m)
+    return r
+
+
+def load_settled(path):
+    """The settled cell saved by ``--settle --save path`` (shape in the cell frame,
+    stress-free state kept)."""
+    z = np.load(path)
+    t = z["triangles"]
+    return bim.Cell(bim.Shape(z["vertices"], t, name="settled"), membrane=bim.Membrane(),
+                    reference_shape=bim.Shape(z["reference"], t, name="reference"))
+
+
+def _pair_cells(cell, d):
+    """Two copies of ``cell`` on the duct axis with interior gap d (as pair_scene)."""
+    rear, front = cell.shape.axis_extent()
+    half = 0.5 * (d + front - rear)
+    shift = -0.5 * (front + rear)
+    c0 = cell.shape.centroid()
+    return [cell.at(c0 + (-half + shift, 0, 0)), cell.at(c0 + (half + shift, 0, 0))]
+
+
+def _period(sol, d, n_seeds=9):
+    """Median trapped-orbit period (s) of tracers on a line across the free pocket
+    (the set-up of bench_bim.fig4)."""
+    from ptv.analysis import orbit_periods, trapped_tracers
+
+    u0 = sol.cell_velocity_mm_s[0, 0]
+    c_um = np.pi * (3 * (3.0 + d / 2) - np.sqrt((3 * 3.0 + d / 2) * (3.0 + 3 * d / 2)))
+    duration = 3 * c_um / (0.12 * u0 * 1e3)
+    trail, lead = (c.shape.translated(c.position_um) for c in sol.scene.cells)
+    x_seed = 0.5 * (trail.axis_extent(2.5)[1] + lead.axis_extent(2.5)[0])
+    seeds = np.column_stack([np.full(n_seeds, x_seed), np.linspace(0.5, 4.5, n_seeds), np.zeros(n_seeds)])
+    tr = sol.trace(seeds, duration, zero_out_of_plane="z", n_samples=600)
+    trapped = trapped_tracers(tr, half_gap_um=d / 2 + 1.5, id="seed")
+    per = orbit_periods(tr, id="seed").merge(trapped[["particle", "trapped"]], on="particle")
+    ok = per[per.success & per.trapped]
+    return (float(ok.period_s.median()) if len(ok) else np.nan), len(ok)
+
+
+def pair(path, gaps=(10.0, 20.0), relax_ms=1.0, u_mean=U_MEAN):
+    """A pair of copies of the settled cell (``--settle --save``) at each gap, settled
+    together for ``relax_ms`` and frozen: T(d) and v_t / v_RBC (fit_period_law, a = 3
+    um), beside the same shapes frozen rigid (bim.solve) in the same run."""
+    from ptv.analysis import fit_period_law
+
+    cell = load_settled(path)
+    duct = bim.Channel.rectangular(*DUCT)
+    print(f"## 4. settled croissant pair, u_mean = {u_mean:.3f} mm/s, joint relaxation {relax_ms} ms")
+    print("   d um  model     v_RBC mm/s   T ms  trapped   time s")
+    res = {"elastic": [], "rigid": []}
+    for d in gaps:
+        t0 = time.perf_counter()
+        r = bim.settle(bim.Scene(_pair_cells(cell, d), channel=duct, mean_velocity_mm_s=u_mean),
+                       duration_s=relax_ms * 1e-3)
+        if not r:
+            print(f"{d:7.1f}  elastic   settle failed: {r.reason}")
+            continue
+        sol = r.solution
+        T, n = _period(sol, d)
+        v = float(sol.cell_velocity_mm_s[:, 0].mean())
+        res["elastic"].append((d, v, T))
+        print(f"{d:7.1f}  elastic  {v:11.4f} {T * 1e3:7.2f} {n:5d}/9 {time.perf_counter() - t0:9.1f}", flush=True)
+        t0 = time.perf_counter()
+        rigid = [bim.Cell(c.shape, position_um=c.position_um) for c in r.cells]
+        sol = bim.solve(bim.Scene(rigid, channel=duct, mean_velocity_mm_s=u_mean))
+        T, n = _period(sol, d)
+        v = float(sol.cell_velocity_mm_s[:, 0].mean())
+        res["rigid"].append((d, v, T))
+        print(f"{d:7.1f}  rigid    {v:11.4f} {T * 1e3:7.2f} {n:5d}/9 {time.perf_counter() - t0:9.1f}", flush=True)
+    print("model     v_t mm/s  v_t/v_RBC")
+    for k, rows in res.items():
+        if len(rows) < 2:
+            continue
+        d, v, T = (np.array(x) for x in zip(*rows))
+        fit = fit_period_law(d, T, a_um=3.0)
+        vt = fit.v_t_mm_s if fit else np.nan
+        print(f"{k:8s} {vt:9.3f} {vt / v.mean():10.3f}   {'' if fit else fit.reason}")
+    return res
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--shear", action="store_true")
-    ap.add_argument("--duct", action="store_true")
-    ap.add_argument("--duration", type=float, default=5.0, help="duct settle, ms")
+    ap.add_argument("--speed", action="store_true")
+    ap.add_argument("--settle", action="store_true")
+    ap.add_argument("--pair", default=None, metavar="NPZ", help="settled cell saved by --settle --save")
+    ap.add_argument("--h", type=float, default=None, help="element size (um) of --speed / --settle")
+    ap.add_argument("--save", default=None, help="--settle: save the settled cell (npz) here")
+    ap.add_argument("--max-ms", type=float, default=40.0, help="--settle: stop after this many ms")
+    ap.add_argument("--start", default=None, metavar="NPZ", help="--settle: continue from a saved cell")
     a = ap.parse_args()
-    both = not (a.shear or a.duct)
-    if a.shear or both:
+    if a.shear:
         shear()
-    if a.duct or both:
-        duct(duration_ms=a.duration)
+    if a.speed:
+        speed(**({} if a.h is None else {"h": a.h}))
+    if a.pair:
+        pair(a.pair)
+    if a.settle:
+        r = settle_one(max_ms=a.max_ms, start=a.start, **({} if a.h is None else {"h": a.h}))
+        if a.save:
+            c = r.cells[0]
+            np.savez(a.save, vertices=c.shape.vertices, triangles=c.shape.triangles,
+                     reference=c.reference_shape.vertices, history=r.history.to_numpy())

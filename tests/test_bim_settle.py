@@ -48,8 +48,8 @@ def test_time_step_beyond_the_stability_limit_is_refused():
     m = E.make_mechanics(cell.shape, cell.reference_shape, cell.membrane)
     dt = E.stable_time_step(m, cell.shape.vertices, 1.0)
     with pytest.raises(InputError, match="stability limit"):
-        bim.settle(scene, time_step_s=1.5 * dt, duration_s=10 * dt)
-    r = bim.settle(scene, time_step_s=0.9 * dt, duration_s=2.5 * 0.9 * dt)
+        bim.settle(scene, time_step_s=1.5 * dt, duration_s=10 * dt, scheme="explicit")
+    r = bim.settle(scene, time_step_s=0.9 * dt, duration_s=2.5 * 0.9 * dt, scheme="explicit")
     assert r and r.info["steps"] == 3
 
 
@@ -59,11 +59,11 @@ def test_stable_at_the_limit_and_stops_cleanly_beyond(monkeypatch):
     cell, _ = _perturbed_capsule()
     scene = bim.Scene([cell], viscosity_mpa_s=1.0)
     monkeypatch.setattr(E, "DT_SAFETY", 1.0)
-    r = bim.settle(scene, max_steps=25)
+    r = bim.settle(scene, max_steps=25, scheme="explicit")
     assert np.all(np.isfinite(r.shapes[0].vertices))
     assert abs(r.history.area_um2.iloc[-1] / r.history.area_um2.iloc[0] - 1) < 0.01
     monkeypatch.setattr(E, "DT_SAFETY", 4.0)   # 8 x the old formula: far beyond
-    r = bim.settle(scene, max_steps=25)
+    r = bim.settle(scene, max_steps=25, scheme="explicit")
     assert not r
     assert "area" in r.reason or "non-finite" in r.reason
     assert np.all(np.isfinite(r.shapes[0].vertices))
@@ -102,10 +102,11 @@ def test_capsule_in_shear_taylor_deformation():
     # no bending, in simple shear at Ca = mu gamma a / G_s = 0.05.  Small-deformation
     # theory (Barthes-Biesel & Rallison 1981): D = 5/4 (2 + nu)/(1 + nu) Ca = 25/12 Ca
     # = 0.1042.  Measured at gamma t = 2 (D is steady from gamma t ~ 1.5 to 4 to 1e-3;
-    # benchmarks/bench_elastic.py): 0.1060 (92 vertices, this test), 0.1035 (162),
-    # 0.1023 (252), converging like h^2 to ~0.101, 3 % below the linear law (its O(Ca^2)
-    # nonlinear correction).  The test checks the linear law to 3 % (measured +1.7 %)
-    # and the 252-vertex run to 5 % (this coarse mesh's error, measured +3.6 %).
+    # benchmarks/bench_elastic.py): semi-implicit step (default) 0.1065 (92 vertices,
+    # this test), 0.1041 (162), 0.1026 (252); explicit 0.1060 / 0.1035 / 0.1023;
+    # converging like h^2 to ~0.101, 3 % below the linear law (its O(Ca^2) nonlinear
+    # correction).  The test checks the linear law to 3 % (measured +2.3 %) and the
+    # 252-vertex explicit run to 5 % (this coarse mesh's error, measured +4.1 %).
     a, G, mu, Ca = 1.0, 1.0, 1.0, 0.05
     gamma = Ca * G / (mu * a) * 1e3          # 1/s (mu G-units: 1 pN/um / 1 mPa s = 1 mm/s)
     s = bim.sphere(a, element_size_um=0.5)
@@ -140,8 +141,8 @@ def test_red_cell_in_the_duct_first_steps():
     duct = bim.Channel.rectangular(12.0, 10.0)
     cell = bim.Cell(bim.biconcave(element_size_um=1.4), membrane=bim.Membrane())
     scene = bim.Scene([cell], channel=duct, mean_velocity_mm_s=1.0)
-    r = bim.settle(scene, duration_s=4 * 8e-6)
-    assert r and r.info["steps"] >= 4
+    r = bim.settle(scene, duration_s=4 * 8e-6, time_step_s=8e-6)
+    assert r and r.info["steps"] == 4
     h = r.history
     # Mirror symmetry of the duct and the cell: no lateral drift (round-off).
     assert np.abs(h[["y_um", "z_um"]].to_numpy()).max() < 1e-9
@@ -181,7 +182,9 @@ def test_extremes_converge_or_stop_with_a_reason(case):
         mem = bim.Membrane(shear_modulus_uN_m=1e4, area_modulus_uN_m=1e6)
         scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=1.0, shear_rate_1_s=50.0)
         r = bim.settle(scene, max_steps=10)
-        assert r.info["time_step_s"] < 1e-8
+        # Semi-implicit limit 2 / (0.5 G pi / (4 mu h) + bending) ~ 1e-7 s here (the
+        # explicit one, set by K_a = 1e6, would be ~1e-9 s).
+        assert r.info["time_step_s"] < 1e-6
     else:                        # 0.2 um from the duct wall, in Poiseuille flow
         mem = bim.Membrane(shear_modulus_uN_m=1.0, area_modulus_uN_m=3.0, bending_modulus_J=0.0)
         cell = bim.Cell(bim.sphere(2.0, element_size_um=1.0), position_um=(0.0, 3.8, 0.0), membrane=mem)
