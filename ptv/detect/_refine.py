@@ -443,6 +443,7 @@ def _split_kernel(win, wt, x, y, A, b, s, ptr, nbr, cy, cx, sign, gain, offset, 
     winv = np.zeros((w, w))
     ex, ey = np.empty(w), np.empty(w)
     t1, t2, t3, t4 = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
+    E = np.zeros((w, w))  # E[k]: the unit spot's pixel integrals along one axis, centre u[k]
     for i in range(n):
         T_out[i] = 0.0
         px_out[i] = 0
@@ -469,6 +470,10 @@ def _split_kernel(win, wt, x, y, A, b, s, ptr, nbr, cy, cx, sign, gain, offset, 
             continue  # the one-spot model explains the window: nothing to split
         # score test for one more spot at each integer pixel p of the window (not too
         # close to the fitted one): T(p) = sum E_p R / var / sqrt(sum E_p^2 / var)
+        # (one axis profile per integer centre, for both axes: the same values the scan
+        # computed per trial position, (w - 2)^2 times two of them)
+        for k in range(1, w - 1):
+            _erf_parts(u, u[k], s[i], E[k], t1, t2)
         best = 0.0
         for pa in range(1, w - 1):
             for pc in range(1, w - 1):
@@ -476,13 +481,11 @@ def _split_kernel(win, wt, x, y, A, b, s, ptr, nbr, cy, cx, sign, gain, offset, 
                 dy = u[pa] - y[i]
                 if dx * dx + dy * dy < min_d * min_d:
                     continue
-                _erf_parts(u, u[pc], s[i], ex, t1, t2)
-                _erf_parts(u, u[pa], s[i], ey, t3, t4)
                 num = 0.0
                 den = 0.0
                 for a in range(w):
                     for c in range(w):
-                        e = ey[a] * ex[c]
+                        e = E[pa, a] * E[pc, c]
                         num += e * wr[a, c]
                         den += e * e * winv[a, c]
                 if den <= 0.0:
