@@ -160,7 +160,8 @@ def _noise_from(a, level_px):
     kept = a[a <= cut]
     frac = kept.size / a.size  # ties of integer data can keep more than 75 %
     var = 0.5 * float(np.mean(kept.astype(np.float64) ** 2)) / _trimmed_factor(frac) if kept.size else 0.0
-    level = float(np.median(level_px))
+    # (np.median's value by one partition; integers: the middle two averaged in double)
+    level = float(_median_of(level_px if level_px.dtype.kind == "f" else level_px.astype(np.float64)))
     if level < 2.0:  # dim counts: the median of 0s and 1s says little; the mean is fine
         level = float(np.mean(level_px))
     return var, level
@@ -191,8 +192,11 @@ def _noise_model_of(imgs, masks, noise, gain, offset, read_noise):
     if noise == "gaussian" and read_noise is not None:
         return 0.0, 0.0, max(float(read_noise) ** 2, 1e-12), "gaussian"
     est = [_pixel_noise(img, m) for img, m in zip(imgs, masks)]
-    var = float(np.median([e[0] for e in est]))
-    level = float(np.median([e[1] for e in est]))
+    if len(est) == 1:  # one frame: its own estimates (np.median of one value)
+        var, level = float(est[0][0]), float(est[0][1])
+    else:
+        var = float(np.median([e[0] for e in est]))
+        level = float(np.median([e[1] for e in est]))
     if noise == "gaussian":
         return 0.0, 0.0, max(var, 1e-12), "gaussian"
     # auto: counts if the image is integer-valued photon counts (variance = mean)
@@ -211,7 +215,7 @@ def _noise_model_of(imgs, masks, noise, gain, offset, read_noise):
         # by under 10 %: still not counts
         est = [_pixel_noise_away(img, m, level) for img, m in zip(imgs, masks)]
         est = [e for e in est if e is not None]
-        if est and 0.75 < float(np.median(est)) / level < 1.33:
+        if est and 0.75 < (float(est[0]) if len(est) == 1 else float(np.median(est))) / level < 1.33:
             return 1.0, 0.0, 0.0, "poisson"
     return 0.0, 0.0, max(var, 1e-12), "gaussian"
 
@@ -780,7 +784,7 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     # windows there is no "typical" window and none is assumed
     _, _, _, chi = split_scan(win, wt, params, pairs, p.cy, p.cx, gate=np.inf, check=check, **kw)
     good = chi[np.isfinite(chi)]
-    disp = max(1.0, float(np.median(good))) if len(good) >= 5 else 1.0
+    disp = max(1.0, float(_median_of(good))) if len(good) >= 5 else 1.0
     _split.last_dispersion = disp
     if disp > _MAX_SPLIT_DISPERSION:
         # the Gaussian model does not describe a typical spot of this frame (real
@@ -1014,7 +1018,7 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
             fit_sigma=True, max_iter=max_iter, r=r, pairs=pairs)
         s_fit = params[:, 4]
         good = ok & (s_fit > 0.31) & (s_fit < 2.9 * r)
-        sig = float(np.median(s_fit[good])) if good.sum() >= 3 else sigma_guess
+        sig = float(_median_of(s_fit[good])) if good.sum() >= 3 else sigma_guess
         redo = ~(good & (s_fit > sig / 1.5) & (s_fit < sig * 1.5))
         if good.sum() < 3:
             redo[:] = True
