@@ -56,6 +56,27 @@ trackpy; now "poisson": RMSE 1.009x, recall 1.000, ep/err 0.992, 1.3x trackpy pe
 (3x) is not met: the Poisson path (Anscombe, the split scan and its refit of every window)
 costs ~11 ms per dense frame.
 
+Profiled (issue 15, 23 December; ms per dense frame on the loaded machine, before -> after):
+the first fit (sigma free, 217 windows, 2.3 steps + the covariance pass each) 2.3-2.9 ->
+unchanged; the split's chi-square pass 0.35-0.8 -> unchanged; its scan over every window
+0.7 -> 0.15 (only the ~5 windows the gate opens for, each axis profile computed once); the
+split's refit of all 217 windows 1.5 -> 0.13 (only the new spots, their parents, the
+windows touching theirs and the failed fits; the rest keep their estimates, so a spot's
+result no longer depends on a split elsewhere in the frame); neighbour pairs found once per
+frame, not twice; the noise model's medians by one partition 0.9 -> 0.55. Outputs on the
+sparse frames bit-identical (no split happens there). Old (7f75171) and new, one run each
+after the other, 20 frames, best of 2 (ratios to trackpy measured in the same run):
+
+    method                          old x trackpy  new x trackpy  RMSE/bound old -> new
+    ptv mle (defaults, per frame)        1.38           1.81        1.009 -> 1.010
+    ptv mle noise='poisson'              1.55           2.02        1.009 -> 1.010
+    ptv locate_many (defaults)           1.73           2.21        1.009 -> 1.009
+    sparse (40 frames): mle per frame    7.02 / 6.32    7.67 / 7.24 (bright / dark), identical outputs
+
+The 3x goal is still not met: what is left (~5 ms per frame against trackpy's ~9) is the
+first fit (45 %, 3.35 Fisher evaluations of a 5-parameter model per window), the filter and
+peaks (18 %), the noise model (10 %) and the chi-square pass (7 %).
+
 Run:  /work/venv/bin/python benchmarks/bench_detect.py --dense [--frames 20 --repeats 2]
 """
 
