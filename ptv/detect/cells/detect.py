@@ -384,6 +384,7 @@ def _faint_cells(contrast, sig_c, mode, comps, thr_sigma, inside, min_area_px, w
     thr = np.float32(thr_sigma / (2.0 * math.sqrt(math.pi) * _COARSE_PX))
     core = cv2.erode(inside.view(np.uint8), _CORE, borderType=cv2.BORDER_REPLICATE).view(bool) if inside is not None \
         else _all_true(zc.shape)
+    core.flags.writeable = False  # read-only as the fine look's masks: one compiled _threshold
     m2 = work.get("mask2", zc.shape, np.uint8)
     _threshold(zc, thr, core, m2)
     words = m2.view(np.uint64) if m2.shape[1] % 8 == 0 and m2.flags.c_contiguous else _NO_WORDS
