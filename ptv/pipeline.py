@@ -717,6 +717,13 @@ class _CellStage:
     min_travel_um = 2.0
     min_speed_mm_s = 0.2
     min_area_ratio = 0.6
+    # with the walls out of view (cells looked for over the whole frame on the motion's
+    # word alone) a cell must be advected through the view: followed over at least this
+    # many frames and as far as its own size (the 1 um beads of tests/data/bulk-water.mov,
+    # diffusing, gave a "cell" of 5 frames linked across bead clusters, 38 um apart)
+    out_of_view = False
+    out_of_view_min_frames = 20
+    out_of_view_min_travel_um = 6.0
 
     def __init__(self, video, acq, walls=None):
         from ptv.detect import estimate_background, find_walls, motion_map
@@ -754,12 +761,18 @@ class _CellStage:
         # dirt, and no cell detection runs (the scene is tracers only)
         self.active = plausible
         if not plausible and self.motion is not None and self.motion.blob_frames:
-            if _walls_out_of_view(self.motion):
+            # the walls can be out of view only if the frame is no taller than the channel
+            # is wide (a frame 168 um tall of beads diffusing on a slide is no view inside
+            # a 12 um channel, however its blobs move)
+            height_um = self.bg.shape[0] * acq.um_per_px
+            fits = height_um <= 1.15 * (acq.channel_width_um or 12.0)
+            if fits and _walls_out_of_view(self.motion):
                 # the frame is inside the channel (things move over its whole height) and
                 # cell-sized dark blobs move in most frames: the cells are detected over
                 # the whole frame, its middle row taken for the channel axis (nose, rear
                 # and the mirror symmetry of the shape class are measured about it)
                 self.active = True
+                self.out_of_view = True
                 self.warnings.append(f"no channel walls in view: {self.walls_reason}; cells detected over the "
                                      f"whole frame (cell-sized dark blobs move in {self.motion.blob_frames} of "
                                      f"{self.motion.n_frames} sampled frames), the middle row taken for the "
@@ -884,6 +897,9 @@ class _CellStage:
         moving = (speed >= self.min_speed_mm_s) & (speed > 5 * good["v_stderr_mm_s"].to_numpy())
         blobs = int(np.count_nonzero(area_um2 >= 0.5 * self.min_area_um2))  # cell-sized, if small
         keep = (area_um2 >= self.min_area_um2) & (travel_um >= self.min_travel_um) & moving
+        if self.out_of_view:
+            span = (good["last_frame"] - good["first_frame"]).to_numpy() + 1
+            keep &= (span >= self.out_of_view_min_frames) & (travel_um >= self.out_of_view_min_travel_um)
         # The red cells of one video are alike in size (their volumes spread by ~13 %,
         # a croissant's and a slipper's outlines by less than 1.4x): a moving blob under
         # 0.6 of the largest one's area (on its complete frames) is no cell (the defocus
