@@ -939,13 +939,13 @@ class _CellStage:
                 # the rear surface of a croissant is the bottom of its dimple, inside the
                 # outline; where it does not show (a dark rim only, no body contrast; a
                 # compressed video's smoothing), d_RBC ends at the outline: a lower bound.
-                # The rear surface lies between the rear outline and the nose, behind the
-                # cup's front wall (~1 um thick on the axis): the gap is at most the cell's
-                # axial length less 1 um larger
+                # The rear surface lies between the rear outline and the nose: the gap is at
+                # most the cell's axial length larger (not less the cup's front wall: on
+                # ptv.bim's croissant the dimple's bottom is 2.3 um inside a 3.1 um length)
                 d = self.gap_um()
                 length = float(row["length_um"].iloc[0])
                 if d is not None and math.isfinite(length):
-                    hi = d + max(length - 1.0, 0.0)
+                    hi = d + length
                     self.warnings.append(
                         f"d_rbc_um {d:.2f} um ends at the outline of the leading croissant: its rear surface (the "
                         "bottom of its dimple) is not seen in this look; the true gap lies between "
