@@ -18,25 +18,27 @@ pair sample_videos/cluster.avi) are written once; then, in this one run:
 
 Usage: ``python benchmarks/bench_batch.py [--videos 8] [--frames 120]``.
 
-Measured (December 2026, the 2-core machine shared with six other jobs, load average
-~9.5 during the run; this session's processes, the single one and the two workers
-alike, share one fair-share slice of the CPU with the other jobs on it):
+Measured on 23 December 2026, on this 2-core machine quiet (load 0.6-1.3), before and
+after three changes (workers' OpenCV pool sized to their threads; the largest inputs
+submitted first; the campaign writers' imports done while the workers run):
 
-- rerun of an unchanged campaign: met, 0.22 s against 79.5 s for the first run (0.3 %;
-  0.2-0.5 % in four runs): the client hashes the inputs and reads the provenance, no
-  cluster is started;
-- memory per worker: met within 13 %, 461-463 MB peak RSS per worker against 411 MB
-  for the single-video process (the Dask worker's own imports and comms); the videos
-  are analysed one at a time in each, so it does not grow with the campaign;
-- 2 workers within 10 % of sum(single) / 2: NOT shown on this machine.  The campaign
-  took 75.6 s (plus 3.9 s to start the cluster and 40.9 s to warm its two workers up)
-  against 75.2 s for the eight videos one after the other: the tasks' own durations
-  inside the workers sum to 145.8 s, twice the single ones, i.e. the two workers ran
-  at the single process's total CPU (the fair share the contended machine gave), so
-  the scheduling overhead cannot be told apart from the contention here.  To be
-  measured on a quiet machine.  (An earlier version of this script timed the single
-  videos without writing their outputs and figures, which a task does; the
-  comparison is now like for like.)
+                                       before    after
+    single videos, sum (s)              28.49    33.06
+    campaign, cluster running (s)       18.45    20.13
+      against sum / 2                 +29.5 %  +21.8 %   (goal <= +10 %: NOT met)
+    tasks inside the workers, sum     +12.4 %  +13.6 %   against the single videos
+    rerun, all cached                   2.9 %    2.8 %   of the first run (goal < 5 %: met)
+    peak RSS, worker / single       475 / 441  480 / 429 MB (+8-12 %: the Dask worker itself)
+
+(The single-video times differ between the two runs: the code after also has the
+detector and cell-stage changes of issue 15.)  Where the +21.8 % goes: +13.6 % is the
+tasks themselves running slower two at a time than one at a time on this 2-vCPU
+virtual machine (the single process uses one core: its CPU time equals its wall
+time; two processes share the L3 cache and memory bandwidth, and the scheduler, the
+nannies and the client add their own work), and the remaining ~7 % is the tail (8
+tasks of 3.4-6.6 s on 2 workers) and writing the campaign's files.  So the scheduling
+overhead proper is about 7 %; the goal, read as stated, is not met on this machine.
+The first measurement under load (December 2026, load ~9.5) is in the git history.
 """
 
 import argparse

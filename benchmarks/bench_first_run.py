@@ -17,30 +17,39 @@ and the job's own ``timings_s`` from summary.json (compile, detect, link, analys
 total).  On a shared machine, wall clock grows with the other jobs' load while CPU
 time does not; both are shown, with the load average.
 
-What is met and what is not (December 2026, this 2-core machine shared with six
-other jobs: load average 15-20, so wall clock is 5-7x a quiet machine's; one run):
+What is met and what is not (23 December 2026, this 2-core machine quiet, load 1.1-1.4;
+"before": the code of af56ec9 run from a copy with PYTHONPATH, **from a directory
+other than the repository's**, or ``python -c`` imports the checkout in the current
+directory; before and after alternated, two runs each):
 
-    variant     wall s   CPU s  compile  detect   link analysis   total  load
-    up-front     496.4    90.6    436.9     8.1    1.6     10.2   461.3  15.4
-    lazy         746.9    84.7      0.0   356.2  144.1    107.3   651.3  19.6
-    warm          99.5    13.2      0.0     8.7    1.6     10.8    34.2  17.1
+    variant     wall s   CPU s  compile  detect   link analysis  view   total  load
+    before       29.9    49.0     21.2     0.9    0.1      0.9   0.1    24.4   1.2
+    after        24.6    38.2     15.7     1.0    0.2      1.0   0.1    19.2   1.3
+    before       33.7    53.8     23.7     1.4    0.1      0.9   0.1    28.1   1.4
+    after        25.5    41.2     16.9     0.9    0.2      0.8   0.1    20.2   1.4
+    lazy         36.4    36.6      0.0    17.5    4.4      5.2   0.1    30.2   1.1
+    warm          7.6     7.9      0.0     0.8    0.1      0.8   0.1     2.6   1.0
 
-- Compiling up front in two workers cut the job's time by 1.41x against the lazy
-  compilation at a similar load (461 s against 651 s; CPU 91 s against 85 s: the
-  same work, plus ~6 s of callees compiled in both workers).  Scaled to the issue's
-  quiet-machine figure (49 s lazy) that is ~35 s: the goal of <= 15 s for a first run
-  is NOT met.  Where the rest goes (numba's timers, ``llvm_lock`` per kernel): 25
-  kernels, ~2/3 numba's typing and lowering, ~1/3 LLVM; the largest are
-  track._link._run (23 %), analysis._sigmoid._fit_scaled (19 %), detect.cells.axial._axis_edges
-  (14 %), _big_components, _refine._mle_kernel, _link._components.  Two of them
-  compiled twice (_start_kernel, _mle_kernel: 'A' and 'C' id arrays), now once.
-  error_model="numpy" does not make them cheaper (measured on _fit_scaled: 13.9 s
-  against 14.4 s CPU).  What would: fewer, smaller kernels on the cold path, or a
-  compiled extension built at install time (not with a plain editable install).
-- Warm (<= 3 s): not measurable here at this load (34 s of job time, 13 s CPU for
-  the whole process with its imports, figures and report); the stages after the
-  compilation are unchanged by this work except the co-moving view for the figures
-  (``view_s``, 0.6 s at load ~10, reading 150 frames).
+- First run (goal <= 15 s of job time): 19.2-20.2 s, NOT met; 0.72-0.79x the time
+  before (compile 15.7-16.9 s against 21.2-23.7 s).  The main job's kernels compiled
+  one after the other in one process (``numba.core.event`` timers): 35.3 s of CPU
+  before, 26.5 s after.  What went: numba's shape-error path (the str/unicode
+  machinery, ~3 s per process) pulled in by array slice copies inside kernels
+  (``a[:n] = b[:n]``, ``p_in[:] = p``: now element loops); one specialisation per
+  literal constant argument of an inner njit call (``f(x, 1)`` and ``f(x, -1)``,
+  ``True``/``False`` flags, a ``nact = 0`` reaching a call: ``_nb_outer_edge``,
+  ``_nb_rim_shift``, ``_pairs``, ``_predict``, ``_projected``, ``_first_at_least``
+  each compiled twice; now ``np.int64(...)``/``np.bool_(...)``); a stable
+  ``np.argsort(kind="mergesort")`` of a few peaks (1.5 s; now an insertion sort).
+  Results bit-identical (tests/test_cells_kernels.py, the sigmoid and linker tests).
+  What is left: the bodies of _fit_scaled/_polish (4.3 s), _mle_kernel (4.4 s),
+  _axis_edges (4.4 s), _run (3.2 s), _big_components (2.7 s); LLVM's optimisation
+  level does not matter (NUMBA_OPT=1: -3 %).  The 15 s need either smaller kernels
+  on the cold path or code compiled at install time.
+- Warm (goal <= 3 s): 2.6 s of job time (7.6 s for the whole process with its
+  imports, figures and report): met.
+- Up-front compilation in two workers against lazy compilation in the stages:
+  19.2-20.2 s against 30.2 s.
 
 Usage: python benchmarks/bench_first_run.py [--repeats N] [--variants up-front,lazy,warm]
 """
