@@ -84,6 +84,18 @@ precision: baseline 0.935 (0.916) -> 0.965 (0.946), 0.998 -> 0.998; walls-step-b
 0.999; cells-halo 0.762 -> 0.834, 0.989 -> 0.998; tracers-rings 0.883 -> 0.940, 0.999
 -> 0.999 (``--cases baseline,walls-step-bright,saturated,cells-halo,tracers-rings``,
 247-259 s each).
+
+The full run on the merged code of 23 December 2026 (tracers, cells and orbit work of
+that day; 30 cases, 759 s at load ~4): goals met in walls 30/30, polarity 30/30,
+cells 29/30, d_RBC 26/30, recall 26/30, link recall 30/30, precision 28/30, period
+28/30; every goal in 24/30 (2/30 on 18 December).  The six that miss: h264-crf23
+(2/2 cells but d_RBC -2.53 um, with a warning giving the range it lies in; recall
+0.75, link precision 0.30: block artefacts detected as tracers; period -50.8 % from
+partial orbits, noted as such: the worst row), cells-rim (d_RBC -2.41 um, the range
+warning), cells-halo (d_RBC -0.82 um: the dimple found 3.6 px too deep; recall 0.83),
+tracers-rings (recall 0.93, link precision 0.944), rings+mjpeg (recall 0.937),
+fluorescence (0/2 cells: the cells darken a background of ~7 counts by ~7 %, and no
+warning says that no cells were found).
 """
 
 import argparse
