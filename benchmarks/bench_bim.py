@@ -176,6 +176,31 @@ def table_trace(d=10.0, spacings=(0.2, 0.1), n_seeds=9):
 
 
 
+def trapped_orbit_period(sol, d, n_seeds=9):
+    """Median trapped-orbit period (s) and the number of trapped orbits, of ``n_seeds``
+    tracers on a line across the free pocket of a pair at interior gap ``d`` (um), kept
+    in the central plane (z = 0, the paper's streamlines), traced for three turns of the
+    largest orbit at v_t ~ 0.12 v_RBC.
+
+    The seed line is across the middle of the free pocket (at y = 2.5 um the leading
+    cell's rim reaches back beyond its on-axis rear), as the paper's "vertical line
+    between the two cells".  Periods from ptv.analysis.orbit_periods.
+    """
+    from ptv.analysis import orbit_periods, trapped_tracers
+
+    u0 = sol.cell_velocity_mm_s[0, 0]
+    c_um = np.pi * (3 * (3.0 + d / 2) - np.sqrt((3 * 3.0 + d / 2) * (3.0 + 3 * d / 2)))
+    duration = 3 * c_um / (0.12 * u0 * 1e3)
+    trail, lead = (c.shape.translated(c.position_um) for c in sol.scene.cells)
+    x_seed = 0.5 * (trail.axis_extent(2.5)[1] + lead.axis_extent(2.5)[0])
+    seeds = np.column_stack([np.full(n_seeds, x_seed), np.linspace(0.5, 4.5, n_seeds), np.zeros(n_seeds)])
+    tr = sol.trace(seeds, duration, zero_out_of_plane="z", n_samples=600)
+    trapped = trapped_tracers(tr, half_gap_um=d / 2 + 1.5, id="seed")
+    per = orbit_periods(tr, id="seed").merge(trapped[["particle", "trapped"]], on="particle")
+    ok = per[per.success & per.trapped]
+    return (float(ok.period_s.median()) if len(ok) else np.nan), len(ok)
+
+
 def fig4(gaps=(5.0, 10.0, 15.0, 20.0, 25.0, 30.0), v_rbc=(2.2, 4.7, 8.6), n_seeds=9, element_size_um=None):
     """The paper's Fig. 4 set-up: two free croissants in the 12 x 10 duct.
 
@@ -186,7 +211,7 @@ def fig4(gaps=(5.0, 10.0, 15.0, 20.0, 25.0, 30.0), v_rbc=(2.2, 4.7, 8.6), n_seed
     in the driving: T scales as 1 / v_RBC and v_t / v_RBC is the same at every speed,
     so one solve per gap serves all three speeds.
     """
-    from ptv.analysis import fit_period_law, orbit_periods, trapped_tracers
+    from ptv.analysis import fit_period_law
 
     shape = bim.croissant()
     rows = []
@@ -194,24 +219,10 @@ def fig4(gaps=(5.0, 10.0, 15.0, 20.0, 25.0, 30.0), v_rbc=(2.2, 4.7, 8.6), n_seed
         t = time.perf_counter()
         sol = bim.solve(bim.pair_scene(shape, d, mean_velocity_mm_s=1.0), element_size_um=element_size_um)
         u0 = sol.cell_velocity_mm_s[0, 0]
-        c_um = np.pi * (3 * (3.0 + d / 2) - np.sqrt((3 * 3.0 + d / 2) * (3.0 + 3 * d / 2)))
-        duration = 3 * c_um / (0.12 * u0 * 1e3)
-        # Seed line across the middle of the free pocket (at y = 2.5 um the leading
-        # cell's rim reaches back beyond its on-axis rear), as the paper's "vertical line
-        # between the two cells".
-        trail, lead = (c.shape.translated(c.position_um) for c in sol.scene.cells)
-        x_seed = 0.5 * (trail.axis_extent(2.5)[1] + lead.axis_extent(2.5)[0])
-        seeds = np.column_stack([np.full(n_seeds, x_seed), np.linspace(0.5, 4.5, n_seeds), np.zeros(n_seeds)])
-        tr = sol.trace(seeds, duration, zero_out_of_plane="z", n_samples=600)
-        trapped = trapped_tracers(tr, half_gap_um=d / 2 + 1.5, id="seed")
-        per = orbit_periods(tr, id="seed").merge(trapped[["particle", "trapped"]], on="particle")
-        amp = tr.groupby("seed").y_um.agg(np.ptp).rename("y_span_um")
-        per = per.merge(amp, left_on="particle", right_index=True)
-        ok = per[per.success & per.trapped]
-        T = float(ok.period_s.median()) if len(ok) else np.nan
-        rows.append((d, u0, T, len(ok), time.perf_counter() - t))
+        T, n_ok = trapped_orbit_period(sol, d, n_seeds)
+        rows.append((d, u0, T, n_ok, time.perf_counter() - t))
         print(f"d = {d:5.1f} um: U = {u0:.4f} u_mean, median trapped-orbit T = {T * 1e3:8.2f} ms "
-              f"(at u_mean = 1 mm/s), {len(ok)}/{n_seeds} trapped orbits, {rows[-1][-1]:.0f} s", flush=True)
+              f"(at u_mean = 1 mm/s), {n_ok}/{n_seeds} trapped orbits, {rows[-1][-1]:.0f} s", flush=True)
     d = np.array([r[0] for r in rows])
     u0 = np.array([r[1] for r in rows])
     T1 = np.array([r[2] for r in rows])

@@ -156,21 +156,10 @@ def _pair_cells(cell, d):
 
 
 def _period(sol, d, n_seeds=9):
-    """Median trapped-orbit period (s) of tracers on a line across the free pocket
-    (the set-up of bench_bim.fig4)."""
-    from ptv.analysis import orbit_periods, trapped_tracers
+    """Median trapped-orbit period (s) and count (the set-up of bench_bim.fig4)."""
+    from bench_bim import trapped_orbit_period
 
-    u0 = sol.cell_velocity_mm_s[0, 0]
-    c_um = np.pi * (3 * (3.0 + d / 2) - np.sqrt((3 * 3.0 + d / 2) * (3.0 + 3 * d / 2)))
-    duration = 3 * c_um / (0.12 * u0 * 1e3)
-    trail, lead = (c.shape.translated(c.position_um) for c in sol.scene.cells)
-    x_seed = 0.5 * (trail.axis_extent(2.5)[1] + lead.axis_extent(2.5)[0])
-    seeds = np.column_stack([np.full(n_seeds, x_seed), np.linspace(0.5, 4.5, n_seeds), np.zeros(n_seeds)])
-    tr = sol.trace(seeds, duration, zero_out_of_plane="z", n_samples=600)
-    trapped = trapped_tracers(tr, half_gap_um=d / 2 + 1.5, id="seed")
-    per = orbit_periods(tr, id="seed").merge(trapped[["particle", "trapped"]], on="particle")
-    ok = per[per.success & per.trapped]
-    return (float(ok.period_s.median()) if len(ok) else np.nan), len(ok)
+    return trapped_orbit_period(sol, d, n_seeds)
 
 
 def pair(path, gaps=(10.0, 20.0), relax_ms=1.0, u_mean=U_MEAN):
