@@ -192,11 +192,8 @@ def _noise_model_of(imgs, masks, noise, gain, offset, read_noise):
     if noise == "gaussian" and read_noise is not None:
         return 0.0, 0.0, max(float(read_noise) ** 2, 1e-12), "gaussian"
     est = [_pixel_noise(img, m) for img, m in zip(imgs, masks)]
-    if len(est) == 1:  # one frame: its own estimates (np.median of one value)
-        var, level = float(est[0][0]), float(est[0][1])
-    else:
-        var = float(np.median([e[0] for e in est]))
-        level = float(np.median([e[1] for e in est]))
+    var = float(_median_of(np.array([e[0] for e in est], float)))  # np.median's values
+    level = float(_median_of(np.array([e[1] for e in est], float)))
     if noise == "gaussian":
         return 0.0, 0.0, max(var, 1e-12), "gaussian"
     # auto: counts if the image is integer-valued photon counts (variance = mean)
@@ -215,7 +212,7 @@ def _noise_model_of(imgs, masks, noise, gain, offset, read_noise):
         # by under 10 %: still not counts
         est = [_pixel_noise_away(img, m, level) for img, m in zip(imgs, masks)]
         est = [e for e in est if e is not None]
-        if est and 0.75 < (float(est[0]) if len(est) == 1 else float(np.median(est))) / level < 1.33:
+        if est and 0.75 < float(_median_of(np.array(est, float))) / level < 1.33:
             return 1.0, 0.0, 0.0, "poisson"
     return 0.0, 0.0, max(var, 1e-12), "gaussian"
 
