@@ -204,9 +204,10 @@ class _CellStage:
             walls.um_per_px_from_width is None or abs(walls.um_per_px_from_width / um - 1) <= 0.15)))
 
     def walls_summary(self, n_cols, flow_direction):
-        """``walls_px`` of summary.json, in the video's own columns (x = 0 its first column)."""
+        """``walls_px`` of summary.json, in the video's own columns (x = 0 its first column;
+        for a channel running down the image, the walls' columns at row 0)."""
         walls = self.walls if self.walls is not None else self.found
-        if walls and flow_direction == "-x":
+        if walls and flow_direction in ("-x", "-y"):
             walls = walls.mirrored(n_cols)
         out = walls.summary()
         if self.walls is None and walls:  # found, but not taken
@@ -239,7 +240,8 @@ class _CellStage:
         det = [f.loc[keep & (f["frame"].to_numpy() == k), ["x", "y"]] for f, keep in parts]
         det = pd.concat(det, ignore_index=True) if det else pd.DataFrame(columns=["x", "y"])
         return {"image": self.background, "walls": self.walls, "labels": labels, "detections": det,
-                "frame": k, "mirrored": self.acq.flow_direction == "-x"}
+                "frame": k, "mirrored": self.acq.flow_direction in ("-x", "-y"),
+                "transposed": self.acq.flow_direction in ("+y", "-y")}
 
     def segment(self, start, block):
         """Segment the cells of a block: its cell detections, detection masks and near-label images.

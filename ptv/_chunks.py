@@ -177,11 +177,21 @@ def _release_free_memory():
         _TRIM(0)
 
 
-class _Mirrored:
-    """A video whose frames are mirrored left-right (for flow towards -x), read lazily."""
+class _Oriented:
+    """A video seen with the channel along x and the flow towards +x, read lazily.
 
-    def __init__(self, video):
+    ``flow_direction`` (DESIGN: x along the channel, positive downstream) says how the
+    frames as stored are turned: "-x" mirrored left-right; "+y" (a channel running
+    down the image) transposed, so that the rows become the columns; "-y" transposed,
+    then mirrored.  x columns then count from the video's right edge ("-x"), along
+    its rows from the top ("+y") or from the bottom ("-y").
+    """
+
+    def __init__(self, video, flow_direction):
         self._video = video
+        self.flow_direction = flow_direction
+        self._transpose = flow_direction in ("+y", "-y")
+        self._mirror = flow_direction in ("-x", "-y")
 
     def __getattr__(self, name):
         return getattr(self._video, name)
@@ -189,10 +199,23 @@ class _Mirrored:
     def __len__(self):
         return len(self._video)
 
+    @property
+    def frame_shape(self):
+        shape = tuple(self._video.frame_shape)
+        return shape[1::-1] + shape[2:] if self._transpose else shape
+
+    def _turn(self, a):
+        a = np.asarray(a)
+        if self._transpose:
+            a = np.swapaxes(a, -1, -2)
+        if self._mirror:
+            a = a[..., ::-1]
+        return np.ascontiguousarray(a)
+
     def __getitem__(self, key):
         out = self._video[key]
-        return _Mirrored(out) if hasattr(out, "iter_chunks") else np.ascontiguousarray(out[:, ::-1])
+        return _Oriented(out, self.flow_direction) if hasattr(out, "iter_chunks") else self._turn(out)
 
     def iter_chunks(self, size=64, start=0, stop=None):
         for first, block in self._video.iter_chunks(size, start, stop):
-            yield first, np.ascontiguousarray(block[:, :, ::-1])
+            yield first, self._turn(block)

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from ptv._cell_stage import _CellStage, _accepted_labels, _cell_prior, _empty_cells, _motion, _off_cell_parts
-from ptv._chunks import (_ChunkWork, _Mirrored, _install_work, _n_processes, _release_free_memory, _run_chunk,
+from ptv._chunks import (_ChunkWork, _install_work, _Oriented, _n_processes, _release_free_memory, _run_chunk,
                          _with_previous)
 from ptv._pool import ordered_map
 from ptv._progress import progress
@@ -179,10 +179,13 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     from ptv._compile import ensure_compiled
 
     compile_s = ensure_compiled()  # the first run's step "compiling kernels (first run only)"
-    if acq.flow_direction == "-x":
-        # mirror the frames once, so that every stage sees the cells move towards +x
-        # (DESIGN: x positive downstream); x columns then count from the right edge
-        video = _Mirrored(video)
+    stored_shape = tuple(video.frame_shape)
+    if acq.flow_direction != "+x":
+        # turn the frames once, so that every stage sees the channel along x and the
+        # cells move towards +x (DESIGN: x positive downstream): mirrored for "-x" (x
+        # columns then count from the right edge), transposed for a channel running
+        # down the image ("+y"; "-y" transposed and mirrored)
+        video = _Oriented(video, acq.flow_direction)
     notes = [direction_note] if direction_note else []
     timings = {"compile_s": compile_s}
 
@@ -334,7 +337,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "n_orbits_used": n_orbits_used,
         "period_note": period_note,
         "video": str(video.path) if video.path else None,
-        "frame_shape": list(video.frame_shape),
+        "frame_shape": list(stored_shape),
         "polarity": polarity,
         "noise": _noise_summary(camera, opts),
         "diameter_px": float(diameter),
@@ -432,8 +435,9 @@ def _seen_direction(video, acq):
 
     A video whose acquisition (argument, sidecar or manifest) does not say
     ``flow_direction`` is looked at (:func:`ptv.detect._direction.flow_direction`):
-    when things clearly move towards -x it is analysed mirrored, as with
-    ``flow_direction = "-x"``, and a note says so. Undecided (nothing moving, beads
+    when things clearly move towards -x, or along the image's columns (a channel
+    filmed upright), it is analysed mirrored or transposed, as with that
+    ``flow_direction``, and a note says so. Undecided (nothing moving, beads
     diffusing): "+x", the default, as before.
     """
     import dataclasses
@@ -443,23 +447,32 @@ def _seen_direction(video, acq):
     if acq.sources.get("flow_direction", "default") != "default":
         return acq, None
     seen = flow_direction(video)
-    if seen.direction != "-x":
+    if seen.direction in (None, "+x"):
         return acq, None
     sources = {**acq.sources, "flow_direction": "video"}
-    note = (f"flow_direction -x (right to left) seen in the video ({seen.n_minus} of {seen.n_pairs} frame pairs "
-            "shift that way, {seen.n_plus} the other): analysed mirrored; set flow_direction in the sidecar to override")
-    return dataclasses.replace(acq, flow_direction="-x", sources=sources), note
+    label, how = {"-x": ("right to left", "mirrored"),
+                  "+y": ("a channel running down the image, flow towards the bottom", "transposed"),
+                  "-y": ("a channel running down the image, flow towards the top", "transposed and mirrored"),
+                  }[seen.direction]
+    way, other = (seen.n_minus, seen.n_plus) if seen.direction[0] == "-" else (seen.n_plus, seen.n_minus)
+    note = (f"flow_direction {seen.direction} ({label}) seen in the video ({way} of {seen.n_pairs} frame pairs "
+            f"shift that way, {other} the other): analysed {how}; set flow_direction in the sidecar to override")
+    return dataclasses.replace(acq, flow_direction=seen.direction, sources=sources), note
 
 
 def _given_walls(walls, acq, frame_shape):
     """The user's walls (argument, else the acquisition's walls_px) checked, in the
-    pipeline's columns (mirrored for flow towards -x), or None."""
+    pipeline's columns (mirrored for flow towards -x; for a channel running down the
+    image, ``[left, right]`` columns at row 0 of the video as stored), or None."""
     from ptv.detect import user_walls
 
     given = walls if walls is not None else acq.walls_px
     if given is None:
         return None
-    out = user_walls(given, frame_shape, um_per_px=acq.um_per_px, channel_width_um=acq.channel_width_um)
-    return out.mirrored(frame_shape[1]) if acq.flow_direction == "-x" else out
+    shape = tuple(frame_shape)
+    if acq.flow_direction in ("+y", "-y"):
+        shape = shape[1::-1]  # the transposed frame: columns at row 0 are its rows at column 0
+    out = user_walls(given, shape, um_per_px=acq.um_per_px, channel_width_um=acq.channel_width_um)
+    return out.mirrored(shape[1]) if acq.flow_direction in ("-x", "-y") else out
 
 

@@ -18,16 +18,17 @@ def _axes(ax, figsize=(7, 3)):
     return ax
 
 
-def _figsize(width_um, height_um, *, width_in=7.5, extra_in=(0.0, 1.0), max_height_in=5.0):
+def _figsize(width_um, height_um, *, width_in=7.5, extra_in=(0.0, 1.0), max_height_in=5.0, min_width_in=2.5):
     """A figure size whose data area keeps the aspect of ``width_um x height_um`` (plus room
     for labels and a colour bar, ``extra_in`` = (width, height) in inches); a tall map is
-    made narrower rather than taller than ``max_height_in``."""
+    made narrower rather than taller than ``max_height_in``, but not narrower than
+    ``min_width_in`` (room for the tick labels of a strip standing upright)."""
     aspect = max(height_um, 1e-9) / max(width_um, 1e-9)
     w = width_in - extra_in[0]
     h = w * aspect + extra_in[1]
     if h > max_height_in:
         w = (max_height_in - extra_in[1]) / aspect
-        return (float(w + extra_in[0]), float(max_height_in))
+        return (float(max(w + extra_in[0], min_width_in)), float(max_height_in))
     return (width_in, float(max(h, 1.8)))
 
 
@@ -285,7 +286,8 @@ def cell_positions(cells, *, fps=None, x="x", t="frame", id="cell", ax=None):
     return ax
 
 
-def background(image, *, walls=None, labels=None, detections=None, frame=None, mirrored=False, ax=None):
+def background(image, *, walls=None, labels=None, detections=None, frame=None, mirrored=False, transposed=False,
+               ax=None):
     """What ptv found in the background: the image, the channel walls and mask, one
     frame's cell outlines and tracer detections (``figures/background.png``).
 
@@ -304,6 +306,9 @@ def background(image, *, walls=None, labels=None, detections=None, frame=None, m
         The frame's index, for the title.
     mirrored : bool
         The pipeline saw the video mirrored left-right (flow towards -x): said in the title.
+    transposed : bool
+        The pipeline saw the video transposed (a channel running down the image, rows
+        as x): said in the title.
 
     Pixel (0, 0) is at the top left; equal aspect.
     """
@@ -328,8 +333,11 @@ def background(image, *, walls=None, labels=None, detections=None, frame=None, m
         ax.scatter(detections["x"], detections["y"], s=14, facecolors="none", edgecolors="tab:red", lw=0.6)
     if frame is not None:
         title += f"; cells and tracers of frame {frame}"
-    if mirrored:
-        title += " (mirrored: flow towards -x)"
+    turned = [w for w, on in (("transposed: the channel runs down the video", transposed),
+                                ("mirrored: flow towards -x" if not transposed else "mirrored: flow towards the top",
+                                 mirrored)) if on]
+    if turned:
+        title += " (" + "; ".join(turned) + ")"
     ax.set_title(title, fontsize=8)
     ax.set_xlim(-0.5, n - 0.5)
     ax.set_ylim(m - 0.5, -0.5)

@@ -80,3 +80,68 @@ def test_a_given_direction_is_not_second_guessed(tmp_path):
         given = video.acquisition.replace(flow_direction="+x")
         acq, note = _seen_direction(video, given)
         assert acq.flow_direction == "+x" and note is None
+
+
+def test_a_channel_running_down_the_image(foreign):
+    """Filmed upright: the rows' profiles shift, the columns' do not (beyond noise)."""
+    down = np.ascontiguousarray(foreign.transpose(0, 2, 1))
+    up = np.ascontiguousarray(down[:, ::-1])
+    seen_down, seen_up = flow_direction(down), flow_direction(up)
+    assert seen_down.direction == "+y" and seen_down.n_plus >= 0.9 * seen_down.n_pairs
+    assert seen_up.direction == "-y" and seen_up.n_minus >= 0.9 * seen_up.n_pairs
+    # a channel tilted by 3 degrees still runs along x: its cells also move across, by
+    # tan(3 deg) = 0.05 of their shift along it, far under the factor 2 that decides
+    from scipy.ndimage import rotate
+
+    tilted = rotate(foreign.astype(np.float32), 3.0, axes=(2, 1), reshape=False, order=1, mode="nearest")
+    assert flow_direction(tilted).direction == "+x"
+
+
+@pytest.fixture(scope="module")
+def upright(tmp_path_factory):
+    """The sample pair filmed upright (transposed, flow down; and flipped, flow up), no sidecar."""
+    from ptv import analyze_video
+
+    folder = tmp_path_factory.mktemp("upright")
+    with open_video(SAMPLE) as video:
+        frames = np.stack([video[i] for i in range(len(video))])
+    down = frames.transpose(0, 2, 1)
+    out = {}
+    for name, stack in (("down", down), ("up", down[:, ::-1])):
+        path = folder / f"{name}.avi"
+        write_avi(path, list(np.ascontiguousarray(stack)), fps=FPS)
+        res = analyze_video(path, fps=FPS, um_per_px=0.22833333333333333, polarity="dark", processes=1)
+        out[name] = json.loads(json.dumps(res.summary, default=str))
+    return out
+
+
+def test_an_upright_video_is_analysed_as_its_original(both_ways, upright):
+    right = both_ways["right"]
+    for name, direction, how in (("down", "+y", "transposed"), ("up", "-y", "transposed and mirrored")):
+        s = upright[name]
+        assert s["flow_direction"] == direction and s["acquisition"]["sources"]["flow_direction"] == "video"
+        assert any(n.startswith(f"flow_direction {direction} (a channel running down the image") and
+                   f"analysed {how};" in n for n in s["notes"])
+        # the frame as stored, and the walls as its columns at row 0
+        assert s["frame_shape"] == [640, 64]
+        assert s["walls_px"]["top"] == pytest.approx(right["walls_px"]["top"], abs=0.05)
+        # transposed frames are the original ones pixel for pixel: the same cells, speed,
+        # gap and period (mirrored along the channel, to the pixel's rounding)
+        assert len(s["cells"]) == len(right["cells"]) == 2
+        assert s["v_rbc_mm_s"] == pytest.approx(right["v_rbc_mm_s"], rel=1e-3)
+        assert s["d_rbc_um"] == pytest.approx(right["d_rbc_um"], abs=0.05)
+        assert s["period_s"] == pytest.approx(right["period_s"], rel=0.01)
+
+
+def test_walls_given_for_an_upright_video(tmp_path):
+    """``walls_px`` of an upright video are its columns at row 0; checked against its width."""
+    from ptv.errors import InputError
+    from ptv.pipeline import _given_walls
+
+    with open_video(SAMPLE) as video:
+        acq = video.acquisition.replace(flow_direction="+y")
+    stored = (640, 64)  # rows, columns of the upright video as stored
+    walls = _given_walls([5.0, 58.0], acq, stored)
+    assert walls.width_px == pytest.approx(53.0)
+    with pytest.raises(InputError):
+        _given_walls([5.0, 70.0], acq, stored)  # beyond the 64 columns

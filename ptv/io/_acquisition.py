@@ -15,7 +15,7 @@ from ptv.errors import MetadataError, positive_number
 __all__ = ["Acquisition", "ContainerRateWarning", "resolve_acquisition"]
 
 _POLARITIES = ("auto", "bright", "dark")
-_DIRECTIONS = ("+x", "-x")
+_DIRECTIONS = ("+x", "-x", "+y", "-y")
 
 
 class ContainerRateWarning(UserWarning):
@@ -35,15 +35,19 @@ class Acquisition:
     channel_width_um, channel_depth_um : float
         Channel cross-section (um): the width lies in the image (across, y), the depth
         along the optical axis (z). Defaults 12 and 10, the reference study's channel.
-    flow_direction : {"+x", "-x"}
-        Direction the cells move in the image: "+x" towards higher columns.
+    flow_direction : {"+x", "-x", "+y", "-y"}
+        Direction the cells move in the image: "+x" towards higher columns, "-x"
+        towards lower; "+y"/"-y" for a channel running down the image (filmed
+        upright), the cells moving towards higher/lower rows (analysed transposed, so
+        that x is along the channel).
     tracer_polarity : {"auto", "bright", "dark"}
         Tracers brighter (fluorescence) or darker (bright field) than the background.
     tracer_diameter_px : float or None
         Apparent tracer diameter for detection (px); None lets the detector choose.
     walls_px : tuple or None
         The channel walls given by hand: ``(top, bottom)``, their rows (px) at column 0
-        of the video as stored (before any mirroring for ``flow_direction``), or
+        of the video as stored (before any mirroring for ``flow_direction``; for "+y"
+        and "-y", ``(left, right)``, their columns at row 0), or
         ``(top, bottom, tilt)`` with the walls' common slope dy/dx (px per px).  None:
         found in the video.  The frame and the width prior are checked when a video is
         analysed (:func:`ptv.detect.user_walls`).
