@@ -16,7 +16,7 @@ from right to left, compression (MJPEG, H.264), other gaps and speeds, one cell.
 Each video is opened with what a user knows (fps, um/px; channel width and depth are
 the defaults 12 x 10 um) and analysed with ``ptv.analyze_video(video, processes=1)``;
 per case: walls (max error of the two rows against the truth, px), polarity, cells
-found (ids / true, ``!`` when a shape is not croissant), d_RBC error (um), v_RBC error,
+found (ids / true, ``!`` when a shape is wrong), d_RBC error (um), v_RBC error,
 in-focus recall (truth tracers with |z| < 1 um, visible, >= 1 um from the walls and
 from the cells' boxes, found by a track position within 1 px in the same frame), link
 recall and precision (``ptv.track.link_accuracy``, each position given the id of the
@@ -106,6 +106,9 @@ CASES = {
     "d14-T55": ({"d_um": 14.0, "period_s": 0.055}, "avi", None, False),
     "v3-T20": ({"v_rbc_mm_s": 3.0, "period_s": 0.020, "cols": 1024}, "avi", None, False),
     "one-cell": ({"cells": 1}, "avi", None, False),
+    "slipper": ({"cells": 1, "cell_shape": "slipper", "cell_length_um": 7.0, "cell_width_um": 7.5}, "avi", None, False),
+    "slipper-v3": ({"cells": 1, "cell_shape": "slipper", "cell_length_um": 7.0, "cell_width_um": 7.5,
+                    "v_rbc_mm_s": 3.0, "cols": 1024}, "avi", None, False),
     # combinations
     "halo+rim+flicker": ({"wall": "halo", "cell_look": "rim", "flicker": 0.04}, "avi", None, False),
     "bright16+faint+vign": ({"wall": "step_bright", "bits": 16, "cell_look": "faint", "vignetting": 0.15},
@@ -129,7 +132,7 @@ def score(result, scene, truth, compressed, mirrored):
     out["polarity"] = s.get("polarity")
     out["polarity_ok"] = s.get("polarity") == "dark"
     cells = s.get("cells") or []
-    shapes_ok = all(c.get("shape") == "croissant" for c in cells)
+    shapes_ok = all(c.get("shape") == scene.cell_shape for c in cells)
     out["cells"] = f"{len(cells)}/{scene.cells}" + ("" if shapes_ok else "!")
     out["cells_ok"] = len(cells) == scene.cells and shapes_ok
     v = s.get("v_rbc_mm_s")

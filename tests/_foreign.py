@@ -43,6 +43,9 @@ class ForeignScene:
     n_free: int = 40
     wall: str = "step_dark"       # step_dark, step_bright, line, halo, none
     cell_look: str = "filled"     # filled, rim, faint
+    cell_shape: str = "croissant"  # croissant, or slipper: off the axis, sheared, its concave rear on one side
+    slipper_offset_um: float = 1.3  # a slipper's centre off the axis (towards higher rows)
+    slipper_tilt_deg: float = 14.0  # its outline sheared: the side nearer the axis trails
     flicker: float = 0.0          # relative amplitude, random per frame plus 100 Hz
     vignetting: float = 0.0
     gradient_x: float = 0.0       # relative change of the lamp across the frame
@@ -67,10 +70,20 @@ def _cell_darkening(xx_um, yy_um, nose_um, s):
     """Darkening (0-1) of one cell whose nose on the axis is at ``nose_um``."""
     L, W, dimple = s.cell_length_um, s.cell_width_um, s.dimple_um
     cx = nose_um - L / 2
+    if s.cell_shape == "slipper":
+        # off the axis, sheared along x (its outline a parallelogram-like tilted shape),
+        # the concave rear only on the side away from the axis
+        yy_um = yy_um - s.slipper_offset_um
+        xx_um = xx_um + np.tan(np.radians(s.slipper_tilt_deg)) * yy_um
+    elif s.cell_shape != "croissant":
+        raise ValueError(s.cell_shape)
     u = (xx_um - cx) / (L / 2)
     v = yy_um / (W / 2)
     # the rear edge pushed forwards by dimple * (1 - v^2): the concave rear of a croissant
-    shift = dimple * np.clip(1 - v ** 2, 0, None) / (L / 2)
+    if s.cell_shape == "slipper":
+        shift = 1.6 * dimple * np.clip(1 - ((v - 0.35) / 0.65) ** 2, 0, None) / (L / 2)
+    else:
+        shift = dimple * np.clip(1 - v ** 2, 0, None) / (L / 2)
     u = np.where(u < 0, u / (1 - shift), u)
     r = (np.abs(u) ** 3.0 + np.abs(v) ** 3.0) ** (1 / 3.0)  # a rounded rectangle
     inside = np.clip((1.0 - r) / 0.08 + 0.5, 0, 1)  # ~0.25 um soft edge
@@ -197,7 +210,9 @@ def render(s=ForeignScene()):
         visible = np.ones(sx.shape, bool)
         if s.cells:
             for nose in ([nose_trail] if s.cells == 1 else [nose_trail, nose_lead]):
-                inside = (sx > nose - s.cell_length_um) & (sx < nose) & (np.abs(sy) < s.cell_width_um / 2)
+                yc = sy - (s.slipper_offset_um if s.cell_shape == "slipper" else 0.0)
+                xc = sx + (np.tan(np.radians(s.slipper_tilt_deg)) * yc if s.cell_shape == "slipper" else 0.0)
+                inside = (xc > nose - s.cell_length_um) & (xc < nose) & (np.abs(yc) < s.cell_width_um / 2)
                 visible &= ~inside
         # separable Gaussians, all spots of the frame in one product (rows x spots) @ (spots x cols)
         cxp = (sx / UM_PER_PX).ravel().astype(np.float32)
@@ -230,7 +245,7 @@ def render(s=ForeignScene()):
             free[gone] = new_free(int(gone.sum()), -1.0, 0.0)
     tracers = pd.concat(truth_rows, ignore_index=True)
     truth = {"walls_px": s.walls_px, "d_um": s.d_um if s.cells == 2 else None, "period_s": s.period_s,
-             "v_rbc_mm_s": s.v_rbc_mm_s, "n_cells": s.cells, "tracers": tracers}
+             "v_rbc_mm_s": s.v_rbc_mm_s, "n_cells": s.cells, "shape": s.cell_shape, "tracers": tracers}
     return frames, truth
 
 

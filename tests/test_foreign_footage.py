@@ -66,3 +66,27 @@ def test_period_within_five_percent(analysed):
     # issue 15's goal: the period within 5 % of the truth from the orbits seen
     assert s["period_s"] == pytest.approx(truth["period_s"], rel=0.05), name
     assert np.isfinite(s["period_stderr_s"])
+
+
+ONE_CELL = {
+    "croissant": ForeignScene(cells=1, n_frames=200, seed=5),
+    # off the axis by 1.3 um, sheared by 14 degrees, its concave rear on the far side
+    "slipper": ForeignScene(cells=1, n_frames=200, cell_shape="slipper", cell_length_um=7.0, cell_width_um=7.5,
+                            v_rbc_mm_s=2.0, seed=6),
+}
+
+
+@pytest.mark.parametrize("shape", sorted(ONE_CELL))
+def test_one_cell_and_its_shape(shape, tmp_path):
+    scene = ONE_CELL[shape]
+    video = tmp_path / "video.avi"
+    truth = write(video, scene)
+    out = tmp_path / "out"
+    code = main(["-q", "analyze", str(video), "--fps", str(FPS), "--um-per-px", str(UM_PER_PX),
+                 "--no-figures", "-o", str(out)])
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert [c["shape"] for c in s["cells"]] == [truth["shape"]], (s["cells"], s["notes"])
+    # v_RBC is exact in the rendering; 1 % covers the cell's edge noise over 22 ms
+    assert s["v_rbc_mm_s"] == pytest.approx(truth["v_rbc_mm_s"], rel=0.01)
+    assert s.get("d_rbc_um") is None and s.get("period_s") is None
