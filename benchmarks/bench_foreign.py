@@ -106,6 +106,10 @@ CASES = {
     "d14-T55": ({"d_um": 14.0, "period_s": 0.055}, "avi", None, False),
     "v3-T20": ({"v_rbc_mm_s": 3.0, "period_s": 0.020, "cols": 1024}, "avi", None, False),
     "one-cell": ({"cells": 1}, "avi", None, False),
+    # other optics: a 40x objective (0.35 um/px), a 100x (0.15 um/px), half the frame rate
+    "40x-0.35um": ({"um_per_px": 0.35, "rows": 48, "cols": 420}, "avi", None, False),
+    "100x-0.15um": ({"um_per_px": 0.15, "rows": 110, "cols": 980}, "avi", None, False),
+    "fps-4500": ({"fps": 4500.0, "n_frames": 300}, "avi", None, False),
     "slipper": ({"cells": 1, "cell_shape": "slipper", "cell_length_um": 7.0, "cell_width_um": 7.5}, "avi", None, False),
     "slipper-v3": ({"cells": 1, "cell_shape": "slipper", "cell_length_um": 7.0, "cell_width_um": 7.5,
                     "v_rbc_mm_s": 3.0, "cols": 1024}, "avi", None, False),
@@ -169,7 +173,7 @@ def score(result, scene, truth, compressed, mirrored):
         ok = np.isfinite(d)
         pos = tracks.index.get_indexer(g.index)
         tid[pos[ok]] = tt["particle"].to_numpy()[j[ok]]
-    clearance = 1.0 / UM_PER_PX
+    clearance = 1.0 / scene.um_per_px
     n_want = n_hit = 0
     for f, tt in by_frame.items():
         x, y = tt["x"].to_numpy(), tt["y"].to_numpy()
@@ -202,11 +206,15 @@ def _away_from_cells(scene, f, x_px, mirrored, clearance):
 
     if not scene.cells:
         return np.ones(len(x_px), bool)
-    nose_trail, _, nose_lead = _nose_positions(scene, f / FPS)
+    nose_trail, _, nose_lead = _nose_positions(scene, f / scene.fps)
     noses = [nose_trail] if scene.cells == 1 else [nose_trail, nose_lead]
     ok = np.ones(len(x_px), bool)
+    # a slipper's sheared outline reaches tan(tilt) (W/2 + offset) beyond its axial box
+    sheared = (np.tan(np.radians(scene.slipper_tilt_deg)) * (scene.cell_width_um / 2 + abs(scene.slipper_offset_um))
+               if scene.cell_shape == "slipper" else 0.0)
     for nose in noses:
-        lo, hi = (nose - scene.cell_length_um - scene.dimple_um) / UM_PER_PX, nose / UM_PER_PX
+        lo = (nose - scene.cell_length_um - scene.dimple_um - sheared) / scene.um_per_px
+        hi = (nose + sheared) / scene.um_per_px
         if mirrored:
             lo, hi = scene.cols - 1 - hi, scene.cols - 1 - lo
         ok &= (x_px < lo - clearance) | (x_px > hi + clearance)
@@ -241,7 +249,8 @@ def main(argv=None):
             wanted.remove(n)
     workdir = args.keep or Path(tempfile.mkdtemp(prefix="bench_foreign."))
     workdir.mkdir(parents=True, exist_ok=True)
-    print(f"bench_foreign: tests/_foreign.py scenes, {UM_PER_PX} um/px, {FPS:.0f} frames/s; base: {BASE}")
+    print(f"bench_foreign: tests/_foreign.py scenes, {UM_PER_PX} um/px, {FPS:.0f} frames/s unless a case says; "
+          f"base: {BASE}")
     print("goals: walls <= 1 px, polarity dark, cells right (ids/true, ! a wrong shape), d_RBC +-0.3 um, "
           "recall >= 0.95, link recall >= 0.93, precision >= 0.98 (0.95 compressed), period +-5 % "
           "(n: qualified by a note); * = missed")
@@ -258,9 +267,9 @@ def main(argv=None):
             frames, truth = render(scene)
             if mirrored:
                 frames = np.ascontiguousarray(frames[:, :, ::-1])
-            path = write_video(workdir / name, frames, container, option, FPS)
+            path = write_video(workdir / name, frames, container, option, scene.fps)
             del frames
-            video = ptv.open_video(path, fps=FPS, um_per_px=UM_PER_PX)
+            video = ptv.open_video(path, fps=scene.fps, um_per_px=scene.um_per_px)
             t1 = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")

@@ -55,6 +55,8 @@ class ForeignScene:
     tracer_contrast: float = 0.55
     level: float = 0.6            # the plasma's level as a fraction of the camera's full scale
     seed: int = 0
+    um_per_px: float = UM_PER_PX  # the optics: 0.23 um/px a 60x objective on a high-speed camera
+    fps: float = FPS
 
     @property
     def axis_row(self):
@@ -62,7 +64,7 @@ class ForeignScene:
 
     @property
     def walls_px(self):
-        half = self.width_um / 2 / UM_PER_PX
+        half = self.width_um / 2 / self.um_per_px
         return (self.axis_row - half, self.axis_row + half)
 
 
@@ -98,7 +100,7 @@ def _cell_darkening(xx_um, yy_um, nose_um, s):
 
 
 def _background(s):
-    y = (np.arange(s.rows) - s.axis_row) * UM_PER_PX
+    y = (np.arange(s.rows) - s.axis_row) * s.um_per_px
     d = np.abs(y) - s.width_um / 2  # > 0 outside
     # a wall edge softened over ~0.2 um, integrated over the pixel
     step = 0.5 * (1 + np.tanh(d / 0.12))
@@ -138,10 +140,10 @@ def render(s=ForeignScene()):
     """Frames (n, rows, cols) and the truth: dict of walls_px, d_um, period_s, cells, tracers."""
     rng = np.random.default_rng(s.seed)
     v_um_s = s.v_rbc_mm_s * 1000.0
-    dt = 1.0 / FPS
+    dt = 1.0 / s.fps
     bg = _background(s)
-    xs_um = np.arange(s.cols) * UM_PER_PX
-    ys_um = (np.arange(s.rows) - s.axis_row) * UM_PER_PX
+    xs_um = np.arange(s.cols) * s.um_per_px
+    ys_um = (np.arange(s.rows) - s.axis_row) * s.um_per_px
     XX, YY = np.meshgrid(xs_um, ys_um)
     half_w = s.width_um / 2
 
@@ -160,7 +162,7 @@ def render(s=ForeignScene()):
         return np.column_stack([rng.uniform(x_lo, x_hi, n), rng.uniform(-half_w + 0.3, half_w - 0.3, n),
                                 rng.uniform(-s.depth_um / 2 + 0.3, s.depth_um / 2 - 0.3, n)])
 
-    frame_um = s.cols * UM_PER_PX
+    frame_um = s.cols * s.um_per_px
     free = new_free(s.n_free, 0, frame_um)
     u_mean = 0.8 * v_um_s
 
@@ -178,8 +180,8 @@ def render(s=ForeignScene()):
         nose_trail, rear_lead, nose_lead = _nose_positions(s, t)
         dark = np.zeros_like(img)
         for nose in ([nose_trail] if s.cells == 1 else [nose_trail, nose_lead] if s.cells == 2 else []):
-            c0 = max(int((nose - s.cell_length_um - 1.5) / UM_PER_PX), 0)
-            c1 = min(int((nose + 1.5) / UM_PER_PX) + 1, s.cols)
+            c0 = max(int((nose - s.cell_length_um - 1.5) / s.um_per_px), 0)
+            c1 = min(int((nose + 1.5) / s.um_per_px) + 1, s.cols)
             if c0 < c1:
                 dark[:, c0:c1] += _cell_darkening(XX[:, c0:c1], YY[:, c0:c1], nose, s)
         img = img * (1 - np.clip(dark, 0, 0.9))
@@ -215,9 +217,9 @@ def render(s=ForeignScene()):
                 inside = (xc > nose - s.cell_length_um) & (xc < nose) & (np.abs(yc) < s.cell_width_um / 2)
                 visible &= ~inside
         # separable Gaussians, all spots of the frame in one product (rows x spots) @ (spots x cols)
-        cxp = (sx / UM_PER_PX).ravel().astype(np.float32)
-        cyp = (sy / UM_PER_PX + s.axis_row).ravel()
-        sgp = (sigma_um / UM_PER_PX).ravel().astype(np.float32)
+        cxp = (sx / s.um_per_px).ravel().astype(np.float32)
+        cyp = (sy / s.um_per_px + s.axis_row).ravel()
+        sgp = (sigma_um / s.um_per_px).ravel().astype(np.float32)
         w = np.where(visible, contrast, 0.0).ravel()
         gx = np.exp(-0.5 * ((np.arange(s.cols, dtype=np.float32)[None, :] - cxp[:, None]) / sgp[:, None]) ** 2)
         gy = np.exp(-0.5 * ((np.arange(s.rows)[None, :] - cyp[:, None]) / sgp[:, None]) ** 2)
@@ -235,8 +237,8 @@ def render(s=ForeignScene()):
         n_tr = s.n_trapped if s.cells == 2 else 0
         m = sx.shape[1]
         truth_rows.append(pd.DataFrame({
-            "frame": np.full(m, f), "particle": np.arange(m), "x": sx.mean(0) / UM_PER_PX,
-            "y": sy.mean(0) / UM_PER_PX + s.axis_row, "z_um": sz.mean(0), "trapped": np.arange(m) < n_tr,
+            "frame": np.full(m, f), "particle": np.arange(m), "x": sx.mean(0) / s.um_per_px,
+            "y": sy.mean(0) / s.um_per_px + s.axis_row, "z_um": sz.mean(0), "trapped": np.arange(m) < n_tr,
             "visible": visible.all(0)}))
         # free tracers advance; those that leave re-enter upstream
         free[:, 0] += u_free(free) * dt
@@ -258,7 +260,7 @@ def write(path, s=ForeignScene()):
     frames, truth = render(s)
     path = str(path)
     if s.bits == 8:
-        write_avi(path, frames, fps=FPS)
+        write_avi(path, frames, fps=s.fps)
     else:
         tifffile.imwrite(path, frames, photometric="minisblack")
     return truth
