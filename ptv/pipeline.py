@@ -300,7 +300,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     orbits_list, period, period_err, n_orbits_used, period_note = [], None, None, 0, None
     period_warnings = []
     if len(cell_summary) >= 1 and len(tracks):
-        results.update(single_cell_analysis(tracks, cell_summary, fps=acq.fps, um_per_px=acq.um_per_px))
+        results.update(single_cell_analysis(tracks, cell_summary, fps=acq.fps, um_per_px=acq.um_per_px,
+                                            channel_width_um=acq.channel_width_um))
     if "pair" in tracks and (tracks["pair"] >= 0).any():
         orbit_res = pair_analysis(tracks, d_rbc)
         results.update(orbit_res)

@@ -21,7 +21,7 @@ _MIN_SIGMOID_POINTS = 15  # frames: four parameters and their errors need a marg
 _MAX_GAP_FRAMES = 90  # see pair_analysis
 
 
-def single_cell_analysis(tracks, cell_summary, *, fps, um_per_px):
+def single_cell_analysis(tracks, cell_summary, *, fps, um_per_px, channel_width_um=12.0):
     """Sigmoid fits, flow map and (behind a slipper) reversal region of co-moving tracks.
 
     Parameters
@@ -36,6 +36,9 @@ def single_cell_analysis(tracks, cell_summary, *, fps, um_per_px):
         Frame rate (frames/s).
     um_per_px : float
         Pixel size (um/px).
+    channel_width_um : float
+        The channel's width (um): the slipper's wake, where its rear vortex lies, is
+        looked for up to 1.5 widths behind the cell's centre.
 
     Returns
     -------
@@ -99,8 +102,16 @@ def single_cell_analysis(tracks, cell_summary, *, fps, um_per_px):
         # a reversal must stand out of the velocity noise: 3 x (position noise / dt x the
         # noise gain of the smoothing derivative used by ptv.track.comoving)
         noise = _velocity_noise_mm_s(rel, fps, um_per_px)
+        # The rear vortex is a recirculation: its tracers loop, reversing at least twice
+        # (a single hairpin is as often a linking error or noise at vx ~ 0); and it lies
+        # in the wake: in a duct a cell's disturbance decays over about the half-width,
+        # so beyond a width behind its tail (a slipper's half length is 4-5 um: 1.5
+        # widths from its centre) the co-moving flow is the undisturbed profile, where
+        # no streamline reverses.  Without both, a 600-frame ptv.synth slipper gave a
+        # region from -181 to -5.6 um (its vortex loops between -10 and -5.6 um).
         region = reversal_region(rel, x="x_rel_um", y="y_rel_um", vx="vx_rel_mm_s", t="t_s", id="particle",
-                                 threshold_mm_s=3 * noise)
+                                 threshold_mm_s=3 * noise, x_min_um=-1.5 * float(channel_width_um),
+                                 min_reversals=2)
         out["reversal"] = region
         out["reversal_summary"] = _fit_dict(region)
     return out
