@@ -48,7 +48,7 @@ with warnings.catch_warnings():
     walls = find_walls(bg, um_per_px=um)
 inside = walls.inside(frames.shape[1:], margin_px=1.0) if walls else None  # as the pipeline
 polarity = scene.optics.polarity  # the sidecar's tracer_polarity, which the pipeline uses
-diameter = max(5, int(round(1.0 / um)))  # as ptv.pipeline.default_diameter
+diameter = max(5, int(round(0.8 / um)))  # as ptv.pipeline.default_diameter
 diameter += 1 - diameter % 2
 
 

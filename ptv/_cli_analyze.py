@@ -18,7 +18,7 @@ def register(subparsers):
     p.add_argument("video", help="video file, TIFF stack or folder of frames")
     add_acquisition_options(p)
     p.add_argument("--diameter", type=float, default=None, metavar="PX",
-                   help="tracer feature size in px (default: the sidecar's tracer_diameter_px, else about 1 um, "
+                   help="tracer feature size in px (default: the sidecar's tracer_diameter_px, else about 0.8 um, "
                         "odd, at least 5 px)")
     p.add_argument("--polarity", choices=("auto", "bright", "dark"), default=None,
                    help="tracers brighter or darker than the background (default: the sidecar's, else auto)")

@@ -34,8 +34,17 @@ __all__ = ["Analysis", "analyze_video", "default_diameter"]
 
 
 def default_diameter(um_per_px):
-    """Feature size (px) for 250 nm tracers: about 1 um in the image, odd, at least 5."""
-    d = max(5, int(round(1.0 / um_per_px)))
+    """Feature size (px) for 250 nm tracers: about 0.8 um in the image, odd, at least 5.
+
+    A 250 nm bead at NA 1.25 images as a spot of sigma 0.1-0.2 um in focus, 0.2-0.3 um
+    a micrometre out of it: 0.8 um is +-2 sigma of the widest that are tracked.  A
+    larger window takes in the neighbours of the crowded vortex between two cells: at
+    0.15 um/px (a 100x objective) 1 um (7 px) against 0.8 um (5 px) lost in-focus
+    recall, 0.878 against 0.909 on tests/_foreign.py's pair (link precision 0.950
+    against 0.970) and 0.823 against 0.844 on a ptv.synth pair, period and d_RBC the
+    same; at 0.23 um/px both rules give 5 px.
+    """
+    d = max(5, int(round(0.8 / um_per_px)))
     return d + 1 - d % 2
 
 
@@ -125,7 +134,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         Both must be known from one or the other.
     diameter : float, optional
         Tracer feature size (px). Default: the acquisition's ``tracer_diameter_px``,
-        else :func:`default_diameter` (about 1 um).
+        else :func:`default_diameter` (about 0.8 um).
     polarity : {"auto", "bright", "dark"}, optional
         Default: the acquisition's ``tracer_polarity`` ("auto" unless set).
     search_range : float, optional
