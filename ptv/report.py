@@ -130,8 +130,8 @@ def render_report(summary, figures=None, *, title=None):
     parts = [f"<h1>{_esc(title or 'ptv analysis: ' + name)}</h1>",
              f'<p class="sub">{_esc(video)} &middot; {_fmt(s.get("n_frames"))} frames &middot; '
              f'scene: <b>{_esc(s.get("scene", "?"))}</b></p>']
-    notes = list(s.get("notes") or [])
     warnings = list(s.get("warnings") or [])
+    notes = [n for n in (s.get("notes") or []) if n not in warnings]  # a warning is also a note: shown once
     if warnings:
         parts.append('<div class="notes warn"><b>Warnings</b><ul>'
                      + "".join(f"<li>{_esc(w)}</li>" for w in warnings) + "</ul></div>")

@@ -178,3 +178,11 @@ def test_campaign_report(saved, tmp_path):
     assert "v<sub>t</sub> = 0.61" in text and "40 ms &plusmn; 2 ms" in text
     assert "<th>speed_group</th>" in text and "(cached)" in text
     _browser_check(path, tmp_path, n_images=3)
+
+
+def test_a_warning_is_shown_once():
+    # the pipeline lists every warning among the notes too (summary.json's "notes" is the
+    # whole record); the report shows it under Warnings only
+    w = "d_rbc_um 5.5 um ends at the outline of the leading croissant"
+    text = render_report({"n_frames": 10, "scene": "pair", "notes": [w, "a note"], "warnings": [w]})
+    assert text.count(w) == 1 and text.index(w) < text.index("a note")
