@@ -106,6 +106,11 @@ CASES = {
     "d14-T55": ({"d_um": 14.0, "period_s": 0.055}, "avi", None, False),
     "v3-T20": ({"v_rbc_mm_s": 3.0, "period_s": 0.020, "cols": 1024}, "avi", None, False),
     "one-cell": ({"cells": 1}, "avi", None, False),
+    # fluorescence: dyed plasma glowing (300 e/px), PDMS and cells without dye, tracers bright; in-focus
+    # tracers at 3x the glow (saturating the 8-bit camera) or at 2x
+    "fluorescence": ({"mode": "fluorescence", "wall": "none", "photons": 300.0, "level": 0.3}, "avi", None, False),
+    "fluorescence-dim": ({"mode": "fluorescence", "wall": "none", "photons": 300.0, "level": 0.3, "fluor_gain": 2.0},
+                         "avi", None, False),
     # other optics: a 40x objective (0.35 um/px), a 100x (0.15 um/px), half the frame rate
     "40x-0.35um": ({"um_per_px": 0.35, "rows": 48, "cols": 420}, "avi", None, False),
     "100x-0.15um": ({"um_per_px": 0.15, "rows": 110, "cols": 980}, "avi", None, False),
@@ -134,7 +139,7 @@ def score(result, scene, truth, compressed, mirrored):
     else:
         out["walls"], out["walls_ok"] = "none", False
     out["polarity"] = s.get("polarity")
-    out["polarity_ok"] = s.get("polarity") == "dark"
+    out["polarity_ok"] = s.get("polarity") == ("bright" if scene.mode == "fluorescence" else "dark")
     cells = s.get("cells") or []
     shapes_ok = all(c.get("shape") == scene.cell_shape for c in cells)
     out["cells"] = f"{len(cells)}/{scene.cells}" + ("" if shapes_ok else "!")
@@ -251,7 +256,7 @@ def main(argv=None):
     workdir.mkdir(parents=True, exist_ok=True)
     print(f"bench_foreign: tests/_foreign.py scenes, {UM_PER_PX} um/px, {FPS:.0f} frames/s unless a case says; "
           f"base: {BASE}")
-    print("goals: walls <= 1 px, polarity dark, cells right (ids/true, ! a wrong shape), d_RBC +-0.3 um, "
+    print("goals: walls <= 1 px, polarity right, cells right (ids/true, ! a wrong shape), d_RBC +-0.3 um, "
           "recall >= 0.95, link recall >= 0.93, precision >= 0.98 (0.95 compressed), period +-5 % "
           "(n: qualified by a note); * = missed")
     print(f"{'case':20s} {'walls':>6s} {'polar':>7s} {'cells':>6s} {'d_err':>7s} {'v_err':>6s}  "

@@ -55,6 +55,9 @@ class ForeignScene:
     tracer_contrast: float = 0.55
     level: float = 0.6            # the plasma's level as a fraction of the camera's full scale
     seed: int = 0
+    mode: str = "bright_field"    # or "fluorescence": dyed plasma glowing dimly, the PDMS and cells without dye
+                                  # (dark), tracers bright spots; ``photons`` is then the plasma's glow
+    fluor_gain: float = 4.0       # fluorescence: a tracer's added light, in units of the plasma's glow x contrast
     um_per_px: float = UM_PER_PX  # the optics: 0.23 um/px a 60x objective on a high-speed camera
     fps: float = FPS
 
@@ -142,6 +145,14 @@ def render(s=ForeignScene()):
     v_um_s = s.v_rbc_mm_s * 1000.0
     dt = 1.0 / s.fps
     bg = _background(s)
+    if s.mode == "fluorescence":
+        # no dye outside the channel: what the wall style drew as a step, darkened to a
+        # tenth (stray light), the plasma's glow at 1
+        y = (np.arange(s.rows) - s.axis_row) * s.um_per_px
+        inside = 0.5 * (1 - np.tanh((np.abs(y) - s.width_um / 2) / 0.12))
+        bg = bg * (0.1 + 0.9 * inside[:, None])
+    elif s.mode != "bright_field":
+        raise ValueError(s.mode)
     xs_um = np.arange(s.cols) * s.um_per_px
     ys_um = (np.arange(s.rows) - s.axis_row) * s.um_per_px
     XX, YY = np.meshgrid(xs_um, ys_um)
@@ -184,7 +195,9 @@ def render(s=ForeignScene()):
             c1 = min(int((nose + 1.5) / s.um_per_px) + 1, s.cols)
             if c0 < c1:
                 dark[:, c0:c1] += _cell_darkening(XX[:, c0:c1], YY[:, c0:c1], nose, s)
-        img = img * (1 - np.clip(dark, 0, 0.9))
+        # a fluorescent background is darkened by a cell's volume, which holds no dye (the
+        # body dark, no rim line); in bright field the body and its rim absorb
+        img = img * (1 - np.clip(dark * (1.6 if s.mode == "fluorescence" else 1.0), 0, 0.9))
         # tracers, motion-blurred over the exposure
         spots_x, spots_y, spots_z = [], [], []
         for j in range(n_sub):
@@ -224,7 +237,11 @@ def render(s=ForeignScene()):
         gx = np.exp(-0.5 * ((np.arange(s.cols, dtype=np.float32)[None, :] - cxp[:, None]) / sgp[:, None]) ** 2)
         gy = np.exp(-0.5 * ((np.arange(s.rows)[None, :] - cyp[:, None]) / sgp[:, None]) ** 2)
         spot = (gy * w[:, None]).T @ gx
-        img = img * (1 - np.clip(spot, 0, 0.9)) * lamp
+        if s.mode == "fluorescence":
+            # bright spots on the glow: an in-focus tracer's peak ~ 2 x the plasma's
+            img = (img + s.fluor_gain * spot) * lamp
+        else:
+            img = img * (1 - np.clip(spot, 0, 0.9)) * lamp
         electrons = rng.poisson(np.clip(img, 0, None) * s.photons) + rng.normal(0, s.read_noise_e, img.shape)
         if s.bits == 8:
             gain = s.level * 255 / s.photons
