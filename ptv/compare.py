@@ -32,6 +32,10 @@ from ptv.errors import InputError
 __all__ = ["CampaignComparison", "Comparison", "compare", "scene_from_analysis"]
 
 _NEAR_CELL_UM = 6.0  # a single cell's seeds come within this of its centroid (a croissant is 3-4 um long)
+# A sigmoid's amplitude is compared when its track goes on for 3 widths on either side of
+# the centre: the logistic is within 5 % of its plateaus there (expit(3) = 0.953), so the
+# step is seen, not extrapolated from one side (compare._sigmoids)
+_PLATEAU_WIDTHS = 3.0
 
 
 @dataclasses.dataclass
@@ -657,21 +661,33 @@ def _passing_tracks(tracks, scene, *, exclude, max_seeds):
 
 
 def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes):
-    """Sigmoid fits of the measured tracks ``ids`` and of their virtual tracers, compared."""
+    """Sigmoid fits of the measured tracks ``ids`` and of their virtual tracers, compared.
+
+    An amplitude is compared only where both fits resolve the whole transition: the
+    centre at least ``_PLATEAU_WIDTHS`` widths from either end of its own track.  A
+    fit whose transition runs into a track's end has seen one plateau only and
+    extrapolates the other (``ptv.analysis.fit_sigmoid`` accepts a centre anywhere
+    inside the observed times): its amplitude is not a measurement of the step.  Such
+    pairs are listed (``resolved`` False) but left out of the median.
+    """
     from ptv.analysis import sigmoid_fits
 
     sim_run = sim_run.copy()
     sim_run["vx_rel_mm_s"] = _velocities(sim_run) if len(sim_run) else np.zeros(0)
-    empty = pd.DataFrame(columns=["particle", "success", "amplitude_mm_s", "width_s"])
-    fits = (sigmoid_fits(sim_run.dropna(subset=["vx_rel_mm_s"]), t="t_s", v="vx_rel_mm_s", id="particle")
-            if len(sim_run) else empty)
+    empty = pd.DataFrame(columns=["particle", "success", "amplitude_mm_s", "width_s", "centre_s"])
+    sim_ok = sim_run.dropna(subset=["vx_rel_mm_s"]) if len(sim_run) else sim_run
+    fits = sigmoid_fits(sim_ok, t="t_s", v="vx_rel_mm_s", id="particle") if len(sim_ok) else empty
     meas = tracks[tracks["particle"].isin(ids)].dropna(subset=["vx_rel_mm_s"])
     meas_fits = sigmoid_fits(meas, t="t_s", v="vx_rel_mm_s", id="particle") if len(meas) else empty
     simulation["sigmoid"] = _sigmoid_summary(fits)
     experiment["sigmoid"] = _sigmoid_summary(meas_fits)
+    fits = _with_resolved(fits, sim_ok)
+    meas_fits = _with_resolved(meas_fits, meas)
     both = meas_fits[meas_fits["success"].astype(bool)].merge(fits[fits["success"].astype(bool)], on="particle",
                                                             suffixes=("_meas", "_sim"))
-    difference["sigmoid_tracks_compared"] = int(len(both))
+    resolved = (both["resolved_meas"] & both["resolved_sim"]).to_numpy(bool) if len(both) else np.zeros(0, bool)
+    difference["sigmoid_tracks_fitted_both"] = int(len(both))
+    difference["sigmoid_tracks_compared"] = int(resolved.sum())
     if not len(both):
         n_m, n_s = int(meas_fits["success"].sum()), int(fits["success"].sum())
         notes.append(f"sigmoid amplitudes not compared: of {len(ids)} measured tracks near the cells, {n_m} "
@@ -679,11 +695,32 @@ def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes):
                      "needs a track followed while it passes a cell, both plateaus seen)")
         return
     ratio = both["amplitude_mm_s_meas"] / both["amplitude_mm_s_sim"]
-    difference["sigmoid_amplitude_ratio"] = [{"particle": p, "ratio": float(r)} for p, r in zip(both["particle"], ratio)]
-    difference["sigmoid_amplitude_ratio_median"] = amp = float(np.median(ratio))
-    difference["sigmoid_width_ratio_median"] = float(np.median(both["width_s_meas"] / both["width_s_sim"]))
+    difference["sigmoid_amplitude_ratio"] = [{"particle": p, "ratio": float(r), "resolved": bool(k)}
+                                             for p, r, k in zip(both["particle"], ratio, resolved)]
+    if not resolved.any():
+        notes.append(f"sigmoid amplitudes not compared: the {len(both)} tracks fitted on both sides show a "
+                     f"transition that runs into a track's end (centre within {_PLATEAU_WIDTHS:g} widths of it: "
+                     "one plateau seen, the amplitude extrapolated); their ratios are listed, not summarised")
+        return
+    if not resolved.all():
+        notes.append(f"sigmoid amplitudes compared on {int(resolved.sum())} of the {len(both)} tracks fitted on "
+                     f"both sides: the others' transitions run into a track's end (one plateau seen)")
+    difference["sigmoid_amplitude_ratio_median"] = amp = float(np.median(ratio[resolved]))
+    difference["sigmoid_width_ratio_median"] = float(np.median((both["width_s_meas"] / both["width_s_sim"])[resolved]))
     if not 0.5 <= amp <= 2.0:
         notes.append(f"measured and simulated sigmoid amplitudes differ {amp:.3g}-fold on the same tracks")
+
+
+def _with_resolved(fits, samples):
+    """``fits`` with ``resolved``: the fitted transition lies ``_PLATEAU_WIDTHS`` widths
+    inside the time span of its track's ``samples`` on both sides (both plateaus seen)."""
+    if not len(fits):
+        return fits.assign(resolved=pd.Series(dtype=bool))
+    span = samples.groupby("particle")["t_s"].agg(["min", "max"]).reindex(fits["particle"])
+    c = fits["centre_s"].to_numpy(float)
+    w = fits["width_s"].to_numpy(float)
+    ok = (c - _PLATEAU_WIDTHS * w >= span["min"].to_numpy(float)) & (c + _PLATEAU_WIDTHS * w <= span["max"].to_numpy(float))
+    return fits.assign(resolved=ok)
 
 
 def _compare_campaign(folder, **options):

@@ -193,3 +193,33 @@ def test_a_campaign_is_compared_video_by_video(measured, tmp_path):
     saved = res.save(tmp_path / "cmp")
     assert (saved / "pair_d8" / "compare.json").is_file()
     assert (saved / "figures" / "period_law.png").stat().st_size > 10_000
+
+
+def test_sigmoid_amplitudes_are_compared_only_where_both_plateaus_are_seen():
+    from ptv.analysis import sigmoid
+    from ptv.compare import _sigmoids
+
+    t = np.arange(300) / FPS  # 33 ms at 9000 frames/s, as the closed loop's single-cell video
+    rows_m, rows_s = [], []
+    # track 1: the transition in the middle of the track (both plateaus); measured 5 % above
+    # the simulated one. Track 2: the transition at the track's end (one plateau seen), 40 %
+    # apart: a partial ramp's amplitude is extrapolated, it must not enter the median
+    for pid, centre, amp_m, amp_s in ((1, 0.016, 1.05, 1.0), (2, 0.0325, 0.6, 1.0)):
+        rows_m.append(pd.DataFrame({"particle": pid, "t_s": t + 0.01,
+                                    "vx_rel_mm_s": sigmoid(t, -0.9, amp_m, centre, 0.0012)}))
+        # the simulated tracer's positions, sampled at the frame interval (compare
+        # differentiates them with the measured tracks' estimator)
+        v = sigmoid(t, -0.9, amp_s, centre, 0.0012)
+        x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / FPS)]) * 1e3  # um
+        rows_s.append(pd.DataFrame({"particle": pid, "t_s": t, "x_um": x}))
+    meas, sim = pd.concat(rows_m, ignore_index=True), pd.concat(rows_s, ignore_index=True)
+    exp, simul, diff, notes = {}, {}, {}, []
+    _sigmoids(sim, meas, [1, 2], exp, simul, diff, notes)
+    assert diff["sigmoid_tracks_fitted_both"] == 2
+    assert diff["sigmoid_tracks_compared"] == 1
+    by = {r["particle"]: r for r in diff["sigmoid_amplitude_ratio"]}
+    assert by[1]["resolved"] and not by[2]["resolved"]
+    # noiseless curves: the fits return their amplitudes to the velocity estimator's
+    # bias on the simulated side (a 7-sample quadratic on a 11-sample-wide step: < 1 %)
+    assert diff["sigmoid_amplitude_ratio_median"] == pytest.approx(1.05, rel=0.01)
+    assert any("1 of the 2 tracks" in n for n in notes)
