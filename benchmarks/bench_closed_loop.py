@@ -120,8 +120,82 @@ def _true_depths(tracks, gt):
     return pd.Series(out, dtype=float)
 
 
+def _true_ids(tracks, gt, max_px=1.5):
+    """Per row of ``tracks``, the ground-truth tracer within ``max_px`` (nearest), else a
+    unique negative id (a detection of no tracer: every link to it is false)."""
+    out = np.empty(len(tracks), np.int64)
+    gf = {f: (h["x"].to_numpy(), h["y"].to_numpy(), h["particle"].to_numpy()) for f, h in gt.groupby("frame")}
+    for i, (f, x, y) in enumerate(zip(tracks["frame"].to_numpy(), tracks["x"].to_numpy(), tracks["y"].to_numpy())):
+        h = gf.get(f)
+        out[i] = -1 - i
+        if h is not None:
+            d = np.hypot(h[0] - x, h[1] - y)
+            k = int(np.argmin(d))
+            if d[k] < max_px:
+                out[i] = h[2][k]
+    return out
+
+
+def _link_scores(tracks, gt):
+    """ptv.track.link_accuracy of the analysis' tracks against the video's tracers."""
+    from ptv.track import link_accuracy
+
+    acc = link_accuracy(tracks.assign(true_id=_true_ids(tracks, gt)))
+    return {k: acc[k] for k in ("precision", "recall", "n_true", "n_found")}
+
+
+def _sigmoid_truth(comp, tracks, gt, v_rbc):
+    """Per track whose sigmoid compare fitted on both sides: the measured, simulated and
+    true amplitudes (the true one fitted on the ground-truth tracer's own positions over
+    the track's frames, differentiated as the measured ones), the fitted and true depth."""
+    from ptv.analysis import sigmoid_fits, velocity
+
+    diff = comp.summary["difference"]
+    rows = []
+    ids = _true_ids(tracks, gt)
+    for r in diff.get("sigmoid_amplitude_ratio") or []:
+        pid = r["particle"]
+        sel = (tracks["particle"] == pid).to_numpy()
+        m = tracks[sel]
+        own = ids[sel][ids[sel] >= 0]
+        if not len(own):
+            continue
+        gid = int(np.bincount(own).argmax())
+        g = gt[(gt["particle"] == gid) & gt["frame"].between(m["frame"].min(), m["frame"].max())].sort_values("frame")
+        if len(g) < 15:
+            continue
+        g = g.assign(v=velocity(g["t_s"].to_numpy(), g["x_um"].to_numpy()) - v_rbc, p=0)
+        ft = sigmoid_fits(g, t="t_s", v="v", id="p").iloc[0]
+        fm = sigmoid_fits(m.dropna(subset=["vx_rel_mm_s"]).assign(p=0), t="t_s", v="vx_rel_mm_s", id="p").iloc[0]
+        a_true = float(ft["amplitude_mm_s"]) if bool(ft["success"]) else float("nan")
+        a_meas = float(fm["amplitude_mm_s"])
+        rows.append({"particle": pid, "resolved": r.get("resolved", True), "n": int(sel.sum()),
+                     "meas/sim": r["ratio"], "meas/true": a_meas / a_true, "sim/true": a_meas / r["ratio"] / a_true,
+                     "a_true": a_true, "purity": float(np.mean(ids[sel] == gid)),
+                     "z_fit": float(comp.depths["depth_um"].get(pid, np.nan)) if comp.depths is not None else np.nan,
+                     "z_true": float(g["z_um"].abs().median())})
+    return pd.DataFrame(rows)
+
+
+def _mesh_gaps(scene):
+    """The interior gaps on the axis between the meshes the video's flow was solved for (um).
+
+    ``Scene.gaps_um`` measures them on the cells' signed-distance bodies, whose rear
+    surface on the axis lies 0.07 um behind the mesh's (the dimple's bottom between
+    vertices) and nose 0.01 um: the flow's gap is 0.08 um wider than the scene says.
+    """
+    flow = scene.flow
+    pos = np.asarray(flow.positions_um, float)
+    order = np.argsort(pos[:, 0])
+    out = []
+    for a, b in zip(order[:-1], order[1:]):
+        out.append(float(flow.shapes[b].axis_extent()[0] + pos[b, 0] - flow.shapes[a].axis_extent()[1] - pos[a, 0]))
+    return out
+
+
 def _oracle(analysis, scene):
-    """The analysis with the true d_RBC and the cells' true outline (length, width, rear) put in."""
+    """The analysis with the true scene put in: d_RBC (between the flow's meshes), the
+    cells' true outline (length, width, rear) and the channel's true width."""
     from ptv.compare import _tail_on_axis_row
     from ptv.pipeline import Analysis
     from ptv.synth._cells import cell_axis_extent
@@ -129,7 +203,13 @@ def _oracle(analysis, scene):
     summary = copy.deepcopy(analysis.summary)
     cells = analysis.cells.copy()
     um = summary["um_per_px"]
-    gaps = scene.gaps_um()
+    gaps = _mesh_gaps(scene)
+    walls = summary.get("walls_px")
+    if isinstance(walls, dict) and walls.get("top") is not None and walls.get("bottom") is not None:
+        # the measured walls, re-spaced about their centre to the true width (12.11 um
+        # measured on the single croissant's video against 12.00)
+        mid, half = 0.5 * (walls["top"] + walls["bottom"]), 0.5 * scene.channel_width_um / um
+        summary["walls_px"] = dict(walls, top=mid - half, bottom=mid + half, tilt=0.0)
     if gaps and summary.get("d_rbc_um") is not None:
         summary["d_rbc_um"] = float(gaps[0])
     spec = scene.cells[0]
@@ -170,7 +250,12 @@ def run_case(name, args, tmp):
     if scene.flow.orbit_periods_s:
         n = min(int(np.ceil(args.turns * max(scene.flow.orbit_periods_s) * fps)), in_view)
     else:
-        n = min(300, in_view)
+        # single cell: the whole time the cell stays in view (610 frames at the default
+        # 2.83 mm/s). Its first 300 frames hold no whole sigmoid: fitted on the ground
+        # truth's own velocities, the one large transition (amplitude 0.5 mm/s, a tracer
+        # ahead of the cell slowing to its speed) is centred 0.7 ms, 0.4 widths, before
+        # the video's end, so neither side could show both plateaus
+        n = in_view if args.single_frames is None else min(args.single_frames, in_view)
     path = tmp / f"{name}.avi"
     look = LOOKS.get(name) if args.look is None else (None if args.look == "filled" else args.look)
     if look is not None:
@@ -182,7 +267,7 @@ def run_case(name, args, tmp):
     t_an = time.perf_counter() - t1
     a.save(tmp / name, figures=False)  # for re-runs of compare (printed at the end)
     res = {"name": name, "frames": n, "columns": scene.frame_shape[1], "look": look or "filled", "scene_s": t_scene, "analyze_s": t_an, "v_true": v,
-           "v_meas": a.summary.get("v_rbc_mm_s"), "d_true": scene.gaps_um()[0] if d else None,
+           "v_meas": a.summary.get("v_rbc_mm_s"), "d_true": _mesh_gaps(scene)[0] if d else None,
            "d_meas": a.summary.get("d_rbc_um"), "notes": list(a.summary.get("notes", [])),
            "mean_true": scene.flow.scale}
     body = scene.flow.shapes[0]
@@ -206,6 +291,9 @@ def run_case(name, args, tmp):
         if len(err):
             res["depth_error"] = (f"|fitted - true| median {err.median():.2f}, max {err.max():.2f} um "
                                   f"over {len(err)} tracks")
+    res["link"] = _link_scores(a.tracks, gt)
+    if comp is not None:
+        res["sigmoid_truth"] = _sigmoid_truth(comp, a.tracks, gt, v)
     s = runs["default"].get("summary")
     if s:
         fits = s["scene"]["cells"]
@@ -266,12 +354,22 @@ def report(res):
               f"{_fmt(diff.get('velocity_rms_rel_near_cells'))} in {diff.get('velocity_bins_near_cells', 0)}; "
               f"the central plane instead: {_fmt(diff.get('velocity_rms_rel_central_plane'))}, near the cells "
               f"{_fmt(diff.get('velocity_rms_rel_near_cells_central_plane'))}), sigmoids compared on "
-              f"{diff.get('sigmoid_tracks_compared', 0)} tracks" + ("" if amp is None else f", amplitude ratio {amp:.3f}"))
+              f"{diff.get('sigmoid_tracks_compared', 0)} tracks (of {diff.get('sigmoid_tracks_fitted_both', 0)} fitted on "
+              "both sides)" + ("" if amp is None else f", amplitude ratio {amp:.3f}"))
         dep = diff.get("track_depth_um")
         if dep and label == "default":
             print(f"  fitted track depths: median |z| {_fmt(dep['median'], '{:.2f}')} um, "
                   f"{_fmt(dep['fraction_within_1um_of_mid_plane'], '{:.2f}')} of {dep['n_tracks']} tracks within 1 um "
                   f"of the mid-plane; the true depths: {res.get('depth_error', '-')}")
+    lk = res.get("link")
+    if lk:
+        print(f"links of the analysis' tracks against the video's tracers: precision {lk['precision']:.4f}, "
+              f"recall {lk['recall']:.4f} ({lk['n_found']} found, {lk['n_true']} true)")
+    st = res.get("sigmoid_truth")
+    if st is not None and len(st):
+        print("sigmoids fitted on both sides (resolved: both plateaus seen on both; true: the tracer's own "
+              "positions over the track's frames):")
+        print(st.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
     for note in res["notes"]:
         print(f"  analysis note: {note}")
     for note in (runs["default"].get("summary") or {}).get("notes", []):
@@ -285,6 +383,8 @@ def main(argv=None):
     ap.add_argument("--cell-x", type=float, default=40.0, dest="cell_x", help="front cell's nose at t = 0 (um)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--look", default=None, help="cell_style of every case's video (default: LOOKS, else filled)")
+    ap.add_argument("--single-frames", type=int, default=None, dest="single_frames",
+                    help="single: frames of the video (default: while the cell is in view)")
     ap.add_argument("--turns", type=float, default=1.25,
                     help="pairs: the video lasts this many of the longest seeded orbit's periods (frame widened)")
     args = ap.parse_args(argv)

@@ -572,10 +572,10 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                 sim_tracks = pd.concat([sim_tracks, tr.drop(columns="seed")[list(sim_tracks.columns)]],
                                        ignore_index=True)
             _sigmoids(sim_tracks[sim_tracks["run"] == "passing"], tracks, list(passing["particle"].unique()),
-                      experiment, simulation, difference, notes)
+                      experiment, simulation, difference, notes, fps=fps)
         else:
             _sigmoids(sim_tracks[sim_tracks["run"] == "track"], tracks, list(first.index),
-                      experiment, simulation, difference, notes)
+                      experiment, simulation, difference, notes, fps=fps)
 
     # the co-moving field, measured (binned) against simulated, where both have data
     diff_field, flow = field_difference(sol, scene, U[0], scale, v_rbc, vel, xcol, ycol, depths, bin_flow)
@@ -641,11 +641,19 @@ def _pair_frame(tracks, scene, info):
 
 def _passing_tracks(tracks, scene, *, exclude, max_seeds):
     """A pair's measured tracks that pass a cell (``x_pair_um``): the longest of those whose x
-    range reaches within ``_NEAR_CELL_UM`` of a cell's axial extent, orbits excluded."""
+    range reaches within ``_NEAR_CELL_UM`` of a cell's axial extent, orbits and tracks seen in
+    the gap only excluded."""
     if "x_pair_um" not in tracks:
         return tracks.iloc[:0]
     g = tracks.dropna(subset=["x_pair_um", "y_pair_um", "vx_rel_mm_s"])
     g = g[~g["particle"].isin(exclude)]
+    if "x_gap_um" in g:
+        # a track seen only in the gap (every sample between the trailing cell's nose and the
+        # leading cell's rear) passes no cell: a trapped tracer's orbit, or a piece of one,
+        # that is not among the analysis' orbits (on the bim-flow pair at d = 10 um, four of
+        # the eight tracks compared as "passing" were such orbits: no sigmoid)
+        in_gap = g["x_gap_um"].notna().groupby(g["particle"]).transform("all").to_numpy(bool)
+        g = g[~in_gap]
     if not len(g):
         return g
     ext = [(float(c.shape.extent()[0][0] + c.position_um[0]), float(c.shape.extent()[1][0] + c.position_um[0]))
@@ -660,7 +668,7 @@ def _passing_tracks(tracks, scene, *, exclude, max_seeds):
     return g[g["particle"].isin(ids)].sort_values(["particle", "t_s"])
 
 
-def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes):
+def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes, *, fps=None):
     """Sigmoid fits of the measured tracks ``ids`` and of their virtual tracers, compared.
 
     An amplitude is compared only where both fits resolve the whole transition: the
@@ -668,7 +676,10 @@ def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes):
     fit whose transition runs into a track's end has seen one plateau only and
     extrapolates the other (``ptv.analysis.fit_sigmoid`` accepts a centre anywhere
     inside the observed times): its amplitude is not a measurement of the step.  Such
-    pairs are listed (``resolved`` False) but left out of the median.
+    pairs are listed (``resolved`` False) but left out of the median.  As in ``ptv
+    analyze`` (:func:`ptv.analysis.single_cell_analysis`), a measured track of fewer
+    than 15 samples is not fitted and a transition sharper than one frame (``fps``) is
+    refused on either side: a jump, not a resolved flow.
     """
     from ptv.analysis import sigmoid_fits
 
@@ -677,8 +688,15 @@ def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes):
     empty = pd.DataFrame(columns=["particle", "success", "amplitude_mm_s", "width_s", "centre_s"])
     sim_ok = sim_run.dropna(subset=["vx_rel_mm_s"]) if len(sim_run) else sim_run
     fits = sigmoid_fits(sim_ok, t="t_s", v="vx_rel_mm_s", id="particle") if len(sim_ok) else empty
+    from ptv.analysis._scene import _MIN_SIGMOID_POINTS
+
     meas = tracks[tracks["particle"].isin(ids)].dropna(subset=["vx_rel_mm_s"])
+    meas = meas[meas.groupby("particle")["t_s"].transform("size").to_numpy() >= _MIN_SIGMOID_POINTS]
     meas_fits = sigmoid_fits(meas, t="t_s", v="vx_rel_mm_s", id="particle") if len(meas) else empty
+    if fps:
+        for f in (fits, meas_fits):
+            if len(f):
+                f.loc[f["success"].astype(bool) & (f["width_s"] < 1.0 / fps), "success"] = False
     simulation["sigmoid"] = _sigmoid_summary(fits)
     experiment["sigmoid"] = _sigmoid_summary(meas_fits)
     fits = _with_resolved(fits, sim_ok)
