@@ -274,6 +274,9 @@ def run_case(name, args, tmp):
     res["width_true"] = float(np.ptp(body.vertices[:, 1]))
     runs = {}
     for label, h, an in (("default", None, a), ("fine", args.fine, a), ("oracle", None, None)):
+        if label == "fine" and not args.fine > 0:
+            runs[label] = {"error": "skipped (--fine 0)"}
+            continue
         if label == "oracle":
             an = _oracle(a, scene)
         t2 = time.perf_counter()
@@ -300,9 +303,10 @@ def run_case(name, args, tmp):
         res["width_meas"] = fits[0]["measured"]["width"] if fits[0].get("measured") else None
     # the true period of each measured orbit's tracer
     true_T = {}
-    for o in a.summary.get("orbits") or []:
-        tr = a.tracks[a.tracks["particle"] == o["particle"]]
-        true_T[o["particle"]] = _true_period(scene.flow, gt, tr, fps)
+    pids = [o["particle"] for o in (s or {}).get("difference", {}).get("period_ratio", [])]
+    for pid in pids or [o["particle"] for o in a.summary.get("orbits") or []]:
+        tr = a.tracks[a.tracks["particle"] == pid]
+        true_T[pid] = _true_period(scene.flow, gt, tr, fps)
     res["true_T"] = true_T
     return res
 
@@ -326,8 +330,8 @@ def report(res):
     for label in ("default", "fine", "oracle"):
         s = runs[label].get("summary")
         for o in (s or {}).get("difference", {}).get("period_ratio", []):
-            per.setdefault(o["particle"], {"frac": o["fraction_observed"], "T": o["period_measured_s"]})[label] = \
-                o["period_simulated_s"]
+            per.setdefault(o["particle"], {"frac": o["fraction_observed"], "T": o["period_measured_s"],
+                                           "rejected": o.get("rejected_by_analysis")})[label] = o["period_simulated_s"]
     if per:
         print(f"{'orbit':>6} {'seen':>5} {'T_meas ms':>9} {'/T_sim':>7} {'/T_true':>8} {'/T_oracle':>10} "
               f"{'T_sim |dT|/T vs fine':>21}")
@@ -339,6 +343,8 @@ def report(res):
             err = (None if o.get("default") is None or o.get("fine") is None
                    else abs(o["default"] - o["fine"]) / o["fine"])
             flag = "" if o["frac"] >= 0.8 else "  (< 0.8 turn: no goal)"
+            if o.get("rejected"):
+                flag += "  (set aside by the analysis' period: " + o["rejected"] + ")"
             print(f"{pid:>6} {o['frac']:5.2f} {1e3 * o['T']:9.2f} {_fmt(r[0]):>7} {_fmt(rt):>8} {_fmt(ro):>10} "
                   f"{_fmt(err, '{:.4f}'):>21}{flag}")
     for label in ("default", "fine", "oracle"):
@@ -379,7 +385,7 @@ def report(res):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    ap.add_argument("--fine", type=float, default=0.6, help="finer element size (um) for the error of the default")
+    ap.add_argument("--fine", type=float, default=0.6, help="finer element size (um) for the error of the default (0: not run)")
     ap.add_argument("--cell-x", type=float, default=40.0, dest="cell_x", help="front cell's nose at t = 0 (um)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--look", default=None, help="cell_style of every case's video (default: LOOKS, else filled)")

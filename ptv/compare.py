@@ -355,6 +355,29 @@ def _upstream_first(cells, ids):
 
 
 # --------------------------------------------------------------------------- seeds and traces
+def _pair_orbits(summary, tracks):
+    """The analysis' orbits (``summary["orbits"]``) and those its period set aside as outliers.
+
+    :func:`ptv.analysis.summary_period` rejects a resolved orbit whose period is far
+    from the others' (two tracers linked into one track, a tracer on a rim); but the
+    loops of a pair's vortex do not share one period in a Stokes flow (on the bim-flow
+    pair at d = 10 um, three whole loops of 28.5-35 ms were set aside against one of
+    27 ms).  The simulation traces each seed, so each such orbit is compared with its
+    own simulated period, marked ``rejected`` (the reason), beside the analysis' ones.
+    """
+    from ptv.analysis import pair_analysis
+
+    orbits = [dict(o) for o in summary.get("orbits") or []]
+    table = pair_analysis(tracks, summary["d_rbc_um"])["orbits"]
+    seen = {o["particle"] for o in orbits}
+    out = table[table["reason"].astype(str).str.startswith("outlier") & ~table["particle"].isin(seen)
+                & np.isfinite(table["period_s"].to_numpy(float))]
+    for r in out.itertuples(index=False):
+        orbits.append({"particle": r.particle, "period_s": float(r.period_s),
+                       "fraction_observed": float(r.fraction_observed), "used": False, "rejected": str(r.reason)})
+    return orbits
+
+
 def _measured_seeds(summary, tracks, *, max_seeds):
     """Measured co-moving tracks to seed from: (table particle, t_s, x_um, y_um; kind)."""
     if summary.get("d_rbc_um") is not None and "x_gap_um" in tracks:
@@ -478,6 +501,8 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
             notes.append(f"the simulated cells move at speeds {100 * rel:.1f} % apart: the frozen pair "
                          "would not keep its gap")
 
+    if summary.get("d_rbc_um") is not None and {"x_gap_um", "pair"} <= set(tracks.columns):
+        summary = dict(summary, orbits=_pair_orbits(summary, tracks))
     measured, kind = _measured_seeds(summary, tracks, max_seeds=max_seeds)
     # the measured tracks' depths (the video shows no z): fitted to the simulated field
     xcol, ycol = "x_rel_um", "y_rel_um"
@@ -537,17 +562,27 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                                        id="particle")
             ok = sim_orbits[sim_orbits["success"]].set_index("particle")
             per_seed = []
+            rejected = meas_orbits["rejected"] if "rejected" in meas_orbits else pd.Series(None, meas_orbits.index)
             for pid, row in meas_orbits.iterrows():
                 t_sim = float(ok.at[pid, "period_s"]) if pid in ok.index else None
+                why = rejected.get(pid)
                 per_seed.append({"particle": pid, "period_measured_s": float(row["period_s"]),
                                  "fraction_observed": float(row["fraction_observed"]),
                                  "period_simulated_s": t_sim,
-                                 "ratio": None if t_sim is None else float(row["period_s"]) / t_sim})
+                                 "ratio": None if t_sim is None else float(row["period_s"]) / t_sim,
+                                 "rejected_by_analysis": why if isinstance(why, str) else None})
             simulation["orbits"] = [{"particle": p, "period_s": float(r.period_s)} for p, r in ok.iterrows()]
-            simulation["period_s"] = float(np.median(ok["period_s"])) if len(ok) else None
+            kept = ok[~ok.index.isin([p["particle"] for p in per_seed if p["rejected_by_analysis"]])]
+            simulation["period_s"] = float(np.median(kept["period_s"])) if len(kept) else None
             difference["period_ratio"] = per_seed
-            ratios = [p["ratio"] for p in per_seed if p["ratio"] is not None]
+            ratios = [p["ratio"] for p in per_seed if p["ratio"] is not None and not p["rejected_by_analysis"]]
             difference["period_ratio_median"] = float(np.median(ratios)) if ratios else None
+            every = [p["ratio"] for p in per_seed if p["ratio"] is not None]
+            if len(every) > len(ratios):
+                difference["period_ratio_median_with_rejected"] = float(np.median(every))
+                notes.append(f"{len(every) - len(ratios)} orbit(s) that the analysis' period set aside as outliers "
+                             "against the pair's other loops are compared too (rejected_by_analysis): in a Stokes "
+                             "flow each loop has its own period, which the simulation gives per seed")
             if simulation["period_s"] and experiment["period_s"]:
                 difference["summary_period_ratio"] = experiment["period_s"] / simulation["period_s"]
             # the orbits are traced in the central plane (the paper's choice): say if the

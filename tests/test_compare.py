@@ -223,3 +223,23 @@ def test_sigmoid_amplitudes_are_compared_only_where_both_plateaus_are_seen():
     # bias on the simulated side (a 7-sample quadratic on a 11-sample-wide step: < 1 %)
     assert diff["sigmoid_amplitude_ratio_median"] == pytest.approx(1.05, rel=0.01)
     assert any("1 of the 2 tracks" in n for n in notes)
+
+
+def test_orbits_set_aside_by_the_analysis_period_are_compared_too(measured, monkeypatch):
+    import ptv.analysis
+    from ptv.compare import _pair_orbits
+
+    analysis, ok = measured
+    table = orbit_periods(analysis.tracks, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
+    # the analysis' period kept all but the last loop (set aside as an outlier against
+    # the others; a loop of a Stokes vortex has its own period), and refused one fit
+    last = int(ok["particle"].iloc[-1])
+    table["reason"] = np.where(table["particle"] == last, "outlier: 30 ms against the pair's 27 ms", "")
+    table.loc[table["particle"] == last, "success"] = False
+    monkeypatch.setattr(ptv.analysis, "pair_analysis", lambda tracks, d: {"orbits": table})
+    summary = dict(analysis.summary, orbits=[o for o in analysis.summary["orbits"] if o["particle"] != last])
+    orbits = _pair_orbits(summary, analysis.tracks)
+    assert [o["particle"] for o in orbits] == list(ok["particle"])  # the analysis' first, then the set-aside one
+    assert orbits[-1]["rejected"].startswith("outlier") and orbits[-1]["period_s"] == pytest.approx(
+        float(ok["period_s"].iloc[-1]))
+    assert not any("rejected" in o for o in orbits[:-1])
