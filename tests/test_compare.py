@@ -243,3 +243,26 @@ def test_orbits_set_aside_by_the_analysis_period_are_compared_too(measured, monk
     assert orbits[-1]["rejected"].startswith("outlier") and orbits[-1]["period_s"] == pytest.approx(
         float(ok["period_s"].iloc[-1]))
     assert not any("rejected" in o for o in orbits[:-1])
+
+
+def test_a_pairs_passing_tracks_leave_out_those_seen_in_the_gap_only():
+    from types import SimpleNamespace
+
+    from ptv.compare import _passing_tracks
+
+    class Box:  # a cell 3 um long on the axis
+        def extent(self):
+            return np.array([-1.5, -4.0, -3.0]), np.array([1.5, 4.0, 3.0])
+
+    scene = SimpleNamespace(cells=[SimpleNamespace(shape=Box(), position_um=np.array([-5.5, 0.0, 0.0])),
+                                   SimpleNamespace(shape=Box(), position_um=np.array([5.5, 0.0, 0.0]))])
+    t = np.arange(40) / FPS
+    x_pass = np.linspace(-12.0, 12.0, 40)  # beside both cells, through the gap's x range
+    x_orbit = 3.0 * np.cos(np.linspace(0, 2 * np.pi, 40))  # a loop between the cells
+    tracks = pd.concat([
+        pd.DataFrame({"particle": 1, "t_s": t, "x_pair_um": x_pass, "y_pair_um": 4.5, "vx_rel_mm_s": -1.0,
+                      "x_gap_um": np.where(np.abs(x_pass) < 4.0, x_pass, np.nan)}),
+        pd.DataFrame({"particle": 2, "t_s": t, "x_pair_um": x_orbit, "y_pair_um": 1.0, "vx_rel_mm_s": 0.1,
+                      "x_gap_um": x_orbit})], ignore_index=True)
+    got = _passing_tracks(tracks, scene, exclude=set(), max_seeds=5)
+    assert set(got["particle"]) == {1}
