@@ -181,8 +181,8 @@ def _mesh_gaps(scene):
     """The interior gaps on the axis between the meshes the video's flow was solved for (um).
 
     ``Scene.gaps_um`` measures them on the cells' signed-distance bodies, whose rear
-    surface on the axis lies 0.07 um behind the mesh's (the dimple's bottom between
-    vertices) and nose 0.01 um: the flow's gap is 0.08 um wider than the scene says.
+    surface on the axis (the dimple's bottom) lies 0.07 um ahead of the mesh's and nose
+    0.01 um: the flow's gap is 0.06 um narrower than the scene says (5.94 for 6 um).
     """
     flow = scene.flow
     pos = np.asarray(flow.positions_um, float)
