@@ -20,36 +20,66 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
-Measured (2026-12-23, 18:21-18:56 UTC, this 2-core machine shared with four other jobs:
+Measured (2026-12-23, 20:56-21:28 UTC, `--fine 0`, this 2-core machine at load 7-9:
 times several times a quiet machine's; default element size 0.8 um on both sides, the
-synthetic flow's table at 0.25 um; ratios measured / simulated, orbits seen >= 0.8 turn;
-field RMS at the tracks' fitted depths, whole frame / near the cells, and in brackets the
-central plane's, the paper's comparison; sigmoid: median amplitude ratio on the tracks
-fitted on both sides):
+synthetic flow's table at 0.25 um; ratios measured / simulated; d true: between the
+flow's meshes on the axis; orbits in brackets: those the analysis' period set aside as
+outliers, compared since this run (compare.py ``_pair_orbits``); field RMS at the
+tracks' fitted depths, whole frame / near the cells, in brackets the central plane's;
+sigmoid: tracks whose transition both sides resolve (both plateaus seen) / fitted on
+both sides; links: ``ptv.track.link_accuracy`` of the analysis' tracks against the
+video's tracers, precision / recall):
 
-    case    look     v_RBC   d true/meas  T/T_sim      T/T_true     T/T_oracle   field RMS             sigmoid        compare
-    pair6   low      1.0000  6.00/3.69    0.990 0.993  1.002 1.002  1.070 1.068  1.4 / 1.4 % (42 / 13)  1.04 (9 tracks)  14 s*
-    pair10  filled   1.0000  10.00/7.71   0.977        0.999        0.974        2.5 / 1.0 % (40 / 11)  1.06 (8)         89 s
-    pair14  filled   1.0000  14.00/11.71  0.982 0.982  1.000 1.000  0.973 0.976  0.9 / 1.4 % (38 / 14)  0.92 (9)        104 s
-    single  filled   1.0000  -            -            -            -            1.2 / 2.2 % (48 / 27)  0.62 (1)         23 s
+    case    look    v_RBC  d true/meas  T/T_sim                  T/T_true                 T/T_oracle               field RMS             sigmoid  compare  links
+    pair6   low     1.000  5.94/3.69    0.990 0.992 (0.930 0.922) 1.002 1.002 (0.974 0.941) 1.050 1.043 (0.963 0.955) 1.4 / 1.4 % (42 / 13)  0 / 2    140 s    0.9991 / 0.9994
+    pair10  filled  1.000  9.94/7.71    0.977 (0.986 0.976 0.956) 0.999 (0.995 0.993 1.000) 1.000 (1.005 1.000 0.981) 2.5 / 1.0 % (40 / 11)  0 / 2    114 s    0.9993 / 0.9998
+    pair14  filled  1.000  13.94/11.71  0.982 0.982 (0.971)       1.000 1.000 (0.993)       1.001 1.001 (0.993)       0.9 / 1.4 % (38 / 14)  0 / 3    137 s    0.9991 / 0.9995
+    single  filled  1.000  -            -                        -                        -                        1.2 / 2.2 % (47 / 30)  0 / 1     71 s    0.9998 / 1.0000
 
-compare's mean flow / the video's: 0.994-0.998; T_sim changes by 0.1-0.4 % from h = 0.8
-to 0.6 um (2.0-2.5x the time for the pairs).  The fitted track depths are within 0.02-0.04 um of the
-true ones (median over 59-84 tracks).
+(pair14 also shows two partial orbits, 0.43-0.44 turn: no goal.)  compare's mean flow /
+the video's: 0.997-0.998, the oracle's 1.000.  From the earlier run (18:21-18:56, before
+the set-aside orbits): T_sim changes by 0.1-0.4 % from h = 0.8 to 0.6 um (2.0-2.5x the
+time for the pairs).  The fitted track depths are within 0.02-0.04 um of the true ones
+(median over 69-95 tracks).
 
-pair6 (* run alone at 19:11, the machine then quiet, so its time is not comparable): in
-the default (filled) look the trapped tracers' tracks were split at 0.37-0.43 turn (see
-LOOKS), in the low look they are followed over 1.2-1.25 turns.  (In the section look,
-1.36 turns, but d_RBC 6.71 um from the section's outline: T/T_sim 1.19, T/T_true
-0.94-0.97.)  The oracle column is off by 7 % at d = 6 um (2.5 % at 10 and 14 um) while
-the scene compare rebuilds from the measured outline gives the true periods within 1-2 %
-(T/T_sim against T/T_true): _oracle's scene is not the video's (not investigated; it
-puts in the true rear surface and gap, so compare places the leading cell by its rear
-surface, not by its outline).
-single: no track is followed while it passes the cell (the tracker loses a tracer
-beside the cell's dark rim: ground-truth tracer 9 of the single video is six tracks,
-the gap of 20 frames where it passes the rim), so its one compared sigmoid is a
-partial ramp: the sigmoid goal is not measurable on that video.
+The oracle: with the true channel width (the walls give 12.11 um for 12.00) and the gap
+between the flow's meshes (``Scene.gaps_um`` measures it on the signed-distance bodies,
+0.06 um wider) put in, the oracle gives the true periods at d = 10 and 14 um (T/T_oracle
+0.993-1.005 on the loops seen >= 1.5 turns, against 0.973-0.976 before): the 2-2.5 %
+left in T/T_sim there is the scene compare rebuilds from the measurement (the channel's
+width from the walls, 12.11 um on the single video; the cells stretched 1-2 % to the
+measured outline; the mean flow 0.2-0.3 % low).  At d = 6 um (low look) the
+oracle stays 4-5 % off while compare's own scene gives 0.99: not resolved (the two scenes
+differ by 0.015 um in the gap on the axis and 1.5-2 % in the cells' length, see the
+report of issue 12's loop helper).
+
+The orbits set aside: at d = 10 and 14 um the analysis' period (``summary_period``)
+rejects whole loops of 28.5-38.6 ms against the pair's 27.0 / 36.3 ms, but they are
+true (T/T_true 0.993-1.000): in the Stokes flow each loop has its own period, and the
+simulation gives it per seed (T/T_sim 0.956-0.986).  At d = 6 um the two set aside are
+measured 3-6 % short of their true periods (two 1.36-turn tracks of 37.1 ms).
+
+Sigmoids: compare now refuses a transition that runs into a track's end (its centre
+within 3 widths of it: one plateau seen, the amplitude extrapolated) and, as ``ptv
+analyze``, tracks of fewer than 15 samples and steps sharper than a frame, and a pair's
+tracks seen in the gap only (orbits).  The earlier medians 1.04 / 1.06 / 0.92 rested on
+those: at d = 10 um the five tracks compared were four trapped tracers' orbits (not
+sigmoids) and an 11-sample piece (ratio 11.8).  No track of these videos resolves a
+whole transition (the tables printed per case give each fitted track's measured,
+simulated and true amplitude: the partial ones scatter 0.77-1.23, measured/true
+0.80-1.13, simulated/true 0.86-1.03): the goal is not measurable on them.  Why:
+a tracer that passes a cell is lost while it is within about 1 um of the cell's outline
+in the image (pair10 video: of the ground-truth samples outside the cell's true
+projection but within 1 um of it, 4 % detected and kept, 22 % detected but dropped as
+on the cell, 74 % not detected; beyond 1.5 um 83 % kept):
+the segmented mask (``extent_y`` 44 px = 10.05 um for an 8.25 um wide croissant) covers
+them, so the track ends before its second plateau (on the single video, tracer 4 ahead
+of the cell is lost for 139 frames from 0.5 um ahead of its nose, and its last
+positions before are pulled: measured v_rx -0.19 mm/s where the truth is -0.55).  That
+is in the cells' mask and the detector (``ptv/detect/cells``, ``ptv/_cell_stage.py``),
+not in the linker: the links are right (precision and recall 0.999-1.000), the
+detections are missing.  The single video lasts while the cell is in view (610 frames):
+its first 300 hold no whole sigmoid in the ground truth either.
 """
 
 import argparse
