@@ -50,8 +50,9 @@ left in T/T_sim there is the scene compare rebuilds from the measurement (the ch
 width from the walls, 12.11 um on the single video; the cells stretched 1-2 % to the
 measured outline; the mean flow 0.2-0.3 % low).  At d = 6 um (low look) the
 oracle stays 4-5 % off while compare's own scene gives 0.99: not resolved (the two scenes
-differ by 0.015 um in the gap on the axis and 1.5-2 % in the cells' length, see the
-report of issue 12's loop helper).
+differ by 0.015 um in the gap on the axis, 1.5-2 % in the cells' length and 0.9 % in the
+channel's width; the oracle re-centres the measured gap frame on the trailing cell's
+measured nose).
 
 The orbits set aside: at d = 10 and 14 um the analysis' period (``summary_period``)
 rejects whole loops of 28.5-38.6 ms against the pair's 27.0 / 36.3 ms, but they are

@@ -197,7 +197,7 @@ def test_a_campaign_is_compared_video_by_video(measured, tmp_path):
 
 def test_sigmoid_amplitudes_are_compared_only_where_both_plateaus_are_seen():
     from ptv.analysis import sigmoid
-    from ptv.compare import _sigmoids
+    from ptv._compare_sigmoids import _sigmoids
 
     t = np.arange(300) / FPS  # 33 ms at 9000 frames/s, as the closed loop's single-cell video
     rows_m, rows_s = [], []

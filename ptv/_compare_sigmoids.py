@@ -1,0 +1,118 @@
+"""ptv compare's sigmoids: measured and virtual tracers' sigmoid fits, side by side.
+
+(Moved from ptv/compare.py.)  The virtual tracers' velocities come from the very
+estimator the measured ones do; an amplitude is compared only where both fits resolve
+the whole transition (:func:`_sigmoids`).
+"""
+
+import numpy as np
+import pandas as pd
+
+# A sigmoid's amplitude is compared when its track goes on for 3 widths on either side of
+# the centre: the logistic is within 5 % of its plateaus there (expit(3) = 0.953), so the
+# step is seen, not extrapolated from one side (_sigmoids)
+_PLATEAU_WIDTHS = 3.0
+
+
+def _velocities(tr):
+    """vx along each simulated tracer from its sampled positions (mm/s).
+
+    The very estimator the measured tracks' velocities come from
+    (:func:`ptv.analysis.velocity` with :func:`ptv.track.comoving`'s window and order),
+    on tracers sampled at the measured frame interval, so that its smoothing bias
+    is the same on both sides.
+    """
+    import inspect
+
+    from ptv.analysis import velocity
+    from ptv.track import comoving
+
+    par = inspect.signature(comoving).parameters
+    window, order = par["window"].default, par["order"].default
+    out = []
+    for _, g in tr.groupby("particle", sort=False):
+        t = g["t_s"].to_numpy()
+        x = g["x_um"].to_numpy()
+        v = velocity(t, x, window=window, order=order) if len(t) >= order + 2 else np.full(len(t), np.nan)
+        out.append(pd.Series(v, index=g.index))
+    return pd.concat(out) if out else pd.Series(dtype=float)
+
+
+def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes, *, fps=None):
+    """Sigmoid fits of the measured tracks ``ids`` and of their virtual tracers, compared.
+
+    An amplitude is compared only where both fits resolve the whole transition: the
+    centre at least ``_PLATEAU_WIDTHS`` widths from either end of its own track.  A
+    fit whose transition runs into a track's end has seen one plateau only and
+    extrapolates the other (``ptv.analysis.fit_sigmoid`` accepts a centre anywhere
+    inside the observed times): its amplitude is not a measurement of the step.  Such
+    pairs are listed (``resolved`` False) but left out of the median.  As in ``ptv
+    analyze`` (:func:`ptv.analysis.single_cell_analysis`), a measured track of fewer
+    than 15 samples is not fitted and a transition sharper than one frame (``fps``) is
+    refused on either side: a jump, not a resolved flow.
+    """
+    from ptv.analysis import sigmoid_fits
+
+    sim_run = sim_run.copy()
+    sim_run["vx_rel_mm_s"] = _velocities(sim_run) if len(sim_run) else np.zeros(0)
+    empty = pd.DataFrame(columns=["particle", "success", "amplitude_mm_s", "width_s", "centre_s"])
+    sim_ok = sim_run.dropna(subset=["vx_rel_mm_s"]) if len(sim_run) else sim_run
+    fits = sigmoid_fits(sim_ok, t="t_s", v="vx_rel_mm_s", id="particle") if len(sim_ok) else empty
+    from ptv.analysis._scene import _MIN_SIGMOID_POINTS
+
+    meas = tracks[tracks["particle"].isin(ids)].dropna(subset=["vx_rel_mm_s"])
+    meas = meas[meas.groupby("particle")["t_s"].transform("size").to_numpy() >= _MIN_SIGMOID_POINTS]
+    meas_fits = sigmoid_fits(meas, t="t_s", v="vx_rel_mm_s", id="particle") if len(meas) else empty
+    if fps:
+        for f in (fits, meas_fits):
+            if len(f):
+                f.loc[f["success"].astype(bool) & (f["width_s"] < 1.0 / fps), "success"] = False
+    simulation["sigmoid"] = _sigmoid_summary(fits)
+    experiment["sigmoid"] = _sigmoid_summary(meas_fits)
+    fits = _with_resolved(fits, sim_ok)
+    meas_fits = _with_resolved(meas_fits, meas)
+    both = meas_fits[meas_fits["success"].astype(bool)].merge(fits[fits["success"].astype(bool)], on="particle",
+                                                            suffixes=("_meas", "_sim"))
+    resolved = (both["resolved_meas"] & both["resolved_sim"]).to_numpy(bool) if len(both) else np.zeros(0, bool)
+    difference["sigmoid_tracks_fitted_both"] = int(len(both))
+    difference["sigmoid_tracks_compared"] = int(resolved.sum())
+    if not len(both):
+        n_m, n_s = int(meas_fits["success"].sum()), int(fits["success"].sum())
+        notes.append(f"sigmoid amplitudes not compared: of {len(ids)} measured tracks near the cells, {n_m} "
+                     f"measured and {n_s} simulated sigmoid fits succeeded, none on the same track (a sigmoid "
+                     "needs a track followed while it passes a cell, both plateaus seen)")
+        return
+    ratio = both["amplitude_mm_s_meas"] / both["amplitude_mm_s_sim"]
+    difference["sigmoid_amplitude_ratio"] = [{"particle": p, "ratio": float(r), "resolved": bool(k)}
+                                             for p, r, k in zip(both["particle"], ratio, resolved)]
+    if not resolved.any():
+        notes.append(f"sigmoid amplitudes not compared: the {len(both)} tracks fitted on both sides show a "
+                     f"transition that runs into a track's end (centre within {_PLATEAU_WIDTHS:g} widths of it: "
+                     "one plateau seen, the amplitude extrapolated); their ratios are listed, not summarised")
+        return
+    if not resolved.all():
+        notes.append(f"sigmoid amplitudes compared on {int(resolved.sum())} of the {len(both)} tracks fitted on "
+                     f"both sides: the others' transitions run into a track's end (one plateau seen)")
+    difference["sigmoid_amplitude_ratio_median"] = amp = float(np.median(ratio[resolved]))
+    difference["sigmoid_width_ratio_median"] = float(np.median((both["width_s_meas"] / both["width_s_sim"])[resolved]))
+    if not 0.5 <= amp <= 2.0:
+        notes.append(f"measured and simulated sigmoid amplitudes differ {amp:.3g}-fold on the same tracks")
+
+
+def _with_resolved(fits, samples):
+    """``fits`` with ``resolved``: the fitted transition lies ``_PLATEAU_WIDTHS`` widths
+    inside the time span of its track's ``samples`` on both sides (both plateaus seen)."""
+    if not len(fits):
+        return fits.assign(resolved=pd.Series(dtype=bool))
+    span = samples.groupby("particle")["t_s"].agg(["min", "max"]).reindex(fits["particle"])
+    c = fits["centre_s"].to_numpy(float)
+    w = fits["width_s"].to_numpy(float)
+    ok = (c - _PLATEAU_WIDTHS * w >= span["min"].to_numpy(float)) & (c + _PLATEAU_WIDTHS * w <= span["max"].to_numpy(float))
+    return fits.assign(resolved=ok)
+
+
+def _sigmoid_summary(fits):
+    ok = fits[fits["success"]] if len(fits) else fits
+    return {"n_fitted": int(len(ok)), "n_tracks": int(len(fits)),
+            "median_amplitude_mm_s": float(ok["amplitude_mm_s"].abs().median()) if len(ok) else None,
+            "median_width_s": float(ok["width_s"].median()) if len(ok) else None}
