@@ -401,7 +401,10 @@ def _measured_seeds(summary, tracks, *, max_seeds):
     else:
         return None, "none"
     g = g[["particle", "t_s", "x", "y"]].sort_values(["particle", "t_s"])
-    keep = list(dict.fromkeys(g["particle"]))[:max_seeds]
+    # the first max_seeds in the order chosen above (a pair: the analysis' own orbits
+    # before those its period set aside), not the lowest ids
+    present = set(g["particle"])
+    keep = [i for i in ids if i in present][:max_seeds]
     return g[g["particle"].isin(keep)].rename(columns={"x": "x_um", "y": "y_um"}), kind
 
 

@@ -266,3 +266,16 @@ def test_a_pairs_passing_tracks_leave_out_those_seen_in_the_gap_only():
                       "x_gap_um": x_orbit})], ignore_index=True)
     got = _passing_tracks(tracks, scene, exclude=set(), max_seeds=5)
     assert set(got["particle"]) == {1}
+
+
+def test_the_seeds_kept_are_the_first_orbits_listed_not_the_lowest_ids(measured):
+    from ptv.compare import _measured_seeds
+
+    analysis, ok = measured
+    # the analysis' own orbits come first, those its period set aside after them: with
+    # fewer seeds than orbits, the first listed are traced (the lowest ids were before)
+    listed = list(analysis.summary["orbits"])[::-1]
+    got, kind = _measured_seeds(dict(analysis.summary, orbits=listed), analysis.tracks, max_seeds=2)
+    assert kind == "pair"
+    assert set(got["particle"]) == {listed[0]["particle"], listed[1]["particle"]}
+    assert min(o["particle"] for o in listed) not in set(got["particle"])
