@@ -49,10 +49,16 @@ between the flow's meshes (``Scene.gaps_um`` measures it on the signed-distance 
 left in T/T_sim there is the scene compare rebuilds from the measurement (the channel's
 width from the walls, 12.11 um on the single video; the cells stretched 1-2 % to the
 measured outline; the mean flow 0.2-0.3 % low).  At d = 6 um (low look) the
-oracle stays 4-5 % off while compare's own scene gives 0.99: not resolved (the two scenes
-differ by 0.015 um in the gap on the axis, 1.5-2 % in the cells' length and 0.9 % in the
-channel's width; the oracle re-centres the measured gap frame on the trailing cell's
-measured nose).
+oracle stays 4-5 % off while compare's own scene gives 0.99: not resolved.  The two
+scenes differ by 0.015 um in the gap on the axis, 1.5-2 % in the cells' length and 0.9 %
+in the channel's width, and at d = 6 um the period is that sensitive: on orbits 28 and
+38 (compare of the saved analysis, max_seeds 2), T/T_sim is 0.990 / 0.993 with the
+measured scene, 1.055 / 1.048 with the oracle's, 1.032 / 1.031 with the oracle's but the
+walls' width (12.11 um) and 1.020 / 1.017 with the oracle's but the measured cells'
+length.  So the measured scene's errors (a wider channel and longer cells lengthen the
+period) happen to cancel what keeps the oracle 5 % short; what that is was not found
+(the oracle re-centres the measured gap frame on the trailing cell's measured nose, so
+an error of that nose in the low look moves its seeds against the true cells).
 
 The orbits set aside: at d = 10 and 14 um the analysis' period (``summary_period``)
 rejects whole loops of 28.5-38.6 ms against the pair's 27.0 / 36.3 ms, but they are
