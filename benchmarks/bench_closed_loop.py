@@ -20,36 +20,73 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
-Measured (2026-12-23, 18:21-18:56 UTC, this 2-core machine shared with four other jobs:
+Measured (2026-12-23, 20:56-21:28 UTC, `--fine 0`, this 2-core machine at load 7-9:
 times several times a quiet machine's; default element size 0.8 um on both sides, the
-synthetic flow's table at 0.25 um; ratios measured / simulated, orbits seen >= 0.8 turn;
-field RMS at the tracks' fitted depths, whole frame / near the cells, and in brackets the
-central plane's, the paper's comparison; sigmoid: median amplitude ratio on the tracks
-fitted on both sides):
+synthetic flow's table at 0.25 um; ratios measured / simulated; d true: between the
+flow's meshes on the axis; orbits in brackets: those the analysis' period set aside as
+outliers, compared since this run (compare.py ``_pair_orbits``); field RMS at the
+tracks' fitted depths, whole frame / near the cells, in brackets the central plane's;
+sigmoid: tracks whose transition both sides resolve (both plateaus seen) / fitted on
+both sides; links: ``ptv.track.link_accuracy`` of the analysis' tracks against the
+video's tracers, precision / recall):
 
-    case    look     v_RBC   d true/meas  T/T_sim      T/T_true     T/T_oracle   field RMS             sigmoid        compare
-    pair6   low      1.0000  6.00/3.69    0.990 0.993  1.002 1.002  1.070 1.068  1.4 / 1.4 % (42 / 13)  1.04 (9 tracks)  14 s*
-    pair10  filled   1.0000  10.00/7.71   0.977        0.999        0.974        2.5 / 1.0 % (40 / 11)  1.06 (8)         89 s
-    pair14  filled   1.0000  14.00/11.71  0.982 0.982  1.000 1.000  0.973 0.976  0.9 / 1.4 % (38 / 14)  0.92 (9)        104 s
-    single  filled   1.0000  -            -            -            -            1.2 / 2.2 % (48 / 27)  0.62 (1)         23 s
+    case    look    v_RBC  d true/meas  T/T_sim                  T/T_true                 T/T_oracle               field RMS             sigmoid  compare  links
+    pair6   low     1.000  5.94/3.69    0.990 0.992 (0.930 0.922) 1.002 1.002 (0.974 0.941) 1.050 1.043 (0.963 0.955) 1.4 / 1.4 % (42 / 13)  0 / 2    140 s    0.9991 / 0.9994
+    pair10  filled  1.000  9.94/7.71    0.977 (0.986 0.976 0.956) 0.999 (0.995 0.993 1.000) 1.000 (1.005 1.000 0.981) 2.5 / 1.0 % (40 / 11)  0 / 2    114 s    0.9993 / 0.9998
+    pair14  filled  1.000  13.94/11.71  0.982 0.982 (0.971)       1.000 1.000 (0.993)       1.001 1.001 (0.993)       0.9 / 1.4 % (38 / 14)  0 / 3    137 s    0.9991 / 0.9995
+    single  filled  1.000  -            -                        -                        -                        1.2 / 2.2 % (47 / 30)  0 / 1     71 s    0.9998 / 1.0000
 
-compare's mean flow / the video's: 0.994-0.998; T_sim changes by 0.1-0.4 % from h = 0.8
-to 0.6 um (2.0-2.5x the time for the pairs).  The fitted track depths are within 0.02-0.04 um of the
-true ones (median over 59-84 tracks).
+(pair14 also shows two partial orbits, 0.43-0.44 turn: no goal.)  compare's mean flow /
+the video's: 0.997-0.998, the oracle's 1.000.  From the earlier run (18:21-18:56, before
+the set-aside orbits): T_sim changes by 0.1-0.4 % from h = 0.8 to 0.6 um (2.0-2.5x the
+time for the pairs).  The fitted track depths are within 0.02-0.04 um of the true ones
+(median over 69-95 tracks).
 
-pair6 (* run alone at 19:11, the machine then quiet, so its time is not comparable): in
-the default (filled) look the trapped tracers' tracks were split at 0.37-0.43 turn (see
-LOOKS), in the low look they are followed over 1.2-1.25 turns.  (In the section look,
-1.36 turns, but d_RBC 6.71 um from the section's outline: T/T_sim 1.19, T/T_true
-0.94-0.97.)  The oracle column is off by 7 % at d = 6 um (2.5 % at 10 and 14 um) while
-the scene compare rebuilds from the measured outline gives the true periods within 1-2 %
-(T/T_sim against T/T_true): _oracle's scene is not the video's (not investigated; it
-puts in the true rear surface and gap, so compare places the leading cell by its rear
-surface, not by its outline).
-single: no track is followed while it passes the cell (the tracker loses a tracer
-beside the cell's dark rim: ground-truth tracer 9 of the single video is six tracks,
-the gap of 20 frames where it passes the rim), so its one compared sigmoid is a
-partial ramp: the sigmoid goal is not measurable on that video.
+The oracle: with the true channel width (the walls give 12.11 um for 12.00) and the gap
+between the flow's meshes (``Scene.gaps_um`` measures it on the signed-distance bodies,
+0.06 um wider) put in, the oracle gives the true periods at d = 10 and 14 um (T/T_oracle
+0.993-1.005 on the loops seen >= 1.5 turns, against 0.973-0.976 before): the 2-2.5 %
+left in T/T_sim there is the scene compare rebuilds from the measurement (the channel's
+width from the walls, 12.11 um on the single video; the cells stretched 1-2 % to the
+measured outline; the mean flow 0.2-0.3 % low).  At d = 6 um (low look) the
+oracle stays 4-5 % off while compare's own scene gives 0.99: not resolved.  The two
+scenes differ by 0.015 um in the gap on the axis, 1.5-2 % in the cells' length and 0.9 %
+in the channel's width, and at d = 6 um the period is that sensitive: on orbits 28 and
+38 (compare of the saved analysis, max_seeds 2), T/T_sim is 0.990 / 0.993 with the
+measured scene, 1.055 / 1.048 with the oracle's, 1.032 / 1.031 with the oracle's but the
+walls' width (12.11 um) and 1.020 / 1.017 with the oracle's but the measured cells'
+length.  So the measured scene's errors (a wider channel and longer cells lengthen the
+period) happen to cancel what keeps the oracle 5 % short; what that is was not found
+(the oracle re-centres the measured gap frame on the trailing cell's measured nose, so
+an error of that nose in the low look moves its seeds against the true cells).
+
+The orbits set aside: at d = 10 and 14 um the analysis' period (``summary_period``)
+rejects whole loops of 28.5-38.6 ms against the pair's 27.0 / 36.3 ms, but they are
+true (T/T_true 0.993-1.000): in the Stokes flow each loop has its own period, and the
+simulation gives it per seed (T/T_sim 0.956-0.986).  At d = 6 um the two set aside are
+measured 3-6 % short of their true periods (two 1.36-turn tracks of 37.1 ms).
+
+Sigmoids: compare now refuses a transition that runs into a track's end (its centre
+within 3 widths of it: one plateau seen, the amplitude extrapolated) and, as ``ptv
+analyze``, tracks of fewer than 15 samples and steps sharper than a frame, and a pair's
+tracks seen in the gap only (orbits).  The earlier medians 1.04 / 1.06 / 0.92 rested on
+those: at d = 10 um the five tracks compared were four trapped tracers' orbits (not
+sigmoids) and an 11-sample piece (ratio 11.8).  No track of these videos resolves a
+whole transition (the tables printed per case give each fitted track's measured,
+simulated and true amplitude: the partial ones scatter 0.77-1.23, measured/true
+0.80-1.13, simulated/true 0.86-1.03): the goal is not measurable on them.  Why:
+a tracer that passes a cell is lost while it is within about 1 um of the cell's outline
+in the image (pair10 video: of the ground-truth samples outside the cell's true
+projection but within 1 um of it, 4 % detected and kept, 22 % detected but dropped as
+on the cell, 74 % not detected; beyond 1.5 um 83 % kept):
+the segmented mask (``extent_y`` 44 px = 10.05 um for an 8.25 um wide croissant) covers
+them, so the track ends before its second plateau (on the single video, tracer 4 ahead
+of the cell is lost for 139 frames from 0.5 um ahead of its nose, and its last
+positions before are pulled: measured v_rx -0.19 mm/s where the truth is -0.55).  That
+is in the cells' mask and the detector (``ptv/detect/cells``, ``ptv/_cell_stage.py``),
+not in the linker: the links are right (precision and recall 0.999-1.000), the
+detections are missing.  The single video lasts while the cell is in view (610 frames):
+its first 300 hold no whole sigmoid in the ground truth either.
 """
 
 import argparse
@@ -120,8 +157,82 @@ def _true_depths(tracks, gt):
     return pd.Series(out, dtype=float)
 
 
+def _true_ids(tracks, gt, max_px=1.5):
+    """Per row of ``tracks``, the ground-truth tracer within ``max_px`` (nearest), else a
+    unique negative id (a detection of no tracer: every link to it is false)."""
+    out = np.empty(len(tracks), np.int64)
+    gf = {f: (h["x"].to_numpy(), h["y"].to_numpy(), h["particle"].to_numpy()) for f, h in gt.groupby("frame")}
+    for i, (f, x, y) in enumerate(zip(tracks["frame"].to_numpy(), tracks["x"].to_numpy(), tracks["y"].to_numpy())):
+        h = gf.get(f)
+        out[i] = -1 - i
+        if h is not None:
+            d = np.hypot(h[0] - x, h[1] - y)
+            k = int(np.argmin(d))
+            if d[k] < max_px:
+                out[i] = h[2][k]
+    return out
+
+
+def _link_scores(tracks, gt):
+    """ptv.track.link_accuracy of the analysis' tracks against the video's tracers."""
+    from ptv.track import link_accuracy
+
+    acc = link_accuracy(tracks.assign(true_id=_true_ids(tracks, gt)))
+    return {k: acc[k] for k in ("precision", "recall", "n_true", "n_found")}
+
+
+def _sigmoid_truth(comp, tracks, gt, v_rbc):
+    """Per track whose sigmoid compare fitted on both sides: the measured, simulated and
+    true amplitudes (the true one fitted on the ground-truth tracer's own positions over
+    the track's frames, differentiated as the measured ones), the fitted and true depth."""
+    from ptv.analysis import sigmoid_fits, velocity
+
+    diff = comp.summary["difference"]
+    rows = []
+    ids = _true_ids(tracks, gt)
+    for r in diff.get("sigmoid_amplitude_ratio") or []:
+        pid = r["particle"]
+        sel = (tracks["particle"] == pid).to_numpy()
+        m = tracks[sel]
+        own = ids[sel][ids[sel] >= 0]
+        if not len(own):
+            continue
+        gid = int(np.bincount(own).argmax())
+        g = gt[(gt["particle"] == gid) & gt["frame"].between(m["frame"].min(), m["frame"].max())].sort_values("frame")
+        if len(g) < 15:
+            continue
+        g = g.assign(v=velocity(g["t_s"].to_numpy(), g["x_um"].to_numpy()) - v_rbc, p=0)
+        ft = sigmoid_fits(g, t="t_s", v="v", id="p").iloc[0]
+        fm = sigmoid_fits(m.dropna(subset=["vx_rel_mm_s"]).assign(p=0), t="t_s", v="vx_rel_mm_s", id="p").iloc[0]
+        a_true = float(ft["amplitude_mm_s"]) if bool(ft["success"]) else float("nan")
+        a_meas = float(fm["amplitude_mm_s"])
+        rows.append({"particle": pid, "resolved": r.get("resolved", True), "n": int(sel.sum()),
+                     "meas/sim": r["ratio"], "meas/true": a_meas / a_true, "sim/true": a_meas / r["ratio"] / a_true,
+                     "a_true": a_true, "purity": float(np.mean(ids[sel] == gid)),
+                     "z_fit": float(comp.depths["depth_um"].get(pid, np.nan)) if comp.depths is not None else np.nan,
+                     "z_true": float(g["z_um"].abs().median())})
+    return pd.DataFrame(rows)
+
+
+def _mesh_gaps(scene):
+    """The interior gaps on the axis between the meshes the video's flow was solved for (um).
+
+    ``Scene.gaps_um`` measures them on the cells' signed-distance bodies, whose rear
+    surface on the axis (the dimple's bottom) lies 0.07 um ahead of the mesh's and nose
+    0.01 um: the flow's gap is 0.06 um narrower than the scene says (5.94 for 6 um).
+    """
+    flow = scene.flow
+    pos = np.asarray(flow.positions_um, float)
+    order = np.argsort(pos[:, 0])
+    out = []
+    for a, b in zip(order[:-1], order[1:]):
+        out.append(float(flow.shapes[b].axis_extent()[0] + pos[b, 0] - flow.shapes[a].axis_extent()[1] - pos[a, 0]))
+    return out
+
+
 def _oracle(analysis, scene):
-    """The analysis with the true d_RBC and the cells' true outline (length, width, rear) put in."""
+    """The analysis with the true scene put in: d_RBC (between the flow's meshes), the
+    cells' true outline (length, width, rear) and the channel's true width."""
     from ptv.compare import _tail_on_axis_row
     from ptv.pipeline import Analysis
     from ptv.synth._cells import cell_axis_extent
@@ -129,7 +240,13 @@ def _oracle(analysis, scene):
     summary = copy.deepcopy(analysis.summary)
     cells = analysis.cells.copy()
     um = summary["um_per_px"]
-    gaps = scene.gaps_um()
+    gaps = _mesh_gaps(scene)
+    walls = summary.get("walls_px")
+    if isinstance(walls, dict) and walls.get("top") is not None and walls.get("bottom") is not None:
+        # the measured walls, re-spaced about their centre to the true width (12.11 um
+        # measured on the single croissant's video against 12.00)
+        mid, half = 0.5 * (walls["top"] + walls["bottom"]), 0.5 * scene.channel_width_um / um
+        summary["walls_px"] = dict(walls, top=mid - half, bottom=mid + half, tilt=0.0)
     if gaps and summary.get("d_rbc_um") is not None:
         summary["d_rbc_um"] = float(gaps[0])
     spec = scene.cells[0]
@@ -170,7 +287,12 @@ def run_case(name, args, tmp):
     if scene.flow.orbit_periods_s:
         n = min(int(np.ceil(args.turns * max(scene.flow.orbit_periods_s) * fps)), in_view)
     else:
-        n = min(300, in_view)
+        # single cell: the whole time the cell stays in view (610 frames at the default
+        # 2.83 mm/s). Its first 300 frames hold no whole sigmoid: fitted on the ground
+        # truth's own velocities, the one large transition (amplitude 0.5 mm/s, a tracer
+        # ahead of the cell slowing to its speed) is centred 0.7 ms, 0.4 widths, before
+        # the video's end, so neither side could show both plateaus
+        n = in_view if args.single_frames is None else min(args.single_frames, in_view)
     path = tmp / f"{name}.avi"
     look = LOOKS.get(name) if args.look is None else (None if args.look == "filled" else args.look)
     if look is not None:
@@ -182,13 +304,16 @@ def run_case(name, args, tmp):
     t_an = time.perf_counter() - t1
     a.save(tmp / name, figures=False)  # for re-runs of compare (printed at the end)
     res = {"name": name, "frames": n, "columns": scene.frame_shape[1], "look": look or "filled", "scene_s": t_scene, "analyze_s": t_an, "v_true": v,
-           "v_meas": a.summary.get("v_rbc_mm_s"), "d_true": scene.gaps_um()[0] if d else None,
+           "v_meas": a.summary.get("v_rbc_mm_s"), "d_true": _mesh_gaps(scene)[0] if d else None,
            "d_meas": a.summary.get("d_rbc_um"), "notes": list(a.summary.get("notes", [])),
            "mean_true": scene.flow.scale}
     body = scene.flow.shapes[0]
     res["width_true"] = float(np.ptp(body.vertices[:, 1]))
     runs = {}
     for label, h, an in (("default", None, a), ("fine", args.fine, a), ("oracle", None, None)):
+        if label == "fine" and not args.fine > 0:
+            runs[label] = {"error": "skipped (--fine 0)"}
+            continue
         if label == "oracle":
             an = _oracle(a, scene)
         t2 = time.perf_counter()
@@ -206,15 +331,19 @@ def run_case(name, args, tmp):
         if len(err):
             res["depth_error"] = (f"|fitted - true| median {err.median():.2f}, max {err.max():.2f} um "
                                   f"over {len(err)} tracks")
+    res["link"] = _link_scores(a.tracks, gt)
+    if comp is not None:
+        res["sigmoid_truth"] = _sigmoid_truth(comp, a.tracks, gt, v)
     s = runs["default"].get("summary")
     if s:
         fits = s["scene"]["cells"]
         res["width_meas"] = fits[0]["measured"]["width"] if fits[0].get("measured") else None
     # the true period of each measured orbit's tracer
     true_T = {}
-    for o in a.summary.get("orbits") or []:
-        tr = a.tracks[a.tracks["particle"] == o["particle"]]
-        true_T[o["particle"]] = _true_period(scene.flow, gt, tr, fps)
+    pids = [o["particle"] for o in (s or {}).get("difference", {}).get("period_ratio", [])]
+    for pid in pids or [o["particle"] for o in a.summary.get("orbits") or []]:
+        tr = a.tracks[a.tracks["particle"] == pid]
+        true_T[pid] = _true_period(scene.flow, gt, tr, fps)
     res["true_T"] = true_T
     return res
 
@@ -238,8 +367,8 @@ def report(res):
     for label in ("default", "fine", "oracle"):
         s = runs[label].get("summary")
         for o in (s or {}).get("difference", {}).get("period_ratio", []):
-            per.setdefault(o["particle"], {"frac": o["fraction_observed"], "T": o["period_measured_s"]})[label] = \
-                o["period_simulated_s"]
+            per.setdefault(o["particle"], {"frac": o["fraction_observed"], "T": o["period_measured_s"],
+                                           "rejected": o.get("rejected_by_analysis")})[label] = o["period_simulated_s"]
     if per:
         print(f"{'orbit':>6} {'seen':>5} {'T_meas ms':>9} {'/T_sim':>7} {'/T_true':>8} {'/T_oracle':>10} "
               f"{'T_sim |dT|/T vs fine':>21}")
@@ -251,6 +380,8 @@ def report(res):
             err = (None if o.get("default") is None or o.get("fine") is None
                    else abs(o["default"] - o["fine"]) / o["fine"])
             flag = "" if o["frac"] >= 0.8 else "  (< 0.8 turn: no goal)"
+            if o.get("rejected"):
+                flag += "  (set aside by the analysis' period: " + o["rejected"] + ")"
             print(f"{pid:>6} {o['frac']:5.2f} {1e3 * o['T']:9.2f} {_fmt(r[0]):>7} {_fmt(rt):>8} {_fmt(ro):>10} "
                   f"{_fmt(err, '{:.4f}'):>21}{flag}")
     for label in ("default", "fine", "oracle"):
@@ -266,12 +397,22 @@ def report(res):
               f"{_fmt(diff.get('velocity_rms_rel_near_cells'))} in {diff.get('velocity_bins_near_cells', 0)}; "
               f"the central plane instead: {_fmt(diff.get('velocity_rms_rel_central_plane'))}, near the cells "
               f"{_fmt(diff.get('velocity_rms_rel_near_cells_central_plane'))}), sigmoids compared on "
-              f"{diff.get('sigmoid_tracks_compared', 0)} tracks" + ("" if amp is None else f", amplitude ratio {amp:.3f}"))
+              f"{diff.get('sigmoid_tracks_compared', 0)} tracks (of {diff.get('sigmoid_tracks_fitted_both', 0)} fitted on "
+              "both sides)" + ("" if amp is None else f", amplitude ratio {amp:.3f}"))
         dep = diff.get("track_depth_um")
         if dep and label == "default":
             print(f"  fitted track depths: median |z| {_fmt(dep['median'], '{:.2f}')} um, "
                   f"{_fmt(dep['fraction_within_1um_of_mid_plane'], '{:.2f}')} of {dep['n_tracks']} tracks within 1 um "
                   f"of the mid-plane; the true depths: {res.get('depth_error', '-')}")
+    lk = res.get("link")
+    if lk:
+        print(f"links of the analysis' tracks against the video's tracers: precision {lk['precision']:.4f}, "
+              f"recall {lk['recall']:.4f} ({lk['n_found']} found, {lk['n_true']} true)")
+    st = res.get("sigmoid_truth")
+    if st is not None and len(st):
+        print("sigmoids fitted on both sides (resolved: both plateaus seen on both; true: the tracer's own "
+              "positions over the track's frames):")
+        print(st.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
     for note in res["notes"]:
         print(f"  analysis note: {note}")
     for note in (runs["default"].get("summary") or {}).get("notes", []):
@@ -281,10 +422,12 @@ def report(res):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    ap.add_argument("--fine", type=float, default=0.6, help="finer element size (um) for the error of the default")
+    ap.add_argument("--fine", type=float, default=0.6, help="finer element size (um) for the error of the default (0: not run)")
     ap.add_argument("--cell-x", type=float, default=40.0, dest="cell_x", help="front cell's nose at t = 0 (um)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--look", default=None, help="cell_style of every case's video (default: LOOKS, else filled)")
+    ap.add_argument("--single-frames", type=int, default=None, dest="single_frames",
+                    help="single: frames of the video (default: while the cell is in view)")
     ap.add_argument("--turns", type=float, default=1.25,
                     help="pairs: the video lasts this many of the longest seeded orbit's periods (frame widened)")
     args = ap.parse_args(argv)

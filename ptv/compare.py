@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ptv._compare_sigmoids import _sigmoids
 from ptv.errors import InputError
 
 __all__ = ["CampaignComparison", "Comparison", "compare", "scene_from_analysis"]
@@ -351,6 +352,29 @@ def _upstream_first(cells, ids):
 
 
 # --------------------------------------------------------------------------- seeds and traces
+def _pair_orbits(summary, tracks):
+    """The analysis' orbits (``summary["orbits"]``) and those its period set aside as outliers.
+
+    :func:`ptv.analysis.summary_period` rejects a resolved orbit whose period is far
+    from the others' (two tracers linked into one track, a tracer on a rim); but the
+    loops of a pair's vortex do not share one period in a Stokes flow (on the bim-flow
+    pair at d = 10 um, three whole loops of 28.5-35 ms were set aside against one of
+    27 ms).  The simulation traces each seed, so each such orbit is compared with its
+    own simulated period, marked ``rejected`` (the reason), beside the analysis' ones.
+    """
+    from ptv.analysis import pair_analysis
+
+    orbits = [dict(o) for o in summary.get("orbits") or []]
+    table = pair_analysis(tracks, summary["d_rbc_um"])["orbits"]
+    seen = {o["particle"] for o in orbits}
+    out = table[table["reason"].astype(str).str.startswith("outlier") & ~table["particle"].isin(seen)
+                & np.isfinite(table["period_s"].to_numpy(float))]
+    for r in out.itertuples(index=False):
+        orbits.append({"particle": r.particle, "period_s": float(r.period_s),
+                       "fraction_observed": float(r.fraction_observed), "used": False, "rejected": str(r.reason)})
+    return orbits
+
+
 def _measured_seeds(summary, tracks, *, max_seeds):
     """Measured co-moving tracks to seed from: (table particle, t_s, x_um, y_um; kind)."""
     if summary.get("d_rbc_um") is not None and "x_gap_um" in tracks:
@@ -377,7 +401,10 @@ def _measured_seeds(summary, tracks, *, max_seeds):
     else:
         return None, "none"
     g = g[["particle", "t_s", "x", "y"]].sort_values(["particle", "t_s"])
-    keep = list(dict.fromkeys(g["particle"]))[:max_seeds]
+    # the first max_seeds in the order chosen above (a pair: the analysis' own orbits
+    # before those its period set aside), not the lowest ids
+    present = set(g["particle"])
+    keep = [i for i in ids if i in present][:max_seeds]
     return g[g["particle"].isin(keep)].rename(columns={"x": "x_um", "y": "y_um"}), kind
 
 
@@ -396,30 +423,6 @@ def _trace(sol, seeds, durations, scale, *, three_d, n_samples=120, table=None):
     tr["t_s"] = tr["t_s"] / scale
     keep = tr["t_s"].to_numpy() <= durations[tr["seed"].to_numpy()] * (1 + 1e-9) + 1.0 / n_samples * durations.max()
     return tr[keep].reset_index(drop=True)
-
-
-def _velocities(tr):
-    """vx along each simulated tracer from its sampled positions (mm/s).
-
-    The very estimator the measured tracks' velocities come from
-    (:func:`ptv.analysis.velocity` with :func:`ptv.track.comoving`'s window and order),
-    on tracers sampled at the measured frame interval, so that its smoothing bias
-    is the same on both sides.
-    """
-    import inspect
-
-    from ptv.analysis import velocity
-    from ptv.track import comoving
-
-    par = inspect.signature(comoving).parameters
-    window, order = par["window"].default, par["order"].default
-    out = []
-    for _, g in tr.groupby("particle", sort=False):
-        t = g["t_s"].to_numpy()
-        x = g["x_um"].to_numpy()
-        v = velocity(t, x, window=window, order=order) if len(t) >= order + 2 else np.full(len(t), np.nan)
-        out.append(pd.Series(v, index=g.index))
-    return pd.concat(out) if out else pd.Series(dtype=float)
 
 
 # --------------------------------------------------------------------------- compare
@@ -474,6 +477,8 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
             notes.append(f"the simulated cells move at speeds {100 * rel:.1f} % apart: the frozen pair "
                          "would not keep its gap")
 
+    if summary.get("d_rbc_um") is not None and {"x_gap_um", "pair"} <= set(tracks.columns):
+        summary = dict(summary, orbits=_pair_orbits(summary, tracks))
     measured, kind = _measured_seeds(summary, tracks, max_seeds=max_seeds)
     # the measured tracks' depths (the video shows no z): fitted to the simulated field
     xcol, ycol = "x_rel_um", "y_rel_um"
@@ -533,17 +538,27 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                                        id="particle")
             ok = sim_orbits[sim_orbits["success"]].set_index("particle")
             per_seed = []
+            rejected = meas_orbits["rejected"] if "rejected" in meas_orbits else pd.Series(None, meas_orbits.index)
             for pid, row in meas_orbits.iterrows():
                 t_sim = float(ok.at[pid, "period_s"]) if pid in ok.index else None
+                why = rejected.get(pid)
                 per_seed.append({"particle": pid, "period_measured_s": float(row["period_s"]),
                                  "fraction_observed": float(row["fraction_observed"]),
                                  "period_simulated_s": t_sim,
-                                 "ratio": None if t_sim is None else float(row["period_s"]) / t_sim})
+                                 "ratio": None if t_sim is None else float(row["period_s"]) / t_sim,
+                                 "rejected_by_analysis": why if isinstance(why, str) else None})
             simulation["orbits"] = [{"particle": p, "period_s": float(r.period_s)} for p, r in ok.iterrows()]
-            simulation["period_s"] = float(np.median(ok["period_s"])) if len(ok) else None
+            kept = ok[~ok.index.isin([p["particle"] for p in per_seed if p["rejected_by_analysis"]])]
+            simulation["period_s"] = float(np.median(kept["period_s"])) if len(kept) else None
             difference["period_ratio"] = per_seed
-            ratios = [p["ratio"] for p in per_seed if p["ratio"] is not None]
+            ratios = [p["ratio"] for p in per_seed if p["ratio"] is not None and not p["rejected_by_analysis"]]
             difference["period_ratio_median"] = float(np.median(ratios)) if ratios else None
+            every = [p["ratio"] for p in per_seed if p["ratio"] is not None]
+            if len(every) > len(ratios):
+                difference["period_ratio_median_with_rejected"] = float(np.median(every))
+                notes.append(f"{len(every) - len(ratios)} orbit(s) that the analysis' period set aside as outliers "
+                             "against the pair's other loops are compared too (rejected_by_analysis): in a Stokes "
+                             "flow each loop has its own period, which the simulation gives per seed")
             if simulation["period_s"] and experiment["period_s"]:
                 difference["summary_period_ratio"] = experiment["period_s"] / simulation["period_s"]
             # the orbits are traced in the central plane (the paper's choice): say if the
@@ -568,10 +583,10 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                 sim_tracks = pd.concat([sim_tracks, tr.drop(columns="seed")[list(sim_tracks.columns)]],
                                        ignore_index=True)
             _sigmoids(sim_tracks[sim_tracks["run"] == "passing"], tracks, list(passing["particle"].unique()),
-                      experiment, simulation, difference, notes)
+                      experiment, simulation, difference, notes, fps=fps)
         else:
             _sigmoids(sim_tracks[sim_tracks["run"] == "track"], tracks, list(first.index),
-                      experiment, simulation, difference, notes)
+                      experiment, simulation, difference, notes, fps=fps)
 
     # the co-moving field, measured (binned) against simulated, where both have data
     diff_field, flow = field_difference(sol, scene, U[0], scale, v_rbc, vel, xcol, ycol, depths, bin_flow)
@@ -637,11 +652,19 @@ def _pair_frame(tracks, scene, info):
 
 def _passing_tracks(tracks, scene, *, exclude, max_seeds):
     """A pair's measured tracks that pass a cell (``x_pair_um``): the longest of those whose x
-    range reaches within ``_NEAR_CELL_UM`` of a cell's axial extent, orbits excluded."""
+    range reaches within ``_NEAR_CELL_UM`` of a cell's axial extent, orbits and tracks seen in
+    the gap only excluded."""
     if "x_pair_um" not in tracks:
         return tracks.iloc[:0]
     g = tracks.dropna(subset=["x_pair_um", "y_pair_um", "vx_rel_mm_s"])
     g = g[~g["particle"].isin(exclude)]
+    if "x_gap_um" in g:
+        # a track seen only in the gap (every sample between the trailing cell's nose and the
+        # leading cell's rear) passes no cell: a trapped tracer's orbit, or a piece of one,
+        # that is not among the analysis' orbits (on the bim-flow pair at d = 10 um, four of
+        # the eight tracks compared as "passing" were such orbits: no sigmoid)
+        in_gap = g["x_gap_um"].notna().groupby(g["particle"]).transform("all").to_numpy(bool)
+        g = g[~in_gap]
     if not len(g):
         return g
     ext = [(float(c.shape.extent()[0][0] + c.position_um[0]), float(c.shape.extent()[1][0] + c.position_um[0]))
@@ -654,36 +677,6 @@ def _passing_tracks(tracks, scene, *, exclude, max_seeds):
     span = g.groupby("particle")["t_s"].agg(lambda t: t.max() - t.min())[lo.index[near]]
     ids = list(span.sort_values(ascending=False).index[:max_seeds])
     return g[g["particle"].isin(ids)].sort_values(["particle", "t_s"])
-
-
-def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes):
-    """Sigmoid fits of the measured tracks ``ids`` and of their virtual tracers, compared."""
-    from ptv.analysis import sigmoid_fits
-
-    sim_run = sim_run.copy()
-    sim_run["vx_rel_mm_s"] = _velocities(sim_run) if len(sim_run) else np.zeros(0)
-    empty = pd.DataFrame(columns=["particle", "success", "amplitude_mm_s", "width_s"])
-    fits = (sigmoid_fits(sim_run.dropna(subset=["vx_rel_mm_s"]), t="t_s", v="vx_rel_mm_s", id="particle")
-            if len(sim_run) else empty)
-    meas = tracks[tracks["particle"].isin(ids)].dropna(subset=["vx_rel_mm_s"])
-    meas_fits = sigmoid_fits(meas, t="t_s", v="vx_rel_mm_s", id="particle") if len(meas) else empty
-    simulation["sigmoid"] = _sigmoid_summary(fits)
-    experiment["sigmoid"] = _sigmoid_summary(meas_fits)
-    both = meas_fits[meas_fits["success"].astype(bool)].merge(fits[fits["success"].astype(bool)], on="particle",
-                                                            suffixes=("_meas", "_sim"))
-    difference["sigmoid_tracks_compared"] = int(len(both))
-    if not len(both):
-        n_m, n_s = int(meas_fits["success"].sum()), int(fits["success"].sum())
-        notes.append(f"sigmoid amplitudes not compared: of {len(ids)} measured tracks near the cells, {n_m} "
-                     f"measured and {n_s} simulated sigmoid fits succeeded, none on the same track (a sigmoid "
-                     "needs a track followed while it passes a cell, both plateaus seen)")
-        return
-    ratio = both["amplitude_mm_s_meas"] / both["amplitude_mm_s_sim"]
-    difference["sigmoid_amplitude_ratio"] = [{"particle": p, "ratio": float(r)} for p, r in zip(both["particle"], ratio)]
-    difference["sigmoid_amplitude_ratio_median"] = amp = float(np.median(ratio))
-    difference["sigmoid_width_ratio_median"] = float(np.median(both["width_s_meas"] / both["width_s_sim"]))
-    if not 0.5 <= amp <= 2.0:
-        notes.append(f"measured and simulated sigmoid amplitudes differ {amp:.3g}-fold on the same tracks")
 
 
 def _compare_campaign(folder, **options):
@@ -722,13 +715,6 @@ def _compare_campaign(folder, **options):
                               "period_measured_s": [r["period_measured_s"] for r in pairs],
                               "period_simulated_s": [r["period_simulated_s"] for r in pairs]}}
     return CampaignComparison(summary=summary, videos=videos)
-
-
-def _sigmoid_summary(fits):
-    ok = fits[fits["success"]] if len(fits) else fits
-    return {"n_fitted": int(len(ok)), "n_tracks": int(len(fits)),
-            "median_amplitude_mm_s": float(ok["amplitude_mm_s"].abs().median()) if len(ok) else None,
-            "median_width_s": float(ok["width_s"].median()) if len(ok) else None}
 
 
 def _central_plane(sol, scene, measured, element_size_um):

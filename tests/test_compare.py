@@ -193,3 +193,89 @@ def test_a_campaign_is_compared_video_by_video(measured, tmp_path):
     saved = res.save(tmp_path / "cmp")
     assert (saved / "pair_d8" / "compare.json").is_file()
     assert (saved / "figures" / "period_law.png").stat().st_size > 10_000
+
+
+def test_sigmoid_amplitudes_are_compared_only_where_both_plateaus_are_seen():
+    from ptv.analysis import sigmoid
+    from ptv._compare_sigmoids import _sigmoids
+
+    t = np.arange(300) / FPS  # 33 ms at 9000 frames/s, as the closed loop's single-cell video
+    rows_m, rows_s = [], []
+    # track 1: the transition in the middle of the track (both plateaus); measured 5 % above
+    # the simulated one. Track 2: the transition at the track's end (one plateau seen), 40 %
+    # apart: a partial ramp's amplitude is extrapolated, it must not enter the median
+    for pid, centre, amp_m, amp_s in ((1, 0.016, 1.05, 1.0), (2, 0.0325, 0.6, 1.0)):
+        rows_m.append(pd.DataFrame({"particle": pid, "t_s": t + 0.01,
+                                    "vx_rel_mm_s": sigmoid(t, -0.9, amp_m, centre, 0.0012)}))
+        # the simulated tracer's positions, sampled at the frame interval (compare
+        # differentiates them with the measured tracks' estimator)
+        v = sigmoid(t, -0.9, amp_s, centre, 0.0012)
+        x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / FPS)]) * 1e3  # um
+        rows_s.append(pd.DataFrame({"particle": pid, "t_s": t, "x_um": x}))
+    meas, sim = pd.concat(rows_m, ignore_index=True), pd.concat(rows_s, ignore_index=True)
+    exp, simul, diff, notes = {}, {}, {}, []
+    _sigmoids(sim, meas, [1, 2], exp, simul, diff, notes)
+    assert diff["sigmoid_tracks_fitted_both"] == 2
+    assert diff["sigmoid_tracks_compared"] == 1
+    by = {r["particle"]: r for r in diff["sigmoid_amplitude_ratio"]}
+    assert by[1]["resolved"] and not by[2]["resolved"]
+    # noiseless curves: the fits return their amplitudes to the velocity estimator's
+    # bias on the simulated side (a 7-sample quadratic on a 11-sample-wide step: < 1 %)
+    assert diff["sigmoid_amplitude_ratio_median"] == pytest.approx(1.05, rel=0.01)
+    assert any("1 of the 2 tracks" in n for n in notes)
+
+
+def test_orbits_set_aside_by_the_analysis_period_are_compared_too(measured, monkeypatch):
+    import ptv.analysis
+    from ptv.compare import _pair_orbits
+
+    analysis, ok = measured
+    table = orbit_periods(analysis.tracks, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
+    # the analysis' period kept all but the last loop (set aside as an outlier against
+    # the others; a loop of a Stokes vortex has its own period), and refused one fit
+    last = int(ok["particle"].iloc[-1])
+    table["reason"] = np.where(table["particle"] == last, "outlier: 30 ms against the pair's 27 ms", "")
+    table.loc[table["particle"] == last, "success"] = False
+    monkeypatch.setattr(ptv.analysis, "pair_analysis", lambda tracks, d: {"orbits": table})
+    summary = dict(analysis.summary, orbits=[o for o in analysis.summary["orbits"] if o["particle"] != last])
+    orbits = _pair_orbits(summary, analysis.tracks)
+    assert [o["particle"] for o in orbits] == list(ok["particle"])  # the analysis' first, then the set-aside one
+    assert orbits[-1]["rejected"].startswith("outlier") and orbits[-1]["period_s"] == pytest.approx(
+        float(ok["period_s"].iloc[-1]))
+    assert not any("rejected" in o for o in orbits[:-1])
+
+
+def test_a_pairs_passing_tracks_leave_out_those_seen_in_the_gap_only():
+    from types import SimpleNamespace
+
+    from ptv.compare import _passing_tracks
+
+    class Box:  # a cell 3 um long on the axis
+        def extent(self):
+            return np.array([-1.5, -4.0, -3.0]), np.array([1.5, 4.0, 3.0])
+
+    scene = SimpleNamespace(cells=[SimpleNamespace(shape=Box(), position_um=np.array([-5.5, 0.0, 0.0])),
+                                   SimpleNamespace(shape=Box(), position_um=np.array([5.5, 0.0, 0.0]))])
+    t = np.arange(40) / FPS
+    x_pass = np.linspace(-12.0, 12.0, 40)  # beside both cells, through the gap's x range
+    x_orbit = 3.0 * np.cos(np.linspace(0, 2 * np.pi, 40))  # a loop between the cells
+    tracks = pd.concat([
+        pd.DataFrame({"particle": 1, "t_s": t, "x_pair_um": x_pass, "y_pair_um": 4.5, "vx_rel_mm_s": -1.0,
+                      "x_gap_um": np.where(np.abs(x_pass) < 4.0, x_pass, np.nan)}),
+        pd.DataFrame({"particle": 2, "t_s": t, "x_pair_um": x_orbit, "y_pair_um": 1.0, "vx_rel_mm_s": 0.1,
+                      "x_gap_um": x_orbit})], ignore_index=True)
+    got = _passing_tracks(tracks, scene, exclude=set(), max_seeds=5)
+    assert set(got["particle"]) == {1}
+
+
+def test_the_seeds_kept_are_the_first_orbits_listed_not_the_lowest_ids(measured):
+    from ptv.compare import _measured_seeds
+
+    analysis, ok = measured
+    # the analysis' own orbits come first, those its period set aside after them: with
+    # fewer seeds than orbits, the first listed are traced (the lowest ids were before)
+    listed = list(analysis.summary["orbits"])[::-1]
+    got, kind = _measured_seeds(dict(analysis.summary, orbits=listed), analysis.tracks, max_seeds=2)
+    assert kind == "pair"
+    assert set(got["particle"]) == {listed[0]["particle"], listed[1]["particle"]}
+    assert min(o["particle"] for o in listed) not in set(got["particle"])
