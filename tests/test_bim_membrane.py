@@ -212,7 +212,7 @@ def test_bad_membranes_and_meshes():
     with pytest.raises(InputError):
         Membrane(bending_modulus_J=-1e-19)
     with pytest.raises(InputError):
-        Membrane(viscosity_ratio=5.0)   # the double layer is not implemented
+        Membrane(viscosity_ratio=0.0)
     s = sphere(1.0, element_size_um=0.6)
     t = np.array(s.triangles)
     with pytest.raises(InputError, match="closed"):

@@ -1,5 +1,7 @@
-"""Elastic cells in Stokes flow at viscosity ratio 1: membrane forces -> single layer
--> vertex velocities, with the channel wall's traction solved as in the rigid solver.
+"""Elastic cells in Stokes flow: membrane forces -> single layer -> vertex velocities,
+with the channel wall's traction solved as in the rigid solver (viscosity ratio 1
+here; other ratios add the double layer of :mod:`ptv.bim._double_layer`, solved in
+:meth:`ElasticFlow._double_layer`).
 
 Pure numerics (arrays in, arrays out); :mod:`ptv.bim._settle` drives it.
 
@@ -60,6 +62,7 @@ import numpy as np
 import scipy.linalg
 from numba import njit, prange
 
+from . import _double_layer as DL
 from . import _kernels as K
 from ._membrane import MembraneMechanics
 from ._solver import _Mesh
@@ -70,6 +73,11 @@ __all__ = ["ElasticFlow", "stable_time_step", "vertex_normals", "volume", "area"
 C_SHEAR, C_BEND = 0.5, 0.5
 #: Fraction of the stability limit used by default.
 DT_SAFETY = 0.8
+#: Viscosity ratio != 1: the wall's response to the double layer is iterated until the
+#: velocity changes by less than this fraction of the largest velocity (at most
+#: WALL_DL_MAX_ITER iterations).
+WALL_DL_TOL = 1e-6
+WALL_DL_MAX_ITER = 30
 
 
 _GL8X, _GL8W = K.gauss_legendre01(8)
@@ -237,7 +245,8 @@ def second_moment(x, t):
 
 
 class ElasticFlow:
-    """Vertex velocities of elastic cells in a scene (viscosity ratio 1).
+    """Vertex velocities of elastic cells in a scene (each cell's membrane's viscosity
+    ratio; != 1 adds the double layer, :mod:`ptv.bim._double_layer`).
 
     Parameters
     ----------
@@ -256,6 +265,12 @@ class ElasticFlow:
         self.mech = list(mechanics)
         self.tris = [m.triangles for m in self.mech]
         self.x_ref = float(x_ref)
+        # Viscosity ratio per cell (the membrane's; 1 for cells without one).
+        self.lams = [1.0 if c.membrane is None else float(c.membrane.viscosity_ratio) for c in scene.cells]
+        if len(self.lams) != len(self.mech):
+            self.lams = [1.0] * len(self.mech)
+        #: Iterations of the wall's response to the double layer in the last solve.
+        self.wall_iterations = 0
         self.wall0 = wall_nodes
         self.lu = None
         if wall_nodes is not None:
@@ -316,7 +331,7 @@ class ElasticFlow:
             np.add.at(u, T[:, k], At[:, None] * ut)
             np.add.at(Ai, T[:, k], At)
         u /= Ai[:, None]
-        wall = qw = None
+        wall = qw = Wv = None
         if self.lu is not None:
             s = self.shift(xs)
             wall = self.wall0.copy()
@@ -327,11 +342,62 @@ class ElasticFlow:
             none = np.full(len(Xw), -1, np.int64)
             membrane_apply(Xw, none, none, V, T, qm, uw)
             qw = scipy.linalg.lu_solve(self.lu, -(c * uw).ravel(), check_finite=False).reshape(-1, 3)
-            uwall = np.empty_like(V)
-            K.apply(V, np.full(len(V), -1, np.int64), *wm.args(), np.ascontiguousarray(qw), uwall)
+            if any(lam != 1.0 for lam in self.lams):
+                # The wall -> vertex map as a matrix: the double layer's iteration
+                # reuses it (_double_layer).
+                Wv = np.empty((3 * len(V), 3 * len(Xw)))
+                K.assemble(V, np.full(len(V), -1, np.int64), *wm.args(), Wv)
+                uwall = (Wv @ qw.ravel()).reshape(-1, 3)
+            else:
+                uwall = np.empty_like(V)
+                K.apply(V, np.full(len(V), -1, np.int64), *wm.args(), np.ascontiguousarray(qw), uwall)
             u += uwall
         u = self.scene.background(V) + c * u
+        self.proj = None
+        if any(lam != 1.0 for lam in self.lams):
+            u, qw = self._double_layer(xs, u, wall, qw, offs, Wv)
         return [u[a:b] for a, b in zip(offs[:-1], offs[1:])], wall, qw, q
+
+    def _double_layer(self, xs, u1, wall, qw, offs, Wv=None):
+        """Velocities at viscosity ratios != 1 (:mod:`ptv.bim._double_layer`): A u =
+        u1 (u1 the velocity at ratio 1) with the membranes' double layer in A (dense,
+        all cells), and the wall's response to the double layer iterated: its
+        density q_w gains A_w^-1 (sum (1 - lambda)/(8 pi) D[u]) at its collocation
+        points (A_w the factorised wall matrix), whose flow at the vertices enters the
+        right-hand side; a fixed-point iteration (the double layer of a rigid motion
+        vanishes outside the cell, so only the membrane's motion relative to its
+        rigid motion reaches the wall: converges in a few iterations, measured)."""
+        A, proj = DL.surface_matrix(xs, self.tris, self.lams)
+        self.proj = proj
+        lu = scipy.linalg.lu_factor(A, check_finite=False)
+        v0 = scipy.linalg.lu_solve(lu, u1.ravel(), check_finite=False)
+        v = v0
+        self.wall_iterations = 0
+        if wall is None:
+            return v.reshape(-1, 3), qw
+        wm = _Mesh([], wall)
+        Xw = np.ascontiguousarray(wm.cen)
+        V = np.ascontiguousarray(np.concatenate(xs))
+        c = 1.0 / (8 * np.pi * self.mu)
+        scale = max(float(np.abs(u1).max()), 1e-300)
+        # The two maps of the iteration, as matrices (once per solve; the iterations
+        # are then matrix products): double layer -> wall points, wall density ->
+        # vertices.
+        Dw = DL.off_surface_matrix(Xw, xs, self.tris, self.lams, proj)
+        if Wv is None:
+            Wv = np.empty((3 * len(V), 3 * len(Xw)))
+            K.assemble(V, np.full(len(V), -1, np.int64), *wm.args(), Wv)
+        dq = np.zeros_like(qw)
+        for it in range(WALL_DL_MAX_ITER):
+            dq = scipy.linalg.lu_solve(self.lu, Dw @ v, check_finite=False)
+            v_new = v0 + scipy.linalg.lu_solve(lu, c * (Wv @ dq), check_finite=False)
+            dq = dq.reshape(-1, 3)
+            change = float(np.abs(v_new - v).max())
+            v = v_new
+            self.wall_iterations = it + 1
+            if change < WALL_DL_TOL * scale:
+                break
+        return v.reshape(-1, 3), qw + dq
 
 
 def make_mechanics(shape_current, shape_reference, membrane):

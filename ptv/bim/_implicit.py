@@ -205,11 +205,15 @@ def stable_time_step(mechanics, vertices, viscosity_mpa_s):
     return 2.0 / rate * 1e-3
 
 
-def factorise(mechanics, xs, viscosity_mpa_s, dt):
-    """LU factors of I - gamma dt W for every cell (W = -1e3 M_0 H)."""
+def factorise(mechanics, xs, viscosity_mpa_s, dt, viscosity_ratios=None):
+    """LU factors of I - gamma dt W for every cell (W = -1e3 M_0 H; at a viscosity
+    ratio lambda, M_0 scaled by 2 / (1 + lambda): the mesh-scale modes W is for are
+    slowed by the mean viscosity, their double layer being small; a W-method stays
+    second order for any W)."""
     out = []
-    for m, x in zip(mechanics, xs):
-        Mob = self_mobility(x, m.triangles, viscosity_mpa_s)
+    lams = [1.0] * len(mechanics) if viscosity_ratios is None else viscosity_ratios
+    for m, x, lam in zip(mechanics, xs, lams):
+        Mob = self_mobility(x, m.triangles, viscosity_mpa_s) * (2.0 / (1.0 + lam))
         Mob = 0.5 * (Mob + Mob.T)
         if CLAMP_MOBILITY:
             w, v = np.linalg.eigh(Mob)

@@ -105,9 +105,10 @@ class Membrane:
         Helfrich kappa (J).  Default 3e-19 (the code above uses 2e-19 J; measured
         values ~1.8-4e-19 J).
     viscosity_ratio : float
-        Inner / outer viscosity.  Only 1 is implemented (a single layer); the
-        physiological 5 (Wells & Schmid-Schoenbein 1969: 6 mPa s haemoglobin vs
-        1.2 mPa s plasma) needs a double layer (not yet).
+        Inner / outer viscosity lambda, default 1 (a single layer).  Other values add
+        the double layer of the velocity jump (:mod:`ptv.bim._double_layer`); the
+        physiological value is ~5 (Wells & Schmid-Schoenbein 1969: 6 mPa s
+        haemoglobin vs 1.2 mPa s plasma).
     spontaneous_curvature_1_um : float
         c_0 of the Helfrich energy (1/um), default 0.
     law : {"skalak", "neo-hookean"}
@@ -123,9 +124,6 @@ class Membrane:
             raise InputError("bending_modulus_J must be zero or positive")
         self.bending_modulus_J = kb
         self.viscosity_ratio = _positive(viscosity_ratio, "viscosity_ratio")
-        if self.viscosity_ratio != 1.0:
-            raise InputError("only viscosity_ratio=1 is implemented (the single layer); "
-                             "a viscosity contrast needs the double layer, not yet in ptv.bim")
         c0 = float(spontaneous_curvature_1_um)
         if not np.isfinite(c0):
             raise InputError("spontaneous_curvature_1_um must be finite")

@@ -10,6 +10,7 @@ import numpy as np
 
 from ptv.errors import InputError
 
+from . import _double_layer as DL
 from . import _elastic as E
 from . import _implicit as IM
 from . import _kernels as K
@@ -36,7 +37,9 @@ class ElasticSolution(Solution):
     """The flow of a settled (frozen) elastic state: background + single layers of the
     membrane loads and of the wall.  At viscosity ratio 1 the same representation
     holds inside the cells, so :meth:`velocity` includes the membrane's motion
-    (tank-treading) and the inner flow.  ``cell_velocity_mm_s`` is the velocity of each
+    (tank-treading) and the inner flow; at other ratios minus the double layers of
+    the membrane velocities, and inside cell a that divided by lambda_a
+    (:mod:`ptv.bim._double_layer`).  ``cell_velocity_mm_s`` is the velocity of each
     cell's volume centroid; forces and torques are zero (free cells)."""
 
     def velocity(self, points_um):
@@ -58,7 +61,21 @@ class ElasticSolution(Solution):
             pf = np.ascontiguousarray(p[fluid])
             u = np.empty_like(pf)
             K.apply(pf, np.full(len(pf), -1, np.int64), *m.args(), self._q, u)
-            out[fluid] = self.scene.background(pf) + u / (8 * np.pi * self.scene.viscosity_mpa_s)
+            u = self.scene.background(pf) + u / (8 * np.pi * self.scene.viscosity_mpa_s)
+            dl = getattr(self, "_double_layer", None)
+            if dl is not None:
+                # Viscosity ratio != 1: minus the double layers (outside), and inside
+                # cell a the right-hand side divided by lambda_a (_double_layer.py).
+                xs, tris, lams, us, proj = dl
+                inside = np.full(len(pf), -1, np.int64)
+                for i, (x, t) in enumerate(zip(xs, tris)):
+                    w = np.zeros(len(pf))
+                    DL.winding(pf, np.ascontiguousarray(x), np.ascontiguousarray(t, dtype=np.int64), w)
+                    inside[w > 0.5] = i
+                u = u - DL.off_surface(pf, xs, tris, lams, us, proj, inside)
+                for i, lam in enumerate(lams):
+                    u[inside == i] /= lam
+            out[fluid] = u
         return out.reshape(shape)
 
 
@@ -123,7 +140,7 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
     Parameters
     ----------
     scene : Scene
-        Every cell needs a ``membrane`` (viscosity ratio 1); a channel or an unbounded
+        Every cell needs a ``membrane`` (any viscosity ratio); a channel or an unbounded
         background (uniform stream, ``shear_rate_1_s``).
     duration_s : float, optional
         Run exactly this long (s); None: until steady, at most ``max_steps``.
@@ -260,7 +277,7 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
     for step in range(1, n_steps + 1):
         if scheme == "semi-implicit":
             if (step - 1) % IM.REFACTOR_EVERY == 0:
-                lus = IM.factorise(mechs, xs, mu, dt)
+                lus = IM.factorise(mechs, xs, mu, dt, flow.lams)
             new = IM.ros2_step(lambda y: flow.solve(y)[0], mechs, xs, dt, mu, us, lus)
         else:
             xp = [x + 1e3 * dt * u for x, u in zip(xs, us)]
@@ -328,6 +345,9 @@ def settle(scene, *, duration_s=None, element_size_um=None, time_step_s=None, ma
             "wall_elements": 0 if wall_now is None else len(wall_now), "window_um": window,
             "unknowns": 3 * len(mesh), "time_total_s": time.perf_counter() - t_start}
     sol = ElasticSolution(new_scene, mesh, np.ascontiguousarray(q), U, z, z, z, info)
+    if flow.proj is not None:
+        sol._double_layer = ([np.ascontiguousarray(x) for x in xs], tris, flow.lams,
+                             [np.ascontiguousarray(u) for u in us], flow.proj)
     if failed:
         converged = steady = False
     return SettleResult(converged, steady, reason, hist, cells, shapes, sol, info)
