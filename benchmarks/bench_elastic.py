@@ -5,6 +5,7 @@
     python benchmarks/bench_elastic.py --settle   # a red cell settled in the duct
     python benchmarks/bench_elastic.py --pair NPZ # a settled croissant pair: T(d), v_t / v_RBC
     python benchmarks/bench_elastic.py --shear-nh # neo-Hookean capsule vs the published curves
+    python benchmarks/bench_elastic.py --ratio    # viscosity ratio 1 vs 5: shear, cost per step
     python benchmarks/bench_elastic.py --fig4 --save PREFIX   # the three speeds of Fig. 4
     python benchmarks/bench_elastic.py --levers LABEL=NPZ ... # what moves v_t / v_RBC
 
@@ -74,6 +75,58 @@ def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0, scheme="semi-im
         for nv, steps, D, da, dt in res:
             print(f"{Ca:5.3f} {nv:8d} {steps:6d} {D:8.4f} {D / (25 / 12 * Ca) - 1:+13.2%} {D / Dref - 1:+10.2%} "
                   f"{da:+11.2%} {dt:8.1f}")
+
+
+def _tank_treading(x, u, gamma):
+    """Membrane angular velocity about the vorticity axis (z) relative to -gamma / 2
+    (a rigid sphere's): the area-free mean of (x u_y - y u_x) / (x^2 + y^2) over the
+    vertices near the shear plane (|z| < 0.3 of the radius), centroid removed."""
+    r = x - x.mean(0)
+    near = np.abs(r[:, 2]) < 0.3 * np.abs(r).max()
+    w = (r[near, 0] * u[near, 1] - r[near, 1] * u[near, 0]) / (r[near, 0] ** 2 + r[near, 1] ** 2)
+    return float(w.mean() * 1e3 / (-gamma / 2))
+
+
+def ratio(lams=(1.0, 5.0), Ca=0.2, h=0.35, gamma_t=4.0, duct_steps=6, duct_h=1.2):
+    """Viscosity ratio: a Skalak capsule (C = 1) in shear (D, inclination, tank-treading)
+    and the cost per step, free and for a red cell in the duct, ratio 1 beside 5."""
+    print(f"## viscosity ratio: spherical Skalak capsule (C = 1, no bending) in shear, Ca = {Ca}, "
+          f"h = {h} a, gamma t = {gamma_t}")
+    print("lambda  vertices  steps       D  D/(25/12 Ca)-1  theta/pi  omega_tt/(gamma/2)  area drift  s/step")
+    for lam in lams:
+        a, G, mu = 1.0, 1.0, 1.0
+        gamma = Ca * G / (mu * a) * 1e3
+        s = bim.sphere(a, element_size_um=h)
+        mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0, viscosity_ratio=lam)
+        scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=mu, shear_rate_1_s=gamma)
+        t0 = time.perf_counter()
+        r = bim.settle(scene, duration_s=gamma_t / gamma)
+        dt = time.perf_counter() - t0
+        x = r.shapes[0].vertices
+        t = r.shapes[0].triangles
+        D = E.taylor_deformation(x, t)
+        _, S, _ = E.second_moment(x, t)
+        w, v = np.linalg.eigh(S[:2, :2])
+        theta = float(np.arctan2(v[1, -1], v[0, -1]) % np.pi) / np.pi
+        flow = E.ElasticFlow(r.solution.scene, [E.make_mechanics(r.cells[0].shape, r.cells[0].reference_shape, mem)])
+        us = flow.solve([x])[0][0]
+        tt = _tank_treading(x, us, gamma)
+        hh = r.history
+        print(f"{lam:6.1f} {len(x):9d} {r.info['steps']:6d} {D:7.4f} {D / (25 / 12 * Ca) - 1:+14.2%} {theta:9.3f} "
+              f"{tt:19.3f} {hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1:+11.2%} {dt / r.info['steps']:7.2f}",
+              flush=True)
+    print(f"## cost per step, a red cell (default membrane, h = {duct_h} um) in the 12 x 10 um duct, {duct_steps} steps")
+    print("lambda  vertices  wall elements  s/step  vx mm/s  area change")
+    for lam in lams:
+        cell = bim.Cell(bim.biconcave(element_size_um=duct_h), membrane=bim.Membrane(viscosity_ratio=lam))
+        sc = bim.Scene([cell], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=U_MEAN)
+        bim.settle(sc, duration_s=1e-7)          # numba compilation outside the timing
+        t0 = time.perf_counter()
+        r = bim.settle(sc, duration_s=duct_steps * 35e-6)
+        dt = time.perf_counter() - t0
+        hh = r.history
+        print(f"{lam:6.1f} {r.info['vertices'][0]:9d} {r.info['wall_elements']:14d} {dt / r.info['steps']:7.2f} "
+              f"{hh.vx_mm_s.iloc[-1]:8.4f} {hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1:+11.2%}", flush=True)
 
 
 #: Steady Taylor deformation of a neo-Hookean capsule (viscosity ratio 1, no bending)
@@ -375,6 +428,7 @@ if __name__ == "__main__":
     ap.add_argument("--speed", action="store_true")
     ap.add_argument("--shear-nh", action="store_true", help="neo-Hookean capsule vs the published curves")
     ap.add_argument("--settle", action="store_true")
+    ap.add_argument("--ratio", action="store_true", help="viscosity ratio 1 vs 5: capsule in shear, cost per step")
     ap.add_argument("--levers", nargs="*", metavar="LABEL=NPZ", default=None,
                     help="frozen rigid pairs of saved cells: what moves v_t / v_RBC")
     ap.add_argument("--fig4", action="store_true", help="three speeds: settled pairs, v_t / v_RBC")
@@ -389,6 +443,8 @@ if __name__ == "__main__":
         shear()
     if a.shear_nh:
         shear_nh()
+    if a.ratio:
+        ratio()
     if a.speed:
         speed(**({} if a.h is None else {"h": a.h}))
     if a.pair:

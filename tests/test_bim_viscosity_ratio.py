@@ -104,15 +104,18 @@ def test_field_of_a_drop_inside_and_outside():
         else:
             ex = 5 / (2 * lam + 3) * E_SHEAR @ p + W_SHEAR @ p
         # Velocities in mm/s (gamma = 1000/s, um): 1 = gamma x 1 um.  The flat mesh's
-        # error at 162 vertices, ~1 % of the surface velocity (measured below 0.6 %).
-        assert np.abs(up - ex).max() < 0.012
+        # error at 162 vertices: measured 0.4-3.2e-3 (outside at r = 1.6-2.1: 3.2e-3,
+        # 1.4e-3; inside: 7e-4, 4e-4); bound 2.5 x the largest.
+        assert np.abs(up - ex).max() < 8e-3
 
 
 def test_settle_at_ratio_5_is_stable_and_slower_to_relax():
-    # The stretched capsule of test_bim_settle relaxing at rest: at lambda = 5 the
-    # membrane's relaxation is slowed (the exact factor for a drop's ellipsoidal mode
-    # is (2 lambda + 3)(19 lambda + 16) / (5 x 35) = 7.25 for lambda 5 vs 1; for a
-    # capsule the mode's rate falls similarly), the volume is kept, the run is stable.
+    # The stretched capsule of test_bim_settle relaxing at rest for 4 ms (4 steps of
+    # 1 ms, the semi-implicit step): the inner viscosity slows the relaxation (for a
+    # drop's ellipsoidal mode the rate falls 2.75-fold from lambda 1 to 5, Taylor's
+    # 40 (lambda + 1) / ((2 lambda + 3)(19 lambda + 16)); here a mix of modes), the
+    # volume is kept, the run is stable.  Measured spread of the radii: 0.0437 at the
+    # start, 0.0181 (lambda 1) and 0.0266 (lambda 5): log-decrements 0.88 and 0.50.
     from tests.test_bim_settle import _perturbed_capsule
 
     out = {}
@@ -129,8 +132,9 @@ def test_settle_at_ratio_5_is_stable_and_slower_to_relax():
         assert np.ptp(r.history.volume_um3) < 1e-6 * r.history.volume_um3.iloc[0]
     x0 = cell.shape.vertices
     s0 = np.linalg.norm(x0 - x0.mean(0), axis=1).std()
-    # Both relax; lambda = 5 keeps more of the initial spread (measured below).
+    # Both relax; lambda = 5 decays at least 1.3 x slower (measured 1.76 x).
     assert out[1.0] < out[5.0] < s0
+    assert np.log(s0 / out[1.0]) > 1.3 * np.log(s0 / out[5.0])
 
 
 def test_bad_viscosity_ratio():
