@@ -154,3 +154,25 @@ def test_centroid_velocity_is_translation_invariant():
         # The random field: the same result at every shift (round-off of ~300 um
         # coordinates: 1e-10).
         np.testing.assert_allclose(_centroid_velocity(x, t, v), ref, atol=1e-10)
+
+
+def test_a_stiff_area_modulus_sets_the_semi_implicit_limit():
+    # K_a = 500 G_s (the stretched capsule at h = 0.5, h_min 0.31 um): at the G_s /
+    # bending limit's default step (1.25 ms) the run blew up (area > 30 % after 2
+    # steps, measured); the area bound AREA_DT mu h / K_a (0.33 ms here) is stable.
+    cell = _capsule(area_modulus=500.0, h=0.5)
+    scene = bim.Scene([cell], viscosity_mpa_s=1.0)
+    m, _ = _flow(cell)
+    x = np.array(cell.shape.vertices)
+    p = x[m.triangles]
+    h = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=-1).min()
+    dt = IM.stable_time_step(m, x, 1.0)
+    assert dt == pytest.approx(IM.AREA_DT * h / 500.0 * 1e-3, rel=1e-12)
+    with pytest.raises(InputError, match="stability limit"):
+        bim.settle(scene, time_step_s=1.25e-3, duration_s=2.5e-3)
+    r = bim.settle(scene, duration_s=3e-3)
+    assert r and np.all(np.isfinite(r.shapes[0].vertices))
+    # The area relaxes towards the rest sphere's (inflated to the start volume):
+    # measured -0.4 % after 10 ms at 0.5 ms steps; bounded here by 1 %.
+    assert abs(r.history.area_um2.iloc[-1] / r.history.area_um2.iloc[0] - 1) < 0.01
+    assert m.energy(r.shapes[0].vertices) < m.energy(x)

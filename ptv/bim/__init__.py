@@ -7,7 +7,7 @@ Shapes (:func:`sphere`, :func:`ellipsoid`, :func:`biconcave`, :func:`croissant`,
 with a Poiseuille background flow; :func:`solve` returns a :class:`Solution` with cell
 velocities, forces, torques, the velocity anywhere, plane fields and virtual tracers.
 Elastic cells (``Cell(..., membrane=Membrane())``) are advanced to a steady shape by
-:func:`settle` (viscosity ratio 1), whose ``.solution`` has the same interface.
+:func:`settle` (any viscosity ratio), whose ``.solution`` has the same interface.
 See docs/bim.md for the formulation, its validation and its limits.
 """
 

@@ -54,7 +54,9 @@ formula's bending term and its shear term with G_s (not K_a):
     dt_max = 2 / (c_s G_s pi / (4 mu h) + c_b kappa pi^3 / (4 mu h^3)),
 
 the constants of :mod:`ptv.bim._elastic`; measured on the perturbed capsule of the
-tests and on the red cell in the duct (docs/bim.md).  At the red cell's moduli
+tests and on the red cell in the duct (docs/bim.md).  A stiff area modulus K adds
+dt <= ``AREA_DT`` mu h / K (measured, at ``AREA_DT``), ~0.2 ms for a red cell with
+K_a = 500 G_s, still ~5-15 x the accuracy cap in the duct.  At the red cell's moduli
 this is ~1-2 ms at h ~ 1 um, far above the accuracy cap on the background shear
 (``FLOW_CFL`` in :mod:`ptv.bim._settle`), which then sets the step.
 """
@@ -74,6 +76,14 @@ CLAMP_MOBILITY = True
 #: Steps between refactorisations of I - gamma dt W (a W-method stays second order
 #: with a lagged W; measured in docs/bim.md).
 REFACTOR_EVERY = 5
+#: The semi-implicit step is not unconditionally stable in the area modulus (the
+#: linearisation W is lagged over REFACTOR_EVERY steps and projected; a step that
+#: relaxes an area mode by order one per step then overshoots): measured on the
+#: stretched capsule of the tests (92 vertices, h_min = 0.31 um, mu = 1, no bending),
+#: dt K / (mu h_min) (dt in ms, K in uN/m) stable at 806 (K = 500 and 1000 G_s, dt 0.5
+#: and 0.25 ms), 1019 (100 G_s, 3.2 ms) and 1210 (300 G_s, 1.25 ms); blow-up at 2016
+#: (500 G_s, 1.25 ms) and 2038 (100 G_s, 6.3 ms).  The limit keeps a factor 2-3:
+AREA_DT = 600.0
 #: ROS2's gamma (Verwer et al. 1999).
 GAMMA = 1.0 + 1.0 / np.sqrt(2.0)
 
@@ -195,14 +205,17 @@ def self_mobility(x, t, viscosity_mpa_s):
 
 
 def stable_time_step(mechanics, vertices, viscosity_mpa_s):
-    """Stability limit dt_max (s) of the semi-implicit step (module docstring)."""
+    """Stability limit dt_max (s) of the semi-implicit step (module docstring), and at
+    most ``AREA_DT`` mu h / K (K the stiffest in-plane modulus, K_a for Skalak)."""
     x = np.asarray(vertices, float)
     p = x[mechanics.triangles]
     h = float(np.linalg.norm(p - np.roll(p, -1, axis=1), axis=-1).min())
     mu = viscosity_mpa_s
     rate = (E.C_SHEAR * mechanics.G * np.pi / (4 * mu * h)
             + E.C_BEND * mechanics.kappa * np.pi ** 3 / (4 * mu * h ** 3))
-    return 2.0 / rate * 1e-3
+    Kmax = mechanics.G * (1 + 2 * mechanics.C) if mechanics.law == "skalak" else 3 * mechanics.G
+    Kmax = max(Kmax, mechanics.G)
+    return min(2.0 / rate, AREA_DT * mu * h / Kmax) * 1e-3
 
 
 def factorise(mechanics, xs, viscosity_mpa_s, dt, viscosity_ratios=None):
