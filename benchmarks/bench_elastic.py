@@ -6,6 +6,7 @@
     python benchmarks/bench_elastic.py --pair NPZ # a settled croissant pair: T(d), v_t / v_RBC
     python benchmarks/bench_elastic.py --shear-nh # neo-Hookean capsule vs the published curves
     python benchmarks/bench_elastic.py --ratio    # viscosity ratio 1 vs 5: shear, cost per step
+    python benchmarks/bench_elastic.py --area     # area change of a red cell vs K_a
     python benchmarks/bench_elastic.py --fig4 --save PREFIX   # the three speeds of Fig. 4
     python benchmarks/bench_elastic.py --levers LABEL=NPZ ... # what moves v_t / v_RBC
 
@@ -127,6 +128,28 @@ def ratio(lams=(1.0, 5.0), Ca=0.2, h=0.35, gamma_t=4.0, duct_steps=6, duct_h=1.2
         hh = r.history
         print(f"{lam:6.1f} {r.info['vertices'][0]:9d} {r.info['wall_elements']:14d} {dt / r.info['steps']:7.2f} "
               f"{hh.vx_mm_s.iloc[-1]:8.4f} {hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1:+11.2%}", flush=True)
+
+
+def area(speeds=((8.6, 1.66), (4.7, 1.64)), ratios=(100, 500), travel_um=20.0, h=1.2):
+    """Area change of a red cell released on the duct axis against the area modulus
+    K_a / G_s (the default 100 beside 500), ``travel_um`` of travel at each v_RBC (u_mean
+    = v_RBC / beta): the elastic area strain, set within ~20 um of travel."""
+    print(f"## red cell (h {h} um) released on the axis, {travel_um} um of travel; area change vs K_a")
+    print("v_RBC  K_a/G_s  steps  dt us  limit us  area change  max |dA|  vol change  vx mm/s  time s")
+    for v, beta in speeds:
+        for ka in ratios:
+            mem = bim.Membrane(area_modulus_uN_m=5.0 * ka)
+            cell = bim.Cell(bim.biconcave(element_size_um=h), membrane=mem)
+            sc = bim.Scene([cell], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=v / beta)
+            t0 = time.perf_counter()
+            r = bim.settle(sc, duration_s=travel_um * 1e-3 / v)
+            dt = time.perf_counter() - t0
+            hh = r.history
+            da = hh.area_um2 / hh.area_um2.iloc[0] - 1
+            print(f"{v:5.1f} {ka:8d} {r.info['steps']:6d} {r.info['time_step_s'] * 1e6:5.1f} "
+                  f"{r.info['stability_limit_s'] * 1e6:9.0f} {da.iloc[-1]:+11.2%} {da.abs().max():9.2%} "
+                  f"{hh.volume_um3.iloc[-1] / hh.volume_um3.iloc[0] - 1:+10.1e} {hh.vx_mm_s.iloc[-1]:8.4f} {dt:7.0f}  "
+                  f"{r.reason}", flush=True)
 
 
 #: Steady Taylor deformation of a neo-Hookean capsule (viscosity ratio 1, no bending)
@@ -429,6 +452,7 @@ if __name__ == "__main__":
     ap.add_argument("--shear-nh", action="store_true", help="neo-Hookean capsule vs the published curves")
     ap.add_argument("--settle", action="store_true")
     ap.add_argument("--ratio", action="store_true", help="viscosity ratio 1 vs 5: capsule in shear, cost per step")
+    ap.add_argument("--area", action="store_true", help="area change of a red cell vs K_a at 8.6 and 4.7 mm/s")
     ap.add_argument("--levers", nargs="*", metavar="LABEL=NPZ", default=None,
                     help="frozen rigid pairs of saved cells: what moves v_t / v_RBC")
     ap.add_argument("--fig4", action="store_true", help="three speeds: settled pairs, v_t / v_RBC")
@@ -445,6 +469,8 @@ if __name__ == "__main__":
         shear_nh()
     if a.ratio:
         ratio()
+    if a.area:
+        area()
     if a.speed:
         speed(**({} if a.h is None else {"h": a.h}))
     if a.pair:

@@ -98,9 +98,11 @@ class Membrane:
         Area dilatation modulus K_a = G_s (1 + 2 C) (uN/m).  Default 100 G_s = 500
         (Skalak C = 49.5).  The real bilayer is nearly inextensible (K_a ~ 3e5 uN/m,
         Evans & Waugh 1977); simulations use K_a / G_s ~ 50-200 (the code above:
-        50) so that the area changes by under 1 %; the explicit step's limit scales
-        as 1/K_a, the semi-implicit step's (the default of :func:`ptv.bim.settle`)
-        does not.
+        50) so that the area changes by under 1 %; 500 G_s keeps a red cell's below
+        0.5 % up to 8.6 mm/s in the 12 x 10 um duct (docs/bim.md).  The explicit
+        step's limit scales as 1/K_a, the semi-implicit step's (the default of
+        :func:`ptv.bim.settle`) only through a looser bound (``AREA_DT`` in
+        :mod:`ptv.bim._implicit`: 175 us for a red cell at 500 G_s).
     bending_modulus_J : float
         Helfrich kappa (J).  Default 3e-19 (the code above uses 2e-19 J; measured
         values ~1.8-4e-19 J).
