@@ -58,7 +58,7 @@ def test_strain_coefficient_converges_with_the_mesh():
     assert errs[2] < 0.01
 
 
-def test_rigid_motions_are_exact_at_every_ratio_with_a_wall():
+def test_rigid_motions_are_exact_at_every_ratio_with_a_wall(monkeypatch):
     # The identity behind "a steady croissant is the same at every viscosity ratio"
     # (docs/bim.md): if the ratio-1 velocity is a rigid motion, the double layer
     # returns it unchanged, on the membrane (PV D[U] = 4 pi U) and at the wall (0
@@ -81,6 +81,11 @@ def test_rigid_motions_are_exact_at_every_ratio_with_a_wall():
     wavy = rigid + 0.1 * np.sin(x[:, [1, 2, 0]])
     v2, _ = flow._double_layer([x], wavy.copy(), wall, qw, np.array([0, len(x)]))
     assert np.abs(v2 - wavy).max() > 1e-3
+    # An unconverged wall iteration says so.
+    monkeypatch.setattr(E, "WALL_DL_MAX_ITER", 1)
+    monkeypatch.setattr(E, "WALL_DL_TOL", 0.0)
+    with pytest.warns(bim.ResolutionWarning, match="did not converge"):
+        flow._double_layer([x], wavy.copy(), wall, qw, np.array([0, len(x)]))
 
 
 

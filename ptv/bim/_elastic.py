@@ -397,6 +397,14 @@ class ElasticFlow:
             self.wall_iterations = it + 1
             if change < WALL_DL_TOL * scale:
                 break
+        else:
+            import warnings
+
+            from ._scene import ResolutionWarning
+
+            warnings.warn(f"the wall's response to the double layer did not converge in {WALL_DL_MAX_ITER} "
+                          f"iterations (last change {change / scale:.2g} of the largest velocity): a cell very "
+                          "close to the wall? velocities may be inaccurate", ResolutionWarning, stacklevel=3)
         return v.reshape(-1, 3), qw + dq
 
 
