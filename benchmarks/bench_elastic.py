@@ -7,6 +7,7 @@
     python benchmarks/bench_elastic.py --shear-nh # neo-Hookean capsule vs the published curves
     python benchmarks/bench_elastic.py --ratio    # viscosity ratio 1 vs 5: shear, cost per step
     python benchmarks/bench_elastic.py --area     # area change of a red cell vs K_a
+    python benchmarks/bench_elastic.py --periodic # lever: periodic images vs the open window
     python benchmarks/bench_elastic.py --fig4 --save PREFIX   # the three speeds of Fig. 4
     python benchmarks/bench_elastic.py --levers LABEL=NPZ ... # what moves v_t / v_RBC
 
@@ -402,6 +403,54 @@ def levers(gaps=(10.0, 20.0), u_mean=U_MEAN, cells=None):
               f"  {time.perf_counter() - t0:7.0f}", flush=True)
 
 
+def periodic(h=1.0, box_um=42.0, gaps=(10.0, 20.0), u_mean=U_MEAN):
+    """Lever: the paper's periodic 42 um box against our open window, on frozen rigid
+    pairs of the parametric croissant: the pair alone, and with its nearest periodic
+    images (the trailing cell's copy box_um ahead of it, the leading one's box_um
+    behind), in the same run; T from the median trapped orbit (orbit_table's set-up)."""
+    from ptv.analysis import fit_period_law
+
+    duct = bim.Channel.rectangular(*DUCT)
+    cell = bim.Cell(bim.croissant(element_size_um=h))
+    print(f"## periodic images vs open window: rigid parametric croissant pairs (h {h} um), "
+          f"u_mean {u_mean:.3f}, box {box_um} um")
+    print("layout      d um  v_RBC mm/s   T ms  trapped  unknowns  time s")
+    res = {}
+    for layout in ("open", "images"):
+        rows = []
+        for d in gaps:
+            t0 = time.perf_counter()
+            pair = _pair_cells(cell, d)
+            cs = [bim.Cell(c.shape, position_um=c.position_um) for c in pair]
+            if layout == "images":
+                cs += [bim.Cell(pair[0].shape, position_um=pair[0].position_um + (box_um, 0, 0)),
+                       bim.Cell(pair[1].shape, position_um=pair[1].position_um - (box_um, 0, 0))]
+            sol = bim.solve(bim.Scene(cs, channel=duct, mean_velocity_mm_s=u_mean))
+            sol2 = sol if layout == "open" else _first_two(sol)
+            _, _, T = orbit_table(sol2, d)
+            Tm = float(np.median(T)) if len(T) else np.nan
+            v = float(sol.cell_velocity_mm_s[:2, 0].mean())
+            rows.append((d, v, Tm))
+            print(f"{layout:9s} {d:6.1f} {v:11.4f} {Tm * 1e3:7.2f} {len(T):5d}/9 {sol.info.get('unknowns', 0):9d} "
+                  f"{time.perf_counter() - t0:7.0f}", flush=True)
+        d, v, T = (np.array(x) for x in zip(*rows))
+        fit = fit_period_law(d, T, a_um=3.0)
+        res[layout] = fit.v_t_mm_s / v.mean() if fit else np.nan
+        print(f"{layout}: v_t/v_RBC = {res[layout]:.3f}", flush=True)
+    print(f"images / open - 1 = {res['images'] / res['open'] - 1:+.1%}")
+
+
+def _first_two(sol):
+    """A view of ``sol`` whose scene lists only its first two cells (the pair), for
+    orbit_table (its field is still the whole solution's)."""
+    import copy
+
+    view = copy.copy(sol)
+    view.scene = copy.copy(sol.scene)
+    view.scene.cells = list(sol.scene.cells[:2])
+    return view
+
+
 #: The paper's simulated v_t / v_RBC at its three speeds (supplement: v_t = 0.283,
 #: 0.556, 0.976 mm/s at v_RBC = 2.2, 4.7, 8.6 mm/s).
 PAPER_SIM = {2.2: 0.283 / 2.2, 4.7: 0.556 / 4.7, 8.6: 0.976 / 8.6}
@@ -453,6 +502,7 @@ if __name__ == "__main__":
     ap.add_argument("--settle", action="store_true")
     ap.add_argument("--ratio", action="store_true", help="viscosity ratio 1 vs 5: capsule in shear, cost per step")
     ap.add_argument("--area", action="store_true", help="area change of a red cell vs K_a at 8.6 and 4.7 mm/s")
+    ap.add_argument("--periodic", action="store_true", help="lever: periodic images vs the open window")
     ap.add_argument("--levers", nargs="*", metavar="LABEL=NPZ", default=None,
                     help="frozen rigid pairs of saved cells: what moves v_t / v_RBC")
     ap.add_argument("--fig4", action="store_true", help="three speeds: settled pairs, v_t / v_RBC")
@@ -471,6 +521,8 @@ if __name__ == "__main__":
         ratio()
     if a.area:
         area()
+    if a.periodic:
+        periodic()
     if a.speed:
         speed(**({} if a.h is None else {"h": a.h}))
     if a.pair:
