@@ -5,6 +5,9 @@
     python benchmarks/bench_elastic.py --settle   # a red cell settled in the duct
     python benchmarks/bench_elastic.py --pair NPZ # a settled croissant pair: T(d), v_t / v_RBC
     python benchmarks/bench_elastic.py --shear-nh # neo-Hookean capsule vs the published curves
+    python benchmarks/bench_elastic.py --ratio    # viscosity ratio 1 vs 5: shear, cost per step
+    python benchmarks/bench_elastic.py --area     # area change of a red cell vs K_a
+    python benchmarks/bench_elastic.py --periodic # lever: periodic images vs the open window
     python benchmarks/bench_elastic.py --fig4 --save PREFIX   # the three speeds of Fig. 4
     python benchmarks/bench_elastic.py --levers LABEL=NPZ ... # what moves v_t / v_RBC
 
@@ -74,6 +77,80 @@ def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0, scheme="semi-im
         for nv, steps, D, da, dt in res:
             print(f"{Ca:5.3f} {nv:8d} {steps:6d} {D:8.4f} {D / (25 / 12 * Ca) - 1:+13.2%} {D / Dref - 1:+10.2%} "
                   f"{da:+11.2%} {dt:8.1f}")
+
+
+def _tank_treading(x, u, gamma):
+    """Membrane angular velocity about the vorticity axis (z) relative to -gamma / 2
+    (a rigid sphere's): the area-free mean of (x u_y - y u_x) / (x^2 + y^2) over the
+    vertices near the shear plane (|z| < 0.3 of the radius), centroid removed."""
+    r = x - x.mean(0)
+    near = np.abs(r[:, 2]) < 0.3 * np.abs(r).max()
+    w = (r[near, 0] * u[near, 1] - r[near, 1] * u[near, 0]) / (r[near, 0] ** 2 + r[near, 1] ** 2)
+    return float(w.mean() * 1e3 / (-gamma / 2))
+
+
+def ratio(lams=(1.0, 5.0), Ca=0.2, h=0.35, gamma_t=4.0, duct_steps=6, duct_h=1.2):
+    """Viscosity ratio: a Skalak capsule (C = 1) in shear (D, inclination, tank-treading)
+    and the cost per step, free and for a red cell in the duct, ratio 1 beside 5."""
+    print(f"## viscosity ratio: spherical Skalak capsule (C = 1, no bending) in shear, Ca = {Ca}, "
+          f"h = {h} a, gamma t = {gamma_t}")
+    print("lambda  vertices  steps       D  D/(25/12 Ca)-1  theta/pi  omega_tt/(gamma/2)  area drift  s/step")
+    for lam in lams:
+        a, G, mu = 1.0, 1.0, 1.0
+        gamma = Ca * G / (mu * a) * 1e3
+        s = bim.sphere(a, element_size_um=h)
+        mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0, viscosity_ratio=lam)
+        scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=mu, shear_rate_1_s=gamma)
+        t0 = time.perf_counter()
+        r = bim.settle(scene, duration_s=gamma_t / gamma)
+        dt = time.perf_counter() - t0
+        x = r.shapes[0].vertices
+        t = r.shapes[0].triangles
+        D = E.taylor_deformation(x, t)
+        _, S, _ = E.second_moment(x, t)
+        w, v = np.linalg.eigh(S[:2, :2])
+        theta = float(np.arctan2(v[1, -1], v[0, -1]) % np.pi) / np.pi
+        flow = E.ElasticFlow(r.solution.scene, [E.make_mechanics(r.cells[0].shape, r.cells[0].reference_shape, mem)])
+        us = flow.solve([x])[0][0]
+        tt = _tank_treading(x, us, gamma)
+        hh = r.history
+        print(f"{lam:6.1f} {len(x):9d} {r.info['steps']:6d} {D:7.4f} {D / (25 / 12 * Ca) - 1:+14.2%} {theta:9.3f} "
+              f"{tt:19.3f} {hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1:+11.2%} {dt / r.info['steps']:7.2f}",
+              flush=True)
+    print(f"## cost per step, a red cell (default membrane, h = {duct_h} um) in the 12 x 10 um duct, {duct_steps} steps")
+    print("lambda  vertices  wall elements  s/step  vx mm/s  area change")
+    for lam in lams:
+        cell = bim.Cell(bim.biconcave(element_size_um=duct_h), membrane=bim.Membrane(viscosity_ratio=lam))
+        sc = bim.Scene([cell], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=U_MEAN)
+        bim.settle(sc, duration_s=1e-7)          # numba compilation outside the timing
+        t0 = time.perf_counter()
+        r = bim.settle(sc, duration_s=duct_steps * 35e-6)
+        dt = time.perf_counter() - t0
+        hh = r.history
+        print(f"{lam:6.1f} {r.info['vertices'][0]:9d} {r.info['wall_elements']:14d} {dt / r.info['steps']:7.2f} "
+              f"{hh.vx_mm_s.iloc[-1]:8.4f} {hh.area_um2.iloc[-1] / hh.area_um2.iloc[0] - 1:+11.2%}", flush=True)
+
+
+def area(speeds=((8.6, 1.66), (4.7, 1.64)), ratios=(100, 500), travel_um=20.0, h=1.2):
+    """Area change of a red cell released on the duct axis against the area modulus
+    K_a / G_s (the default 100 beside 500), ``travel_um`` of travel at each v_RBC (u_mean
+    = v_RBC / beta): the elastic area strain, set within ~20 um of travel."""
+    print(f"## red cell (h {h} um) released on the axis, {travel_um} um of travel; area change vs K_a")
+    print("v_RBC  K_a/G_s  steps  dt us  limit us  area change  max |dA|  vol change  vx mm/s  time s")
+    for v, beta in speeds:
+        for ka in ratios:
+            mem = bim.Membrane(area_modulus_uN_m=5.0 * ka)
+            cell = bim.Cell(bim.biconcave(element_size_um=h), membrane=mem)
+            sc = bim.Scene([cell], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=v / beta)
+            t0 = time.perf_counter()
+            r = bim.settle(sc, duration_s=travel_um * 1e-3 / v)
+            dt = time.perf_counter() - t0
+            hh = r.history
+            da = hh.area_um2 / hh.area_um2.iloc[0] - 1
+            print(f"{v:5.1f} {ka:8d} {r.info['steps']:6d} {r.info['time_step_s'] * 1e6:5.1f} "
+                  f"{r.info['stability_limit_s'] * 1e6:9.0f} {da.iloc[-1]:+11.2%} {da.abs().max():9.2%} "
+                  f"{hh.volume_um3.iloc[-1] / hh.volume_um3.iloc[0] - 1:+10.1e} {hh.vx_mm_s.iloc[-1]:8.4f} {dt:7.0f}  "
+                  f"{r.reason}", flush=True)
 
 
 #: Steady Taylor deformation of a neo-Hookean capsule (viscosity ratio 1, no bending)
@@ -326,6 +403,54 @@ def levers(gaps=(10.0, 20.0), u_mean=U_MEAN, cells=None):
               f"  {time.perf_counter() - t0:7.0f}", flush=True)
 
 
+def periodic(h=1.0, box_um=42.0, gaps=(10.0, 20.0), u_mean=U_MEAN):
+    """Lever: the paper's periodic 42 um box against our open window, on frozen rigid
+    pairs of the parametric croissant: the pair alone, and with its nearest periodic
+    images (the trailing cell's copy box_um ahead of it, the leading one's box_um
+    behind), in the same run; T from the median trapped orbit (orbit_table's set-up)."""
+    from ptv.analysis import fit_period_law
+
+    duct = bim.Channel.rectangular(*DUCT)
+    cell = bim.Cell(bim.croissant(element_size_um=h))
+    print(f"## periodic images vs open window: rigid parametric croissant pairs (h {h} um), "
+          f"u_mean {u_mean:.3f}, box {box_um} um")
+    print("layout      d um  v_RBC mm/s   T ms  trapped  unknowns  time s")
+    res = {}
+    for layout in ("open", "images"):
+        rows = []
+        for d in gaps:
+            t0 = time.perf_counter()
+            pair = _pair_cells(cell, d)
+            cs = [bim.Cell(c.shape, position_um=c.position_um) for c in pair]
+            if layout == "images":
+                cs += [bim.Cell(pair[0].shape, position_um=pair[0].position_um + (box_um, 0, 0)),
+                       bim.Cell(pair[1].shape, position_um=pair[1].position_um - (box_um, 0, 0))]
+            sol = bim.solve(bim.Scene(cs, channel=duct, mean_velocity_mm_s=u_mean))
+            sol2 = sol if layout == "open" else _first_two(sol)
+            _, _, T = orbit_table(sol2, d)
+            Tm = float(np.median(T)) if len(T) else np.nan
+            v = float(sol.cell_velocity_mm_s[:2, 0].mean())
+            rows.append((d, v, Tm))
+            print(f"{layout:9s} {d:6.1f} {v:11.4f} {Tm * 1e3:7.2f} {len(T):5d}/9 {sol.info.get('unknowns', 0):9d} "
+                  f"{time.perf_counter() - t0:7.0f}", flush=True)
+        d, v, T = (np.array(x) for x in zip(*rows))
+        fit = fit_period_law(d, T, a_um=3.0)
+        res[layout] = fit.v_t_mm_s / v.mean() if fit else np.nan
+        print(f"{layout}: v_t/v_RBC = {res[layout]:.3f}", flush=True)
+    print(f"images / open - 1 = {res['images'] / res['open'] - 1:+.1%}")
+
+
+def _first_two(sol):
+    """A view of ``sol`` whose scene lists only its first two cells (the pair), for
+    orbit_table (its field is still the whole solution's)."""
+    import copy
+
+    view = copy.copy(sol)
+    view.scene = copy.copy(sol.scene)
+    view.scene.cells = list(sol.scene.cells[:2])
+    return view
+
+
 #: The paper's simulated v_t / v_RBC at its three speeds (supplement: v_t = 0.283,
 #: 0.556, 0.976 mm/s at v_RBC = 2.2, 4.7, 8.6 mm/s).
 PAPER_SIM = {2.2: 0.283 / 2.2, 4.7: 0.556 / 4.7, 8.6: 0.976 / 8.6}
@@ -375,6 +500,9 @@ if __name__ == "__main__":
     ap.add_argument("--speed", action="store_true")
     ap.add_argument("--shear-nh", action="store_true", help="neo-Hookean capsule vs the published curves")
     ap.add_argument("--settle", action="store_true")
+    ap.add_argument("--ratio", action="store_true", help="viscosity ratio 1 vs 5: capsule in shear, cost per step")
+    ap.add_argument("--area", action="store_true", help="area change of a red cell vs K_a at 8.6 and 4.7 mm/s")
+    ap.add_argument("--periodic", action="store_true", help="lever: periodic images vs the open window")
     ap.add_argument("--levers", nargs="*", metavar="LABEL=NPZ", default=None,
                     help="frozen rigid pairs of saved cells: what moves v_t / v_RBC")
     ap.add_argument("--fig4", action="store_true", help="three speeds: settled pairs, v_t / v_RBC")
@@ -389,6 +517,12 @@ if __name__ == "__main__":
         shear()
     if a.shear_nh:
         shear_nh()
+    if a.ratio:
+        ratio()
+    if a.area:
+        area()
+    if a.periodic:
+        periodic()
     if a.speed:
         speed(**({} if a.h is None else {"h": a.h}))
     if a.pair:
