@@ -8,7 +8,8 @@ import pandas as pd
 from scipy import optimize
 
 # -- linking ---------------------------------------------------------------------------------
-def link_cells(cells, *, max_disp_px=25.0, memory=3, fragment_px=None, view_px=None, max_gap=30):
+def link_cells(cells, *, max_disp_px=25.0, memory=3, fragment_px=None, view_px=None, max_gap=30,
+               max_area_ratio=None):
     """Give each detected cell a track id (column ``cell``), frame to frame.
 
     Parameters
@@ -36,6 +37,15 @@ def link_cells(cells, *, max_disp_px=25.0, memory=3, fragment_px=None, view_px=N
         flicker, defocus, a faint appearance) keeps its id when it is seen again.
     max_gap : int
         With ``view_px``: the longest gap bridged inside the view (frames).
+    max_area_ratio : float, optional
+        A detection is not linked to a track whose last area (column ``area``)
+        differs from its own by more than this factor either way (with
+        ``fragment_px`` or ``view_px`` only).  A red cell's projected area changes by
+        a few per cent from frame to frame (twice it where a pair touches and forms
+        one component); the blobs of compression artefacts and of tracers clumped
+        near a cell are a tenth of it, and without the gate a cell passing such a
+        blob's track took its id (H.264 at crf 18: 5 cell ids for 2 cells).  None:
+        no gate.
 
     Returns
     -------
@@ -59,7 +69,7 @@ def link_cells(cells, *, max_disp_px=25.0, memory=3, fragment_px=None, view_px=N
         return df
     if fragment_px is not None or view_px is not None:
         return _link_cells_holding(df, max_disp_px=max_disp_px, memory=memory, fragment_px=fragment_px,
-                                   view_px=view_px, max_gap=max_gap)
+                                   view_px=view_px, max_gap=max_gap, max_area_ratio=max_area_ratio)
     # tracks: [id, last frame, x, y, vx, vy] (Python floats: a frame holds a few cells,
     # and numpy's per-call cost on arrays of two was most of the linking time)
     tracks = []
@@ -112,7 +122,7 @@ def link_cells(cells, *, max_disp_px=25.0, memory=3, fragment_px=None, view_px=N
     return df
 
 
-def _link_cells_holding(df, *, max_disp_px, memory, fragment_px, view_px, max_gap):
+def _link_cells_holding(df, *, max_disp_px, memory, fragment_px, view_px, max_gap, max_area_ratio=None):
     """:func:`link_cells` with fragments and gaps bridged inside the view (see there).
 
     The same assignment per frame; in addition each track keeps its first position,
@@ -125,10 +135,13 @@ def _link_cells_holding(df, *, max_disp_px, memory, fragment_px, view_px, max_ga
     pos = df[["x", "y"]].to_numpy(float)[order]
     split = df["split"].to_numpy(bool)[order] if "split" in df else np.zeros(len(df), bool)
     partial = df["partial"].to_numpy(bool)[order] if "partial" in df else np.zeros(len(df), bool)
+    gate = max_area_ratio is not None and "area" in df
+    area = np.log(np.maximum(df["area"].to_numpy(float)[order], 1.0)) if gate else None
+    log_ratio = math.log(max_area_ratio) if gate else 0.0
     ids = np.full(len(df), -1, np.int64)
     frag = np.zeros(len(df), bool)
     bounds = [0, *(np.flatnonzero(np.diff(frames)) + 1).tolist(), len(order)]
-    tracks = []  # [id, last frame, x, y, vx, vy, first frame, first x, first y]
+    tracks = []  # [id, last frame, x, y, vx, vy, first frame, first x, first y, log(last area)]
     next_id = 0
     lo, hi = (float(view_px[0]), float(view_px[1])) if view_px is not None else (None, None)
 
@@ -155,7 +168,10 @@ def _link_cells_holding(df, *, max_disp_px, memory, fragment_px, view_px, max_ga
         if tracks:
             pred = np.array([predict(t, f) for t in tracks])
             cost = np.linalg.norm(pos[g0:g1, None, :] - pred[None, :, :], axis=-1)
-            c = np.where(cost <= max_disp_px, cost, big)
+            ok = cost <= max_disp_px
+            if gate:
+                ok &= np.abs(area[g0:g1, None] - np.array([t[9] for t in tracks])[None, :]) <= log_ratio
+            c = np.where(ok, cost, big)
             r, k = optimize.linear_sum_assignment(c)
             for i, j in zip(r.tolist(), k.tolist()):
                 if c[i, j] < big:
@@ -179,12 +195,14 @@ def _link_cells_holding(df, *, max_disp_px, memory, fragment_px, view_px, max_ga
                 dt = f - t[1]
                 t[4], t[5] = (x - t[2]) / dt, (y - t[3]) / dt
                 t[1], t[2], t[3] = f, x, y
+                if gate:
+                    t[9] = float(area[g0 + i])
                 ids[row] = t[0]
             elif owner[i] >= 0:
                 ids[row] = tracks[assigned[owner[i]]][0]
                 frag[row] = True
             else:
-                tracks.append([next_id, f, x, y, 0.0, 0.0, f, x, y])
+                tracks.append([next_id, f, x, y, 0.0, 0.0, f, x, y, float(area[g0 + i]) if gate else 0.0])
                 ids[row] = next_id
                 next_id += 1
     df["cell"] = ids

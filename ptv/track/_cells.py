@@ -62,6 +62,10 @@ class CellTracks:
     walls: object
 
 
+# a cell's track takes no detection 3 times larger or smaller than its last one (link_cells)
+_MAX_AREA_RATIO = 3.0
+
+
 def finish_tracks(detections, *, um_per_px=None, fps=None, flow_direction="+x", max_disp_px=25.0, memory=3,
                   background=None, walls=None):
     """Link per-frame detections and compute summaries (the table half of :func:`track_cells`).
@@ -97,7 +101,8 @@ def finish_tracks(detections, *, um_per_px=None, fps=None, flow_direction="+x", 
     frag_px = _FRAGMENT_UM / (um_per_px if um_per_px else _DEFAULT_UM_PER_PX)
     shape = getattr(background, "shape", None)
     view = (0.0, float(shape[1] - 1)) if shape is not None else None
-    cells = link_cells(detections, max_disp_px=max_disp_px, memory=memory, fragment_px=frag_px, view_px=view)
+    cells = link_cells(detections, max_disp_px=max_disp_px, memory=memory, fragment_px=frag_px, view_px=view,
+                       max_area_ratio=_MAX_AREA_RATIO)
     if len(cells):
         merged = _flag_merged(cells, _MAX_CELL_LENGTH_UM / um_per_px if um_per_px else None)
         # a frame where a cell was seen in pieces measures none of them whole
