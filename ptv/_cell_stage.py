@@ -356,6 +356,10 @@ class _CellStage:
         if len(pairs):
             lead = int(pairs.sort_values("n_frames", ascending=False)["lead"].iloc[0])
             row = summary[summary["cell"] == lead]
+            if len(row) and row["shape"].iloc[0] == "croissant" and row["rear_method"].iloc[0] == "outline (flat body)":
+                self.notes.append("d_rbc_um ends at the rear outline of the leading croissant: its body's contrast is "
+                                  "uniform along the axis (no hole of a cup behind it), so its concave rear outline is "
+                                  "taken for its rear surface")
             if len(row) and row["shape"].iloc[0] == "croissant" and row["rear_method"].iloc[0] == "outline":
                 # the rear surface of a croissant is the bottom of its dimple, inside the
                 # outline; where it does not show (a dark rim only, no body contrast; a

@@ -198,7 +198,9 @@ def cell_summary(cells, *, um_per_px=None, fps=None, flow_direction="+x", min_fr
         nose to tail on the channel axis and ``rear_depth_px`` nose to rear surface
         (both positive, measured upstream from the nose)
         (``rear_method`` "dimple" when the rear surface was found inside the outline
-        of a croissant in at least 5 frames, else "outline").
+        of a croissant in at least 5 frames; "outline (flat body)" when the body's
+        contrast is uniform along the axis, so that the rear outline is the rear
+        surface, see :func:`_flat_body`; else "outline").
     """
     cols = ["cell", "n_frames", "n_complete", "n_merged", "first_frame", "last_frame", "v_px_per_frame", "v_mm_s",
             "v_stderr_mm_s", "v_success", "shape", "confidence", "asymmetry", "offset_y_um", "skew_deg",
@@ -236,6 +238,8 @@ def _cell_summary_rows(cells, rows, cols, *, um_per_px, fps, flow_direction, min
             d, how = _dimple_depth(good, sgn, sgn * length)
             if np.isfinite(d):
                 depth, method = sgn * d, how
+            elif how == _FLAT_METHOD:
+                method = how
         rows.append({
             "cell": int(cid), "n_frames": int(len(g)), "n_complete": int(len(good)),
             "n_merged": int(g["merged"].sum()),
@@ -303,11 +307,60 @@ def _dimple_depth(good, sgn, length):
         return float("nan"), ""
     mean = acc / n
     noise = float(np.median(noises)) / math.sqrt(n)
+    if _flat_body(grid, mean, -length, 0.0, noise):
+        return float("nan"), _FLAT_METHOD
     k = dimple_position(grid, mean, -length, 0.0, noise)
     if np.isfinite(k):
         return -k, "dimple"
     k = _section_rear(grid, mean, -length, noise)
     return (-k, "dimple (section)") if np.isfinite(k) else (float("nan"), "")
+
+
+_FLAT_METHOD = "outline (flat body)"
+_FLAT_BODY = 0.10
+"""The body's contrast along the axis varies by at most this fraction of its level where
+no hole lies behind the rear outline (:func:`_flat_body`)."""
+_MIN_BODY = 0.015
+"""The least body contrast (fraction of the light) that can show a hole: the cells'
+segmentation floor (``ptv.detect.cells.detect._MIN_CONTRAST``)."""
+
+
+def _flat_body(u, prof, u_tail, u_nose, noise):
+    """Whether a croissant's rear outline on the axis is its rear surface: a body of
+    uniform contrast between its rims.
+
+    The contrast of a cell's body follows its projected thickness.  Where the axis
+    row crosses the hole of a cup behind the bottom of its dimple (a cup open along
+    the line of sight), the body there is thinner than in front of the bottom, and
+    its contrast rises towards the bottom (ptv.synth's croissant: from 0.14 to 0.21,
+    by 36 % of its level; :func:`ptv.detect.dimple_position` finds the kink).  A body
+    whose contrast stays within ``_FLAT_BODY`` (10 %) of its level from just inside
+    the rear rim to just inside the front rim has no hole on the axis: the cup opens
+    in the image plane, its outline is concave at the rear and the rear outline on
+    the axis is the bottom of the dimple (tests/_foreign.py's cells: within 1 %,
+    also under H.264, whose block errors made a kink of 4 % that was taken for a
+    dimple 2.25 um inside the outline).  The window is that of
+    :func:`~ptv.detect.dimple_position` (between the lowest contrasts 2-6 px inside
+    each rim), the variation that of a quadratic fitted over it (robust to the
+    noise of few frames); the body must stand out: at least ``_MIN_BODY`` and 10
+    noise sigmas (a cell seen by its rim only, whose body is at the background's
+    level, shows nothing of a hole: False).
+    """
+    near = (u >= u_tail + 2.0) & (u <= u_tail + 6.0)
+    front = (u >= u_nose - 6.0) & (u <= u_nose - 2.0)
+    if not near.any() or not front.any():
+        return False
+    u_a = float(u[near][int(np.argmin(prof[near]))])
+    u_b = float(u[front][int(np.argmin(prof[front]))])
+    sel = (u >= u_a) & (u <= u_b)
+    if sel.sum() < 8 or u_b - u_a < 4.0:
+        return False
+    uu, body = u[sel], prof[sel]
+    level = float(np.median(body))
+    if not level >= max(_MIN_BODY, 10.0 * noise):
+        return False
+    fit = np.polyval(np.polyfit(uu - uu.mean(), body, 2), uu - uu.mean())
+    return bool(float(fit.max() - fit.min()) <= _FLAT_BODY * level)
 
 
 def _section_rear(u, prof, u_tail, noise, *, min_band_px=4.0):
