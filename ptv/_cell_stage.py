@@ -269,7 +269,7 @@ class _CellStage:
         min_px = self.exclude_min_area_um2 / self.acq.um_per_px**2
         out = []
         for k in range(len(near)):
-            lab = near[k]
+            lab = np.abs(near[k])  # (a cell's halo has the negative of its label: left out too)
             counts = np.bincount(lab.ravel())
             big = np.flatnonzero(counts >= min_px)
             big = big[big > 0]

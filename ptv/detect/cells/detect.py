@@ -58,7 +58,7 @@ import pandas as pd
 
 from ptv.errors import InputError
 
-from .masks import BODY_PX, _near_from_parts
+from .masks import BODY_PX, _disc, _near_from_parts
 from .measure import _measure, _split_columns
 from .segment import (_NO_WORDS, _SQUARE3, _Buffers, _all_true, _background_arrays, _big_components, _channel,
                       _flatfield, _gain, _is_dim, _noise_floor, _threshold)
@@ -165,7 +165,7 @@ def detect_cells(frame, background, walls=None, *, frame_index=0, polarity="both
     -----
     Frames with more than half of the channel clipped give an empty table.
     """
-    rows, _, labels = _detect(frame, background, walls, frame_index=frame_index, polarity=polarity,
+    rows, _, labels, _ = _detect(frame, background, walls, frame_index=frame_index, polarity=polarity,
                            threshold=threshold, smooth_px=smooth_px, min_area_px=min_area_px,
                            um_per_px=um_per_px, band_px=band_px, flow_direction=flow_direction,
                            saturation=saturation, faint=faint)
@@ -204,7 +204,10 @@ def detect_cells_block(frames, background, walls=None, *, start=0, margin_px=Non
         ``CELL_COLUMNS``, the rows of all the frames in order.
     labels : (T, M, N) int32 ndarray
     near : (T, M, N) int32 ndarray or None
-        None without ``margin_px``.
+        None without ``margin_px``.  Under polarity "both" the label is negative
+        (``-label``) where the pixel is within reach of the cell's bright halo only,
+        not of its dark body (see ``_dark_parts``): a tracer there lies in the plasma,
+        beyond the cell.
     """
     if "frame_index" in options:
         raise InputError("detect_cells_block numbers the frames from start: frame_index is not an option")
@@ -218,20 +221,27 @@ def detect_cells_block(frames, background, walls=None, *, start=0, margin_px=Non
     rows = []
     work = _Buffers()  # the per-frame scratch images, allocated once per block
     for k in range(block.shape[0]):
-        r, parts, _ = _detect(block[k], background, walls, frame_index=int(start) + k, out=labels[k], work=work,
-                              **options)
+        r, parts, _, dark = _detect(block[k], background, walls, frame_index=int(start) + k, out=labels[k],
+                                    work=work, **options)
         rows.extend(r)
         if near is not None and r:
             _near_from_parts(parts, margin_px, body_px, near[k])
+            if dark is not None and any(d[1].size != p[1].size for d, p in zip(dark, parts)):
+                # the pixels near a cell's bright halo only (not its dark body): negative
+                body = np.zeros_like(near[k])
+                _near_from_parts([d for d in dark if d[1].size], margin_px, body_px, body)
+                np.copyto(near[k], np.where(body != 0, body, -near[k]))
     return _table(rows), labels, near
 
 
 def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", threshold=5.0,
             smooth_px=1.0, min_area_px=None, um_per_px=None, band_px=1, flow_direction="+x",
             saturation=None, faint=True, out=None, work=None):
-    """Body of :func:`detect_cells`: the rows (dicts), the cells' pixels and the label image.
+    """Body of :func:`detect_cells`: the rows (dicts), the cells' pixels, the label image and
+    the cells' dark pixels.
 
-    ``parts``: ``(label, rows, columns)`` of each cell's pixels.  The label image is
+    ``parts``: ``(label, rows, columns)`` of each cell's pixels; the fourth item, under
+    polarity "both", the same of each cell's dark part (:func:`_dark_parts`), else None.  The label image is
     written into ``out`` (zeros, the frame's shape) when given, else into a new one.
     ``work``: the :class:`_Buffers` of the scratch images (reused across the frames of
     a block; nothing in the results refers to them).
@@ -271,7 +281,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
             return np.full(np.shape(x), (rows - 1) / 2.0)
     labels = np.zeros(raw.shape, np.int32) if out is None else out
     if band[1] <= band[0]:
-        return [], [], labels
+        return [], [], labels, None
     # Only the rows of the channel (2 px beyond the walls) can hold a cell: the
     # per-pixel work is done on them, plus enough rows for the smoothing to see the
     # same neighbourhood as on the whole frame (below, ``pad``).
@@ -279,7 +289,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
     gain = _gain(raw[b0:b1], bg[b0:b1], inside[b0:b1] if inside is not None else None, saturation, integer,
                  bg_finite, dim=integer and _is_dim(background))
     if not gain > 0:  # also NaN: more than half of the channel clipped, or no usable pixel
-        return [], [], labels
+        return [], [], labels, None
     pad = int(math.ceil(4.0 * smooth_px)) + 2 if smooth_px > 0 else 1
     p0, p1 = max(b0 - pad, 0), min(b1 + pad, rows)
     # The flat-fielded contrast (B - I) / B and the residual (B - I) / sigma of the
@@ -315,7 +325,7 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
         comps = _faint_cells(contrast[p0:p1], sig_c_coarse[p0:p1], _POLARITIES.index(polarity), comps, thr / zs_noise,
                              inside[p0:p1] if inside is not None else None, float(min_area_px), work, coarse_px)
     if not comps:
-        return [], [], labels
+        return [], [], labels, None
     # Profiles of the cells' contrast use the polarity's sign (bright cells: -c).
     signed = contrast if polarity != "bright" else np.negative(contrast, out=contrast)
     geom = dict(signed=signed, sig_c=sig_c, axis_y=axis_y, tilt=tilt, band_px=band_px, down=down, cols=cols,
@@ -346,7 +356,63 @@ def _detect(frame, background, walls=None, *, frame_index=0, polarity="both", th
             parts_out.append((next_label, pyy, pxx))
             next_label += 1
             res.append(r)
-    return res, parts_out, labels
+    dark = _dark_parts(parts_out, signed, smooth_px) if polarity == "both" and parts_out else None
+    return res, parts_out, labels, dark
+
+
+_DARK_MIN_SHARE = 0.25
+"""A cell whose dark part (:func:`_dark_parts`) is under this share of its pixels is
+taken whole for the tracers' near-label image (a bright cell: its body is what the
+threshold found)."""
+
+
+_DARK_GROW_PX = 2
+"""The dark part of a cell (:func:`_dark_parts`) grown by this many px (0.46 um at 0.23
+um/px), within the cell's pixels."""
+
+
+def _dark_parts(parts, signed, smooth_px):
+    """Each cell's pixels without its bright halo, for the tracers' near-label image.
+
+    (The halo's pixels keep a negative label there: the tracer detector leaves them out
+    of its local mean, as the cell's body, but its detections on them are not dropped.)
+
+    Under polarity "both" a cell's component holds every pixel that differs from the
+    background, and a bright-field cell out of focus has a bright halo 6-8 px wide
+    around its dark outline (refraction at its edge): a tracer on the halo lies in
+    the plasma, beyond the cell, yet the halo's label dropped it as on the cell
+    (bench_robustness's cells-halo: recall 0.01 at 1-1.5 um from the outline).  The
+    cell's body is its dark part: the pixels of the component darker than the
+    background (the signed contrast, smoothed over ``smooth_px`` as for the
+    threshold, above 0), with the holes that part encloses (a bright centre inside a
+    dark outline belongs to the cell), grown by ``_DARK_GROW_PX`` within the cell's
+    pixels.  A cell with almost no dark part (a bright cell) keeps all its pixels.
+    ``parts``: ``(label, rows, columns)``.
+    """
+    out = []
+    g = int(math.ceil(3.0 * smooth_px)) + 1 if smooth_px > 0 else 0
+    for obj, yy, xx in parts:
+        r0, r1 = max(int(yy.min()) - g, 0), min(int(yy.max()) + 1 + g, signed.shape[0])
+        c0, c1 = max(int(xx.min()) - g, 0), min(int(xx.max()) + 1 + g, signed.shape[1])
+        sub = np.nan_to_num(signed[r0:r1, c0:c1], nan=0.0, posinf=0.0, neginf=0.0)
+        if smooth_px > 0:
+            sub = cv2.GaussianBlur(sub, (0, 0), smooth_px, borderType=cv2.BORDER_REFLECT)
+        dark = sub[yy - r0, xx - c0] > 0
+        n = int(np.count_nonzero(dark))
+        if n == dark.size or n < _DARK_MIN_SHARE * dark.size:
+            out.append((obj, yy, xx))
+            continue
+        m = np.zeros((r1 - r0 + 2, c1 - c0 + 2), np.uint8)  # a frame of 0s: the outside is connected
+        m[yy[dark] - r0 + 1, xx[dark] - c0 + 1] = 1
+        flood = np.zeros((m.shape[0] + 2, m.shape[1] + 2), np.uint8)
+        cv2.floodFill(m, flood, (0, 0), 2)
+        body = (m != 2).view(np.uint8)  # dark, or enclosed by the dark part
+        # the edge's dark side, blurred into the halo, turns bright up to ~0.5 um inside the
+        # outline (ptv.synth's cells-halo: 116 of the 118 false track positions lay there)
+        body = cv2.dilate(body, _disc(_DARK_GROW_PX))
+        keep = body[yy - r0 + 1, xx - c0 + 1] != 0
+        out.append((obj, yy[keep], xx[keep]))
+    return out
 
 
 _COARSE_PX = 2.5
