@@ -352,8 +352,15 @@ def _flat_body(u, prof, u_tail, u_nose, noise):
         return False
     u_a = float(u[near][int(np.argmin(prof[near]))])
     u_b = float(u[front][int(np.argmin(prof[front]))])
+    if u_b - u_a < 4.0:
+        # a cell under ~16 px long (0.4 um/px): the two windows meet; the body between
+        # 2.5 px inside each rim's centre, if 3 px remain (tests/_foreign.py's pair at 0.4
+        # um/px: 10.7 px long)
+        u_a, u_b = u_tail + 2.5, u_nose - 2.5
+        if u_b - u_a < 3.0:
+            return False
     sel = (u >= u_a) & (u <= u_b)
-    if sel.sum() < 8 or u_b - u_a < 4.0:
+    if sel.sum() < 8:
         return False
     uu, body = u[sel], prof[sel]
     level = float(np.median(body))
