@@ -9,11 +9,18 @@ from ._frame_noise import _median_of
 from ._refine import close_pairs, fit_centroid, fit_mle, split_scan, windows_and_start
 
 _MAX_SIGMA_SAMPLES = 40
+# the joint refit of a split: two spots 2-3 px apart (2.5-4 sigma of an in-focus
+# tracer) are strongly coupled, and the fit's block-coordinate steps (each window with
+# its neighbours' current light) shrink slowly there; the main fit's stall rule (stop
+# after 5 steps unless the step halves every two) rejected both spots of 13 of 24 such
+# windows (tests/test_locate_split_gaussian.py). The refit covers a few windows per
+# frame, so it gets more steps and no stall rule
+_SPLIT_ITER = 30
 _MAX_SPLIT_DISPERSION = 2.0  # median chi2/dof above which windows are not split
 
 
 def _refine_all(img, p, sigma, *, refine, noise_model, saturation, fit_sigma, max_iter, r,
-                start=None, pairs=False):
+                start=None, pairs=False, stall_after=5):
     cy, cx = p.cy, p.cx
     # windows, the parabola vertex of the filtered image as the start of the centre, and
     # for "mle" background = mean of the window's outer ring, amplitude = the rest
@@ -28,7 +35,7 @@ def _refine_all(img, p, sigma, *, refine, noise_model, saturation, fit_sigma, ma
         pairs = _pairs(cy, cx, r)
     params, cov, ok = fit_mle(win, wt, x0, y0, A0, b0, sigma, sign=p.sign, noise=noise_model,
                               fit_sigma=fit_sigma, n_iter=max_iter, pairs=pairs, cy=cy, cx=cx,
-                              saturation=saturation)
+                              saturation=saturation, stall_after=stall_after)
     with np.errstate(invalid="ignore"):
         ep_x, ep_y = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
     return win, wt, params, ep_x, ep_y, ok
@@ -79,8 +86,11 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     freedom, after dividing by the frame's typical over-dispersion), the score statistic
     of one more spot (``split_scan``) is scanned over the residual; where it exceeds
     ``threshold`` a candidate is added there and refitted jointly with the candidates
-    whose windows it touches, the old ones from their estimates. Frames whose typical
-    window has a chi-square per degree of freedom above 2 are not split at all.
+    whose windows it touches, the old ones from their estimates (up to 30 steps, no
+    stall rule: two spots 2-3 px apart are strongly coupled). A split whose refit
+    fails keeps its parent as it was. Frames whose typical window has a chi-square
+    per degree of freedom above 2 are not split at all. Which noise models may split:
+    :func:`_split_allowed`.
 
     ``pairs``: :func:`_pairs` of ``p``'s candidates if already known.
     """
@@ -166,7 +176,8 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     s_sub = s0[sub] if fit_sigma else sig
     win_s, wt_s, params_s, ex_s, ey_s, ok_s = _refine_all(
         img, qs, s_sub, refine="mle", noise_model=noise_model, saturation=saturation,
-        fit_sigma=fit_sigma, max_iter=max_iter, r=r, start=start[sub], pairs=spairs)
+        fit_sigma=fit_sigma, max_iter=max(max_iter, _SPLIT_ITER), r=r, start=start[sub], pairs=spairs,
+        stall_after=max(max_iter, _SPLIT_ITER))
     take = ring1[sub]
     dst = sub[take]
     pad = np.zeros((n_new,) + win.shape[1:])
@@ -176,4 +187,28 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     ok_q = np.concatenate([ok, np.zeros(n_new, dtype=bool)])
     win_q[dst], wt_q[dst], params_q[dst] = win_s[take], wt_s[take], params_s[take]
     ex_q[dst], ey_q[dst], ok_q[dst] = ex_s[take], ey_s[take], ok_s[take]
-    return q, win_q, wt_q, params_q, ex_q, ey_q, ok_q, n_new
+    # a split whose joint refit failed (the parent or the new spot did not converge)
+    # leaves the parent as it was: a split may add a spot, never lose the one it had
+    child = np.arange(n_old, n_all)
+    lost = ok[parents] & ~(ok_q[parents] & ok_q[child])
+    if lost.any():
+        back = parents[lost]
+        win_q[back], wt_q[back], params_q[back] = win[back], wt[back], params[back]
+        ex_q[back], ey_q[back], ok_q[back] = ep[0][back], ep[1][back], True
+        ok_q[child[lost]] = False
+    return q, win_q, wt_q, params_q, ex_q, ey_q, ok_q, int(n_new - lost.sum())
+
+
+
+def _split_allowed(noise_model, sign):
+    """Whether a frame's poorly fitted windows may be split under ``noise_model``.
+
+    Poisson (photon counts): the chi-square of a window uses each pixel's own variance.
+    Gaussian (a constant variance, the background's): for dark spots (bright field)
+    the spot's pixels receive less light than the background, so their shot noise is
+    at most the background's and the constant variance over-states it: the chi-square
+    is conservative and a window fails it only through a misfit (a second spot), not
+    through its own noise. For bright spots under the Gaussian model the spot's shot
+    noise exceeds the constant and every bright spot would fail the test: not split.
+    """
+    return noise_model[3] == "poisson" or sign < 0

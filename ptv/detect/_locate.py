@@ -51,7 +51,8 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
     times the Cramer-Rao bound (``ptv.synth.spot_crb``), recall 100 %, ep within 3 % of
     the measured error; ``"fast"`` 1.02-1.12 times the bound. Two equal spots give
     two candidates from about 5-6 px apart (3.5-4 sigma); closer pairs (tested down
-    to 3 px, 2 sigma) are split by ``split`` (``"mle"``, photon counts only).
+    to 3 px, 2 sigma) are split by ``split`` (``"mle"``; photon counts, or dark spots
+    under the Gaussian model).
 
     Parameters
     ----------
@@ -122,13 +123,18 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
         steps, as on a cell's rim) stops there. Fits whose last step is still 10 times
         that tolerance are rejected.
     split : bool
-        With ``"mle"`` and the Poisson noise model: look for a second spot hidden in
-        each poorly fitted window (the score test of one more spot on the fit's
-        residual, above ``threshold``) and refit jointly. Skipped under the Gaussian
-        noise model (a bright spot's own shot noise would fail the fit test) and on
-        frames where the model does not describe a typical spot (median chi-square
-        per degree of freedom of the windows above 2), where it would cut single
-        beads.
+        With ``"mle"``: look for a second spot hidden in each poorly fitted window
+        (the score test of one more spot on the fit's residual, above ``threshold``)
+        and refit jointly; a split whose refit fails keeps the spot it had. Under the
+        Poisson model for both polarities; under the Gaussian model for dark spots
+        only (their pixels' shot noise is at most the background's, which the
+        constant variance describes; a bright spot's own shot noise would fail the
+        fit test). Skipped on frames where the model does not describe a typical spot
+        (median chi-square per degree of freedom of the windows above 2), where it
+        would cut single beads. Measured (``tests/test_locate_split_gaussian.py``,
+        dark sigma 0.8 px tracers on an 8-bit camera): of pairs 2 and 2.5 px apart
+        (one candidate) 0.88 and 0.85 of the tracers found within 1 px under the
+        Gaussian model (0.48 and 0.44 without the split); 3 px and more 1.00.
         ``attrs["n_split"]`` counts the spots added.
     frame : int, optional
         Adds a ``frame`` column with this value.

@@ -7,7 +7,7 @@ import numpy as np
 
 from ..errors import InputError
 from ._candidates import _BRUTE_FORCE, _check, _check_sigma, _drop_close, _prepare
-from ._fits import _pairs, _split
+from ._fits import _pairs, _split, _split_allowed
 from ._frame_noise import _noise_model, _noise_model_of, _plan
 from ._locate_frame import COLUMNS, _empty_arrays, _locate_arrays, _spot_columns, _to_frame
 from ._refine import fit_centroid, fit_mle, segment_close_pairs, shape_moments, windows_and_start
@@ -120,13 +120,13 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
                 gex, gey = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
         win[sel], wt[sel], params[sel], ep_x[sel], ep_y[sel], ok[sel] = gwin, gwt, gpar, gex, gey, gok
     if refine == "mle" and opts["split"]:
-        # as _locate_arrays: one round of splitting per frame (photon counts only), and
+        # as _locate_arrays: one round of splitting per frame (_split_allowed), and
         # the frames that gained spots are put back together with their new candidates
         parts, changed = [], False
         for t, p in enumerate(preps):
             a, b = seg[t], seg[t + 1]
             part = (p, win[a:b], wt[a:b], params[a:b], ep_x[a:b], ep_y[a:b], ok[a:b])
-            if models[t][3] == "poisson" and ok[a:b].any():
+            if _split_allowed(models[t], p.sign) and ok[a:b].any():
                 q, *rest, n_new = _split(imgs[t], p, win[a:b], wt[a:b], params[a:b], ok[a:b], sig, r=r,
                                          threshold=threshold, mask=fmasks[t], noise_model=models[t][:3],
                                          saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter,

@@ -8,7 +8,7 @@ import pandas as pd
 
 from ..errors import InputError
 from ._candidates import _check, _check_sigma, _drop_close, _prepare, _Prepared
-from ._fits import _estimate_sigma, _pairs, _refine_all, _split
+from ._fits import _estimate_sigma, _pairs, _refine_all, _split, _split_allowed
 from ._frame_noise import _median_of, _noise_model
 from ._refine import shape_moments
 from ._rings import _ring_features
@@ -101,9 +101,9 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
     attrs["sigma"] = sig
     attrs["n_split"] = 0
     # the chi-square of a window means something only if the noise model describes
-    # the spots: photon counts. Under the constant-variance model a bright spot's own
-    # shot noise alone fails the test (and would be cut in two)
-    if refine == "mle" and split and noise_model[3] == "poisson" and ok.any():
+    # the spots: photon counts, or dark spots under the constant-variance model (see
+    # _split_allowed); a bright spot's own shot noise alone fails the test there
+    if refine == "mle" and split and _split_allowed(noise_model, p.sign) and ok.any():
         p, win, wt, params, ep_x, ep_y, ok, n_new = _split(
             img, p, win, wt, params, ok, sig, r=r, threshold=float(threshold), mask=mask,
             noise_model=noise_model[:3], saturation=saturation, fit_sigma=fit_sigma,
