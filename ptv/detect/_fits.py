@@ -5,7 +5,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ._candidates import _BRUTE_FORCE, _Prepared
-from ._frame_noise import _median_of
 from ._refine import close_pairs, fit_centroid, fit_mle, split_scan, windows_and_start
 
 _MAX_SIGMA_SAMPLES = 40
@@ -16,6 +15,14 @@ _MAX_SIGMA_SAMPLES = 40
 # windows (tests/test_locate_split_gaussian.py). The refit covers a few windows per
 # frame, so it gets more steps and no stall rule
 _SPLIT_ITER = 30
+# the frame's over-dispersion is this quantile of its windows' chi-square per dof: the
+# lower quartile, not the median, since in a crowded frame most windows may hold more
+# than a spot (a neighbour, a cell's edge, the wall's step: tests/_foreign.py's d = 6 um
+# pair, median 5.2 over its frames and above the gate of 2 on 88 % of them; its base
+# look 1.7, above 2 on 37 %) while the lone spots
+# that show what the model is worth are a minority; a frame whose spots the model does
+# not describe (rings, H.264) has its lower quartile above the gate too
+_DISP_QUANTILE = 0.25
 _MAX_SPLIT_DISPERSION = 2.0  # median chi2/dof above which windows are not split
 
 
@@ -89,7 +96,9 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     whose windows it touches, the old ones from their estimates (up to 30 steps, no
     stall rule: two spots 2-3 px apart are strongly coupled). A split whose refit
     fails keeps its parent as it was. Frames whose typical window has a chi-square
-    per degree of freedom above 2 are not split at all. Which noise models may split:
+    per degree of freedom above 2 are not split at all (their lower quartile; the
+    windows that fail the gate with the frame's sigma counted with their own, see
+    :func:`_chi_with_own_sigma`). Which noise models may split:
     :func:`_split_allowed`.
 
     ``pairs``: :func:`_pairs` of ``p``'s candidates if already known.
@@ -101,12 +110,26 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
         check &= ~np.any(win >= saturation, axis=(1, 2))
     kw = dict(sign=p.sign, noise=noise_model, min_distance=max(2.0, 1.5 * sig))
     # first the chi-square of every window (an infinite gate skips the scan): their
-    # median is the frame's over-dispersion (PSF not Gaussian, noise model off; 1 for
-    # the synthetic spots, ~24 on the H.264 bulk-water video); with fewer than 5
-    # windows there is no "typical" window and none is assumed
+    # lower quartile (_DISP_QUANTILE) is the frame's over-dispersion (PSF not Gaussian,
+    # noise model off; 1 for the synthetic spots, ~24 on the H.264 bulk-water video);
+    # with fewer than 5 windows there is no "typical" window and none is assumed
     _, _, _, chi = split_scan(win, wt, params, pairs, p.cy, p.cx, gate=np.inf, check=check, **kw)
+    with np.errstate(invalid="ignore"):
+        dof = np.maximum(wt.sum(axis=(1, 2)) - 4.0, 1.0)
+        bad = check & ~(chi * dof - dof < gate * np.sqrt(2.0 * dof))
+    if not fit_sigma and bad.any():
+        # the windows that one spot of the frame's sigma does not explain, refitted with
+        # their own sigma: a defocused tracer (wider than the frame's in-focus sigma) or
+        # an in-focus one (narrower than a median over depths) is one spot of another
+        # width, not two; only windows that no single spot explains are split, and the
+        # frame's dispersion is that of the windows with their width (bench_foreign's
+        # d = 6 um pair, with the lower quartile: recall 0.910 -> 0.915 and link
+        # precision 0.975 -> 0.977 with this refit)
+        own = _chi_with_own_sigma(img, p, params, ok, bad, pairs, r=r, noise_model=noise_model,
+                                  saturation=saturation, max_iter=max_iter, kw=kw)
+        chi = np.where(bad & np.isfinite(own), own, chi)  # (where that fit fails: as it was)
     good = chi[np.isfinite(chi)]
-    disp = max(1.0, float(_median_of(good))) if len(good) >= 5 else 1.0
+    disp = max(1.0, float(np.quantile(good, _DISP_QUANTILE))) if len(good) >= 5 else 1.0
     _split.last_dispersion = disp
     if disp > _MAX_SPLIT_DISPERSION:
         # the Gaussian model does not describe a typical spot of this frame (real
@@ -118,7 +141,6 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     # summation order of dof; the kernel decides exactly, and a window left out gives
     # T = 0 as a gated one does (the same T, px, py as scanning every window)
     with np.errstate(invalid="ignore"):
-        dof = np.maximum(wt.sum(axis=(1, 2)) - 4.0, 1.0)
         scan = check & ~(chi * dof / disp - dof < gate * np.sqrt(2.0 * dof) - 1e-6 * (1.0 + dof))
     T, px, py, _ = split_scan(win, wt, params, pairs, p.cy, p.cx, dispersion=disp, gate=gate, check=scan,
                               **kw)
@@ -212,3 +234,34 @@ def _split_allowed(noise_model, sign):
     noise exceeds the constant and every bright spot would fail the test: not split.
     """
     return noise_model[3] == "poisson" or sign < 0
+
+
+def _chi_with_own_sigma(img, p, params, ok, bad, pairs, *, r, noise_model, saturation, max_iter, kw):
+    """Chi-square per dof of the windows ``bad`` refitted with sigma free (NaN where that
+    fit fails, and for the other windows): with their neighbours (refitted too, as
+    context, from their estimates)."""
+    n = len(p.cy)
+    sub = bad.copy()
+    if pairs is not None:
+        sub[pairs[bad[pairs[:, 0]], 1]] = True
+    idx = np.flatnonzero(sub)
+    spairs = None
+    if pairs is not None:
+        inner = sub[pairs[:, 0]] & sub[pairs[:, 1]]
+        remap = np.full(n, -1, dtype=np.int64)
+        remap[idx] = np.arange(len(idx))
+        spairs = remap[pairs[inner]]
+        spairs = spairs if len(spairs) else None
+    q = _Prepared()
+    q.__dict__.update(p.__dict__)
+    q.cy, q.cx, q.signif = p.cy[idx], p.cx[idx], p.signif[idx]
+    start = np.where(ok[idx, None], params[idx, :4], np.nan)
+    s0 = np.where(ok[idx], params[idx, 4], np.nanmedian(params[ok, 4]))
+    win_s, wt_s, par_s, _, _, ok_s = _refine_all(
+        img, q, s0, refine="mle", noise_model=noise_model, saturation=saturation, fit_sigma=True,
+        max_iter=max_iter, r=r, start=start, pairs=spairs)
+    want = bad[idx] & ok_s
+    _, _, _, chi_s = split_scan(win_s, wt_s, par_s, spairs, q.cy, q.cx, gate=np.inf, check=want, **kw)
+    out = np.full(n, np.nan)
+    out[idx] = np.where(want, chi_s, np.nan)
+    return out
