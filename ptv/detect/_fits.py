@@ -23,6 +23,7 @@ _SPLIT_ITER = 30
 # that show what the model is worth are a minority; a frame whose spots the model does
 # not describe (rings, H.264) has its lower quartile above the gate too
 _DISP_QUANTILE = 0.25
+_SPLIT_MIN_GAIN = 0.5  # a split must at least halve its window's chi-square (or pass the gate)
 _MAX_SPLIT_DISPERSION = 2.0  # median chi2/dof above which windows are not split
 
 
@@ -117,6 +118,7 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     with np.errstate(invalid="ignore"):
         dof = np.maximum(wt.sum(axis=(1, 2)) - 4.0, 1.0)
         bad = check & ~(chi * dof - dof < gate * np.sqrt(2.0 * dof))
+    chi_fixed = chi
     if not fit_sigma and bad.any():
         # the windows that one spot of the frame's sigma does not explain, refitted with
         # their own sigma: a defocused tracer (wider than the frame's in-focus sigma) or
@@ -213,6 +215,22 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     # leaves the parent as it was: a split may add a spot, never lose the one it had
     child = np.arange(n_old, n_all)
     lost = ok[parents] & ~(ok_q[parents] & ok_q[child])
+    if (~lost).any():
+        # and a split must explain its window: a second spot halves the parent's
+        # chi-square at least or brings it within the gate; a window spoiled by
+        # structure (a cell's bright halo, an edge) is not explained by one more spot
+        # (bench_robustness cells-halo: 1.3 % of the track positions off every tracer
+        # without this test)
+        look = np.zeros(n_all, dtype=bool)
+        look[parents[~lost]] = True
+        _, _, _, chi_q = split_scan(win_q, wt_q, params_q, qpairs, q.cy, q.cx, gate=np.inf, check=look & ok_q,
+                                    **kw)
+        after = chi_q[parents]
+        dof_p = dof[parents]
+        explained = (after * dof_p / disp - dof_p < gate * np.sqrt(2.0 * dof_p)) | (
+            after <= _SPLIT_MIN_GAIN * chi_fixed[parents])
+        lost |= ~lost & ~explained
+    lost = lost.astype(bool)
     if lost.any():
         back = parents[lost]
         win_q[back], wt_q[back], params_q[back] = win[back], wt[back], params[back]
