@@ -60,9 +60,9 @@ def _run(noise, sep, split, n_frames=4, seed=3):
 @pytest.mark.parametrize("noise", ["gaussian", "poisson"])
 def test_close_pairs_are_resolved_under_both_noise_models(noise):
     # measured (10 frames per separation, this seed family): recall of the pairs'
-    # tracers within 1 px at 1.5 / 2 / 2.5 / 3 / 4 px: Gaussian 1.00 / 0.88 / 0.85 /
+    # tracers within 1 px at 1.5 / 2 / 2.5 / 3 / 4 px: Gaussian 1.00 / 0.91 / 0.85 /
     # 1.00 / 1.00 (without the split 1.00 / 0.48 / 0.44 / 0.94 / 1.00), Poisson 1.00 /
-    # 0.86 / 0.81 / 1.00 / 1.00 (before the split's longer refit 0.79 / 0.30 / 0.63 /
+    # 0.88 / 0.81 / 1.00 / 1.00 (before the split's longer refit 0.79 / 0.30 / 0.63 /
     # 1.00 / 1.00: both spots of a failed refit were lost). At 1.5 px one detection
     # between the two is within 1 px of both. Bounds: 4 frames = 64 pair tracers, a
     # binomial sd of ~0.045 at 0.85, so 0.72 is ~3 sd below the measured rate and far

@@ -133,8 +133,10 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
         (median chi-square per degree of freedom of the windows above 2), where it
         would cut single beads. Measured (``tests/test_locate_split_gaussian.py``,
         dark sigma 0.8 px tracers on an 8-bit camera): of pairs 2 and 2.5 px apart
-        (one candidate) 0.88 and 0.85 of the tracers found within 1 px under the
-        Gaussian model (0.48 and 0.44 without the split); 3 px and more 1.00.
+        (one candidate) 0.91 and 0.85 of the tracers found within 1 px under the
+        Gaussian model (0.48 and 0.44 without the split); 3 px and more 1.00. A
+        split must explain its window (halve the parent's chi-square or bring it
+        within the gate), else it is undone: structure (a cell's halo) is not split.
         ``attrs["n_split"]`` counts the spots added.
     frame : int, optional
         Adds a ``frame`` column with this value.
