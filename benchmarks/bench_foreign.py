@@ -27,37 +27,53 @@ are marked (``*`` a miss).
 Measured on 23 December 2026 (the merged code of that evening, this 2-core machine at
 load ~2, 328 s): walls, polarity, cells and shapes right in 23/23 cases, d_RBC within
 0.3 um in 22/23 (H.264 at crf 20: +2.25 um, the rear's dimple taken 2 um too deep) and
-the period within 0.3 % in all 22 pairs; but recall meets 0.95 only with one cell
-(0.979) and link precision its goal in 13/23.  The misses are the crowded vortex: 12 trapped
-tracers on crossing loops in the gap, and in-focus tracers 2-3 px from a neighbour are
-found in 0.13 of the frames (one detection between the two, more than 1 px from each;
-0.99 beyond 4 px): no split step under the Gaussian noise model, which the
-photon-transfer fit falls back to on these two-level (PDMS and plasma) backgrounds.
+the period within 0.3 % in all 22 pairs; but recall met 0.95 only with one cell
+(0.979) and link precision its goal in 13/23: the crowded vortex (12 trapped tracers on
+crossing loops in the gap; in-focus tracers 2-3 px from a neighbour found in 0.13 of
+the frames, one detection between the two), with no split step under the Gaussian
+noise model, which the photon-transfer fit falls back to on these two-level (PDMS and
+plasma) backgrounds.  Every case met every goal in 1/23 (one-cell).
+
+Then the split for dark spots under the Gaussian model, its joint refit with more
+steps (the stall rule had rejected both spots of most close pairs), the frame's
+dispersion as the lower quartile of its windows' chi-square, and a split kept only
+where it explains its window (``ptv.detect._fits._split``; same evening, load ~13,
+1653 s): every goal in 14/23 cases; recall >= 0.95 in 19/23, link precision in 15/23;
+walls, cells, d_RBC and period as before.  Recall / link precision before -> after:
+base 0.925 / 0.983 -> 0.974 / 0.984, step-bright 0.911 / 0.979 -> 0.959 / 0.978, line
+0.910 / 0.977 -> 0.962 / 0.976, halo 0.925 / 0.980 -> 0.969 / 0.980, 16bit 0.921 /
+0.977 -> 0.970 / 0.981, d6-T25 0.880 / 0.973 -> 0.912 / 0.977, v3-T20 0.914 -> 0.947,
+bright16+faint+vign 0.911 / 0.956 -> 0.966 / 0.959, one-cell 0.979 -> 0.989;
+few-photons 0.877 / 0.972 -> 0.880 / 0.972 (its frames' lower-quartile dispersion
+stays above the gate of 2: not split) and h264-crf20 unchanged (not split).  The
+precision misses left (0.976-0.978 in line, step-bright, faint-tracers,
+halo+rim+flicker, d6-T25; 0.959 in bright16+faint+vign) were misses before, within
+0.001 of their earlier value or better.
 "n": the period comes with a note (orbits rejected as outliers, partial orbits):
 
-    base                  0.08    dark    2/2   +0.07   -0.0%  0.925* 0.987  0.983    +0.0%n    9   8.6
-    step-bright           0.03    dark    2/2   +0.07   +0.0%  0.911* 0.987  0.979*   -0.1%n    9   6.9
-    line                  0.20    dark    2/2   +0.07   +0.0%  0.910* 0.984  0.977*    +0.1%   11   6.5
-    halo                  0.00    dark    2/2   +0.07   +0.0%  0.925* 0.987  0.980*    +0.2%   11   6.7
-    rim-cells             0.07    dark    2/2   -0.01   -0.0%  0.919* 0.988  0.984     +0.1%   11   8.5
-    faint-cells           0.08    dark    2/2   +0.05   -0.0%  0.921* 0.990  0.984    -0.1%n   10   6.9
-    16bit                 0.06    dark    2/2   +0.07   -0.0%  0.921* 0.986  0.977*   -0.3%n   12   7.1
-    few-photons           0.07    dark    2/2   +0.03   +0.0%  0.877* 0.978  0.972*    +0.2%   11   6.2
-    near-saturation       0.05    dark    2/2   +0.07   -0.0%  0.926* 0.987  0.982    -0.0%n   11   7.3
-    flicker-5             0.07    dark    2/2   +0.07   -0.0%  0.919* 0.988  0.981    -0.1%n    8   6.0
-    vignetting-20         0.06    dark    2/2   +0.07   -0.0%  0.920* 0.988  0.981     -0.0%   11   6.6
-    gradient-30           0.06    dark    2/2   +0.07   -0.0%  0.927* 0.989  0.983    -0.1%n   10   6.9
-    faint-tracers         0.07    dark    2/2   +0.07   -0.0%  0.926* 0.977  0.972*   +0.3%n   11   6.3
-    right-to-left         0.08    dark    2/2   +0.07   -0.0%  0.925* 0.987  0.983    +0.0%n    9   7.7
-    mjpeg-q80             0.07    dark    2/2   +0.07   -0.0%  0.925* 0.987  0.983    -0.0%n    9   6.6
-    h264-crf20            0.11    dark    2/2   +2.25*  +0.0%  0.796* 0.983  0.909*   -0.0%n    6   6.6
-    d6-T25                0.07    dark    2/2   +0.07   -0.0%  0.880* 0.989  0.973*   -0.0%n   10   5.6
-    d14-T55               0.08    dark    2/2   +0.07   +0.0%  0.922* 0.995  0.990    -0.0%n    9   7.5
-    v3-T20                0.07    dark    2/2   +0.07   -0.0%  0.914* 0.989  0.984    -0.0%n   13   9.9
-    one-cell              0.07    dark    1/1           -0.0%  0.979  0.996  0.993                  4.9
-    halo+rim+flicker      0.01    dark    2/2   -0.01   +0.0%  0.918* 0.985  0.975*    +0.1%   11   7.4
-    bright16+faint+vign   0.04    dark    2/2   +0.05   -0.0%  0.911* 0.978  0.956*    -0.2%   12   6.6
-    line+mjpeg+mirror     0.20    dark    2/2   +0.07   +0.0%  0.912* 0.985  0.976     -0.0%   11   6.9
+    base                  0.08    dark    2/2   +0.07   -0.0%  0.974  0.986  0.984     -0.0%   13  94.8
+    step-bright           0.03    dark    2/2   +0.07   +0.0%  0.959  0.984  0.978*    +0.1%   11  41.2
+    line                  0.20    dark    2/2   +0.07   +0.0%  0.962  0.980  0.976*    +0.1%   11  44.7
+    halo                  0.00    dark    2/2   +0.07   +0.0%  0.969  0.986  0.980    +0.1%n   10  45.2
+    rim-cells             0.07    dark    2/2   -0.01   -0.0%  0.964  0.987  0.984    +0.2%n    8  41.3
+    faint-cells           0.08    dark    2/2   +0.05   -0.0%  0.969  0.989  0.986     +0.0%   12  30.9
+    16bit                 0.06    dark    2/2   +0.07   -0.0%  0.970  0.987  0.981    +0.1%n   10  42.9
+    few-photons           0.07    dark    2/2   +0.03   +0.0%  0.880* 0.978  0.972*    -0.1%   12  21.9
+    near-saturation       0.05    dark    2/2   +0.07   -0.0%  0.971  0.987  0.985     +0.0%   11  39.6
+    flicker-5             0.07    dark    2/2   +0.07   -0.0%  0.970  0.988  0.985    -0.1%n    9  36.8
+    vignetting-20         0.06    dark    2/2   +0.07   -0.0%  0.964  0.986  0.982     +0.0%   10  15.9
+    gradient-30           0.06    dark    2/2   +0.07   -0.0%  0.971  0.987  0.985    +0.1%n   10  20.6
+    faint-tracers         0.07    dark    2/2   +0.07   -0.0%  0.961  0.979  0.976*    +0.0%   11  19.9
+    right-to-left         0.08    dark    2/2   +0.07   -0.0%  0.974  0.986  0.984     -0.0%   13  23.8
+    mjpeg-q80             0.07    dark    2/2   +0.07   -0.0%  0.968  0.988  0.986    +0.1%n   11  32.8
+    h264-crf20            0.11    dark    2/2   +2.25*  +0.0%  0.796* 0.983  0.909*   -0.0%n    6  28.9
+    d6-T25                0.07    dark    2/2   +0.07   -0.0%  0.912* 0.986  0.977*    -0.0%   14  35.5
+    d14-T55               0.08    dark    2/2   +0.07   +0.0%  0.976  0.993  0.992    -0.1%n    8  41.6
+    v3-T20                0.07    dark    2/2   +0.07   -0.0%  0.947* 0.986  0.984    -0.0%n   16  36.0
+    one-cell              0.07    dark    1/1           -0.0%  0.989  0.996  0.993                 21.0
+    halo+rim+flicker      0.01    dark    2/2   -0.01   +0.0%  0.967  0.984  0.976*   +0.1%n   10  39.1
+    bright16+faint+vign   0.04    dark    2/2   +0.05   -0.0%  0.966  0.978  0.959*   +0.1%n   12  35.0
+    line+mjpeg+mirror     0.20    dark    2/2   +0.07   +0.0%  0.960  0.982  0.978    -0.1%n   11  46.0
 """
 
 import argparse
