@@ -235,7 +235,9 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
     """Fisher information ``H`` and score ``g`` of candidate ``i`` at its current parameters.
 
     Scalar accumulators (15 for the symmetric 5 x 5 matrix) rather than loops over a
-    Jacobian array: this is the innermost loop of the detector.
+    Jacobian array: this is the innermost loop of the detector.  Returns the window's
+    chi-square at these parameters and the weight of the pixels it sums (those of the
+    fit: the split's test of the window, without evaluating the model again).
     """
     w = u.shape[0]
     _erf_parts(u, x, s, ex, dex, dsx)
@@ -243,6 +245,8 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
     h00 = h01 = h02 = h03 = h11 = h12 = h13 = h22 = h23 = h33 = 0.0
     h04 = h14 = h24 = h34 = h44 = 0.0
     g0 = g1 = g2 = g3 = g4 = 0.0
+    chi2 = 0.0
+    nval = 0.0
     five = p == 5
     for a in range(w):
         eya = ey[a]
@@ -271,7 +275,10 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
             j0 = Aeya * dex[c]
             j1 = Adeya * ex[c]
             j2 = E
-            res = (win[i, a, c] - mu) * winv
+            d = win[i, a, c] - mu
+            res = d * winv
+            chi2 += d * res
+            nval += wgt
             w0 = j0 * winv
             w1 = j1 * winv
             w2 = j2 * winv
@@ -308,11 +315,12 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
     for q in range(p):
         for t in range(q):
             H[q, t] = H[t, q]
+    return chi2, nval
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, fit_sigma,
-                n_iter, tol, rel_tol, stall_after, ptr, nbr, cy, cx, cov, ok, steps):
+                n_iter, tol, rel_tol, stall_after, ptr, nbr, cy, cx, cov, ok, steps, chi):
     n, w, _ = win.shape
     r = (w - 1) // 2
     p = 5 if fit_sigma else 4
@@ -341,6 +349,7 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
     active = np.empty(n, dtype=np.bool_)
     moved = np.empty(n, dtype=np.bool_)
     stalled = np.empty(n, dtype=np.bool_)
+    good = np.empty(n, dtype=np.bool_)  # the latest Fisher information positive definite
     last = np.empty(n)
     last1 = np.empty(n)  # last one step and two steps before
     last2 = np.empty(n)
@@ -348,16 +357,22 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
         active[i] = True
         moved[i] = False
         stalled[i] = False
+        good[i] = False
         last[i] = np.inf
         last1[i] = np.inf
         last2[i] = np.inf
     n_done = 0
     e_col = np.empty(p)
     col = np.empty(p)
-    # the scoring steps (it < n_iter), then one last pass (final): the inverse Fisher
-    # information at the estimate.  One loop with one call of _neighbour_light and
-    # _fisher: two call sites compiled (and inlined by LLVM) these twice, a quarter of
-    # the kernel's compilation on the first run
+    # The scoring steps (it < n_iter).  The covariance is the inverse of the Fisher
+    # information of each candidate's last step (its Cholesky factor kept in cov until
+    # the end), evaluated where that step started: the step was below rel_tol of every
+    # parameter's standard error (or tol px), so the information at the end point differs
+    # by a fraction of that; a pass evaluating it there again (a third of the kernel's
+    # time on dense frames) gave ep within 1e-3 of these.  Likewise ``chi``, the window's
+    # chi-square per degree of freedom at that evaluation.  With n_iter <= 0 the one pass
+    # evaluates the start (final).  One call site of _neighbour_light and _fisher: two
+    # compiled (and inlined by LLVM) them twice, a quarter of the kernel's compilation
     it = 0
     final = n_iter <= 0
     while True:
@@ -372,32 +387,23 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                 any_active = True
                 steps[i] += 1
             _neighbour_light(i, ptr, nbr, cy, cx, x, y, A, s, u, nbi, t1, t2, t3, t4)
-            _fisher(win, wt, nbi, i, x[i], y[i], A[i], b[i], s[i], u, gain, offset, read_var, sat_cut, p,
-                    H, g, ex, dex, dsx, ey, dey, dsy, J)
+            chi2, nval = _fisher(win, wt, nbi, i, x[i], y[i], A[i], b[i], s[i], u, gain, offset, read_var,
+                                 sat_cut, p, H, g, ex, dex, dsx, ey, dey, dsy, J)
+            chi[i] = chi2 / max(nval - 4.0, 1.0)
+            if not final:
+                # a relative ridge (the parameters have wildly different scales: a global
+                # one would freeze the amplitude of bright spots) keeps degenerate windows
+                # (all-zero, fully saturated) solvable; they are rejected below
+                for q in range(p):
+                    H[q, q] += 1e-10 * H[q, q] + 1e-300
+            good[i] = _cholesky(H, p, Lf)
+            if good[i]:
+                for q in range(p):
+                    for t in range(q + 1):
+                        cov[i, q, t] = Lf[q, t]
             if final:
-                # one factorization, p solves (the same numbers as p separate factorizations)
-                good = _cholesky(H, p, Lf)
-                if good:
-                    for q in range(p):
-                        for t in range(p):
-                            e_col[t] = 1.0 if t == q else 0.0
-                        _cholesky_apply(Lf, e_col, p, zf, col)
-                        for t in range(p):
-                            cov[i, t, q] = col[t]
-                # not converged (the last step still 10 times the tolerance after n_iter): not reported
-                ok[i] = (good and sign * A[i] > 0 and abs(x[i]) <= r and abs(y[i]) <= r
-                         and math.isfinite(x[i]) and math.isfinite(y[i]) and last[i] < 10.0)
-                if ok[i]:
-                    for q in range(p):
-                        if not cov[i, q, q] > 0:
-                            ok[i] = False
                 continue
-            # a relative ridge (the parameters have wildly different scales: a global
-            # one would freeze the amplitude of bright spots) keeps degenerate windows
-            # (all-zero, fully saturated) solvable; they are rejected below
-            for q in range(p):
-                H[q, q] += 1e-10 * H[q, q] + 1e-300
-            if not _cholesky(H, p, Lf):
+            if not good[i]:
                 active[i] = False
                 continue
             _cholesky_apply(Lf, g, p, zf, step)
@@ -405,6 +411,7 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
             dy = min(max(step[1], -0.5), 0.5)
             if not (math.isfinite(dx) and math.isfinite(dy)):
                 active[i] = False
+                good[i] = False
                 continue
             x[i] += dx
             y[i] += dy
@@ -444,11 +451,8 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                 moved[i] = True
             else:
                 moved[i] = True
-        if final:
+        if final or not any_active:
             break
-        if not any_active:
-            final = True
-            continue
         for i in range(n):
             if moved[i]:
                 for k in range(ptr[i], ptr[i + 1]):
@@ -456,7 +460,30 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                         active[nbr[k]] = True
         it += 1
         if it >= n_iter:
-            final = True
+            break
+    for i in range(n):
+        # not converged (the last step still 10 times the tolerance after n_iter): not reported
+        ok[i] = (good[i] and sign * A[i] > 0 and abs(x[i]) <= r and abs(y[i]) <= r
+                 and math.isfinite(x[i]) and math.isfinite(y[i]) and last[i] < 10.0)
+        if not good[i]:
+            for q in range(p):
+                for t in range(p):
+                    cov[i, q, t] = np.nan
+            continue
+        # the inverse from the kept factor: one factorization, p solves
+        for q in range(p):
+            for t in range(p):
+                Lf[q, t] = cov[i, q, t] if t <= q else 0.0
+        for q in range(p):
+            for t in range(p):
+                e_col[t] = 1.0 if t == q else 0.0
+            _cholesky_apply(Lf, e_col, p, zf, col)
+            for t in range(p):
+                cov[i, t, q] = col[t]
+        if ok[i]:
+            for q in range(p):
+                if not cov[i, q, q] > 0:
+                    ok[i] = False
     return n_done
 
 
@@ -679,11 +706,13 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
         # alone, the same in every pixel
         sat_cut = float(saturation) - 4.0 * math.sqrt(max(gain * (saturation - offset) + read_var, 0.0))
     steps = np.zeros(n, dtype=np.int64)
+    chi = np.full(n, np.nan)
     fit_mle.last_iterations = _mle_kernel(
         np.ascontiguousarray(win, np.float64), np.ascontiguousarray(wt, np.float64),
         x, y, A, b, s, float(sign), gain, offset, read_var, sat_cut, bool(fit_sigma), int(n_iter),
-        float(tol), float(rel_tol), int(stall_after), ptr, nbr, cy, cx, cov, ok, steps)
+        float(tol), float(rel_tol), int(stall_after), ptr, nbr, cy, cx, cov, ok, steps, chi)
     fit_mle.last_steps = steps
+    fit_mle.last_chi = chi
     params = np.stack([x, y, A, b, s], axis=1)
     return params, cov, ok
 
