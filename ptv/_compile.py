@@ -43,7 +43,7 @@ KERNELS = [
     ("ptv.detect.cells.segment:_big_components", 2.4,
      "(Array(uint8, 2, 'C'), Array(uint64, 2, 'C'), float64, bool)"),
     ("ptv.detect._refine:_mle_kernel", 4.2,
-     "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64, float64, float64, bool, int64, float64, float64, int64, Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 3, 'C'), Array(bool, 1, 'C'), Array(int64, 1, 'C'))"),
+     "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64, float64, float64, bool, int64, float64, float64, int64, Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 3, 'C'), Array(bool, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'))"),
     ("ptv.track._link:_components", 1.1,
      "(Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'), int64, int64, float64)"),
     ("ptv.detect.cells.segment:_flatfield", 0.4,

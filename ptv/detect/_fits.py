@@ -13,7 +13,9 @@ _MAX_SPLIT_DISPERSION = 2.0  # median chi2/dof above which windows are not split
 
 
 def _refine_all(img, p, sigma, *, refine, noise_model, saturation, fit_sigma, max_iter, r,
-                start=None, pairs=False):
+                start=None, pairs=False, with_chi=False):
+    """The fits of ``p``'s candidates: ``win, wt, params, ep_x, ep_y, ok`` (and with
+    ``with_chi`` the windows' chi-square per degree of freedom, "mle" only)."""
     cy, cx = p.cy, p.cx
     # windows, the parabola vertex of the filtered image as the start of the centre, and
     # for "mle" background = mean of the window's outer ring, amplitude = the rest
@@ -26,12 +28,12 @@ def _refine_all(img, p, sigma, *, refine, noise_model, saturation, fit_sigma, ma
         x0, y0, A0, b0 = (np.where(have, start[:, k], v) for k, v in enumerate((x0, y0, A0, b0)))
     if pairs is False:  # not given (None: given, and there are none)
         pairs = _pairs(cy, cx, r)
-    params, cov, ok = fit_mle(win, wt, x0, y0, A0, b0, sigma, sign=p.sign, noise=noise_model,
-                              fit_sigma=fit_sigma, n_iter=max_iter, pairs=pairs, cy=cy, cx=cx,
-                              saturation=saturation)
+    params, cov, ok, chi = fit_mle(win, wt, x0, y0, A0, b0, sigma, sign=p.sign, noise=noise_model,
+                                   fit_sigma=fit_sigma, n_iter=max_iter, pairs=pairs, cy=cy, cx=cx,
+                                   saturation=saturation, return_chi=True)
     with np.errstate(invalid="ignore"):
         ep_x, ep_y = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
-    return win, wt, params, ep_x, ep_y, ok
+    return (win, wt, params, ep_x, ep_y, ok) + ((chi,) if with_chi else ())
 
 
 def _estimate_sigma(img, p, sigma_guess, *, noise_model, saturation, r):
@@ -70,7 +72,7 @@ def _pairs(cy, cx, r):
 
 
 def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model, saturation,
-           fit_sigma, max_iter, ep, pairs=False, gate=3.0):
+           fit_sigma, max_iter, ep, pairs=False, gate=3.0, chi=None):
     """One round of "is there a second spot in this window?" and a joint refit.
 
     Two spots closer than the matched filter resolves (about 4 sigma) give one
@@ -82,7 +84,10 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     whose windows it touches, the old ones from their estimates. Frames whose typical
     window has a chi-square per degree of freedom above 2 are not split at all.
 
-    ``pairs``: :func:`_pairs` of ``p``'s candidates if already known.
+    ``pairs``: :func:`_pairs` of ``p``'s candidates if already known. ``chi``: the
+    windows' chi-square per degree of freedom from the fits (``fit_mle``'s
+    ``return_chi``; NaN where a window's fit or its neighbours' changed after it): the
+    first pass below is then run only for the NaN ones.
     """
     if pairs is False:
         pairs = _pairs(p.cy, p.cx, r)
@@ -93,8 +98,19 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     # first the chi-square of every window (an infinite gate skips the scan): their
     # median is the frame's over-dispersion (PSF not Gaussian, noise model off; 1 for
     # the synthetic spots, ~24 on the H.264 bulk-water video); with fewer than 5
-    # windows there is no "typical" window and none is assumed
-    _, _, _, chi = split_scan(win, wt, params, pairs, p.cy, p.cx, gate=np.inf, check=check, **kw)
+    # windows there is no "typical" window and none is assumed.  From the fits when
+    # given (computed again only where they are not): those are evaluated at the start
+    # of each fit's last step, which lowered the chi-square by about the squared Newton
+    # decrement (< 0.01 once converged), so the scan below is given a wider margin
+    margin = 1e-6  # of 1 + dof: the summation order of the kernel's own chi-square
+    if chi is None:
+        _, _, _, chi = split_scan(win, wt, params, pairs, p.cy, p.cx, gate=np.inf, check=check, **kw)
+    else:
+        chi = np.where(check, chi, np.nan)
+        miss = check & np.isnan(chi)
+        if miss.any():
+            chi[miss] = split_scan(win, wt, params, pairs, p.cy, p.cx, gate=np.inf, check=miss, **kw)[3][miss]
+        margin = 0.02  # ~2.4 for 11 x 11 windows, against differences below 0.1
     good = chi[np.isfinite(chi)]
     disp = max(1.0, float(_median_of(good))) if len(good) >= 5 else 1.0
     _split.last_dispersion = disp
@@ -109,7 +125,7 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     # T = 0 as a gated one does (the same T, px, py as scanning every window)
     with np.errstate(invalid="ignore"):
         dof = np.maximum(wt.sum(axis=(1, 2)) - 4.0, 1.0)
-        scan = check & ~(chi * dof / disp - dof < gate * np.sqrt(2.0 * dof) - 1e-6 * (1.0 + dof))
+        scan = check & ~(chi * dof / disp - dof < gate * np.sqrt(2.0 * dof) - margin * (1.0 + dof))
     T, px, py, _ = split_scan(win, wt, params, pairs, p.cy, p.cx, dispersion=disp, gate=gate, check=scan,
                               **kw)
     new = ok & (T > threshold)

@@ -93,6 +93,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     win, wt = np.empty((n, wdt, wdt)), np.empty((n, wdt, wdt))
     params, ep_x, ep_y = np.empty((n, 5)), np.empty(n), np.empty(n)
     ok = np.zeros(n, bool)
+    chi = np.full(n, np.nan)  # the windows' chi-square from the fits (for the split)
     images = block[np.asarray(ks)] if not (ks[0] == 0 and len(ks) == len(block)) else block
     # frames fitted together: one polarity and one noise model (usually all of them)
     groups = {}
@@ -113,9 +114,9 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
             gex, gey = sd[:, 0], sd[:, 1]
         else:
             pairs = _segment_pairs(gcy, gcx, gseg, r)
-            gpar, cov, gok = fit_mle(gwin, gwt, x0, y0, A0, b0, sig, sign=sign, noise=nm3,
-                                     fit_sigma=fit_sigma, n_iter=max_iter, pairs=pairs, cy=gcy, cx=gcx,
-                                     saturation=saturation)
+            gpar, cov, gok, chi[sel] = fit_mle(gwin, gwt, x0, y0, A0, b0, sig, sign=sign, noise=nm3,
+                                               fit_sigma=fit_sigma, n_iter=max_iter, pairs=pairs, cy=gcy,
+                                               cx=gcx, saturation=saturation, return_chi=True)
             with np.errstate(invalid="ignore"):
                 gex, gey = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
         win[sel], wt[sel], params[sel], ep_x[sel], ep_y[sel], ok[sel] = gwin, gwt, gpar, gex, gey, gok
@@ -130,7 +131,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
                 q, *rest, n_new = _split(imgs[t], p, win[a:b], wt[a:b], params[a:b], ok[a:b], sig, r=r,
                                          threshold=threshold, mask=fmasks[t], noise_model=models[t][:3],
                                          saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter,
-                                         ep=(ep_x[a:b], ep_y[a:b]))
+                                         ep=(ep_x[a:b], ep_y[a:b]), chi=chi[a:b])
                 if n_new:
                     part, changed = (q, *rest), True
             parts.append(part)

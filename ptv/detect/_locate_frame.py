@@ -70,9 +70,9 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
         # one pass with sigma free per spot (the position bound does not change: x and
         # sigma are orthogonal in the Fisher information of a symmetric spot), then the
         # spots whose sigma fit failed or strayed are refitted with the frame's median
-        win, wt, params, ep_x, ep_y, ok = _refine_all(
+        win, wt, params, ep_x, ep_y, ok, chi = _refine_all(
             img, p, sigma_guess, refine="mle", noise_model=noise_model[:3], saturation=saturation,
-            fit_sigma=True, max_iter=max_iter, r=r, pairs=pairs)
+            fit_sigma=True, max_iter=max_iter, r=r, pairs=pairs, with_chi=True)
         s_fit = params[:, 4]
         good = ok & (s_fit > 0.31) & (s_fit < 2.9 * r)
         sig = float(_median_of(s_fit[good])) if good.sum() >= 3 else sigma_guess
@@ -88,6 +88,9 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
                 img, q, sig, refine="mle", noise_model=noise_model[:3], saturation=saturation,
                 fit_sigma=False, max_iter=max_iter, r=r, start=start)
             params[redo], ep_x[redo], ep_y[redo], ok[redo] = params_r, ex_r, ey_r, ok_r
+            chi[redo] = np.nan  # the split computes these windows' chi-square again, and
+            if pairs is not None:  # their neighbours' (the light they carry has changed)
+                chi[pairs[redo[pairs[:, 0]], 1]] = np.nan
     else:
         if sigma is None and not fit_sigma:  # refine="fast": sigma from an MLE subset
             est, _ = _estimate_sigma(img, p, sigma_guess, noise_model=noise_model[:3],
@@ -95,9 +98,10 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
             sig = est if est is not None else sigma_guess
         else:
             sig = sigma_guess
-        win, wt, params, ep_x, ep_y, ok = _refine_all(
+        win, wt, params, ep_x, ep_y, ok, *chi = _refine_all(
             img, p, sig, refine=refine, noise_model=noise_model[:3], saturation=saturation,
-            fit_sigma=fit_sigma, max_iter=max_iter, r=r, pairs=pairs)
+            fit_sigma=fit_sigma, max_iter=max_iter, r=r, pairs=pairs, with_chi=refine == "mle")
+        chi = chi[0] if chi else None
     attrs["sigma"] = sig
     attrs["n_split"] = 0
     # the chi-square of a window means something only if the noise model describes
@@ -107,7 +111,7 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
         p, win, wt, params, ep_x, ep_y, ok, n_new = _split(
             img, p, win, wt, params, ok, sig, r=r, threshold=float(threshold), mask=mask,
             noise_model=noise_model[:3], saturation=saturation, fit_sigma=fit_sigma,
-            max_iter=max_iter, ep=(ep_x, ep_y), pairs=pairs)
+            max_iter=max_iter, ep=(ep_x, ep_y), pairs=pairs, chi=chi)
         attrs["n_split"] = n_new
     x = p.cx + params[:, 0]
     y = p.cy + params[:, 1]

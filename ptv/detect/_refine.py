@@ -602,15 +602,20 @@ def _csr(pairs, n):
     if pairs is None or len(pairs) == 0:
         return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     pairs = np.asarray(pairs, dtype=np.int64)
-    order = np.argsort(pairs[:, 0], kind="stable")
-    nbr = np.ascontiguousarray(pairs[order, 1])
-    ptr = np.searchsorted(pairs[order, 0], np.arange(n + 1)).astype(np.int64)
-    return ptr, nbr
+    first = pairs[:, 0]
+    if np.any(first[1:] < first[:-1]):  # (close_pairs' rows come sorted: no sort needed)
+        order = np.argsort(first, kind="stable")
+        first, nbr = first[order], pairs[order, 1]
+    else:
+        nbr = pairs[:, 1]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(first, minlength=n), out=ptr[1:])
+    return ptr, np.ascontiguousarray(nbr)
 
 
 def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_sigma=False,
             n_iter=20, tol=1e-3, rel_tol=0.05, stall_after=5, pairs=None, cy=None, cx=None,
-            saturation=None):
+            saturation=None, return_chi=False):
     """Maximum-likelihood fit of pixel-integrated Gaussians to stacked windows.
 
     Fisher scoring (Newton's method with the expected Hessian, i.e. the Fisher
@@ -675,6 +680,12 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
         Inverse Fisher information at the estimate (``p`` = 4 or 5).
     ok : (n,) bool ndarray
         Converged to a finite estimate with the right sign inside the window.
+    chi : (n,) ndarray
+        Only with ``return_chi``: each window's chi-square per degree of freedom (the
+        pixels used less 4) under the noise model, with its neighbours' light, at the
+        start of the candidate's last step (the evaluation its covariance comes from;
+        NaN if never evaluated): what :func:`split_scan` computes at the estimate, less
+        the last step's gain (under a tenth of a degree of freedom once converged).
     """
     n = win.shape[0]
     p = 5 if fit_sigma else 4
@@ -686,7 +697,7 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
     cov = np.full((n, p, p), np.nan)
     ok = np.zeros(n, dtype=np.bool_)
     if n == 0:
-        return np.zeros((0, 5)), cov, ok
+        return (np.zeros((0, 5)), cov, ok) + ((np.zeros(0),) if return_chi else ())
     ptr, nbr = _csr(pairs, n)
     if pairs is None or len(pairs) == 0:
         cy = cx = np.zeros(n, dtype=np.int64)
@@ -714,7 +725,7 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
     fit_mle.last_steps = steps
     fit_mle.last_chi = chi
     params = np.stack([x, y, A, b, s], axis=1)
-    return params, cov, ok
+    return (params, cov, ok, chi) if return_chi else (params, cov, ok)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
