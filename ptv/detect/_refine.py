@@ -353,6 +353,7 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
     last = np.empty(n)
     last1 = np.empty(n)  # last one step and two steps before
     last2 = np.empty(n)
+    lamp = np.empty(n)  # the Newton decrement of the step before
     for i in range(n):
         active[i] = True
         moved[i] = False
@@ -361,6 +362,7 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
         last[i] = np.inf
         last1[i] = np.inf
         last2[i] = np.inf
+        lamp[i] = np.inf
     n_done = 0
     e_col = np.empty(p)
     col = np.empty(p)
@@ -436,7 +438,15 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                 move = max(move, 2.0)
             last2[i] = last1[i]
             last1[i] = last[i]
-            last[i] = min(move, math.sqrt(max(lam2, 0.0)) / rel_tol)
+            lam = math.sqrt(max(lam2, 0.0))
+            # ... or, once the decrement is below 5 rel_tol, when the next step predicted
+            # from this one's contraction (lam / lam_before: the scoring converging
+            # linearly) is below rel_tol: 2.35 -> 2.08 steps per window on dense frames,
+            # RMSE, ep and false detections the same (without the 5 rel_tol bound: 2.02
+            # steps, 0.45 false detections per dense frame against 0.35)
+            pred = lam * lam / lamp[i] if lam < lamp[i] < np.inf and lam < 5.0 * rel_tol else lam
+            lamp[i] = lam
+            last[i] = min(move, min(lam, pred) / rel_tol)
             if last[i] < 1.0:
                 active[i] = False
             elif steps[i] >= stall_after and last[i] > 0.5 * last2[i]:
