@@ -66,3 +66,47 @@ def test_sparse_counts_still_poisson():
     rng = np.random.default_rng(4)
     img = camera(8.0 + spots_image(SHAPE, rng.uniform(8, 120, (10, 2)), 2000, 1.4), rng)
     assert locate_tracers(img, 7).attrs["noise"] == "poisson"
+
+
+def _fitted_windows(rng, fit_sigma):
+    from ptv.detect._fits import _pairs
+    from ptv.detect._refine import fit_mle, windows_and_start
+
+    img, xy, _ = _dense(rng, n=60)
+    cy, cx = np.round(xy[:, 1]).astype(np.int64), np.round(xy[:, 0]).astype(np.int64)
+    r = 5
+    win, wt, x0, y0, A0, b0 = windows_and_start(img, img.astype(np.float32), cy, cx, r, None, 1.0)
+    pairs = _pairs(cy, cx, r)
+    params, cov, ok, chi = fit_mle(win, wt, x0, y0, A0, b0, 1.4, sign=1.0, fit_sigma=fit_sigma, pairs=pairs,
+                                   cy=cy, cx=cx, return_chi=True)
+    return win, wt, params, cov, ok, chi, pairs, cy, cx
+
+
+@pytest.mark.parametrize("fit_sigma", [False, True])
+def test_the_fits_covariance_and_chi_square_are_those_at_the_estimate(fit_sigma):
+    # the kernel takes both from the start of each fit's last step (no pass evaluating
+    # the estimate again): they must match an evaluation at the estimate (n_iter=0:
+    # one pass, no step) and split_scan's chi-square there, to the last step's size
+    from ptv.detect._refine import fit_mle, split_scan
+
+    win, wt, params, cov, ok, chi, pairs, cy, cx = _fitted_windows(np.random.default_rng(11), fit_sigma)
+    assert ok.mean() > 0.95
+    sig = params[:, 4] if fit_sigma else 1.4
+    _, cov0, _ = fit_mle(win, wt, *params[:, :4].T, sig, sign=1.0, fit_sigma=fit_sigma, n_iter=0, pairs=pairs,
+                         cy=cy, cx=cx)
+    p = cov.shape[1]
+    rel = np.abs(cov[ok] - cov0[ok]) / np.sqrt(np.einsum("nii->ni", cov0[ok])[:, :, None]
+                                               * np.einsum("nii->ni", cov0[ok])[:, None, :])
+    # the last step moved every parameter by < rel_tol (0.05) of its standard error:
+    # the information changes by about that fraction of itself at most (in practice
+    # far less); 2 % of the correlation scale
+    assert rel.reshape(-1, p * p).max() < 0.02
+    _, _, _, chi0 = split_scan(win, wt, params, pairs, cy, cx, sign=1.0, noise=(1.0, 0.0, 0.0), check=ok,
+                               min_distance=2.0, gate=np.inf)
+    # per degree of freedom (~117): the last step changes the chi-square by about the
+    # squared Newton decrement (< 0.0625 for a step below 5 rel_tol, either sign: the
+    # fit maximises the likelihood, not Pearson's chi-square), i.e. < 1e-3 per degree
+    # of freedom; 0.01 is half the margin _fits._split gives the fits' chi-square
+    d = chi[ok] - chi0[ok]
+    assert np.all(np.abs(d) < 0.01)
+    assert np.abs(d).max() > 0  # (not the same numbers by construction)

@@ -100,7 +100,7 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
     # the synthetic spots, ~24 on the H.264 bulk-water video); with fewer than 5
     # windows there is no "typical" window and none is assumed.  From the fits when
     # given (computed again only where they are not): those are evaluated at the start
-    # of each fit's last step, which lowered the chi-square by about the squared Newton
+    # of each fit's last step, which changed the chi-square by about the squared Newton
     # decrement (< 0.01 once converged), so the scan below is given a wider margin
     margin = 1e-6  # of 1 + dof: the summation order of the kernel's own chi-square
     if chi is None:

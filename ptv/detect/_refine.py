@@ -694,8 +694,9 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
         Only with ``return_chi``: each window's chi-square per degree of freedom (the
         pixels used less 4) under the noise model, with its neighbours' light, at the
         start of the candidate's last step (the evaluation its covariance comes from;
-        NaN if never evaluated): what :func:`split_scan` computes at the estimate, less
-        the last step's gain (under a tenth of a degree of freedom once converged).
+        NaN if never evaluated): what :func:`split_scan` computes at the estimate, up
+        to the last step's change (about its squared Newton decrement: under 1e-3 per
+        degree of freedom once converged, tests/test_locate_dense.py).
     """
     n = win.shape[0]
     p = 5 if fit_sigma else 4
