@@ -35,7 +35,10 @@ __all__ = sorted(_LAZY) + sorted(_SUBPACKAGES)
 
 def __getattr__(name):
     if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        # kept as a module attribute: later look-ups (``ptv.locate_tracers`` in a loop
+        # over frames) no longer come here (2 % of a dense frame's localization)
+        value = globals()[name] = getattr(importlib.import_module(_LAZY[name]), name)
+        return value
     if name in _SUBPACKAGES:
         return importlib.import_module(f"ptv.{name}")
     raise AttributeError(f"module 'ptv' has no attribute {name!r}")
