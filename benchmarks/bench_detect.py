@@ -96,9 +96,34 @@ _mle_kernel, no second model evaluation), the noise model's medians from one sub
 and the split's numpy passes over the window stacks folded into the kernels.
 
 Run:  /work/venv/bin/python benchmarks/bench_detect.py --dense [--frames 20 --repeats 2]
+
+Old against new on the dense frames: ``--dense --versus DIR [--rounds 2]`` (each side in its
+own process on the same pickled frames, taking turns; the ratio to trackpy measured in
+each process).  23 December, evening ("perf" helper), old = 0cbc7e1: the fits' covariance
+and window chi-square from each candidate's last scoring step (no final pass evaluating
+the estimate again: 3.35 -> 2.35 evaluations per window), the split's first chi-square
+pass taken from the fits, a convergence test on the next step predicted from the last
+contraction (2.35 -> 2.08 evaluations), the neighbour lists without a sort, the lazy
+``ptv.locate_tracers`` kept once imported.  Accuracy the same (RMSE/bound 1.0105 both,
+recall 1.000, ep/err 0.990 -> 0.991, false detections per frame 0.65 both; on 60 frames
+of another seed, 7: RMSE/bound 1.093 both, false 0.35 both, ep/err 0.970 both: the 1.05
+goal is missed there by the old code too, a few split spots far off); sparse frames'
+RMSE/bound within 0.001 (bright 1.025 -> 1.024, dark 1.021 -> 1.020).  The table
+(load 10-13 on the 2 cores; CPU time):
+
+TABLE_DENSE
+
+The 3x goal is met by locate_many, not frame by frame with the defaults: what is left
+per frame (cProfile, ms of ~5): the fit kernel ~1.6 (2.08 evaluations of 121 pixels and
+24 erfc/exp per window; each evaluation ~3 us under this load), candidates (filter,
+peaks) ~1.1, the noise model's "auto" decision ~0.9 (the dense frames take its second
+look, _pixel_noise_away), neighbour pairs by brute force ~0.5 (3 calls per frame), the
+DataFrame ~0.5, the split's numpy on the window stacks ~0.4 (in _fits, _candidates and
+_frame_noise: the "tracers" helper's files today).
 """
 
 import argparse
+import json
 import os
 import pickle
 import subprocess
@@ -369,19 +394,13 @@ def versus(old_dir, args):
             print(f"{pol:8s} {name:8s} {ratio:10.3f} {recall:7.4f} {false:8.3f} {ep_ratio:7.3f}")
 
 
-def dense(args, rng):
-    """``--dense``: the issue's dense frames, trackpy.locate against ptv's defaults (and
-    with the noise model given), side by side."""
-    frames, truth = make_dense_frames(args.frames, rng)
-    n_spots = np.mean([len(t[0]) for t in truth])
-    noise_calls = []
-
+def _dense_methods(noise_calls):
     def ptv_default(fr, pol):
         out = [ptv.locate_tracers(f, DIAMETER) for f in fr]
         noise_calls.extend(o.attrs["noise"] for o in out)
         return out
 
-    methods = {
+    return {
         "trackpy.locate (numba)": lambda fr, pol: [
             g for g in run_trackpy(fr, pol)],
         "ptv mle (defaults: auto, per frame)": ptv_default,
@@ -390,6 +409,17 @@ def dense(args, rng):
         "ptv locate_many (defaults)": lambda fr, pol: [
             g for _, g in ptv.detect.locate_many(fr, DIAMETER).groupby("frame")],
     }
+
+
+def dense(args, rng):
+    """``--dense``: the issue's dense frames, trackpy.locate against ptv's defaults (and
+    with the noise model given), side by side."""
+    frames, truth = make_dense_frames(args.frames, rng)
+    n_spots = np.mean([len(t[0]) for t in truth])
+    if args.versus:
+        return dense_versus(args, frames, truth, n_spots)
+    noise_calls = []
+    methods = _dense_methods(noise_calls)
     print(f"{args.frames} dense frames of {DENSE_SHAPE[0]} x {DENSE_SHAPE[1]} px, {n_spots:.0f} spots each "
           f"(1000-20000 counts, background 10, Poisson), sigma {SIGMA} px\n")
     hdr = (f"{'method':38s} {'frames/s':>9s} {'x trackpy':>9s} {'wall f/s':>9s} "
@@ -408,6 +438,53 @@ def dense(args, rng):
     print("\nnoise='auto' decided per frame: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts)))
 
 
+def _dense_child(path):
+    """Worker of ``--dense --versus``: this ``ptv``'s (and trackpy's) runs on the pickled
+    frames, best CPU time of the given repeats, and the scores, as JSON on stdout."""
+    data = pickle.loads(Path(path).read_bytes())
+    out = {}
+    for name, (found, fps, _) in timed(_dense_methods([]), data["frames"], "bright", data["repeats"]).items():
+        ratio, recall, false, ep_ratio = score(found, data["truth"], "bright")
+        out[name] = {"fps": fps, "rmse": ratio, "recall": recall, "false": false, "ep": ep_ratio}
+    print(json.dumps(out))
+
+
+def dense_versus(args, frames, truth, n_spots):
+    """``--dense --versus DIR``: the dense table for DIR's ptv ("old") and this one
+    ("new"), each in its own process (the same frames), taking turns for ``--rounds``;
+    each ratio to trackpy is measured in the same process."""
+    new_root = str(Path(ptv.__file__).resolve().parent.parent)
+    old_dir = str(Path(args.versus).resolve())
+    if not (Path(old_dir) / "ptv" / "__init__.py").exists():
+        raise SystemExit(f"--versus: {old_dir} holds no ptv package")
+    runs = {"old": [], "new": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "dense.pkl"
+        path.write_bytes(pickle.dumps({"frames": frames, "truth": truth, "repeats": args.repeats}))
+        for r in range(args.rounds):
+            for name in ("old", "new") if r % 2 == 0 else ("new", "old"):
+                env = dict(os.environ, PYTHONPATH=old_dir if name == "old" else new_root)
+                proc = subprocess.run([sys.executable, __file__, "--dense-child", str(path)], env=env,
+                                      capture_output=True, text=True, cwd=tmp)
+                if proc.returncode:
+                    raise SystemExit(f"{name}: {proc.stderr[-2000:]}")
+                runs[name].append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    print(f"{args.frames} dense frames of {DENSE_SHAPE[0]} x {DENSE_SHAPE[1]} px, {n_spots:.0f} spots each; old = "
+          f"{old_dir}, new = this tree; {args.rounds} rounds taking turns, best of {args.repeats} each; "
+          f"x trackpy: the range over the rounds (CPU time, trackpy in the same process)\n")
+    hdr = (f"{'method':38s} {'side':4s} {'ms/frame':>8s} {'x trackpy':>11s} {'RMSE/bound':>10s} {'recall':>7s} "
+           f"{'false/fr':>8s} {'ep/err':>7s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for m in runs["new"][0]:
+        for name in ("old", "new"):
+            rs = runs[name]
+            ratio = [r[m]["fps"] / r["trackpy.locate (numba)"]["fps"] for r in rs]
+            r0 = rs[0][m]
+            print(f"{m:38s} {name:4s} {1e3 / max(r[m]['fps'] for r in rs):8.2f} {min(ratio):5.2f}-{max(ratio):5.2f} "
+                  f"{r0['rmse']:10.4f} {r0['recall']:7.4f} {r0['false']:8.3f} {r0['ep']:7.3f}")
+
+
 def main():
     import cv2
     cv2.setNumThreads(1)
@@ -419,11 +496,15 @@ def main():
                     "ptv package in DIR (see the module docstring)")
     ap.add_argument("--dense", action="store_true", help="the issue's dense frames (about 200 spots per "
                     "64k px): trackpy against ptv's defaults")
+    ap.add_argument("--rounds", type=int, default=2, help="with --dense --versus: rounds taking turns")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--dense-child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
         return _worker(args.worker)
-    if args.versus:
+    if args.dense_child:
+        return _dense_child(args.dense_child)
+    if args.versus and not args.dense:
         return versus(args.versus, args)
     rng = np.random.default_rng(args.seed)
     if args.dense:

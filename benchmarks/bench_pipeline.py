@@ -64,6 +64,46 @@ What is met and what is not (the 2-core machine shared with other jobs, December
   (+57 MB) with one process; with two at 20,000 frames 489 MB in the parent, 243 MB in
   the largest worker, 908 against 536 frames/s.
 
+Why 5.12x became 3.1-3.2x (23 December, "perf" helper; the machine loaded 10-13 on its 2
+cores, so CPU time, each version in its own process on the same 500-frame file, taking
+turns with trackpy.batch + link in the same run): not the machine and not trackpy, but
+ptv itself, which takes 1.8-1.9x the CPU time of December 13's ac4e54a (the 5.12x
+commit):
+
+    version                        CPU s   trackpy / ptv
+    ac4e54a (13 Dec, 5.12x quiet)   1.62      6.24x
+    af56ec9 (end of 18 Dec)         2.75      (same load, trackpy not rerun)
+    0cbc7e1 (23 Dec, main)          2.90      3.49x
+    trackpy.batch + link           10.13
+
+(on this loaded machine trackpy loses more than ptv: 6.24x here for the code that gave
+5.12x on a quiet one).  Where the time went, cProfile with CPU time over one run of the
+500 frames (s; the profiler adds ~1 s to both):
+
+    stage                                        ac4e54a  0cbc7e1  what grew
+    tracer detection (locate_block)                0.74     1.28   local mean without cells/walls
+                                                                   (_filtered_excluding 0.46 against
+                                                                   _filtered_int 0.17: float Anscombe
+                                                                   path, 3 box means) and the fit
+                                                                   kernel 0.18 -> 0.36 (Poisson model
+                                                                   from the photon-transfer fit)
+    cell detection (detect_cells_block)            1.07     1.49   _faint_cells 0.49 (18 Dec)
+    stage set-up (background, walls, PTC)          0.17     0.41   frame_gains 0.12 (18 Dec)
+    exclusion masks for the tracers                 -       0.22   (23 Dec)
+    co-moving view (Fig. 1a data)                   -       0.14   (18 Dec)
+    cell tracks, analyses                          0.23     0.28
+    total                                          3.00     4.64
+
+So most of it came with the issue-14/15 features of 18 December (faint cells, the
+photon-transfer noise model and the Poisson path it selects, the view), the rest with the
+exclusions of 23 December; no single regression.  Winning 5x back needs ptv ~1.6x faster
+again; what this session did: the fit kernel's final pass (the covariance and
+chi-square now from each fit's last step), the split's first chi-square pass, the
+exclusion masks by a look-up table (np.isin: 2x).  Left (other helpers' files today):
+_faint_cells' coarse look (a 2.5 px Gaussian over the whole frame per frame), the
+excluded local mean (the plain box mean is needed only where under a quarter of the box
+is left), the Anscombe path's float copies.
+
     python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long | --long-only [--heap]]
 """
 

@@ -271,9 +271,10 @@ class _CellStage:
         for k in range(len(near)):
             lab = near[k]
             counts = np.bincount(lab.ravel())
-            big = np.flatnonzero(counts >= min_px)
-            big = big[big > 0]
-            ex = np.isin(lab, big) if len(big) else np.zeros(lab.shape, bool)
+            big = counts >= min_px
+            big[0] = False
+            # a look-up table by label (np.isin sorted the frame's labels: 3x the time)
+            ex = big[lab] if big.any() else np.zeros(lab.shape, bool)
             if masks[k] is not None:
                 ex |= ~masks[k]
             out.append(ex)
