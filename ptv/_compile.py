@@ -79,7 +79,7 @@ KERNELS = [
     ("ptv.detect.cells.measure:_mirror_asymmetry", 0.3,
      "(Array(float32, 2, 'A'), Array(bool, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'))"),
     ("ptv.detect._refine:_segment_close_kernel", 0.5,
-     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(bool, 1, 'C'), float64, bool, Array(int64, 2, 'C'))"),
+     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(bool, 1, 'C'), Array(int64, 1, 'C'), float64, bool, Array(int64, 2, 'C'))"),
     ("ptv.detect.cells.measure:_moments", 0.25,
      "(Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float32, 2, 'C'))"),
     ("ptv.detect._candidates:_minus_mean", 0.15,

@@ -115,25 +115,55 @@ def close_pairs(x, y, dist, *, both=False):
     Rows sorted by ``i`` then ``j``. Brute force, compiled: for the few dozen
     candidates of a frame it beats building a k-d tree by an order of magnitude.
     """
-    return segment_close_pairs(x, y, [0, len(x)], dist, both=both)  # all points: one segment
+    x, y = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64)
+    n = len(x)
+    out = np.empty((n * (n - 1), 2), dtype=np.int64)
+    if n < 2:
+        return out
+    # all points one segment: segment_close_pairs' set-up without its segment keys (the
+    # small numpy calls cost more than the sweep itself)
+    if y.max() - y.min() > x.max() - x.min():  # sweep the longer extent (NaN: along x)
+        x, y = y, x
+    m = _segment_close_kernel(x, y, np.array([0, n], np.int64), np.zeros(1, np.bool_), np.argsort(x),
+                              float(dist), bool(both), out)
+    return _by_rows(out[:m], n)
+
+
+def _by_rows(out, n):
+    """Pairs sorted by ``i``, then ``j`` (the order the brute-force scan gave)."""
+    if len(out) < 2:
+        return out
+    return out[np.argsort(out[:, 0] * n + out[:, 1])]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _segment_close_kernel(x, y, seg, skip, d2max, both, out):
+def _segment_close_kernel(x, y, seg, skip, order, dmax, both, out):
+    """Pairs within ``dmax`` by a sweep along ``x``: ``order`` lists each segment's points
+    by increasing ``x``, and a point is compared only with those after it until their
+    ``x`` is ``dmax`` beyond its own (217 points of a dense frame: ~9 comparisons each
+    instead of 216).  Rows ``(min, max)`` (and ``(max, min)`` with ``both``), unsorted."""
+    d2max = dmax * dmax
     m = 0
     for g in range(seg.shape[0] - 1):
         if skip[g]:
             continue
-        for i in range(seg[g], seg[g + 1]):
-            for j in range(seg[g] if both else i + 1, seg[g + 1]):
-                if j == i:
-                    continue
-                dx = x[i] - x[j]
+        for pi in range(seg[g], seg[g + 1]):
+            i = order[pi]
+            for pj in range(pi + 1, seg[g + 1]):
+                j = order[pj]
+                dx = x[j] - x[i]
+                if dx > dmax:
+                    break
                 dy = y[i] - y[j]
                 if dx * dx + dy * dy <= d2max:
-                    out[m, 0] = i
-                    out[m, 1] = j
+                    lo, hi = min(i, j), max(i, j)
+                    out[m, 0] = lo
+                    out[m, 1] = hi
                     m += 1
+                    if both:
+                        out[m, 0] = hi
+                        out[m, 1] = lo
+                        m += 1
     return m
 
 
@@ -146,9 +176,20 @@ def segment_close_pairs(x, y, seg, dist, *, both=False, skip=None):
     sizes = np.diff(seg)
     skip = np.zeros(len(sizes), np.bool_) if skip is None else np.asarray(skip, np.bool_)
     out = np.empty((int(np.sum(np.where(skip, 0, sizes * (sizes - 1)))), 2), dtype=np.int64)
-    m = _segment_close_kernel(np.asarray(x, np.float64), np.asarray(y, np.float64), seg, skip,
-                              float(dist) ** 2, bool(both), out)
-    return out[:m]
+    x, y = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64)
+    if len(out) == 0:
+        return out
+    if np.max(y) - np.min(y) > np.max(x) - np.min(x):  # sweep the longer extent (NaN: x)
+        x, y = y, x
+    # each segment's points by increasing x (NaN last: never within reach, as before);
+    # points outside the segments sorted before and after them
+    key = np.empty(len(x), np.int64)
+    key[:seg[0]] = -1
+    key[seg[0]:seg[-1]] = np.repeat(np.arange(len(sizes)), sizes)
+    key[seg[-1]:] = len(sizes)
+    order = np.lexsort((x, key)).astype(np.int64)
+    m = _segment_close_kernel(x, y, seg, skip, order, float(dist), bool(both), out)
+    return _by_rows(out[:m], len(x))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
