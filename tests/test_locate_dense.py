@@ -110,3 +110,31 @@ def test_the_fits_covariance_and_chi_square_are_those_at_the_estimate(fit_sigma)
     d = chi[ok] - chi0[ok]
     assert np.all(np.abs(d) < 0.01)
     assert np.abs(d).max() > 0  # (not the same numbers by construction)
+
+
+def test_close_pairs_by_the_sweep_are_every_pair_within_reach_in_order():
+    # the sweep along one axis against all pairs by numpy: the same rows in the same
+    # order (by i, then j), NaN never paired, a pair exactly at the distance included,
+    # segments (frames) never mixed and skipped ones left out
+    from ptv.detect._refine import close_pairs, segment_close_pairs
+
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        n = int(rng.integers(2, 250))
+        x, y = rng.uniform(0, 512, n), rng.uniform(0, [50, 512][trial % 2], n)
+        x[1], y[1] = x[0], y[0] + 10.0
+        if trial % 3 == 0:
+            x[n - 1] = np.nan
+        seg = np.r_[0, np.sort(rng.integers(0, n + 1, 2)), n]
+        skip = np.array([False, trial % 4 == 0, False])
+        frame = np.repeat(np.arange(3), np.diff(seg))
+        with np.errstate(invalid="ignore"):
+            near = np.hypot(x[:, None] - x[None], y[:, None] - y[None]) <= 10.0
+        near &= (frame[:, None] == frame[None]) & ~skip[frame][:, None] & ~np.eye(n, dtype=bool)
+        for both in (False, True):
+            want = np.argwhere(near if both else np.triu(near))
+            assert np.array_equal(segment_close_pairs(x, y, seg, 10.0, both=both, skip=skip), want)
+            with np.errstate(invalid="ignore"):
+                alone = np.hypot(x[:, None] - x[None], y[:, None] - y[None]) <= 10.0
+            alone &= ~np.eye(n, dtype=bool)
+            assert np.array_equal(close_pairs(x, y, 10.0, both=both), np.argwhere(alone if both else np.triu(alone)))
