@@ -103,23 +103,37 @@ each process).  23 December, evening ("perf" helper), old = 0cbc7e1: the fits' c
 and window chi-square from each candidate's last scoring step (no final pass evaluating
 the estimate again: 3.35 -> 2.35 evaluations per window), the split's first chi-square
 pass taken from the fits, a convergence test on the next step predicted from the last
-contraction (2.35 -> 2.08 evaluations), the neighbour lists without a sort, the lazy
-``ptv.locate_tracers`` kept once imported.  Accuracy the same (RMSE/bound 1.0105 both,
-recall 1.000, ep/err 0.990 -> 0.991, false detections per frame 0.65 both; on 60 frames
-of another seed, 7: RMSE/bound 1.093 both, false 0.35 both, ep/err 0.970 both: the 1.05
-goal is missed there by the old code too, a few split spots far off); sparse frames'
-RMSE/bound within 0.001 (bright 1.025 -> 1.024, dark 1.021 -> 1.020).  The table
-(load 10-13 on the 2 cores; CPU time):
+contraction (2.35 -> 2.08 evaluations), the neighbour lists without a sort, close pairs
+by a sweep (identical rows), the lazy ``ptv.locate_tracers`` kept once imported.
+Accuracy the same: RMSE/bound 1.0105 -> 1.0104, recall 1.000, ep/err 0.990 -> 0.991,
+false detections per frame 0.65 both; on 60 frames of another seed (7) RMSE/bound 1.093
+both, false 0.35 both, ep/err 0.970 both (the 1.05 goal is missed there by the old code
+too: a few spots far off, not looked into); sparse frames (40 per polarity, old and new
+one after the other) RMSE/bound 1.0247 -> 1.0243 bright, 1.0205 -> 1.0199 dark.  The table
+(load 7-12 on the 2 cores; CPU time; ``--dense --versus /tmp/perf/main --frames 20
+--repeats 2 --rounds 2``):
 
-TABLE_DENSE
+    method                                 side ms/frame   x trackpy RMSE/bound  recall false/fr  ep/err
+    ----------------------------------------------------------------------------------------------------
+    trackpy.locate (numba)                 old     10.85  1.00- 1.00     1.2744  1.0000    0.000   0.305
+    trackpy.locate (numba)                 new     10.62  1.00- 1.00     1.2744  1.0000    0.000   0.305
+    ptv mle (defaults: auto, per frame)    old      5.57  1.86- 1.95     1.0105  1.0000    0.650   0.990
+    ptv mle (defaults: auto, per frame)    new      4.39  2.25- 2.42     1.0104  1.0000    0.650   0.991
+    ptv mle noise='poisson' (per frame)    old      5.03  2.15- 2.16     1.0105  1.0000    0.650   0.990
+    ptv mle noise='poisson' (per frame)    new      3.78  2.69- 2.81     1.0104  1.0000    0.650   0.991
+    ptv locate_many (defaults)             old      4.58  2.37- 2.48     1.0094  1.0000    0.700   0.992
+    ptv locate_many (defaults)             new      3.45  2.87- 3.08     1.0094  1.0000    0.700   0.993
 
-The 3x goal is met by locate_many, not frame by frame with the defaults: what is left
+The 3x goal is NOT met frame by frame with the defaults (2.25-2.42x; locate_many 2.9-3.1x,
+noise "poisson" given 2.7-2.8x): what is left
 per frame (cProfile, ms of ~5): the fit kernel ~1.6 (2.08 evaluations of 121 pixels and
 24 erfc/exp per window; each evaluation ~3 us under this load), candidates (filter,
-peaks) ~1.1, the noise model's "auto" decision ~0.9 (the dense frames take its second
-look, _pixel_noise_away), neighbour pairs by brute force ~0.5 (3 calls per frame), the
-DataFrame ~0.5, the split's numpy on the window stacks ~0.4 (in _fits, _candidates and
-_frame_noise: the "tracers" helper's files today).
+peaks) ~1.1, the noise model's "auto" decision ~0.6 (the defaults' row against noise
+"poisson": the dense frames take its second look, _pixel_noise_away, over the whole
+frame), the DataFrame ~0.3, the split's numpy on the window stacks ~0.3 (_fits,
+_candidates and _frame_noise: the "tracers" helper's files today).  Sparse frames (40,
+best of 2, the same evening, this tree only): mle per frame 8.47x (bright) and 7.86x
+(dark), locate_many 11.0x and 10.8x (the >= 5x goal kept).
 """
 
 import argparse

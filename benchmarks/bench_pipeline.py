@@ -70,12 +70,15 @@ turns with trackpy.batch + link in the same run): not the machine and not trackp
 ptv itself, which takes 1.8-1.9x the CPU time of December 13's ac4e54a (the 5.12x
 commit):
 
-    version                        CPU s   trackpy / ptv
-    ac4e54a (13 Dec, 5.12x quiet)   1.62      6.24x
+    version                        CPU s   trackpy / ptv      (second run, later)
+    ac4e54a (13 Dec, 5.12x quiet)   1.62      6.24x            1.68   6.63x
     af56ec9 (end of 18 Dec)         2.75      (same load, trackpy not rerun)
-    0cbc7e1 (23 Dec, main)          2.90      3.49x
-    trackpy.batch + link           10.13
+    0cbc7e1 (23 Dec, main)          2.90      3.49x            3.03   3.67x
+    h/perf (this session)           3.16      3.21x            2.90   3.83x
+    trackpy.batch + link           10.13                      11.12
 
+(each best of 2 rounds x 2 runs, /tmp/perf/pipe_ab.py-style children; h/perf and main
+within the noise of this machine: locate_block alone 1.04x, ``bench_detect.py --versus``)
 (on this loaded machine trackpy loses more than ptv: 6.24x here for the code that gave
 5.12x on a quiet one).  Where the time went, cProfile with CPU time over one run of the
 500 frames (s; the profiler adds ~1 s to both):
