@@ -77,8 +77,10 @@ commit):
     h/perf (this session)           3.16      3.21x            2.90   3.83x
     trackpy.batch + link           10.13                      11.12
 
-(each best of 2 rounds x 2 runs, /tmp/perf/pipe_ab.py-style children; h/perf and main
-within the noise of this machine: locate_block alone 1.04x, ``bench_detect.py --versus``)
+(CPU time of ``ptv.analyze_video`` / ``trackpy.batch + link`` on the same file, each in
+its own process, best of 2 rounds x 2 runs; h/perf and main within the noise of this
+machine: locate_block alone 1.04x, ``bench_detect.py --versus``).  Such a comparison:
+``--versus DIR`` (repeatable) adds DIR's ptv, one process, to the table.
 (on this loaded machine trackpy loses more than ptv: 6.24x here for the code that gave
 5.12x on a quiet one).  Where the time went, cProfile with CPU time over one run of the
 500 frames (s; the profiler adds ~1 s to both):
@@ -108,10 +110,12 @@ excluded local mean (the plain box mean is needed only where under a quarter of 
 is left), the Anscombe path's float copies.
 
     python benchmarks/bench_pipeline.py [--frames 500] [--repeats 2] [--long | --long-only [--heap]]
+                                        [--versus DIR ...]
 """
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -175,8 +179,14 @@ print(json.dumps({"fps": len(video) / dt, "cpu_fps": len(video) / dc,
 """
 
 
-def measure(mode, path, n_par=1):
-    out = subprocess.run([sys.executable, "-c", CHILD, mode, str(path), str(n_par)], capture_output=True, text=True)
+def measure(mode, path, n_par=1, root=None):
+    """One child run of this tree's ``ptv``, or with ``root`` of the ``ptv`` package in that
+    directory (first on the path; the child runs in a directory without a package, since
+    ``python -c`` imports from its current directory first)."""
+    tree = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root if root is not None else tree))
+    out = subprocess.run([sys.executable, "-c", CHILD, mode, str(path), str(n_par)], capture_output=True, text=True,
+                         env=env, cwd=tempfile.gettempdir())
     if out.returncode:
         raise RuntimeError(out.stderr[-2000:])
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -186,8 +196,8 @@ def best_of(runs, repeats):
     """Run every (label, mode, path, n_par) ``repeats`` times, taking turns; keep each one's fastest."""
     best = {}
     for _ in range(repeats):
-        for label, mode, path, n_par in runs:
-            r = measure(mode, path, n_par)
+        for label, mode, path, n_par, *root in runs:
+            r = measure(mode, path, n_par, *root)
             old = best.get(label)
             if old is None:
                 best[label] = r
@@ -258,6 +268,9 @@ def main():
     ap.add_argument("--long", action="store_true", help="also the 2,000 and 20,000-frame memory runs")
     ap.add_argument("--long-only", action="store_true", help="only the --long memory runs (no speed comparison)")
     ap.add_argument("--heap", action="store_true", help="with --long: trace the Python heap (several times slower)")
+    ap.add_argument("--versus", metavar="DIR", action="append", default=[],
+                    help="also ptv.analyze_video (1 process, raw AVI) of the ptv package in DIR (an older copy: "
+                         "git archive <commit> | tar -x -C DIR), taking turns with the others; may be repeated")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -273,6 +286,8 @@ def main():
             if p is not None:
                 runs += [(f"decode {name}", "decode", p, 1), (f"ptv {name}", "ptv", p, 1),
                          (f"ptv2 {name}", "ptv", p, 2)]
+        for d in args.versus:
+            runs.append((f"ptv {d}", "ptv", path, 1, Path(d).resolve()))
         rows = best_of(runs, args.repeats)
         print(f"{args.frames} frames of 80 x 1024, ~30 tracers in view, best of {args.repeats}\n")
         print("CPU f/s: frames per second of CPU time, the workers' included; peak RSS: the main process "
@@ -280,6 +295,7 @@ def main():
         print(f"{'run':<56}{'frames/s':>10}{'CPU f/s':>10}{'tracks':>8}{'peak RSS MB':>16}")
         labels = {"trackpy": "trackpy.batch + link, 1 process (raw AVI)",
                   "trackpy 2": "trackpy.batch + link, 2 processes (raw AVI)"}
+        labels.update({f"ptv {d}": f"ptv.analyze_video, 1 process, raw AVI, {d}"[:55] for d in args.versus})
         for label, r in rows.items():
             name = labels.get(label, label.replace("ptv2 ", "ptv.analyze_video, 2 processes, ")
                               .replace("ptv ", "ptv.analyze_video, 1 process, ").replace("decode ", "bare decode, "))
@@ -295,6 +311,10 @@ def main():
         print(f"ptv / trackpy, 2 processes each:   {ptv2['fps'] / tp2['fps']:.2f}x wall, "
               f"{ptv2['cpu_fps'] / tp2['cpu_fps']:.2f}x CPU")
         print(f"ptv 2 processes / trackpy 1:       {ptv2['fps'] / tp1['fps']:.2f}x wall (each tool's default here)")
+        for d in args.versus:
+            o = rows[f"ptv {d}"]
+            print(f"{d}: ptv / trackpy, 1 process each: {o['fps'] / tp1['fps']:.2f}x wall, "
+                  f"{o['cpu_fps'] / tp1['cpu_fps']:.2f}x CPU; this tree / it: {ptv1['cpu_fps'] / o['cpu_fps']:.2f}x CPU")
         for name in files:
             if f"ptv {name}" not in rows:
                 print(f"{name}: OpenCV could not write it here")
