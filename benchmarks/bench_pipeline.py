@@ -80,7 +80,11 @@ commit):
 (CPU time of ``ptv.analyze_video`` / ``trackpy.batch + link`` on the same file, each in
 its own process, best of 2 rounds x 2 runs; h/perf and main within the noise of this
 machine: locate_block alone 1.04x, ``bench_detect.py --versus``).  Such a comparison:
-``--versus DIR`` (repeatable) adds DIR's ptv, one process, to the table.
+``--versus DIR`` (repeatable) adds DIR's ptv, one process, to the table; three runs of it
+against main at load 8-12 gave this tree 0.79x, 0.77x and 0.99x main's CPU frames/s (150,
+300, 200 frames, one or two repeats), the last with this tree also as its own
+``--versus`` row at 0.95x of itself: on this machine the spread of one comparison is
+about 20 %, and h/perf against main is not told apart by it.
 (on this loaded machine trackpy loses more than ptv: 6.24x here for the code that gave
 5.12x on a quiet one).  Where the time went, cProfile with CPU time over one run of the
 500 frames (s; the profiler adds ~1 s to both):
