@@ -115,25 +115,55 @@ def close_pairs(x, y, dist, *, both=False):
     Rows sorted by ``i`` then ``j``. Brute force, compiled: for the few dozen
     candidates of a frame it beats building a k-d tree by an order of magnitude.
     """
-    return segment_close_pairs(x, y, [0, len(x)], dist, both=both)  # all points: one segment
+    x, y = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64)
+    n = len(x)
+    out = np.empty((n * (n - 1), 2), dtype=np.int64)
+    if n < 2:
+        return out
+    # all points one segment: segment_close_pairs' set-up without its segment keys (the
+    # small numpy calls cost more than the sweep itself)
+    if y.max() - y.min() > x.max() - x.min():  # sweep the longer extent (NaN: along x)
+        x, y = y, x
+    m = _segment_close_kernel(x, y, np.array([0, n], np.int64), np.zeros(1, np.bool_), np.argsort(x),
+                              float(dist), bool(both), out)
+    return _by_rows(out[:m], n)
+
+
+def _by_rows(out, n):
+    """Pairs sorted by ``i``, then ``j`` (the order the brute-force scan gave)."""
+    if len(out) < 2:
+        return out
+    return out[np.argsort(out[:, 0] * n + out[:, 1])]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _segment_close_kernel(x, y, seg, skip, d2max, both, out):
+def _segment_close_kernel(x, y, seg, skip, order, dmax, both, out):
+    """Pairs within ``dmax`` by a sweep along ``x``: ``order`` lists each segment's points
+    by increasing ``x``, and a point is compared only with those after it until their
+    ``x`` is ``dmax`` beyond its own (217 points of a dense frame: ~9 comparisons each
+    instead of 216).  Rows ``(min, max)`` (and ``(max, min)`` with ``both``), unsorted."""
+    d2max = dmax * dmax
     m = 0
     for g in range(seg.shape[0] - 1):
         if skip[g]:
             continue
-        for i in range(seg[g], seg[g + 1]):
-            for j in range(seg[g] if both else i + 1, seg[g + 1]):
-                if j == i:
-                    continue
-                dx = x[i] - x[j]
+        for pi in range(seg[g], seg[g + 1]):
+            i = order[pi]
+            for pj in range(pi + 1, seg[g + 1]):
+                j = order[pj]
+                dx = x[j] - x[i]
+                if dx > dmax:
+                    break
                 dy = y[i] - y[j]
                 if dx * dx + dy * dy <= d2max:
-                    out[m, 0] = i
-                    out[m, 1] = j
+                    lo, hi = min(i, j), max(i, j)
+                    out[m, 0] = lo
+                    out[m, 1] = hi
                     m += 1
+                    if both:
+                        out[m, 0] = hi
+                        out[m, 1] = lo
+                        m += 1
     return m
 
 
@@ -146,9 +176,20 @@ def segment_close_pairs(x, y, seg, dist, *, both=False, skip=None):
     sizes = np.diff(seg)
     skip = np.zeros(len(sizes), np.bool_) if skip is None else np.asarray(skip, np.bool_)
     out = np.empty((int(np.sum(np.where(skip, 0, sizes * (sizes - 1)))), 2), dtype=np.int64)
-    m = _segment_close_kernel(np.asarray(x, np.float64), np.asarray(y, np.float64), seg, skip,
-                              float(dist) ** 2, bool(both), out)
-    return out[:m]
+    x, y = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64)
+    if len(out) == 0:
+        return out
+    if np.max(y) - np.min(y) > np.max(x) - np.min(x):  # sweep the longer extent (NaN: x)
+        x, y = y, x
+    # each segment's points by increasing x (NaN last: never within reach, as before);
+    # points outside the segments sorted before and after them
+    key = np.empty(len(x), np.int64)
+    key[:seg[0]] = -1
+    key[seg[0]:seg[-1]] = np.repeat(np.arange(len(sizes)), sizes)
+    key[seg[-1]:] = len(sizes)
+    order = np.lexsort((x, key)).astype(np.int64)
+    m = _segment_close_kernel(x, y, seg, skip, order, float(dist), bool(both), out)
+    return _by_rows(out[:m], len(x))
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -235,7 +276,9 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
     """Fisher information ``H`` and score ``g`` of candidate ``i`` at its current parameters.
 
     Scalar accumulators (15 for the symmetric 5 x 5 matrix) rather than loops over a
-    Jacobian array: this is the innermost loop of the detector.
+    Jacobian array: this is the innermost loop of the detector.  Returns the window's
+    chi-square at these parameters and the weight of the pixels it sums (those of the
+    fit: the split's test of the window, without evaluating the model again).
     """
     w = u.shape[0]
     _erf_parts(u, x, s, ex, dex, dsx)
@@ -243,6 +286,8 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
     h00 = h01 = h02 = h03 = h11 = h12 = h13 = h22 = h23 = h33 = 0.0
     h04 = h14 = h24 = h34 = h44 = 0.0
     g0 = g1 = g2 = g3 = g4 = 0.0
+    chi2 = 0.0
+    nval = 0.0
     five = p == 5
     for a in range(w):
         eya = ey[a]
@@ -271,7 +316,10 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
             j0 = Aeya * dex[c]
             j1 = Adeya * ex[c]
             j2 = E
-            res = (win[i, a, c] - mu) * winv
+            d = win[i, a, c] - mu
+            res = d * winv
+            chi2 += d * res
+            nval += wgt
             w0 = j0 * winv
             w1 = j1 * winv
             w2 = j2 * winv
@@ -308,11 +356,12 @@ def _fisher(win, wt, nbi, i, x, y, A, b, s, u, gain, offset, read_var, sat_cut, 
     for q in range(p):
         for t in range(q):
             H[q, t] = H[t, q]
+    return chi2, nval
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, fit_sigma,
-                n_iter, tol, rel_tol, stall_after, ptr, nbr, cy, cx, cov, ok, steps):
+                n_iter, tol, rel_tol, stall_after, ptr, nbr, cy, cx, cov, ok, steps, chi):
     n, w, _ = win.shape
     r = (w - 1) // 2
     p = 5 if fit_sigma else 4
@@ -341,23 +390,32 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
     active = np.empty(n, dtype=np.bool_)
     moved = np.empty(n, dtype=np.bool_)
     stalled = np.empty(n, dtype=np.bool_)
+    good = np.empty(n, dtype=np.bool_)  # the latest Fisher information positive definite
     last = np.empty(n)
     last1 = np.empty(n)  # last one step and two steps before
     last2 = np.empty(n)
+    lamp = np.empty(n)  # the Newton decrement of the step before
     for i in range(n):
         active[i] = True
         moved[i] = False
         stalled[i] = False
+        good[i] = False
         last[i] = np.inf
         last1[i] = np.inf
         last2[i] = np.inf
+        lamp[i] = np.inf
     n_done = 0
     e_col = np.empty(p)
     col = np.empty(p)
-    # the scoring steps (it < n_iter), then one last pass (final): the inverse Fisher
-    # information at the estimate.  One loop with one call of _neighbour_light and
-    # _fisher: two call sites compiled (and inlined by LLVM) these twice, a quarter of
-    # the kernel's compilation on the first run
+    # The scoring steps (it < n_iter).  The covariance is the inverse of the Fisher
+    # information of each candidate's last step (its Cholesky factor kept in cov until
+    # the end), evaluated where that step started: the step was below rel_tol of every
+    # parameter's standard error (or tol px), so the information at the end point differs
+    # by a fraction of that; a pass evaluating it there again (a third of the kernel's
+    # time on dense frames) gave ep within 1e-3 of these.  Likewise ``chi``, the window's
+    # chi-square per degree of freedom at that evaluation.  With n_iter <= 0 the one pass
+    # evaluates the start (final).  One call site of _neighbour_light and _fisher: two
+    # compiled (and inlined by LLVM) them twice, a quarter of the kernel's compilation
     it = 0
     final = n_iter <= 0
     while True:
@@ -372,32 +430,23 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                 any_active = True
                 steps[i] += 1
             _neighbour_light(i, ptr, nbr, cy, cx, x, y, A, s, u, nbi, t1, t2, t3, t4)
-            _fisher(win, wt, nbi, i, x[i], y[i], A[i], b[i], s[i], u, gain, offset, read_var, sat_cut, p,
-                    H, g, ex, dex, dsx, ey, dey, dsy, J)
+            chi2, nval = _fisher(win, wt, nbi, i, x[i], y[i], A[i], b[i], s[i], u, gain, offset, read_var,
+                                 sat_cut, p, H, g, ex, dex, dsx, ey, dey, dsy, J)
+            chi[i] = chi2 / max(nval - 4.0, 1.0)
+            if not final:
+                # a relative ridge (the parameters have wildly different scales: a global
+                # one would freeze the amplitude of bright spots) keeps degenerate windows
+                # (all-zero, fully saturated) solvable; they are rejected below
+                for q in range(p):
+                    H[q, q] += 1e-10 * H[q, q] + 1e-300
+            good[i] = _cholesky(H, p, Lf)
+            if good[i]:
+                for q in range(p):
+                    for t in range(q + 1):
+                        cov[i, q, t] = Lf[q, t]
             if final:
-                # one factorization, p solves (the same numbers as p separate factorizations)
-                good = _cholesky(H, p, Lf)
-                if good:
-                    for q in range(p):
-                        for t in range(p):
-                            e_col[t] = 1.0 if t == q else 0.0
-                        _cholesky_apply(Lf, e_col, p, zf, col)
-                        for t in range(p):
-                            cov[i, t, q] = col[t]
-                # not converged (the last step still 10 times the tolerance after n_iter): not reported
-                ok[i] = (good and sign * A[i] > 0 and abs(x[i]) <= r and abs(y[i]) <= r
-                         and math.isfinite(x[i]) and math.isfinite(y[i]) and last[i] < 10.0)
-                if ok[i]:
-                    for q in range(p):
-                        if not cov[i, q, q] > 0:
-                            ok[i] = False
                 continue
-            # a relative ridge (the parameters have wildly different scales: a global
-            # one would freeze the amplitude of bright spots) keeps degenerate windows
-            # (all-zero, fully saturated) solvable; they are rejected below
-            for q in range(p):
-                H[q, q] += 1e-10 * H[q, q] + 1e-300
-            if not _cholesky(H, p, Lf):
+            if not good[i]:
                 active[i] = False
                 continue
             _cholesky_apply(Lf, g, p, zf, step)
@@ -405,6 +454,7 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
             dy = min(max(step[1], -0.5), 0.5)
             if not (math.isfinite(dx) and math.isfinite(dy)):
                 active[i] = False
+                good[i] = False
                 continue
             x[i] += dx
             y[i] += dy
@@ -429,7 +479,15 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                 move = max(move, 2.0)
             last2[i] = last1[i]
             last1[i] = last[i]
-            last[i] = min(move, math.sqrt(max(lam2, 0.0)) / rel_tol)
+            lam = math.sqrt(max(lam2, 0.0))
+            # ... or, once the decrement is below 5 rel_tol, when the next step predicted
+            # from this one's contraction (lam / lam_before: the scoring converging
+            # linearly) is below rel_tol: 2.35 -> 2.08 steps per window on dense frames,
+            # RMSE, ep and false detections the same (without the 5 rel_tol bound: 2.02
+            # steps, 0.45 false detections per dense frame against 0.35)
+            pred = lam * lam / lamp[i] if lam < lamp[i] < np.inf and lam < 5.0 * rel_tol else lam
+            lamp[i] = lam
+            last[i] = min(move, min(lam, pred) / rel_tol)
             if last[i] < 1.0:
                 active[i] = False
             elif steps[i] >= stall_after and last[i] > 0.5 * last2[i]:
@@ -444,11 +502,8 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                 moved[i] = True
             else:
                 moved[i] = True
-        if final:
+        if final or not any_active:
             break
-        if not any_active:
-            final = True
-            continue
         for i in range(n):
             if moved[i]:
                 for k in range(ptr[i], ptr[i + 1]):
@@ -456,7 +511,30 @@ def _mle_kernel(win, wt, x, y, A, b, s, sign, gain, offset, read_var, sat_cut, f
                         active[nbr[k]] = True
         it += 1
         if it >= n_iter:
-            final = True
+            break
+    for i in range(n):
+        # not converged (the last step still 10 times the tolerance after n_iter): not reported
+        ok[i] = (good[i] and sign * A[i] > 0 and abs(x[i]) <= r and abs(y[i]) <= r
+                 and math.isfinite(x[i]) and math.isfinite(y[i]) and last[i] < 10.0)
+        if not good[i]:
+            for q in range(p):
+                for t in range(p):
+                    cov[i, q, t] = np.nan
+            continue
+        # the inverse from the kept factor: one factorization, p solves
+        for q in range(p):
+            for t in range(p):
+                Lf[q, t] = cov[i, q, t] if t <= q else 0.0
+        for q in range(p):
+            for t in range(p):
+                e_col[t] = 1.0 if t == q else 0.0
+            _cholesky_apply(Lf, e_col, p, zf, col)
+            for t in range(p):
+                cov[i, t, q] = col[t]
+        if ok[i]:
+            for q in range(p):
+                if not cov[i, q, q] > 0:
+                    ok[i] = False
     return n_done
 
 
@@ -575,15 +653,20 @@ def _csr(pairs, n):
     if pairs is None or len(pairs) == 0:
         return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     pairs = np.asarray(pairs, dtype=np.int64)
-    order = np.argsort(pairs[:, 0], kind="stable")
-    nbr = np.ascontiguousarray(pairs[order, 1])
-    ptr = np.searchsorted(pairs[order, 0], np.arange(n + 1)).astype(np.int64)
-    return ptr, nbr
+    first = pairs[:, 0]
+    if np.any(first[1:] < first[:-1]):  # (close_pairs' rows come sorted: no sort needed)
+        order = np.argsort(first, kind="stable")
+        first, nbr = first[order], pairs[order, 1]
+    else:
+        nbr = pairs[:, 1]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(first, minlength=n), out=ptr[1:])
+    return ptr, np.ascontiguousarray(nbr)
 
 
 def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_sigma=False,
             n_iter=20, tol=1e-3, rel_tol=0.05, stall_after=5, pairs=None, cy=None, cx=None,
-            saturation=None):
+            saturation=None, return_chi=False):
     """Maximum-likelihood fit of pixel-integrated Gaussians to stacked windows.
 
     Fisher scoring (Newton's method with the expected Hessian, i.e. the Fisher
@@ -648,6 +731,13 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
         Inverse Fisher information at the estimate (``p`` = 4 or 5).
     ok : (n,) bool ndarray
         Converged to a finite estimate with the right sign inside the window.
+    chi : (n,) ndarray
+        Only with ``return_chi``: each window's chi-square per degree of freedom (the
+        pixels used less 4) under the noise model, with its neighbours' light, at the
+        start of the candidate's last step (the evaluation its covariance comes from;
+        NaN if never evaluated): what :func:`split_scan` computes at the estimate, up
+        to the last step's change (about its squared Newton decrement: under 1e-3 per
+        degree of freedom once converged, tests/test_locate_dense.py).
     """
     n = win.shape[0]
     p = 5 if fit_sigma else 4
@@ -659,7 +749,7 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
     cov = np.full((n, p, p), np.nan)
     ok = np.zeros(n, dtype=np.bool_)
     if n == 0:
-        return np.zeros((0, 5)), cov, ok
+        return (np.zeros((0, 5)), cov, ok) + ((np.zeros(0),) if return_chi else ())
     ptr, nbr = _csr(pairs, n)
     if pairs is None or len(pairs) == 0:
         cy = cx = np.zeros(n, dtype=np.int64)
@@ -679,13 +769,15 @@ def fit_mle(win, wt, x0, y0, A0, b0, sigma, *, sign, noise=(1.0, 0.0, 0.0), fit_
         # alone, the same in every pixel
         sat_cut = float(saturation) - 4.0 * math.sqrt(max(gain * (saturation - offset) + read_var, 0.0))
     steps = np.zeros(n, dtype=np.int64)
+    chi = np.full(n, np.nan)
     fit_mle.last_iterations = _mle_kernel(
         np.ascontiguousarray(win, np.float64), np.ascontiguousarray(wt, np.float64),
         x, y, A, b, s, float(sign), gain, offset, read_var, sat_cut, bool(fit_sigma), int(n_iter),
-        float(tol), float(rel_tol), int(stall_after), ptr, nbr, cy, cx, cov, ok, steps)
+        float(tol), float(rel_tol), int(stall_after), ptr, nbr, cy, cx, cov, ok, steps, chi)
     fit_mle.last_steps = steps
+    fit_mle.last_chi = chi
     params = np.stack([x, y, A, b, s], axis=1)
-    return params, cov, ok
+    return (params, cov, ok, chi) if return_chi else (params, cov, ok)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
