@@ -25,6 +25,11 @@ _SPLIT_ITER = 30
 _DISP_QUANTILE = 0.25
 _SPLIT_MIN_GAIN = 0.5  # a split must at least halve its window's chi-square (or pass the gate)
 _MAX_SPLIT_DISPERSION = 2.0  # median chi2/dof above which windows are not split
+# The windows the gate opens for, refitted with their own sigma before the split
+# (:func:`_chi_with_own_sigma`): bench_foreign's d = 6 um pair 0.910 -> 0.915 recall,
+# link precision 0.975 -> 0.977, for ~a quarter of locate_block's time in the pipeline
+# (7.7 -> 5.6 s on the foreign base video): off by default
+_OWN_SIGMA_REFIT = False
 
 
 def _refine_all(img, p, sigma, *, refine, noise_model, saturation, fit_sigma, max_iter, r,
@@ -136,7 +141,7 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
         dof = np.maximum(wt.sum(axis=(1, 2)) - 4.0, 1.0)
         bad = check & ~(chi * dof - dof < gate * np.sqrt(2.0 * dof))
     chi_fixed = chi
-    if not fit_sigma and bad.any():
+    if _OWN_SIGMA_REFIT and not fit_sigma and bad.any():
         # the windows that one spot of the frame's sigma does not explain, refitted with
         # their own sigma: a defocused tracer (wider than the frame's in-focus sigma) or
         # an in-focus one (narrower than a median over depths) is one spot of another
