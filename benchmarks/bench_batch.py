@@ -89,13 +89,14 @@ if barrier != "-":  # several of these run side by side: start the timed work to
     while len([f for f in os.listdir(os.path.dirname(barrier)) if f.startswith(os.path.basename(barrier))]) < int(
             barrier.rsplit("-", 1)[1]):
         time.sleep(0.01)
-times = []
+times, cpu = [], []
 start = time.time()
 for i, p in enumerate(paths):
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     analyze_video(p, processes=1).save(f"{out}/{i}")  # what a campaign's task does: `ptv analyze`
     times.append(time.perf_counter() - t)
-print(json.dumps({"times": times, "start": start, "end": time.time(),
+    cpu.append(time.process_time() - c)
+print(json.dumps({"times": times, "cpu": cpu, "start": start, "end": time.time(),
                   "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
@@ -146,11 +147,44 @@ def make_clips(folder, n, frames):
     return paths
 
 
+def _old_cluster(workers):
+    """A LocalCluster as run_campaign started it before WORKER_CONFIG (Dask's defaults), tasks unquieted."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=40)
+    client = Client(cluster, set_as_default=False)
+    client.run(_no_quieting)
+    return cluster, client
+
+
+def _no_quieting():
+    from ptv.batch import _task
+
+    _task._HOUSEKEEPING_MS.clear()  # run_job then leaves the worker's housekeeping as it is
+
+
+def _campaign(client, videos, out, force):
+    from ptv.batch import run_campaign
+
+    t = time.perf_counter()
+    campaign = run_campaign(videos, out, scheduler=client, force=force)
+    wall = time.perf_counter() - t
+    assert campaign.summary["n_failed"] == 0, campaign.table[["name", "reason"]]
+    provs = [json.loads((out / name / "provenance.json").read_text()) for name in campaign.table["name"]]
+    return {"wall": wall, "task_wall": sum(p["duration_s"] for p in provs),
+            "task_cpu": sum(p["cpu_s"] for p in provs)}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--videos", type=int, default=8)
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="rounds of (plain processes at once, campaign, campaign on Dask's defaults), taking turns")
     args = ap.parse_args()
     os.environ["PTV_QUIET"] = "1"
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch."))
@@ -162,63 +196,75 @@ def main():
         res = subprocess.run([sys.executable, "-c", _SINGLE, str(SAMPLE), "-", *map(str, clips)],
                              capture_output=True, text=True, check=True)
         single = json.loads(res.stdout.strip().splitlines()[-1])
-        total_single = sum(single["times"])
+        total_single, cpu_single = sum(single["times"]), sum(single["cpu"])
 
-        (tmp / "barrier").mkdir()
-        plain_s, plain = side_by_side(clips, args.workers, tmp / "barrier")
+        from distributed import Client
 
-        import dask
-        from distributed import Client, LocalCluster
-
-        from ptv.batch import run_campaign
+        from ptv.batch import local_cluster, run_campaign
 
         t0 = time.perf_counter()
-        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=40)
-        client = Client(cluster)
+        cluster = local_cluster(args.workers)
+        client = Client(cluster, set_as_default=False)
         startup = time.perf_counter() - t0
         t0 = time.perf_counter()
         client.run(_warm, str(SAMPLE))  # each worker's warm-up, as the single process's
         warm_s = time.perf_counter() - t0
-        out = tmp / "out"
-        t1 = time.perf_counter()
-        campaign = run_campaign(tmp / "videos", out, scheduler=client)
-        run_s = time.perf_counter() - t1
+        old_cluster, old_client = _old_cluster(args.workers)
+        old_client.run(_warm, str(SAMPLE))
+
+        (tmp / "barrier").mkdir()
+        rows = {"plain": [], "campaign": [], "defaults": []}
+        for r in range(args.rounds):
+            order = ["plain", "campaign", "defaults"] if r % 2 == 0 else ["defaults", "campaign", "plain"]
+            for what in order:
+                if what == "plain":
+                    barrier = tmp / "barrier" / str(r)
+                    barrier.mkdir()
+                    wall, outs = side_by_side(clips, args.workers, barrier)
+                    rows["plain"].append({"wall": wall, "task_wall": sum(sum(o["times"]) for o in outs),
+                                          "task_cpu": sum(sum(o["cpu"]) for o in outs)})
+                elif what == "campaign":
+                    rows["campaign"].append(_campaign(client, tmp / "videos", tmp / "out", force=r > 0))
+                else:
+                    rows["defaults"].append(_campaign(old_client, tmp / "videos", tmp / "out-defaults",
+                                                      force=r > 0))
+            print(f"round {r + 1}: load average {os.getloadavg()[0]:.1f}")
         rss = client.run(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
-        durations = []
-        for name in campaign.table["name"]:
-            durations.append(json.loads((out / name / "provenance.json").read_text())["duration_s"])
-        client.close()
-        cluster.close()
-        assert campaign.summary["n_failed"] == 0, campaign.table[["name", "reason"]]
+        for c in (client, old_client):
+            c.close()
+        for c in (cluster, old_cluster):
+            c.close()
 
         t2 = time.perf_counter()
-        rerun = run_campaign(tmp / "videos", out)  # the default path: no cluster needed, all cached
+        rerun = run_campaign(tmp / "videos", tmp / "out")  # the default path: no cluster needed, all cached
         rerun_s = time.perf_counter() - t2
         assert rerun.table["cached"].all()
 
         ideal = total_single / args.workers
+        first = rows["campaign"][0]["wall"]
         print()
-        print(f"{'':34s}{'seconds':>10s}")
-        print(f"{'single videos, sum':34s}{total_single:10.2f}   (each {min(single['times']):.2f}-"
-              f"{max(single['times']):.2f})")
-        print(f"{'ideal on ' + str(args.workers) + ' workers (sum / ' + str(args.workers) + ')':34s}{ideal:10.2f}")
-        print(f"{'campaign (cluster running)':34s}{run_s:10.2f}   {100 * (run_s / ideal - 1):+.1f} % vs ideal "
-              f"(goal <= +10 %)")
-        print(f"{'  ' + str(args.workers) + ' plain processes at once':34s}{plain_s:10.2f}   "
-              f"{100 * (plain_s / ideal - 1):+.1f} % vs ideal: the machine's own cost of running "
-              f"{args.workers} at a time (no Dask)")
-        print(f"{'  scheduling overhead':34s}{run_s - plain_s:10.2f}   {100 * (run_s / plain_s - 1):+.1f} % "
-              f"(campaign against the plain processes at once)")
-        print(f"{'  + starting the cluster':34s}{startup:10.2f}   {100 * ((run_s + startup) / ideal - 1):+.1f} %")
-        print(f"{'  + warming the workers up':34s}{warm_s:10.2f}   (imports, numba caches, first calls: "
-              f"once per worker)")
-        print(f"{'  tasks inside the workers, sum':34s}{sum(durations):10.2f}   "
-              f"{100 * (sum(durations) / total_single - 1):+.1f} % vs the single videos")
-        print(f"{'rerun (all cached)':34s}{rerun_s:10.2f}   {100 * rerun_s / (run_s + startup):.1f} % of the first "
-              f"run (goal < 5 %)")
+        print(f"single videos one after the other: sum {total_single:.2f} s wall, {cpu_single:.2f} s CPU "
+              f"(each {min(single['times']):.2f}-{max(single['times']):.2f} s); ideal on {args.workers} workers "
+              f"(sum / {args.workers}) {ideal:.2f} s")
         print()
+        head = f"{'round':>5s}  {'':34s}{'wall (s)':>9s}{'vs ideal':>10s}{'vs plain':>10s}" \
+               f"{'tasks wall':>11s}{'tasks CPU':>10s}"
+        print(head)
+        labels = {"plain": f"{args.workers} plain processes at once",
+                  "campaign": "campaign (WORKER_CONFIG)", "defaults": "campaign on Dask's defaults"}
+        for r in range(args.rounds):
+            plain = rows["plain"][r]["wall"]
+            for what in ("plain", "campaign", "defaults"):
+                x = rows[what][r]
+                print(f"{r + 1:5d}  {labels[what]:34s}{x['wall']:9.2f}{100 * (x['wall'] / ideal - 1):+9.1f}%"
+                      f"{100 * (x['wall'] / plain - 1):+9.1f}%{100 * (x['task_wall'] / total_single - 1):+10.1f}%"
+                      f"{100 * (x['task_cpu'] / cpu_single - 1):+9.1f}%")
+        print("(vs ideal: goal <= +10 %; tasks wall / CPU: the sum over the videos against the single videos')")
+        print()
+        print(f"starting the cluster {startup:.2f} s, warming its workers up {warm_s:.2f} s (imports, numba caches, "
+              f"first calls: once per worker)")
+        print(f"rerun (all cached) {rerun_s:.2f} s: {100 * rerun_s / (first + startup):.1f} % of the first run "
+              f"(goal < 5 %)")
         print(f"peak RSS: single-video process {single['maxrss_mb']:.0f} MB; workers "
               + ", ".join(f"{v:.0f}" for v in rss.values()) + " MB")
     finally:

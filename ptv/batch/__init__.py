@@ -38,11 +38,45 @@ from ptv.batch._law import SPEED_GAP, campaign_law, period_law_figure, speed_gro
 from ptv.batch._task import clean_leftovers, failed_row, fingerprint, read_cached, reason_line, run_job
 from ptv.errors import InputError, MetadataError
 
-__all__ = ["Campaign", "run_campaign", "speed_groups", "campaign_law", "unique_names", "Entry"]
+__all__ = ["Campaign", "run_campaign", "speed_groups", "campaign_law", "unique_names", "Entry", "WORKER_CONFIG",
+           "local_cluster"]
 
 # analyze_video's keywords that a campaign passes through (the acquisition is resolved
 # per video, and each worker runs its video in one process)
 _NOT_OPTIONS = ("path_or_video", "fps", "um_per_px", "processes")
+
+
+# The Dask configuration of the LocalCluster that run_campaign starts.  A task whose worker
+# dies (killed, out of memory) is retried once, then fails.  The rest slows down each
+# server's periodic housekeeping (workers, nannies, scheduler): in a worker it runs on the
+# event loop of the process that analyses the video, and each wake-up takes the GIL from
+# the task (see ptv.batch._task._HOUSEKEEPING_MS, which does the same, task by task, on
+# the workers of an existing cluster).  A task here is one video of seconds to minutes:
+# the profiler's 10 ms samples, 20 ms ticks and 100 ms memory checks are far finer than
+# anything a campaign needs (the nanny still restarts a worker past its memory limit,
+# checked every second).
+WORKER_CONFIG = {
+    "distributed.scheduler.allowed-failures": 1,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
+def local_cluster(n_workers, **kwargs):
+    """A ``distributed.LocalCluster`` of ``n_workers`` single-threaded processes as run_campaign starts it.
+
+    Its configuration is :data:`WORKER_CONFIG`; its dashboard on a free port (8787 may
+    be another cluster's); ``kwargs`` go to LocalCluster.
+    """
+    import dask
+    from distributed import LocalCluster
+
+    kwargs = {"threads_per_worker": 1, "processes": True, "dashboard_address": ":0",
+              "silence_logs": logging.ERROR, **kwargs}
+    with dask.config.set(WORKER_CONFIG):
+        return LocalCluster(n_workers=n_workers, **kwargs)
 
 
 @dataclass
@@ -272,8 +306,7 @@ def _prepare(entries, out, options, figures, fps, um_per_px, *, channel=None):
 
 def _execute(jobs, *, workers, scheduler):
     """Run ``jobs`` ({index: job}) on Dask; yield ``(index, result)`` as each finishes."""
-    import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
 
     from ptv._pool import available_cores
     from ptv._progress import progress
@@ -281,12 +314,7 @@ def _execute(jobs, *, workers, scheduler):
     cluster = None
     own_client = True
     if scheduler is None:
-        n = min(workers or available_cores(), len(jobs))
-        # a task whose worker dies (killed, out of memory) is retried once, then fails;
-        # the scheduler's HTTP server on a free port (8787 may be another cluster's)
-        with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                   silence_logs=logging.ERROR)
+        cluster = local_cluster(min(workers or available_cores(), len(jobs)))
         client = Client(cluster, set_as_default=False)
     elif isinstance(scheduler, Client):
         client, own_client = scheduler, False

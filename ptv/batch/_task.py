@@ -17,6 +17,7 @@ import os
 import platform
 import shutil
 import socket
+import threading
 import time
 import uuid
 import warnings
@@ -89,6 +90,55 @@ def _match_threads_to_worker():
     cv2.setNumThreads(max(1, int(nthreads)))
 
 
+# A Dask worker's housekeeping on its event loop, in the process that runs the task: the
+# statistical profiler (every 10 ms it walks the task thread's stack twice), the event
+# loop's tick (20 ms), the system monitor (500 ms) and the memory monitor (100 ms).  Each
+# wake-up takes the GIL from the task thread and hands it back: a video analysed in a
+# default worker cost 11 % more CPU than in a plain process, 0.4-0.7 s per ~4.5 s task in
+# the worker's main thread, and ~4000 voluntary context switches instead of 15
+# (benchmarks/bench_batch.py --probe).  While a campaign task runs they are slowed to
+# these periods (ms) and restored afterwards; the LocalCluster of run_campaign starts its
+# workers so (ptv.batch.WORKER_CONFIG), this is for the workers of an existing cluster.
+_HOUSEKEEPING_MS = {"profile": 1000.0, "tick": 1000.0, "monitor": 5000.0, "memory_monitor": 1000.0}
+_housekeeping_lock = threading.Lock()
+_housekeeping = {"depth": 0, "saved": {}}
+
+
+@contextlib.contextmanager
+def _quiet_housekeeping():
+    """In a Dask worker, its periodic housekeeping slowed down while the block runs.
+
+    Nested or concurrent blocks (a worker of several threads) share one slowdown: the
+    first to enter slows, the last to leave restores.  Outside a worker (a test calling
+    run_job), or a worker without these callbacks, nothing changes.
+    """
+    try:
+        from distributed import get_worker
+
+        callbacks = get_worker().periodic_callbacks
+    except (ImportError, ValueError, AttributeError):
+        yield
+        return
+    with _housekeeping_lock:
+        if _housekeeping["depth"] == 0:
+            for name, ms in _HOUSEKEEPING_MS.items():
+                pc = callbacks.get(name)
+                # tornado's PeriodicCallback reads callback_time when it schedules its next call
+                if pc is not None and getattr(pc, "callback_time", ms) < ms:
+                    _housekeeping["saved"][name] = (pc, pc.callback_time)
+                    pc.callback_time = ms
+        _housekeeping["depth"] += 1
+    try:
+        yield
+    finally:
+        with _housekeeping_lock:
+            _housekeeping["depth"] -= 1
+            if _housekeeping["depth"] == 0:
+                for pc, ms in _housekeeping["saved"].values():
+                    pc.callback_time = ms
+                _housekeeping["saved"].clear()
+
+
 def run_job(job):
     """Analyse one video (a Dask task); return its campaign row and its orbits.
 
@@ -105,7 +155,18 @@ def run_job(job):
     dict
         ``row`` (the campaign table's per-video columns) and ``orbits`` (list of dicts).
         Never raises for a bad video: the row then has status "failed" and a reason.
+
+    Notes
+    -----
+    In a Dask worker, the worker's housekeeping is slowed down while it runs
+    (:func:`_quiet_housekeeping`).
     """
+    with _quiet_housekeeping():
+        return _run_job(job)
+
+
+def _run_job(job):
+    """The body of :func:`run_job`."""
     from ptv._progress import set_quiet
     from ptv.io import open_video
     from ptv.pipeline import analyze_video
@@ -115,7 +176,7 @@ def run_job(job):
         set_quiet(True)
     _match_threads_to_worker()
     started = datetime.now(timezone.utc)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     out = Path(job["out"])
     final = out / job["name"]
     tmp = out / f".{job['name']}.{uuid.uuid4().hex[:12]}.part"
@@ -138,6 +199,8 @@ def run_job(job):
             "pid": os.getpid(),
             "started": started.isoformat(timespec="seconds"),
             "duration_s": round(time.perf_counter() - t0, 3),
+            # CPU time of the whole process meanwhile (a worker's own housekeeping included)
+            "cpu_s": round(time.process_time() - cpu0, 3),
         }
         with open(tmp / PROVENANCE, "w") as fh:  # last: its presence means the folder is whole
             json.dump(provenance, fh, indent=2, allow_nan=False, default=str)
