@@ -458,6 +458,73 @@ def test_python_errors_for_bad_options(clips, tmp_path):
         run_campaign(tmp_path / "m.csv", tmp_path / "o")
 
 
+def _housekeeping_periods(dask_worker=None):
+    """The periods (ms) of this Dask worker's housekeeping callbacks that campaign tasks slow down.
+
+    ``dask_worker``: the worker, given by Client.run (in a task: None, the task's worker)."""
+    from distributed import get_worker
+
+    from ptv.batch._task import _HOUSEKEEPING_MS
+
+    worker = dask_worker or get_worker()
+    return {n: pc.callback_time for n, pc in worker.periodic_callbacks.items() if n in _HOUSEKEEPING_MS}
+
+
+def _inside_two_blocks():
+    from ptv.batch._task import _quiet_housekeeping
+
+    with _quiet_housekeeping():
+        with _quiet_housekeeping():  # nested (or a second thread of the worker): one slowdown
+            inner = _housekeeping_periods()
+        outer = _housekeeping_periods()
+    return inner, outer
+
+
+def test_worker_housekeeping_slowed_while_a_task_runs_then_restored(cluster):
+    """On any cluster, a campaign's task slows its worker's profiler, ticks and monitors, and restores them."""
+    import dask
+    from dask.utils import parse_timedelta
+    from distributed import Client
+
+    from ptv.batch._task import _HOUSEKEEPING_MS
+
+    with Client(cluster, set_as_default=False) as client:
+        addr = sorted(client.scheduler_info()["workers"])[0]
+        before = client.run(_housekeeping_periods, workers=[addr])[addr]
+        inner, outer = client.submit(_inside_two_blocks, workers=[addr], pure=False).result()
+        after = client.run(_housekeeping_periods, workers=[addr])[addr]
+    # the fixture's workers run Dask's defaults: the profiler every 10 ms, ticks every 20 ms, ...
+    defaults = {"profile": parse_timedelta(dask.config.get("distributed.worker.profile.interval")),
+                "tick": parse_timedelta(dask.config.get("distributed.admin.tick.interval")),
+                "monitor": parse_timedelta(dask.config.get("distributed.admin.system-monitor.interval"))}
+    assert {"profile", "tick", "monitor"} <= set(before)
+    for name, seconds in defaults.items():
+        assert before[name] == pytest.approx(1000 * seconds) and before[name] < _HOUSEKEEPING_MS[name]
+    assert inner == outer == {n: _HOUSEKEEPING_MS[n] for n in before}
+    assert after == before
+
+
+def test_local_cluster_starts_its_worker_processes_with_worker_config():
+    """run_campaign's LocalCluster: the spawned workers run WORKER_CONFIG (no profiler, 1 s ticks)."""
+    from distributed import Client
+
+    from ptv.batch import WORKER_CONFIG, local_cluster
+
+    def seen(dask_worker):  # self-contained: sent by value to the spawned worker, which cannot import this module
+        import dask
+
+        periods = {n: pc.callback_time for n, pc in dask_worker.periodic_callbacks.items()}
+        return {k: dask.config.get(k) for k in WORKER_CONFIG}, periods
+
+    with local_cluster(1) as c, Client(c, set_as_default=False) as client:
+        (config, periods), = client.run(seen).values()
+        allowed = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
+    assert config == WORKER_CONFIG
+    assert allowed == 1
+    assert "profile" not in periods  # the profiler is not started at all
+    assert periods["tick"] == 1000.0 and periods["monitor"] == 5000.0
+
+
 def _children(pid):
     import psutil
 

@@ -101,42 +101,44 @@ def _match_threads_to_worker():
 # workers so (ptv.batch.WORKER_CONFIG), this is for the workers of an existing cluster.
 _HOUSEKEEPING_MS = {"profile": 1000.0, "tick": 1000.0, "monitor": 5000.0, "memory_monitor": 1000.0}
 _housekeeping_lock = threading.Lock()
-_housekeeping = {"depth": 0, "saved": {}}
+_housekeeping = {}  # id(worker) -> [blocks running, {name: (callback, its period)}]
 
 
 @contextlib.contextmanager
 def _quiet_housekeeping():
     """In a Dask worker, its periodic housekeeping slowed down while the block runs.
 
-    Nested or concurrent blocks (a worker of several threads) share one slowdown: the
-    first to enter slows, the last to leave restores.  Outside a worker (a test calling
-    run_job), or a worker without these callbacks, nothing changes.
+    Nested or concurrent blocks on one worker (a worker of several threads) share one
+    slowdown: the first to enter slows, the last to leave restores.  Outside a worker
+    (a test calling run_job), or a worker without these callbacks, nothing changes.
     """
     try:
         from distributed import get_worker
 
-        callbacks = get_worker().periodic_callbacks
+        worker = get_worker()
+        callbacks = worker.periodic_callbacks
     except (ImportError, ValueError, AttributeError):
         yield
         return
     with _housekeeping_lock:
-        if _housekeeping["depth"] == 0:
+        state = _housekeeping.setdefault(id(worker), [0, {}])
+        if state[0] == 0:
             for name, ms in _HOUSEKEEPING_MS.items():
                 pc = callbacks.get(name)
                 # tornado's PeriodicCallback reads callback_time when it schedules its next call
                 if pc is not None and getattr(pc, "callback_time", ms) < ms:
-                    _housekeeping["saved"][name] = (pc, pc.callback_time)
+                    state[1][name] = (pc, pc.callback_time)
                     pc.callback_time = ms
-        _housekeeping["depth"] += 1
+        state[0] += 1
     try:
         yield
     finally:
         with _housekeeping_lock:
-            _housekeeping["depth"] -= 1
-            if _housekeeping["depth"] == 0:
-                for pc, ms in _housekeeping["saved"].values():
+            state[0] -= 1
+            if state[0] == 0:
+                for pc, ms in state[1].values():
                     pc.callback_time = ms
-                _housekeeping["saved"].clear()
+                del _housekeeping[id(worker)]
 
 
 def run_job(job):
