@@ -8,15 +8,21 @@ pair sample_videos/cluster.avi) are written once; then, in this one run:
   fresh subprocess (after one warm-up call on the whole sample pair: imports,
   numba caches and every stage's first call, which every worker pays once too: it is
   done and timed apart there as well); the sum of the times;
-- campaign: ``run_campaign`` on a LocalCluster of 2 single-threaded worker processes
-  (what ``ptv batch --workers 2`` starts), its wall time with and without starting the
-  cluster and warming its workers up; goal: within 10 % of sum(single) / 2;
+- then ``--rounds`` rounds, taking turns: the clips on 2 plain processes at once (no
+  Dask: what the machine gives for two analyses at a time); ``run_campaign`` on
+  ``ptv.batch.local_cluster(2)`` (what ``ptv batch --workers 2`` starts: 2
+  single-threaded worker processes, WORKER_CONFIG); and ``run_campaign`` on a
+  LocalCluster of Dask's defaults with the tasks' housekeeping slowdown disabled (what
+  the command started before); each with its wall time, and the sum over the videos of
+  the tasks' wall and CPU times (the CPU time of the whole worker process while a task
+  runs, from provenance.json: less disturbed by a loaded machine than wall times);
+  goal: the campaign within 10 % of sum(single) / 2;
 - rerun: the same campaign again (every video cached, no cluster started); goal:
   < 5 % of the first run;
 - memory: peak RSS of each worker process against that of the single-video process;
   goal: about the same (one video at a time in each).
 
-Usage: ``python benchmarks/bench_batch.py [--videos 8] [--frames 120]``.
+Usage: ``python benchmarks/bench_batch.py [--videos 8] [--frames 120] [--rounds 2]``.
 
 Measured on 23 December 2026, on this 2-core machine quiet (load 0.6-1.3), before and
 after three changes (workers' OpenCV pool sized to their threads; the largest inputs
@@ -60,6 +66,52 @@ reading, corrected here). The analyses themselves run ~25 % slower inside a Dask
 worker than in a plain process; the workers' profiler (a 10 ms stack sampler) is part
 of it (one run each: -9 points). Not yet found: the rest (the worker's event loop and
 heartbeats in the same process, thread pools of pyarrow/OpenCV per worker?).
+
+Found (23 December 2026, late evening; the machine loaded by other jobs, load 8-14 on
+2 cores, so wall times were 3-5x a quiet machine's and only CPU times and same-round
+ratios mean anything).  One task (run_job on one clip) timed inside a worker and in a
+plain process, alternating, CPU time of the whole process (median of 3-4 turns each):
+
+                                          CPU / plain   worker's main thread   voluntary ctx switches
+    plain process                            1.00                -                   15-30
+    worker, Dask's defaults                  1.11-1.41       0.7-1.6 s               4000-6400
+    worker, profiler off                     1.06            0.4 s                   3200
+    worker, + 1 s ticks and monitors         0.92-0.98       0.06-0.13 s             330-560
+    worker, defaults, task-side slowdown     1.09            0.24 s                  1000
+
+The task itself costs the same in both (its thread's CPU 4-5 s); the difference is the
+worker's event loop in the same process: the profiler (every 10 ms it walks the task
+thread's stack twice), the 20 ms tick, the 100 ms memory monitor and the 500 ms system
+monitor, each taking the GIL from the task; their CPU grows with the task's wall time,
+so the more loaded the machine, the larger the overhead.  Hence WORKER_CONFIG for the
+LocalCluster (profiler off, 1 s ticks and memory checks, 5 s system monitor) and, for
+the workers of an existing cluster, the same periods set by run_job while a task runs
+and restored after.  Still there: a worker's task takes 4-5x the minor page faults of
+the plain process (+0.08 s system time per ~5 s task, ~2 %): Dask's nanny starts its
+workers with MALLOC_TRIM_THRESHOLD_=65536 (glibc then hands freed memory back at once
+and maps it again); not changed here (it is also what keeps a long-lived worker's RSS
+down; to be measured on a quiet machine).
+
+bench_batch, 2 rounds taking turns (load 12-14):
+
+    round                                  wall (s)  vs ideal  vs plain  tasks wall  tasks CPU
+        1  2 plain processes at once         247.06   +217.3%    +0.0%     +216.1%    +24.5%
+        1  campaign (WORKER_CONFIG)          189.90   +143.9%   -23.1%     +135.2%    +23.4%
+        1  campaign on Dask's defaults       216.17   +177.6%   -12.5%     +167.9%    +60.7%
+        2  2 plain processes at once         166.84   +114.3%    +0.0%     +110.8%     +5.0%
+        2  campaign (WORKER_CONFIG)          188.56   +142.2%   +13.0%     +136.0%    +28.2%
+        2  campaign on Dask's defaults       218.63   +180.8%   +31.0%     +174.3%    +66.0%
+    single videos 155.74 s wall (37.41 s CPU: the load), rerun 1.0 % of the first run,
+    peak RSS single 426 MB, workers 456 / 463 MB
+
+The tasks' CPU over the single videos': +23-28 % with WORKER_CONFIG against +61-66 % on
+Dask's defaults in the same rounds (the plain processes at once: +5-25 %, the load's
+own noise); the campaign's wall 12-13 % below the defaults' in both rounds.  The
+throughput goal (<= +10 % vs ideal) cannot be judged on a machine this loaded (the
+plain processes themselves were +114-217 %); it needs a run on a quiet machine.
+Memory: the worker's peak RSS is the single process's + ~30 MB: distributed's own
+imports (+21 MB over ptv's, measured apart) and the worker's state; the profiler's
+accumulated samples (+15-30 MB in the one-task probe) are gone with it off.
 """
 
 import argparse
