@@ -94,11 +94,12 @@ def _match_threads_to_worker():
 # statistical profiler (every 10 ms it walks the task thread's stack twice), the event
 # loop's tick (20 ms), the system monitor (500 ms) and the memory monitor (100 ms).  Each
 # wake-up takes the GIL from the task thread and hands it back: a video analysed in a
-# default worker cost 11 % more CPU than in a plain process, 0.4-0.7 s per ~4.5 s task in
-# the worker's main thread, and ~4000 voluntary context switches instead of 15
-# (benchmarks/bench_batch_task.py; the table in bench_batch.py).  While a campaign task runs they are slowed to
-# these periods (ms) and restored afterwards; the LocalCluster of run_campaign starts its
-# workers so (ptv.batch.WORKER_CONFIG), this is for the workers of an existing cluster.
+# default worker cost 11-41 % more CPU than in a plain process, 0.7-1.6 s per ~5 s task
+# in the worker's main thread, and 4000-6400 voluntary context switches instead of 15-30
+# (benchmarks/bench_batch_task.py; the table in bench_batch.py's docstring).  While a
+# campaign task runs they are slowed to these periods (ms) and restored afterwards; the
+# LocalCluster of run_campaign starts its workers so (ptv.batch.WORKER_CONFIG): this is
+# for the workers of an existing cluster.
 _HOUSEKEEPING_MS = {"profile": 1000.0, "tick": 1000.0, "monitor": 5000.0, "memory_monitor": 1000.0}
 _housekeeping_lock = threading.Lock()
 _housekeeping = {}  # id(worker) -> [blocks running, {name: (callback, its period)}]
