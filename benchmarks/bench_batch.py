@@ -104,9 +104,18 @@ bench_batch, 2 rounds taking turns (load 12-14):
     single videos 155.74 s wall (37.41 s CPU: the load), rerun 1.0 % of the first run,
     peak RSS single 426 MB, workers 456 / 463 MB
 
-The tasks' CPU over the single videos': +23-28 % with WORKER_CONFIG against +61-66 % on
-Dask's defaults in the same rounds (the plain processes at once: +5-25 %, the load's
-own noise); the campaign's wall 12-13 % below the defaults' in both rounds.  The
+A third round (a second run, load 7.6-8.9 falling to 2.4 during its last part):
+
+        1  2 plain processes at once         148.51   +154.0%    +0.0%     +146.9%     +2.8%
+        1  campaign (WORKER_CONFIG)          157.23   +168.9%    +5.9%     +160.7%     +7.4%
+        1  campaign on Dask's defaults       105.95    +81.2%   -28.7%      +74.5%    +21.3%
+    single videos 116.95 s wall (43.42 s CPU), rerun 0.5 % of the first run, peak RSS
+    single 426 MB, workers 453 / 454 MB
+
+The tasks' CPU over the single videos': +7-28 % with WORKER_CONFIG against +21-66 % on
+Dask's defaults in the same rounds (3 rounds out of 3; the plain processes at once:
++3-25 %, the load's own noise).  The walls follow the load, not the setup (the third
+round's defaults campaign ran last, as the load fell): only the CPU column compares.  The
 throughput goal (<= +10 % vs ideal) cannot be judged on a machine this loaded (the
 plain processes themselves were +114-217 %); it needs a run on a quiet machine.
 Memory: the worker's peak RSS is the single process's + ~30 MB: distributed's own
