@@ -89,8 +89,16 @@ the workers of an existing cluster, the same periods set by run_job while a task
 and restored after.  Still there: a worker's task takes 4-5x the minor page faults of
 the plain process (+0.08 s system time per ~5 s task, ~2 %): Dask's nanny starts its
 workers with MALLOC_TRIM_THRESHOLD_=65536 (glibc then hands freed memory back at once
-and maps it again); not changed here (it is also what keeps a long-lived worker's RSS
-down; to be measured on a quiet machine).
+and maps it again).  Measured at load 2-4 (bench_batch_task.py --rounds 3, 22:10):
+
+                       wall/plain  CPU/plain  main thread  minor faults  system CPU  peak RSS
+    plain                 1.00       1.00         -           10191        0.09 s    423 MB
+    dask+raw (before)     1.17       1.11      0.35 s         48838        0.28 s    474 MB
+    ours (WORKER_CONFIG)  1.12       1.20      0.02 s         44304        0.21 s    440 MB
+    ours+notrim           1.04       1.07      0.02 s         10128        0.12 s    453 MB
+
+so WORKER_CONFIG now also unsets it (+13 MB peak RSS for the plain process's faults and
+system time); the campaign benchmark above ran before that change.
 
 bench_batch, 2 rounds taking turns (load 12-14):
 

@@ -518,8 +518,10 @@ def test_local_cluster_starts_its_worker_processes_with_worker_config():
 
     with local_cluster(1) as c, Client(c, set_as_default=False) as client:
         (config, periods), = client.run(seen).values()
+        (trim, ), = client.run(lambda: [os.environ.get("MALLOC_TRIM_THRESHOLD_")]).values()
         allowed = client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures)
     assert config == WORKER_CONFIG
+    assert trim is None  # glibc's malloc as in a plain process
     assert allowed == 1
     assert "profile" not in periods  # the profiler is not started at all
     assert periods["tick"] == 1000.0 and periods["monitor"] == 5000.0

@@ -23,6 +23,7 @@ import inspect
 import json
 import logging
 import math
+import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -54,13 +55,19 @@ _NOT_OPTIONS = ("path_or_video", "fps", "um_per_px", "processes")
 # the workers of an existing cluster).  A task here is one video of seconds to minutes:
 # the profiler's 10 ms samples, 20 ms ticks and 100 ms memory checks are far finer than
 # anything a campaign needs (the nanny still restarts a worker past its memory limit,
-# checked every second).
+# checked every second).  And the workers' malloc as a plain process's: Dask's nanny
+# starts them with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's mmap threshold
+# at 128 kB, so every frame-sized temporary is mapped and faulted in afresh: 4-5x the
+# minor page faults of a plain process and twice its system time; unset, a task's faults
+# are the plain process's (10.1 vs 10.2 thousand per clip), its wall 1.04x the plain
+# process's against 1.12x (peak RSS +13 MB; benchmarks/bench_batch_task.py, load 2-4).
 WORKER_CONFIG = {
     "distributed.scheduler.allowed-failures": 1,
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
 
 
@@ -76,6 +83,10 @@ def local_cluster(n_workers, **kwargs):
     kwargs = {"threads_per_worker": 1, "processes": True, "dashboard_address": ":0",
               "silence_logs": logging.ERROR, **kwargs}
     with dask.config.set(WORKER_CONFIG):
+        # a nanny started earlier in this process left its value in os.environ, which the
+        # workers would inherit (a value of the user's own is kept)
+        if os.environ.get("MALLOC_TRIM_THRESHOLD_") == "65536":
+            del os.environ["MALLOC_TRIM_THRESHOLD_"]
         return LocalCluster(n_workers=n_workers, **kwargs)
 
 
