@@ -98,7 +98,20 @@ and maps it again).  Measured at load 2-4 (bench_batch_task.py --rounds 3, 22:10
     ours+notrim           1.04       1.07      0.02 s         10128        0.12 s    453 MB
 
 so WORKER_CONFIG now also unsets it (+13 MB peak RSS for the plain process's faults and
-system time); the campaign benchmark above ran before that change.
+system time); the campaign benchmark above ran before that change.  After it (22:14,
+load 2.4 for the single videos, 3.8 for the round):
+
+        1  2 plain processes at once          46.02   +159.1%    +0.0%     +158.5%    +19.4%
+        1  campaign (WORKER_CONFIG)           44.40   +150.0%    -3.5%     +144.3%    +14.1%
+        1  campaign on Dask's defaults        61.11   +244.0%   +32.8%     +237.1%    +64.6%
+    single videos 35.53 s wall (34.63 s CPU), rerun 1.3 % of the first run, peak RSS
+    single 424 MB, workers 454 / 457 MB
+
+The campaign now runs as fast as the plain processes at once in the same round (-3.5 %;
+the defaults: +32.8 %); against sum / 2 all three are far off only because the load
+rose between the single videos and the round.  The goal as stated (<= +10 % of sum / 2)
+needs one run on a quiet machine to be shown; the scheduling overhead proper (campaign
+against plain processes at once) is within it here.
 
 bench_batch, 2 rounds taking turns (load 12-14):
 
