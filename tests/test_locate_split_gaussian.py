@@ -100,3 +100,31 @@ def test_lone_tracers_are_not_split_under_the_gaussian_model():
         n_split += df.attrs["n_split"]
         assert len(df) == len(pos)
     assert n_split == 0
+
+
+@pytest.mark.parametrize("own_sigma", [False, True])
+def test_defocused_lone_tracers_stay_one_spot(own_sigma, monkeypatch):
+    # lone tracers, a third of them defocused (sigma 1.4 px against the frame's 0.8):
+    # one spot of the frame's width does not explain their windows, but no second spot
+    # is there.  The own-sigma refit (ptv.detect._fits._OWN_SIGMA_REFIT, off by
+    # default) judges those windows with their own width; without it the split's
+    # "explains its window" rule must still keep them one spot each
+    import ptv.detect._fits as fits
+
+    monkeypatch.setattr(fits, "_OWN_SIGMA_REFIT", own_sigma)
+    rng = np.random.default_rng(12)
+    pos = [(15 + 10.3 * k + rng.uniform(0, 1), 12 + 18 * (k % 4) + rng.uniform(0, 1)) for k in range(48)]
+    mu = np.zeros((80, 512))
+    for sig, sel in ((SIGMA, slice(None, None, 3)), (SIGMA, slice(1, None, 3)), (1.4, slice(2, None, 3))):
+        amp = 0.55 * 2 * np.pi * SIGMA**2  # the same light, spread wider when defocused
+        mu += 1.0 - spot_expectation((80, 512), pos[sel], sigma_px=sig, counts=amp, background=1.0, polarity="dark")
+    mu = 1.0 - mu
+    wrong = 0
+    for _ in range(3):
+        e = rng.poisson(mu * PHOTONS) + rng.normal(0.0, READ_E, mu.shape)
+        img = np.clip(np.rint(e * GAIN), 0, 255).astype(np.uint8)
+        df = locate_tracers(img, 5, polarity="dark", sigma=SIGMA, noise="gaussian", read_noise=np.sqrt(VAR))
+        d, _ = cKDTree(np.array(pos)).query(df[["x", "y"]].to_numpy(), distance_upper_bound=1.0)
+        wrong += int((~np.isfinite(d)).sum()) + abs(len(df) - len(pos))
+    # every tracer found once, nothing beside them (3 frames x 48 tracers)
+    assert wrong <= 1, wrong

@@ -79,6 +79,23 @@ def _estimate_sigma(img, p, sigma_guess, *, noise_model, saturation, r):
     return float(np.median(s)), start
 
 
+def _subset(p, keep, pairs):
+    """The candidates of ``p`` where ``keep`` (bool): their indices, a :class:`_Prepared`
+    of them, and the pairs (:func:`_pairs` rows) among them renumbered (or None)."""
+    idx = np.flatnonzero(keep)
+    sub_pairs = None
+    if pairs is not None:
+        inner = keep[pairs[:, 0]] & keep[pairs[:, 1]]
+        remap = np.full(len(keep), -1, dtype=np.int64)
+        remap[idx] = np.arange(len(idx))
+        sub_pairs = remap[pairs[inner]]
+        sub_pairs = sub_pairs if len(sub_pairs) else None
+    q = _Prepared()
+    q.__dict__.update(p.__dict__)
+    q.cy, q.cx, q.signif = p.cy[idx], p.cx[idx], p.signif[idx]
+    return idx, q, sub_pairs
+
+
 def _pairs(cy, cx, r):
     """Both orders ``(i, j)`` of the candidates closer than ``2 r`` (their windows overlap)."""
     n = len(cy)
@@ -208,17 +225,7 @@ def _split(img, p, win, wt, params, ok, sig, *, r, threshold, mask, noise_model,
         ring2[qpairs[ring1[qpairs[:, 0]], 1]] = True
     else:
         ring2 = ring1
-    sub = np.flatnonzero(ring2)
-    spairs = None
-    if qpairs is not None:
-        inner = ring2[qpairs[:, 0]] & ring2[qpairs[:, 1]]
-        remap = np.full(n_all, -1, dtype=np.int64)
-        remap[sub] = np.arange(len(sub))
-        spairs = remap[qpairs[inner]]
-        spairs = spairs if len(spairs) else None
-    qs = _Prepared()
-    qs.__dict__.update(q.__dict__)
-    qs.cy, qs.cx, qs.signif = q.cy[sub], q.cx[sub], q.signif[sub]
+    sub, qs, spairs = _subset(q, ring2, qpairs)
     s_sub = s0[sub] if fit_sigma else sig
     win_s, wt_s, params_s, ex_s, ey_s, ok_s = _refine_all(
         img, qs, s_sub, refine="mle", noise_model=noise_model, saturation=saturation,
@@ -284,17 +291,7 @@ def _chi_with_own_sigma(img, p, params, ok, bad, pairs, *, r, noise_model, satur
     sub = bad.copy()
     if pairs is not None:
         sub[pairs[bad[pairs[:, 0]], 1]] = True
-    idx = np.flatnonzero(sub)
-    spairs = None
-    if pairs is not None:
-        inner = sub[pairs[:, 0]] & sub[pairs[:, 1]]
-        remap = np.full(n, -1, dtype=np.int64)
-        remap[idx] = np.arange(len(idx))
-        spairs = remap[pairs[inner]]
-        spairs = spairs if len(spairs) else None
-    q = _Prepared()
-    q.__dict__.update(p.__dict__)
-    q.cy, q.cx, q.signif = p.cy[idx], p.cx[idx], p.signif[idx]
+    idx, q, spairs = _subset(p, sub, pairs)
     start = np.where(ok[idx, None], params[idx, :4], np.nan)
     s0 = np.where(ok[idx], params[idx, 4], np.nanmedian(params[ok, 4]))
     win_s, wt_s, par_s, _, _, ok_s = _refine_all(
