@@ -91,15 +91,17 @@ def test_the_loop_closes(loop):
     # rebuilt from the measured d_RBC (to the leading cell's outline) and length, so
     # only the placement of the leading cell (the measured outline, ~0.1 um) differs
     assert sim["mean_velocity_mm_s"] == pytest.approx(scene.flow.scale, rel=0.01)
+    # the analysis' own orbits (compare lists the loops it set aside as outliers too,
+    # flagged: in a Stokes vortex each loop has its own period)
     ratios = [p["ratio"] for p in comp.summary["difference"]["period_ratio"]
-              if p["fraction_observed"] >= 0.7 and p["ratio"] is not None]
+              if p["fraction_observed"] >= 0.7 and p["ratio"] is not None and not p.get("rejected_by_analysis")]
     assert len(ratios) >= 1
     # measured over simulated period, orbits seen over >= 0.7 turn (the issue's goal,
     # 1 +- 0.05, is for orbits seen over >= 0.8 turn, measured in benchmarks/
     # bench_closed_loop.py; this clip of 147 frames shows 0.9 of the outer orbits' period
     # and the merged detector follows them over 0.745 of it): the video's tracers are in
     # the central plane, where compare seeds
-    assert np.allclose(ratios, 1.0, atol=0.05), ratios
+    assert np.allclose(ratios, 1.0, atol=0.05), comp.summary["difference"]["period_ratio"]
     # the co-moving field where both have data (goal <= 10 % of v_RBC)
     assert comp.summary["difference"]["velocity_rms_rel"] <= 0.10
 
