@@ -49,31 +49,40 @@ stays above the gate of 2: not split) and h264-crf20 unchanged (not split).  The
 precision misses left (0.976-0.978 in line, step-bright, faint-tracers,
 halo+rim+flicker, d6-T25; 0.959 in bright16+faint+vign) were misses before, within
 0.001 of their earlier value or better.
+With the 7 cases added the same night (the fluorescence look, a slipper, other
+optics) and the merged code of all helpers (the cells' flat-body rear: h264-crf20
+d_RBC +2.25 -> +0.06 um; the own-sigma refit before the split off by default), 30 cases,
+845 s at load 2-4: every goal in 18/30; walls, polarity, cells and shapes 30/30, d_RBC
+27/27, period 27/27, recall 23/30, link precision 19/30.
 "n": the period comes with a note (orbits rejected as outliers, partial orbits):
 
-    base                  0.08    dark    2/2   +0.07   -0.0%  0.974  0.986  0.984     -0.0%   13  94.8
-    step-bright           0.03    dark    2/2   +0.07   +0.0%  0.959  0.984  0.978*    +0.1%   11  41.2
-    line                  0.20    dark    2/2   +0.07   +0.0%  0.962  0.980  0.976*    +0.1%   11  44.7
-    halo                  0.00    dark    2/2   +0.07   +0.0%  0.969  0.986  0.980    +0.1%n   10  45.2
-    rim-cells             0.07    dark    2/2   -0.01   -0.0%  0.964  0.987  0.984    +0.2%n    8  41.3
-    faint-cells           0.08    dark    2/2   +0.05   -0.0%  0.969  0.989  0.986     +0.0%   12  30.9
-    16bit                 0.06    dark    2/2   +0.07   -0.0%  0.970  0.987  0.981    +0.1%n   10  42.9
-    few-photons           0.07    dark    2/2   +0.03   +0.0%  0.880* 0.978  0.972*    -0.1%   12  21.9
-    near-saturation       0.05    dark    2/2   +0.07   -0.0%  0.971  0.987  0.985     +0.0%   11  39.6
-    flicker-5             0.07    dark    2/2   +0.07   -0.0%  0.970  0.988  0.985    -0.1%n    9  36.8
-    vignetting-20         0.06    dark    2/2   +0.07   -0.0%  0.964  0.986  0.982     +0.0%   10  15.9
-    gradient-30           0.06    dark    2/2   +0.07   -0.0%  0.971  0.987  0.985    +0.1%n   10  20.6
-    faint-tracers         0.07    dark    2/2   +0.07   -0.0%  0.961  0.979  0.976*    +0.0%   11  19.9
-    right-to-left         0.08    dark    2/2   +0.07   -0.0%  0.974  0.986  0.984     -0.0%   13  23.8
-    mjpeg-q80             0.07    dark    2/2   +0.07   -0.0%  0.968  0.988  0.986    +0.1%n   11  32.8
-    h264-crf20            0.11    dark    2/2   +2.25*  +0.0%  0.796* 0.983  0.909*   -0.0%n    6  28.9
-    d6-T25                0.07    dark    2/2   +0.07   -0.0%  0.912* 0.986  0.977*    -0.0%   14  35.5
-    d14-T55               0.08    dark    2/2   +0.07   +0.0%  0.976  0.993  0.992    -0.1%n    8  41.6
-    v3-T20                0.07    dark    2/2   +0.07   -0.0%  0.947* 0.986  0.984    -0.0%n   16  36.0
-    one-cell              0.07    dark    1/1           -0.0%  0.989  0.996  0.993                 21.0
-    halo+rim+flicker      0.01    dark    2/2   -0.01   +0.0%  0.967  0.984  0.976*   +0.1%n   10  39.1
-    bright16+faint+vign   0.04    dark    2/2   +0.05   -0.0%  0.966  0.978  0.959*   +0.1%n   12  35.0
-    line+mjpeg+mirror     0.20    dark    2/2   +0.07   +0.0%  0.960  0.982  0.978    -0.1%n   11  46.0
+    base                  0.08    dark    2/2   +0.07   -0.0%  0.974  0.986  0.984     -0.0%   11  24.4
+    step-bright           0.03    dark    2/2   +0.07   +0.0%  0.958  0.984  0.978*    +0.1%   11  29.0
+    line                  0.20    dark    2/2   +0.07   +0.0%  0.962  0.981  0.977*    +0.1%   12  25.3
+    halo                  0.00    dark    2/2   +0.07   +0.0%  0.969  0.986  0.981    +0.0%n   10  21.2
+    rim-cells             0.07    dark    2/2   -0.01   -0.0%  0.964  0.987  0.984    +0.3%n    9  22.5
+    faint-cells           0.08    dark    2/2   +0.05   -0.0%  0.968  0.988  0.985    +0.2%n   12  10.0
+    16bit                 0.06    dark    2/2   +0.07   -0.0%  0.970  0.987  0.981    +0.1%n    9  11.9
+    few-photons           0.07    dark    2/2   +0.03   +0.0%  0.879* 0.978  0.972*    -0.1%   12   6.9
+    near-saturation       0.05    dark    2/2   +0.07   -0.0%  0.970  0.988  0.986     +0.0%   13  11.4
+    flicker-5             0.07    dark    2/2   +0.07   -0.0%  0.972  0.987  0.985    -0.1%n    8  10.8
+    vignetting-20         0.06    dark    2/2   +0.07   -0.0%  0.964  0.985  0.982     +0.1%   10  13.0
+    gradient-30           0.06    dark    2/2   +0.07   -0.0%  0.971  0.987  0.985    +0.0%n    9  14.8
+    faint-tracers         0.07    dark    2/2   +0.07   -0.0%  0.961  0.979  0.976*   -0.1%n   10  11.5
+    right-to-left         0.08    dark    2/2   +0.07   -0.0%  0.974  0.986  0.984     -0.0%   11  11.3
+    mjpeg-q80             0.07    dark    2/2   +0.07   -0.0%  0.968  0.988  0.986    +0.1%n   11  11.8
+    h264-crf20            0.11    dark    2/2   +0.06   +0.0%  0.796* 0.983  0.909*   -0.0%n    6   8.2
+    one-cell              0.07    dark    1/1           -0.0%  0.989  0.996  0.993                 13.2
+    fluorescence          0.28  bright    2/2   +0.07   -0.0%  0.931* 0.981  0.932*    +0.1%   10  16.1
+    fluorescence-dim      0.27  bright    2/2   +0.07   -0.0%  0.931* 0.987  0.945*   -0.1%n   10  13.5
+    40x-0.35um            0.03    dark    2/2   +0.08   -0.0%  0.932* 0.982  0.977*   -0.1%n   11  15.7
+    100x-0.15um           0.09    dark    2/2   +0.09   -0.0%  0.973  0.994  0.984     +0.0%   14  32.3
+    fps-4500              0.07    dark    2/2   +0.07   -0.0%  0.966  0.989  0.987    +0.1%n   11  12.1
+    slipper               0.08    dark    1/1           +0.0%  0.997  0.996  0.993                 18.7
+    slipper-v3            0.08    dark    1/1           -0.0%  0.998  0.998  0.994                 19.9
+    halo+rim+flicker      0.01    dark    2/2   -0.01   +0.0%  0.967  0.983  0.975*   +0.1%n   10  26.6
+    bright16+faint+vign   0.04    dark    2/2   +0.05   -0.0%  0.960  0.976  0.957*   +0.1%n    8  18.6
+    line+mjpeg+mirror     0.20    dark    2/2   +0.07   +0.0%  0.961  0.981  0.977    +0.0%n   10  24.8
 """
 
 import argparse

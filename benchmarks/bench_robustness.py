@@ -146,6 +146,59 @@ h264-crf23 (d_RBC -2.53 um with its range warning, recall 0.755, link precision
 0.842), h264-crf28 (recall 0.011, a shape wrong, no period), cells-rim (d_RBC -2.41 um,
 range warning), cells-halo (recall 0.834), tracers-rings (recall 0.932, precision
 0.944), rings+mjpeg (recall 0.937).  Every other row as in the run before.
+
+The full run on the merged code of the night of 23 December 2026 (the split under the
+Gaussian model for dark spots, the cells' area gate on their links, the halo's label,
+the flat-body rear; 33 cases, 745 s at load 2-4): goals met in walls 33/33, polarity
+33/33, cells 32/33, d_RBC 31/33, recall 28/33, link recall 32/33, precision 30/33,
+period 32/33; every goal in 27/33 (from 25/33).  Changed: h264-crf18 5/2 -> 2/2 cells
+and period +14.8 % -> +0.0 % (a cell id had moved from the leading to the trailing cell
+mid-orbit), cells-halo recall 0.834 -> 0.959 and mjpeg-q50 0.944 -> 0.957 (both every
+goal).  The six that miss: h264-crf18 (recall 0.842), h264-crf23 (d_RBC -2.53 um with
+its range warning, recall 0.762, link precision 0.842), h264-crf28 (the codec erases the
+tracers), cells-rim (d_RBC -2.41 um, range warning), tracers-rings (recall 0.937,
+precision 0.941), rings+mjpeg (recall 0.942):
+
+    case                     walls   polar  cells   d_err recall  rec_w    lrec  lprec dprec    period orb   t_s
+    rendered 29 look(s) of the cluster scene (80 x 1024) in 95 s
+    baseline                 0.24    dark    2/2   -0.08  0.965  0.946  0.999  0.998  1.000    +0.0%    8  11.4
+    walls-halo               0.14    dark    2/2   -0.08  0.963  0.963  0.999  0.998  1.000    +0.0%    7   8.1
+    walls-step-dark          0.15    dark    2/2   -0.08  0.963  0.963  0.999  0.998  1.000    +0.0%    8   6.9
+    walls-step-bright        0.11    dark    2/2   -0.08  0.964  0.964  0.999  0.999  1.000    +0.0%    8   6.7
+    walls-line-on-step       0.35    dark    2/2   -0.09  0.963  0.944  0.998  0.998  1.000    -0.0%    9   6.2
+    vignetting-20            0.24    dark    2/2   -0.06  0.965  0.946  0.998  0.998  1.000    +0.0%    6   5.4
+    flicker-5                0.24    dark    2/2   -0.09  0.979  0.959  0.998  0.997  1.000    -0.0%   10   4.7
+    jitter-2                 0.24    dark    2/2   -0.08  0.979  0.959  0.999  0.999  1.000    +0.0%    8   5.6
+    gradient-30              0.24    dark    2/2   -0.08  0.964  0.944  0.999  0.999  1.000    -0.0%    7   6.1
+    drift-20                 0.24    dark    2/2   -0.07  0.980  0.960  0.999  0.999  1.000    +0.0%    7   5.8
+    scmos-16bit              0.24    dark    2/2   -0.08  0.966  0.946  0.999  0.999  1.000    +0.0%    8   7.1
+    12-in-16bit              0.24    dark    2/2   -0.08  0.970  0.950  0.998  0.997  1.000    +0.0%    8   6.0
+    saturated                0.24    dark    2/2   -0.08  0.972  0.952  0.999  0.998  1.000    +0.0%    8   9.8
+    mjpeg-q75                0.24    dark    2/2   -0.08  0.976  0.956  0.999  0.998  1.000    +0.0%    7   9.7
+    mjpeg-q50                0.24    dark    2/2   -0.09  0.957  0.938  0.999  0.998  1.000    -0.0%    9  11.4
+    h264-crf18               0.26    dark    2/2   -0.05  0.842* 0.826  0.997  0.994  0.997    +0.0%   11   7.0
+    h264-crf23               0.24    dark    2/2   -2.53* 0.762* 0.747  0.967  0.842* 0.870    +0.1%    6  20.2
+    h264-crf28               0.28    dark   2/2!*  -0.16  0.011* 0.011  0.909* 0.455* 0.551        -*   0  60.7
+    cells-rim                0.24    dark    2/2   -2.41* 0.971  0.952  0.999  0.998  1.000    -0.0%    8  19.2
+    cells-halo               0.24    dark    2/2   -0.04  0.959  0.940  0.999  0.998  1.000    -0.0%   11  11.0
+    cells-low                0.24    dark    2/2   -0.10  0.977  0.958  0.999  0.998  1.000    -0.0%   10   8.3
+    cells-section            0.24    dark    2/2   -0.08  0.980  0.960  0.999  0.998  1.000    -0.0%    6  14.6
+    tracers-rings            0.24    dark    2/2   -0.08  0.937* 0.918  0.999  0.941* 0.939    +0.0%    8  19.4
+    fluorescence             0.30  bright    2/2   +0.05  0.980  0.980  0.998  0.998  1.000    +0.0%    7  12.4
+    step+flicker+16bit       0.14    dark    2/2   -0.08  0.982  0.983  0.999  0.998  1.000    +0.0%    7  10.2
+    rings+mjpeg              0.24    dark    2/2   -0.08  0.942* 0.923  0.999  0.995  0.996    +0.0%    8  14.7
+    section+vignetting       0.25    dark    2/2   -0.06  0.991  0.971  0.999  0.999  1.000    +0.0%    6  11.1
+    line+flicker3+vign15     0.24    dark    2/2   -0.08  0.977  0.958  0.999  0.998  1.000    +0.0%    7  10.2
+    halo-walls+mjpeg         0.26    dark    2/2   -0.08  0.966  0.966  0.999  0.998  1.000    +0.0%    8  14.8
+    rendered 1 look(s) of the croissant scene (80 x 1024) in 14 s
+    croissant                0.24    dark    1/1          0.991  0.379  0.998  0.998  1.000                16.8
+    rendered 1 look(s) of the poiseuille scene (80 x 1024) in 8 s
+    duct                     0.24    dark    0/0          1.000  0.942  0.999  0.998  0.999                 6.5
+    rendered 1 look(s) of the poiseuille scene (80 x 1024) in 7 s
+    duct-step                0.14    dark    0/0          1.000  1.000  0.998  0.998  1.000                 4.9
+    rendered 1 look(s) of the cluster scene (44 x 1024) in 24 s
+    walls-out-of-view         oov    dark    2/2   -0.07  0.975  0.975  0.998  0.998  1.000    -0.0%    8  17.0
+    total 745 s
 """
 
 import argparse
