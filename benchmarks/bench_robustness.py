@@ -160,7 +160,6 @@ tracers), cells-rim (d_RBC -2.41 um, range warning), tracers-rings (recall 0.937
 precision 0.941), rings+mjpeg (recall 0.942):
 
     case                     walls   polar  cells   d_err recall  rec_w    lrec  lprec dprec    period orb   t_s
-    rendered 29 look(s) of the cluster scene (80 x 1024) in 95 s
     baseline                 0.24    dark    2/2   -0.08  0.965  0.946  0.999  0.998  1.000    +0.0%    8  11.4
     walls-halo               0.14    dark    2/2   -0.08  0.963  0.963  0.999  0.998  1.000    +0.0%    7   8.1
     walls-step-dark          0.15    dark    2/2   -0.08  0.963  0.963  0.999  0.998  1.000    +0.0%    8   6.9
@@ -190,13 +189,9 @@ precision 0.941), rings+mjpeg (recall 0.942):
     section+vignetting       0.25    dark    2/2   -0.06  0.991  0.971  0.999  0.999  1.000    +0.0%    6  11.1
     line+flicker3+vign15     0.24    dark    2/2   -0.08  0.977  0.958  0.999  0.998  1.000    +0.0%    7  10.2
     halo-walls+mjpeg         0.26    dark    2/2   -0.08  0.966  0.966  0.999  0.998  1.000    +0.0%    8  14.8
-    rendered 1 look(s) of the croissant scene (80 x 1024) in 14 s
     croissant                0.24    dark    1/1          0.991  0.379  0.998  0.998  1.000                16.8
-    rendered 1 look(s) of the poiseuille scene (80 x 1024) in 8 s
     duct                     0.24    dark    0/0          1.000  0.942  0.999  0.998  0.999                 6.5
-    rendered 1 look(s) of the poiseuille scene (80 x 1024) in 7 s
     duct-step                0.14    dark    0/0          1.000  1.000  0.998  0.998  1.000                 4.9
-    rendered 1 look(s) of the cluster scene (44 x 1024) in 24 s
     walls-out-of-view         oov    dark    2/2   -0.07  0.975  0.975  0.998  0.998  1.000    -0.0%    8  17.0
     total 745 s
 """
