@@ -641,8 +641,8 @@ def split_scan(win, wt, params, pairs, cy, cx, *, sign, noise, check, min_distan
     _split_kernel(np.ascontiguousarray(win, np.float64), np.ascontiguousarray(wt, np.float64),
                   np.ascontiguousarray(params[:, 0]), np.ascontiguousarray(params[:, 1]),
                   np.ascontiguousarray(params[:, 2]), np.ascontiguousarray(params[:, 3]),
-                  np.ascontiguousarray(params[:, 4]), ptr, nbr, np.asarray(cy, np.int64),
-                  np.asarray(cx, np.int64), float(sign), gain, offset, read_var,
+                  np.ascontiguousarray(params[:, 4]), ptr, nbr, np.ascontiguousarray(cy, np.int64),
+                  np.ascontiguousarray(cx, np.int64), float(sign), gain, offset, read_var,
                   np.asarray(check, np.bool_), float(min_distance), float(gate), float(dispersion),
                   T, px, py, chi)
     return T, px, py, chi
