@@ -25,17 +25,23 @@ CASES = {
 }
 
 
-@pytest.fixture(scope="module", params=sorted(CASES))
-def analysed(request, tmp_path_factory):
-    scene = CASES[request.param]
-    folder = tmp_path_factory.mktemp(request.param)
+def _analyse(scene, folder):
+    """Render ``scene`` into ``folder``, run ``ptv analyze`` on it as a user would (fps and
+    um/px given), and return the truth and summary.json."""
     video = folder / ("video.avi" if scene.bits == 8 else "video.tif")
     truth = write(video, scene)
     out = folder / "out"
     code = main(["-q", "analyze", str(video), "--fps", str(FPS), "--um-per-px", str(UM_PER_PX),
                  "--no-figures", "-o", str(out)])
     assert code == 0
-    summary = json.loads((out / "summary.json").read_text())
+    return truth, json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module", params=sorted(CASES))
+def analysed(request, tmp_path_factory):
+    scene = CASES[request.param]
+    folder = tmp_path_factory.mktemp(request.param)
+    truth, summary = _analyse(scene, folder)
     return request.param, scene, truth, summary
 
 
@@ -78,14 +84,7 @@ ONE_CELL = {
 
 @pytest.mark.parametrize("shape", sorted(ONE_CELL))
 def test_one_cell_and_its_shape(shape, tmp_path):
-    scene = ONE_CELL[shape]
-    video = tmp_path / "video.avi"
-    truth = write(video, scene)
-    out = tmp_path / "out"
-    code = main(["-q", "analyze", str(video), "--fps", str(FPS), "--um-per-px", str(UM_PER_PX),
-                 "--no-figures", "-o", str(out)])
-    assert code == 0
-    s = json.loads((out / "summary.json").read_text())
+    truth, s = _analyse(ONE_CELL[shape], tmp_path)
     assert [c["shape"] for c in s["cells"]] == [truth["shape"]], (s["cells"], s["notes"])
     # v_RBC is exact in the rendering; 1 % covers the cell's edge noise over 22 ms
     assert s["v_rbc_mm_s"] == pytest.approx(truth["v_rbc_mm_s"], rel=0.01)
