@@ -1,9 +1,9 @@
 """Ring-shaped features (defocused beads in bright field, Airy patterns) among a frame's
 candidates."""
 
+import functools
 import math
 
-import cv2
 import numpy as np
 
 from ._candidates import _peaks
@@ -156,43 +156,52 @@ def _ring_fragments(p, diameter, img=None):
     out = np.zeros(n, bool)
     if n == 0 or float(diameter) >= _RING_MIN_DIAMETER:
         return out
-    f = p.f
-    R = int(math.ceil(_FRAGMENT_RADII[1])) + 2
-    yy, xx = np.mgrid[-R:R + 1, -R:R + 1]
-    rr0 = np.hypot(yy, xx)
-    search = (rr0 >= _FRAGMENT_RADII[0]) & (rr0 <= _FRAGMENT_RADII[1])
+    f = np.asarray(p.f, np.float32)
+    h, w = f.shape
+    R, yy, xx, search, disc = _fragment_geometry()
+    cy_all, cx_all = p.cy.astype(np.int64), p.cx.astype(np.int64)
     # first, for all candidates at once, whether any pixel within 6.5 px is a centre of
-    # the other sign strong enough (one erosion of the frame, ~1 ms; the tests below cost
-    # more, and most candidates have no such centre)
-    k = 2 * int(_FRAGMENT_RADII[1]) + 1
-    disc = (np.hypot(*np.mgrid[-(k // 2):k // 2 + 1, -(k // 2):k // 2 + 1]) <= _FRAGMENT_RADII[1]).astype(np.uint8)
-    low = cv2.erode(np.ascontiguousarray(p.sign * f, np.float32), disc, borderType=cv2.BORDER_REPLICATE)
+    # the other sign strong enough: the minimum of ``sign * f`` over the disc about each
+    # candidate, the frame's edge repeated beyond it (what an erosion of the frame with
+    # the disc and a replicated border gives at the candidates, without eroding the
+    # whole frame); the tests below cost more, and most candidates have no such centre
+    dy, dx = disc
+    k = int(_FRAGMENT_RADII[1])
+    we = w + 2 * k  # (flat indices into the frame padded by its edge)
+    low = np.pad(f, k, mode="edge").ravel()[((cy_all + k) * we + cx_all + k)[:, None] + (dy * we + dx)[None, :]]
+    low = low.min(axis=1) if p.sign > 0 else -low.max(axis=1)
     need = np.maximum(_FRAGMENT_CENTRE, _FRAGMENT_CENTRE_SHARE * np.asarray(p.signif, float))
-    screened = np.flatnonzero(low[p.cy.astype(np.int64), p.cx.astype(np.int64)] < -need)
+    screened = np.flatnonzero(low < -need)
     if not len(screened):
         return out
     # the windows about the candidates and about the centres (2R px from a candidate at
     # most) within the frame: the frame padded with zeros (no signal) by 2R; all the
-    # screened candidates at once (a loop over them cost 2-4x the detection's time)
-    fp = np.pad(np.asarray(f, np.float32), 2 * R)
+    # screened candidates at once (a loop over them cost 2-4x the detection's time).
+    # Every test below is row by row (one row per candidate): the rows that failed a
+    # test are left out of the next ones (the same values for the others)
+    fp = np.pad(f, 2 * R).ravel()
+    wp = w + 4 * R  # (flat indices into the padded frame)
+    y0 = cy_all[screened] + 2 * R
+    x0 = cx_all[screened] + 2 * R
+    sy, sx = search  # row-major, as a flat argmin over the window
+    vals = p.sign * fp[(y0 * wp + x0)[:, None] + ((sy - R) * wp + sx - R)[None, :]]
+    kmin = np.argmin(vals, axis=1)
+    keep = vals[np.arange(len(screened)), kmin] < -need[screened]
+    if not keep.any():
+        return out
+    screened, y0, x0, kmin = screened[keep], y0[keep], x0[keep], kmin[keep]
     m = len(screened)
     rows = np.arange(m)
-    y0 = p.cy[screened].astype(np.int64) + 2 * R
-    x0 = p.cx[screened].astype(np.int64) + 2 * R
-    sy, sx = np.nonzero(search)  # row-major, as a flat argmin over the window
-    vals = p.sign * fp[y0[:, None] + (sy - R)[None, :], x0[:, None] + (sx - R)[None, :]]
-    kmin = np.argmin(vals, axis=1)
-    ok = vals[rows, kmin] < -need[screened]
     # the centre to a fraction of a pixel: the 3 x 3 centroid of the other sign
     yc, xc = y0 + (sy[kmin] - R), x0 + (sx[kmin] - R)
     d3 = np.arange(-1, 2)
-    nb = -p.sign * fp[yc[:, None, None] + d3[None, :, None], xc[:, None, None] + d3[None, None, :]].astype(np.float64)
+    nb = -p.sign * fp[(yc * wp + xc)[:, None, None] + (d3 * wp)[None, :, None] + d3[None, None, :]].astype(np.float64)
     wgt = np.maximum(nb, 0.0)
     wsum = np.maximum(wgt.sum(axis=(1, 2)), 1e-300)
     cyf = yc + (wgt * d3[None, :, None]).sum(axis=(1, 2)) / wsum
     cxf = xc + (wgt * d3[None, None, :]).sum(axis=(1, 2)) / wsum
     wy, wx = yy.ravel(), xx.ravel()
-    win = (p.sign * fp[yc[:, None] + wy[None, :], xc[:, None] + wx[None, :]]).astype(np.float64)
+    win = (p.sign * fp[(yc * wp + xc)[:, None] + (wy * wp + wx)[None, :]]).astype(np.float64)
     dx, dy = wx[None, :] - (cxf - xc)[:, None], wy[None, :] - (cyf - yc)[:, None]
     rr = np.hypot(dx, dy)
     # the radial profile (1 px bins up to R) about the centre
@@ -208,9 +217,16 @@ def _ring_fragments(p, diameter, img=None):
     # a ring falls off beyond its radius (spots 10 px apart all round a lobe of the
     # filter between them rise on to the next ones: test_locate_dense)
     beyond = np.where(np.arange(R)[None, :] >= (kr + 2)[:, None], prof, -np.inf).max(axis=1)
-    ok &= (kr + 2 < R) & (beyond < 0.5 * prof[rows, kr])
+    ok = (kr + 2 < R) & (beyond < 0.5 * prof[rows, kr])
     rc = np.hypot(x0 - cxf, y0 - cyf)
     ok &= np.abs(rc - radius) <= 1.5
+    if not ok.any():
+        return out
+    j = np.flatnonzero(ok)
+    screened, y0, x0, yc, xc, cyf, cxf = screened[j], y0[j], x0[j], yc[j], xc[j], cyf[j], cxf[j]
+    win, rr, dx, dy, radius = win[j], rr[j], dx[j], dy[j], radius[j]
+    m = len(j)
+    rows = np.arange(m)
     # the annulus of that radius in sectors
     ann = np.abs(rr - radius[:, None]) <= 1.0
     sector = np.floor((np.arctan2(dy, dx) + math.pi) / (2 * math.pi) * _FRAGMENT_SECTORS).astype(np.int64) % (
@@ -219,7 +235,7 @@ def _ring_fragments(p, diameter, img=None):
     cnt = np.bincount(key, minlength=m * _FRAGMENT_SECTORS).reshape(m, _FRAGMENT_SECTORS)
     means = np.bincount(key, weights=win[ann], minlength=m * _FRAGMENT_SECTORS).reshape(
         m, _FRAGMENT_SECTORS) / np.maximum(cnt, 1)
-    ok &= (cnt > 0).all(axis=1)
+    ok = (cnt > 0).all(axis=1)
     own = np.floor((np.arctan2(y0 - cyf, x0 - cxf) + math.pi) / (2 * math.pi) * _FRAGMENT_SECTORS).astype(
         np.int64) % _FRAGMENT_SECTORS
     far = np.take_along_axis(means, (own[:, None] + np.arange(2, _FRAGMENT_SECTORS - 1)[None, :])
@@ -245,6 +261,20 @@ def _ring_fragments(p, diameter, img=None):
         ok[j] = -p.sign * (c3 - med) > _FRAGMENT_RAW_CENTRE * np.maximum(mad, 1e-12)
     out[screened[ok]] = True
     return out
+
+
+@functools.lru_cache(maxsize=1)
+def _fragment_geometry():
+    """The fixed offsets of :func:`_ring_fragments`: ``R``, the window's ``yy, xx``, the
+    search annulus's and the screening disc's pixel offsets (row-major)."""
+    R = int(math.ceil(_FRAGMENT_RADII[1])) + 2
+    yy, xx = np.mgrid[-R:R + 1, -R:R + 1]
+    rr0 = np.hypot(yy, xx)
+    search = np.nonzero((rr0 >= _FRAGMENT_RADII[0]) & (rr0 <= _FRAGMENT_RADII[1]))
+    k = int(_FRAGMENT_RADII[1])
+    dy, dx = np.mgrid[-k:k + 1, -k:k + 1]
+    inside = np.hypot(dy, dx) <= _FRAGMENT_RADII[1]
+    return R, yy, xx, search, (dy[inside], dx[inside])
 
 
 def _drop_ring_fragments(p, diameter, img=None):
