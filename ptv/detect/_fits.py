@@ -133,10 +133,12 @@ class _Frames:
     """Candidates of one or more frames for :func:`_split_frames`: ``images`` and
     ``fmaps`` (T, M, N) (the frames and their filtered images), ``masks`` (one per frame,
     or None), and per candidate ``cy, cx, signif`` and ``fi`` (its frame; the frames'
-    candidates one after the other, ``seg`` (T + 1,) their boundaries)."""
+    candidates one after the other, ``seg`` (T + 1,) their boundaries), and ``blobs``
+    (None, or per frame a label image or None): no split is tried for a candidate on a
+    blob (label > 0 at its pixel; see :func:`_off_blobs`)."""
 
-    def __init__(self, images, fmaps, masks, cy, cx, signif, seg):
-        self.images, self.fmaps, self.masks = images, fmaps, masks
+    def __init__(self, images, fmaps, masks, cy, cx, signif, seg, blobs=None):
+        self.images, self.fmaps, self.masks, self.blobs = images, fmaps, masks, blobs
         self.cy, self.cx, self.signif = cy, cx, signif
         self.seg = np.asarray(seg, dtype=np.int64)
         self.fi = np.repeat(np.arange(len(self.seg) - 1, dtype=np.int64), np.diff(self.seg))
@@ -281,6 +283,16 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
         scan = check & ~(chi * dof / dw - dof < gate * np.sqrt(2.0 * dof) - margin * (1.0 + dof))
     T, px, py, _ = split_scan(win, wt, params, pairs, fr.cy, fr.cx, dispersion=dw, gate=gate, check=scan, **kw)
     new = check & (T > (threshold if _SPLIT_T is None else _SPLIT_T))
+    # a window on a blob (a cell and its margin, ``fr.blobs``) is not split: its spots
+    # are dropped with the cell afterwards (ptv.analyze_video: 3,286 of the cluster
+    # sample's 3,317 second spots, and nearly all of the refit's time); its frame still
+    # counts as one that found a second spot, for the failed fits' second chance below
+    # (without it: bench_foreign v3-T20's recall 0.953 -> 0.949, train-3 0.974 -> 0.972)
+    off = _off_blobs(fr)
+    on_blob = None
+    if off is not None:
+        on_blob = np.bincount(fi[new & ~off], minlength=n_fr) > 0
+        new &= off
     ncy, ncx = fr.cy[new] + py[new], fr.cx[new] + px[new]
     h, w = fr.images.shape[1:]
     inside = (ncy >= 0) & (ncy < h) & (ncx >= 0) & (ncx < w)
@@ -291,7 +303,16 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
             inside[sel] = fr.masks[t][ncy[sel], ncx[sel]]
     parents = parents[inside]
     if len(parents) == 0:
-        return fr, fits, chi_in, n_new, disp
+        if on_blob is None or not on_blob.any():
+            return fr, fits, chi_in, n_new, disp
+        # no split, but frames that found a second spot on a blob: their failed fits'
+        # second chance alone
+        fits_q = tuple(a.copy() for a in fits)
+        chi_q = chi_in.copy()
+        _second_chance(fr, pairs, fits_q, chi_q, ~ok & on_blob[fi] & off, np.ones(len(fr.cy), bool), sig,
+                       sign=sign, noise_model=noise_model, saturation=saturation, fit_sigma=fit_sigma,
+                       max_iter=max_iter, r=r)
+        return fr, fits_q, chi_q, n_new, disp
     ncy, ncx = ncy[inside], ncx[inside]
     n_old, n_add = len(fr.cy), len(parents)
     # each frame's new candidates after its old ones: ``at`` the merged position of the
@@ -303,7 +324,8 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     n_new = np.bincount(fi[parents], minlength=n_fr)
     seg = np.concatenate([[0], np.cumsum(np.diff(fr.seg) + n_new)])
     q = _Frames(fr.images, fr.fmaps, fr.masks, np.concatenate([fr.cy, ncy])[order],
-                np.concatenate([fr.cx, ncx])[order], np.concatenate([fr.signif, T[parents]])[order], seg)
+                np.concatenate([fr.cx, ncx])[order], np.concatenate([fr.signif, T[parents]])[order], seg,
+                fr.blobs)
     start = np.where(ok[:, None], params[:, :4], np.nan)
     start[parents, 2] *= 0.5  # the parent's light is shared with the new spot
     born = np.c_[np.zeros((n_add, 2)), params[parents, 2:4]]
@@ -377,7 +399,8 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     chi_q = np.full(n_all, np.nan)
     chi_q[at_old] = chi_in
     chi_q[ring1] = np.nan
-    # the failed fits of the frames that gained a spot: a second chance, with the refit's
+    # the failed fits of the frames that gained a spot (or found one on a blob, not
+    # split; the failed fits on blobs are left as they are): a second chance, with the refit's
     # steps and no stall rule, with their neighbours (their light has changed), once the
     # splits are decided (those undone stay out).  As before, only in those frames (the
     # refit of the failed fits in every frame that tried a split cost as much as the
@@ -388,32 +411,57 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     # cluster sample it adds ~960 detections, 2 of them near a tracer (its tracks: 2
     # positions more of 6423)
     revive = np.zeros(n_all, dtype=bool)
-    revive[at_old] = ~ok & (n_new > 0)[fi]
-    if revive.any():
-        real = np.ones(n_all, dtype=bool)
-        real[child[lost]] = False
-        ring1 = revive.copy()
-        if qpairs is not None:
-            ring1[qpairs[ring1[qpairs[:, 0]] & real[qpairs[:, 1]], 1]] = True
-            ring2 = ring1.copy()
-            ring2[qpairs[ring1[qpairs[:, 0]] & real[qpairs[:, 1]], 1]] = True
-        else:
-            ring2 = ring1
-        sub, spairs = _subset_of(ring2, qpairs)
-        start = np.where(ok_q[:, None], params_q[:, :4], np.nan)
-        s_sub = np.where(ok_q, params_q[:, 4], sig)[sub] if fit_sigma else sig
-        win_s, wt_s, params_s, ex_s, ey_s, ok_s = _refine_frames(
-            q, sub, s_sub, sign=sign, noise_model=noise_model, saturation=saturation, fit_sigma=fit_sigma,
-            max_iter=max(max_iter, _SPLIT_ITER), r=r, start=start[sub], pairs=spairs,
-            stall_after=_stall_rule(revive[sub], max_iter))
-        take = ring1[sub]
-        keep = ~revive[sub][take] & ok_q[sub[take]] & ~ok_s[take]  # (as above)
-        take[np.flatnonzero(take)[keep]] = False
-        dst = sub[take]
-        win_q[dst], wt_q[dst], params_q[dst] = win_s[take], wt_s[take], params_s[take]
-        ex_q[dst], ey_q[dst], ok_q[dst] = ex_s[take], ey_s[take], ok_s[take]
-        chi_q[dst] = np.nan
-    return q, (win_q, wt_q, params_q, ex_q, ey_q, ok_q), chi_q, n_new, disp
+    gained = n_new > 0 if on_blob is None else (n_new > 0) | on_blob
+    revive[at_old] = ~ok & gained[fi] & (True if off is None else off)
+    real = np.ones(n_all, dtype=bool)
+    real[child[lost]] = False
+    fits_q = (win_q, wt_q, params_q, ex_q, ey_q, ok_q)
+    _second_chance(q, qpairs, fits_q, chi_q, revive, real, sig, sign=sign, noise_model=noise_model,
+                   saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter, r=r)
+    return q, fits_q, chi_q, n_new, disp
+
+
+def _second_chance(q, qpairs, fits_q, chi_q, revive, real, sig, *, sign, noise_model, saturation, fit_sigma,
+                   max_iter, r):
+    """The refit of the failed fits ``revive`` of ``q`` with their neighbours among the
+    ``real`` candidates (not the undone splits' spots), in place in ``fits_q`` (``win, wt,
+    params, ep_x, ep_y, ok``) and ``chi_q`` (NaN where refitted)."""
+    if not revive.any():
+        return
+    win_q, wt_q, params_q, ex_q, ey_q, ok_q = fits_q
+    ring1 = revive.copy()
+    if qpairs is not None:
+        ring1[qpairs[ring1[qpairs[:, 0]] & real[qpairs[:, 1]], 1]] = True
+        ring2 = ring1.copy()
+        ring2[qpairs[ring1[qpairs[:, 0]] & real[qpairs[:, 1]], 1]] = True
+    else:
+        ring2 = ring1
+    sub, spairs = _subset_of(ring2, qpairs)
+    start = np.where(ok_q[:, None], params_q[:, :4], np.nan)
+    s_sub = np.where(ok_q, params_q[:, 4], sig)[sub] if fit_sigma else sig
+    win_s, wt_s, params_s, ex_s, ey_s, ok_s = _refine_frames(
+        q, sub, s_sub, sign=sign, noise_model=noise_model, saturation=saturation, fit_sigma=fit_sigma,
+        max_iter=max(max_iter, _SPLIT_ITER), r=r, start=start[sub], pairs=spairs,
+        stall_after=_stall_rule(revive[sub], max_iter))
+    take = ring1[sub]
+    keep = ~revive[sub][take] & ok_q[sub[take]] & ~ok_s[take]  # (a neighbour whose refit stalled: as it was)
+    take[np.flatnonzero(take)[keep]] = False
+    dst = sub[take]
+    win_q[dst], wt_q[dst], params_q[dst] = win_s[take], wt_s[take], params_s[take]
+    ex_q[dst], ey_q[dst], ok_q[dst] = ex_s[take], ey_s[take], ok_s[take]
+    chi_q[dst] = np.nan
+
+
+def _off_blobs(fr):
+    """True for the candidates of ``fr`` off its frames' blobs (None without ``blobs``)."""
+    if fr.blobs is None:
+        return None
+    off = np.ones(len(fr.cy), dtype=bool)
+    for t, lab in enumerate(fr.blobs):
+        if lab is not None:
+            a, b = fr.seg[t], fr.seg[t + 1]
+            off[a:b] = lab[fr.cy[a:b], fr.cx[a:b]] <= 0
+    return off
 
 
 def _stall_rule(long, max_iter):

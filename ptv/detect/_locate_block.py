@@ -19,7 +19,7 @@ _BLOCK_SAMPLES = 4  # frames of a block whose noise estimates locate_block pools
 _BATCH_BYTES = 32 * 2**20  # significance maps locate_block holds at once
 
 
-def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts, excludes=None):
+def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts, excludes=None, near=None):
     """:func:`_locate_arrays` on the frames ``ks`` of ``block`` with a given ``sigma``.
 
     The same numbers as frame by frame, with the windows, the fits and the shape
@@ -105,7 +105,8 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         # as _locate_arrays: one round of splitting per frame (_split_allowed), the
         # frames of one polarity and noise model in one call; the frames that gained
         # spots have their new candidates after their old ones
-        fr, fits = _Frames(images, F, fmasks, cy, cx, signif, seg), (win, wt, params, ep_x, ep_y, ok)
+        blobs = None if near is None else [near[k] for k in ks]  # (no split tried on a blob)
+        fr, fits = _Frames(images, F, fmasks, cy, cx, signif, seg, blobs), (win, wt, params, ep_x, ep_y, ok)
         given = pairs if len(groups) == 1 and len(next(iter(groups.values()))) == n_fr else False
         for (sign, nm3), ts in groups.items():
             allowed = np.zeros(n_fr, bool)
@@ -187,7 +188,9 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     sigma : float, optional
     near : (T, M, N) int ndarray, optional
         A label image per frame (e.g. from ``ptv.detect.cells.detect_cells_block``):
-        adds the column ``near_label``, its value at each spot's nearest pixel.
+        adds the column ``near_label``, its value at each spot's nearest pixel; and no
+        window whose candidate lies on a blob (label > 0) is split into two spots (the
+        pipeline drops the detections on cells: their splits cost most of the fits).
     exclude : (T, M, N) bool ndarray, or a sequence of T (M, N) masks (or None), optional
         Pixels left out of the local mean the detection filter subtracts (the box
         mean over the rest of the box; ``ptv.analyze_video`` gives the cells and the
@@ -255,7 +258,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     for a in range(k, n_frames, step):
         cols, n_per = _locate_batch(block, range(a, min(a + step, n_frames)), diameter, polarity=polarity,
                                     masks=masks, sigma=sigma, noise_model=noise_model, opts=opts,
-                                    excludes=excludes)
+                                    excludes=excludes, near=near)
         out.append(cols)
         counts.extend(int(c) for c in n_per)
     merged = {c: np.concatenate([o[c] for o in out]) if out else np.zeros(0) for c in COLUMNS}
