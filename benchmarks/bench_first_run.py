@@ -175,6 +175,46 @@ _mle's.  ptv/detect/_refine.py split into _refine (windows, starts, pairs; re-ex
 _mle (MLE fit, split scan) and _centroid; tests/test_report_compile.py still fails when
 a moved kernel (_centroid:_moments_kernel) is left out of the table (checked).
 
+24 December, 05:30-06:40 UTC ("perf" helper, against main 95758b5 = "old"; load 7-9 from
+the other helpers, so wall clock and the stages' timings are ~3x a quiet machine's;
+``--variants warm --versus <95758b5> --repeats 2``, taking turns):
+
+    variant         wall s   CPU s  compile  detect   link analysis  view   total  load
+    warm              23.8    11.8      0.0     3.6    0.3      1.7   0.3     8.5   7.7
+    old warm          25.8    10.1      0.0     6.0    0.3      1.8   0.3    10.7   8.8
+    old warm          31.8    12.3      0.0     6.8    0.4      2.2   0.4    13.1   8.6
+    warm              29.1    11.0      0.0     4.3    0.4      2.2   0.4     9.8   8.3
+
+Job time 0.75-0.79x the old one's (detect 0.60-0.63x; the process's CPU, with its
+imports and figures, is noise at this load).  In one process (``analyze_video(cluster.avi,
+processes=1)`` warm, three calls per side, the sides taking turns twice): CPU 2.71-3.49 s
+against 3.67-4.81 s (~0.72x); n_tracks 77, d_RBC 9.917 um, period 0.04618 s, 8,803 track
+positions both.  What went:
+- the split's second spots on cells: of the 3,317 the split kept on the sample, 3,286 lay
+  on an accepted cell (near_label > 0) and were dropped with it (counted stage by stage:
+  none by the 0.5 sigma rule, the channel mask or the stale filter); the split's joint
+  refit of them and their neighbours was nearly all of the split's cost.  Now no window
+  whose candidate lies on a blob (``locate_block(near=)``'s label > 0) is split, and its
+  frame still counts as one that found a second spot for the failed fits' second chance
+  (without that: bench_foreign v3-T20 recall 0.953 -> 0.949, train-3 0.974 -> 0.972).
+  Second spots tried on the sample 7,233 -> 30 (the 30 kept off the cells both ways).
+  bench_foreign recall / link precision, old -> new: base 0.982 / 0.991 -> 0.983 / 0.991,
+  fluorescence 0.964 / 0.953 -> 0.966 / 0.955, d6-T25 0.933 / 0.984 -> 0.932 / 0.984,
+  v3-T20 0.953 / 0.986 -> 0.953 / 0.986, dust-10 0.979 / 0.984 -> 0.979 / 0.983, train-3
+  0.974 / 0.974 -> 0.973 / 0.974 (walls, polarity, cells, d_RBC the same; orbits 11 -> 12,
+  12 -> 11, 11 -> 12, 16, 14 -> 12, 8; periods within 0.1 %);
+- the ring-fragment filter (``_rings._ring_fragments``): its screen a gather over the disc
+  at the candidates instead of an erosion of the whole frame, flat indices, and the rows
+  that fail a test left out of the next ones: 0.55-0.69x its CPU on the sample's 260
+  frames, the same flags (0 of 22,175 candidates there; 1,142 of 1,850 on the rings frames
+  of tests/test_rings_fragments.py, either polarity, diameters 5 and 7).
+The warm goal: the lead's quiet 4.0-4.3 s scaled by ~0.72-0.79 gives ~2.9-3.4 s: the 3 s
+goal likely only just met and the 2.7 s margin NOT met (not measurable here).  What is
+left (cProfile at load 8, shares of the job): the cells' segmentation ~22 %, the orbit
+fits ~15 % (six Levenberg-Marquardt starts per orbit), the candidates' filter ~8 %, the
+ring filter ~5-8 %, the MLE fits ~5 %, the gap calibration ~8 %.  First run: not
+touched (no kernel added or changed).
+
 For the lead, on a quiet machine, one command (old = main before the merge):
 ``git -C /work/main archive <old> | tar -x -C /tmp/old && python
 benchmarks/bench_first_run.py --variants up-front,warm --versus /tmp/old --repeats 2``.
