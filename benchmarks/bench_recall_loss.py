@@ -231,6 +231,8 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--set", action="append", default=[], metavar="MODULE.NAME=VALUE",
                     help="set a module constant of ptv.detect first (e.g. _fits._SPLIT_T=5), for experiments")
+    ap.add_argument("--opt", action="append", default=[], metavar="NAME=VALUE",
+                    help="an option of locate_tracers for ptv.analyze_video (locate_options, e.g. threshold=5), for experiments")
     args = ap.parse_args(argv)
     import importlib
 
@@ -242,6 +244,14 @@ def main(argv=None):
             ap.error(f"ptv.detect.{mod} has no {attr}")
         setattr(module, attr, eval(value, {}))  # a number, None, True or False
         print(f"set ptv.detect.{mod}.{attr} = {getattr(module, attr)!r}")
+    extra = {}
+    for item in args.opt:
+        key, value = item.split("=", 1)
+        extra[key] = eval(value, {})  # a number, None, True, False or a string
+        print(f"locate option {key} = {extra[key]!r}")
+    global THRESHOLD
+    if isinstance(extra.get("threshold"), (int, float)):
+        THRESHOLD = float(extra["threshold"])  # the "below" class against the threshold used
     names = args.cases.split(",")
     unknown = sorted(set(names) - set(CASES))
     if unknown:
@@ -267,7 +277,7 @@ def main(argv=None):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                result = ptv.analyze_video(video, processes=1)
+                result = ptv.analyze_video(video, processes=1, locate_options=extra or None)
         finally:
             rec.uninstall()
         n_want, n_hit, counts, nn_miss, nn_hit, sig_below, crowd = classify(rec, result.tracks)

@@ -102,7 +102,7 @@ def _pixel_noise(img, mask):
         # the same pixels as below, gathered by the mask's cached indices
         plan = _plan(mask)
         if plan.n_pairs == 0:
-            return 0.0, 0.0
+            return 0.0, 0.0, 0.0
         flat = img.reshape(-1)
         a = np.abs(flat[plan.pair_hi].astype(np.float32) - flat[plan.pair_lo])
         level_px = flat[plan.level]
@@ -119,14 +119,15 @@ def _pixel_noise(img, mask):
         d = d.ravel()
         level_px = img[::step, ::step].ravel()
     if d.size == 0:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0
     a = np.abs(d[:: max(1, d.size // 8192)])  # ~8000 pairs: 1.6 % precision
     level_px = level_px[:: max(1, level_px.size // 4096)]
     return _noise_from(a, level_px)
 
 
 def _noise_from(a, level_px):
-    """Variance from the subsampled |differences| ``a``, median level of ``level_px``."""
+    """Variance from the subsampled |differences| ``a``, median level of ``level_px``,
+    and the fraction of the differences that are exactly 0."""
     k = int(0.75 * (a.size - 1))
     cut = np.partition(a, k)[k]
     kept = a[a <= cut]
@@ -136,7 +137,7 @@ def _noise_from(a, level_px):
     level = float(_median_of(level_px if level_px.dtype.kind == "f" else level_px.astype(np.float64)))
     if level < 2.0:  # dim counts: the median of 0s and 1s says little; the mean is fine
         level = float(np.mean(level_px))
-    return var, level
+    return var, level, float(np.count_nonzero(a == 0)) / max(a.size, 1)
 
 
 def _trimmed_factor(frac):
@@ -147,16 +148,52 @@ def _trimmed_factor(frac):
     return 1.0 - 2.0 * c * math.exp(-0.5 * c * c) / math.sqrt(2 * math.pi) / frac
 
 
-def _noise_model(img, mask, noise, gain, offset, read_noise):
+def _noise_model(img, mask, noise, gain, offset, read_noise, diameter=5.0):
     """(gain, offset, read_var, name) of ``var = gain * (mu - offset) + read_var``."""
-    return _noise_model_of([img], [mask], noise, gain, offset, read_noise)
+    return _noise_model_of([img], [mask], noise, gain, offset, read_noise, diameter)
 
 
-def _noise_model_of(imgs, masks, noise, gain, offset, read_noise):
+# Two neighbours of a camera's integer frame with a noise of sd s ADU are equal with
+# probability under 0.52 for s >= 0.5 (and 0.28 at s = 1); a frame with more equal
+# neighbours than this repeats its pixels: a codec has smoothed the camera's noise away
+# (H.264 at crf 20 on tests/_foreign.py's base look: 82 % of the differences 0, the
+# trimmed estimate 0-0.15 ADU^2 against the camera's 13, which made every fit's
+# chi-square 30-1e7 times its dof, so no split, and its ep 3-1e6 times too small), or
+# the frame is noise-free (a render), or the camera is quieter than 0.5 ADU
+_CODEC_ZEROS = 0.5
+# ... and then, if the matched filter's output fluctuates as white noise of more than
+# _CODEC_RATIO times the neighbours' variance and more than _CODEC_MIN_VAR ADU^2 (12 x
+# the rounding's), that is the noise the fits are given: the codec's errors are at the
+# spots' scale, not the pixel's (4-11 ADU^2 there on that look).  A raw camera's filter
+# sees its white noise (ratio 1) and the structure in view (2.25 in the pipeline's
+# channel on the base look, 3.7 on its whole frame with walls and cells); a noise-free
+# render stays at its floor
+_CODEC_RATIO = 4.0
+_CODEC_MIN_VAR = 1.0
+
+
+def _smoothed_noise_var(imgs, masks, diameter):
+    """The variance of white pixel noise that would give the fluctuation of the frames'
+    matched filter (``_candidates._prepare``'s robust standard deviation, squared; the
+    median over the frames), in ADU^2."""
+    from ._candidates import _filtered_frame, _inv_noise_gain, _noise_sample
+
+    out = []
+    for img, m in zip(imgs, masks):
+        f, _, _, sigma_k, box = _filtered_frame(img, diameter, None, (0.0, 0.0, 1.0, "gaussian"))
+        sd = _robust_std_of(_noise_sample(f, _inv_noise_gain(img.shape, sigma_k, box), m))
+        out.append(sd * sd)
+    return float(_median_of(np.array(out, float)))
+
+
+def _noise_model_of(imgs, masks, noise, gain, offset, read_noise, diameter=5.0):
     """:func:`_noise_model` from one or several frames of one camera.
 
     With several frames (a block of a video) the variance and level are the medians
-    of the frames' estimates, and the frames are photon counts if all are.
+    of the frames' estimates, and the frames are photon counts if all are.  Integer
+    frames whose neighbours repeat each other (``_CODEC_ZEROS``: a compressed video)
+    get the variance their matched filter (``diameter``) sees instead, when that is
+    well above the neighbours' (``_CODEC_RATIO``, ``_CODEC_MIN_VAR``).
     """
     if noise == "poisson":
         return (1.0 if gain is None else float(gain), 0.0 if offset is None else float(offset),
@@ -166,6 +203,11 @@ def _noise_model_of(imgs, masks, noise, gain, offset, read_noise):
     est = [_pixel_noise(img, m) for img, m in zip(imgs, masks)]
     var = float(_median_of(np.array([e[0] for e in est], float)))  # np.median's values
     level = float(_median_of(np.array([e[1] for e in est], float)))
+    zeros = float(_median_of(np.array([e[2] for e in est], float)))
+    if zeros > _CODEC_ZEROS and all(np.issubdtype(img.dtype, np.integer) for img in imgs):
+        smooth = _smoothed_noise_var(imgs, masks, diameter)
+        if smooth > max(_CODEC_MIN_VAR, _CODEC_RATIO * var):
+            return 0.0, 0.0, smooth, "gaussian"
     if noise == "gaussian":
         return 0.0, 0.0, max(var, 1e-12), "gaussian"
     # auto: counts if the image is integer-valued photon counts (variance = mean)

@@ -51,7 +51,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         if saturation == "auto":
             saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
         nm = noise_model if noise_model is not None else _noise_model(
-            img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"])
+            img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"], diameter)
         preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t],
                               plan=plan, static=_static_of(opts.get("background")),
                               exclude=None if excludes is None else excludes[k]))
@@ -230,7 +230,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         sample = [_check(block[k], diameter, polarity, masks[k], opts["refine"], opts["noise"]) for k in picks]
         imgs, sample_masks = [im for im, _ in sample], [m for _, m in sample]
         noise_model = _noise_model_of(imgs, sample_masks, opts["noise"], opts["gain"], opts["offset"],
-                                      opts["read_noise"])
+                                      opts["read_noise"], diameter)
     excludes = None
     if exclude is not None:
         excludes = [None if e is None else np.asarray(e, dtype=bool) for e in exclude]

@@ -49,7 +49,7 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
     if saturation == "auto":
         saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
     if noise_model is None:
-        noise_model = _noise_model(img, mask, noise, gain, offset, read_noise)
+        noise_model = _noise_model(img, mask, noise, gain, offset, read_noise, diameter)
     p = _prepare(img, diameter, polarity, mask, float(threshold), sigma, separation, noise_model,
                  static=_static_of(background), exclude=exclude)
     sigma_guess = float(sigma) if sigma is not None else float(diameter) / 5.0
