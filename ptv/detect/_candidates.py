@@ -133,6 +133,70 @@ def _inv_noise_gain(shape, sigma_k, box):
 
 _NO_MASK = np.ones((0, 0), dtype=bool)
 
+# The false detections per frame a threshold from the noise model (:func:`false_alarm_threshold`)
+# allows in pure noise: about one frame in ten with one, the rest with none
+FALSE_ALARMS_PER_FRAME = 0.1
+
+
+def _threshold_of(threshold, noise_model, mask, shape, diameter, sigma):
+    """The detection threshold of a frame: ``threshold`` itself, or for "auto" the
+    false-alarm threshold (:func:`false_alarm_threshold`) over the mask's pixels under
+    the Poisson model (the noise known, not estimated), 6 under the Gaussian one (the
+    noise read from the frame's spread, which its structure widens: a margin), or under
+    every model with ``_AUTO_EVERY_MODEL``."""
+    if not isinstance(threshold, str):
+        return float(threshold)
+    if threshold != "auto":
+        raise InputError(f"threshold must be a number or 'auto', not {threshold!r}.")
+    if noise_model[3] != "poisson" and not _AUTO_EVERY_MODEL:
+        return 6.0
+    n = int(np.count_nonzero(mask)) if mask is not None else int(shape[0]) * int(shape[1])
+    sigma_k = float(sigma) if sigma is not None else float(diameter) / 5.0
+    return false_alarm_threshold(n, sigma_k, 2 * int(round(diameter)) + 1)
+
+
+_AUTO_EVERY_MODEL = False  # (experiments: threshold "auto" under the Gaussian model too)
+
+
+@functools.lru_cache(maxsize=16)
+def _roughness(sigma_k, box):
+    """``var(df/dx) / var(f)`` of the filter ``G(sigma_k) - box`` on white noise (one axis;
+    ``1 / (2 sigma_k^2)`` for the Gaussian alone), from the kernel sampled as OpenCV
+    applies it: the second spectral moment of the significance map as a random field."""
+    n = 4 * box + 1
+    eye = np.zeros((n, n), np.float64)
+    eye[n // 2, n // 2] = 1.0
+    k = _gauss_ksize(sigma_k)
+    h = cv2.GaussianBlur(eye, (k, k), sigma_k) - cv2.blur(eye, (box, box))
+    return float((np.diff(h, axis=1) ** 2).sum() / (h * h).sum())
+
+
+def false_alarm_threshold(n_pixels, sigma_k, box, rate=None):
+    """The significance above which pure noise gives ``rate`` local extrema of one sign
+    per frame of ``n_pixels`` pixels (``FALSE_ALARMS_PER_FRAME``).
+
+    The significance map is a smooth Gaussian random field of unit variance, and above a
+    high level ``t`` its extrema are counted by the Euler characteristic, ``n lambda
+    (2 pi)^(-3/2) t exp(-t^2 / 2)`` for ``n`` pixels and the field's second spectral
+    moment ``lambda`` (:func:`_roughness`) (Adler; Worsley et al. 1996): the expected
+    number, an upper bound on the lattice (white noise through the filter of diameter
+    5, 32k px: 0.073 extrema above 4.5 per frame and 0.010 above 5, against 0.19 and
+    0.020 by the formula).  Solved for ``t`` between 3 and 6.
+    """
+    rate = FALSE_ALARMS_PER_FRAME if rate is None else float(rate)
+    scale = max(float(n_pixels), 1.0) * _roughness(float(sigma_k), int(box)) / (2.0 * math.pi) ** 1.5
+
+    def excess(t):
+        return scale * t * math.exp(-0.5 * t * t) - rate
+
+    if excess(6.0) >= 0.0:
+        return 6.0
+    if excess(3.0) <= 0.0:
+        return 3.0
+    from scipy.optimize import brentq
+
+    return float(brentq(excess, 3.0, 6.0, xtol=1e-3))
+
 
 @numba.njit(cache=True, nogil=True)
 def _excess(z, mask, level):

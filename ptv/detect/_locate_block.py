@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from ..errors import InputError
-from ._candidates import _BRUTE_FORCE, _check, _check_sigma, _drop_close, _prepare
+from ._candidates import _BRUTE_FORCE, _check, _check_sigma, _drop_close, _prepare, _threshold_of
 from ._fits import _Frames, _segment_pairs, _split_allowed, _split_frames
 from ._frame_noise import _noise_model, _noise_model_of, _plan
 from ._locate_frame import COLUMNS, _empty_arrays, _locate_arrays, _spot_columns, _to_frame
@@ -31,7 +31,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     Returns the merged column arrays and the number of rows per frame.
     """
     refine, fit_sigma, noise = opts["refine"], opts["fit_sigma"], opts["noise"]
-    threshold, max_iter = float(opts["threshold"]), opts["max_iter"]
+    threshold, max_iter = opts["threshold"], opts["max_iter"]
     if fit_sigma and refine != "mle":
         raise InputError("fit_sigma needs refine='mle'.")
     _check_sigma(sigma)
@@ -52,7 +52,10 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
             saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
         nm = noise_model if noise_model is not None else _noise_model(
             img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"], diameter)
-        preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t],
+        t_frame = _threshold_of(threshold, nm, mask, img.shape, diameter, sigma)
+        if t == 0:
+            threshold_split = t_frame  # (the split's, when it follows the detection's)
+        preps.append(_prepare(img, diameter, polarity, mask, t_frame, sigma, opts["separation"], nm, out=F[t],
                               plan=plan, static=_static_of(opts.get("background")),
                               exclude=None if excludes is None else excludes[k]))
         _drop_ring_fragments(preps[-1], diameter, img)
@@ -112,7 +115,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
             allowed[[t for t in ts if _split_allowed(models[t], sign)]] = True
             if allowed.any() and fits[5][allowed[fr.fi]].any():
                 fr, fits, chi, _, _ = _split_frames(
-                    fr, fits, chi, sig, sign=sign, allowed=allowed, r=r, threshold=threshold,
+                    fr, fits, chi, sig, sign=sign, allowed=allowed, r=r, threshold=threshold_split,
                     noise_model=nm3, saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter,
                     pairs=given)
             given = False

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError
-from ._candidates import _check, _check_sigma, _drop_close, _prepare, _Prepared
+from ._candidates import _check, _check_sigma, _drop_close, _prepare, _Prepared, _threshold_of
 from ._fits import _estimate_sigma, _pairs, _refine_all, _split, _split_allowed
 from ._frame_noise import _median_of, _noise_model
 from ._refine import shape_moments
@@ -50,7 +50,8 @@ def _locate_arrays(image, diameter, *, polarity, mask, threshold, refine, sigma,
         saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
     if noise_model is None:
         noise_model = _noise_model(img, mask, noise, gain, offset, read_noise, diameter)
-    p = _prepare(img, diameter, polarity, mask, float(threshold), sigma, separation, noise_model,
+    threshold = _threshold_of(threshold, noise_model, mask, img.shape, diameter, sigma)
+    p = _prepare(img, diameter, polarity, mask, threshold, sigma, separation, noise_model,
                  static=_static_of(background), exclude=exclude)
     sigma_guess = float(sigma) if sigma is not None else float(diameter) / 5.0
     r = max(2, int(math.ceil(3.0 * sigma_guess)))
