@@ -17,6 +17,9 @@ from ._static import _static_of
 
 _BLOCK_SAMPLES = 4  # frames of a block whose noise estimates locate_block pools
 _BATCH_BYTES = 32 * 2**20  # significance maps locate_block holds at once
+# locate_block's threshold unless given: 6, or "auto" (ptv.detect._candidates._threshold_of:
+# the false-alarm threshold under the Poisson model, 6 under the Gaussian one)
+DEFAULT_THRESHOLD = 6.0
 
 
 def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts, excludes=None):
@@ -214,7 +217,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     polarity : str
     sigma : float or None
     """
-    opts = dict(threshold=6.0, refine="mle", fit_sigma=False, noise="auto", gain=None, offset=None,
+    opts = dict(threshold=DEFAULT_THRESHOLD, refine="mle", fit_sigma=False, noise="auto", gain=None, offset=None,
                 read_noise=None, saturation="auto", separation=None, max_iter=20, split=True, background=None)
     unknown = set(options) - set(opts)
     if unknown:
