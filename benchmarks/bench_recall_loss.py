@@ -1,6 +1,8 @@
 """Where the in-focus tracers that ``ptv.analyze_video`` misses are lost, on bench_foreign's looks.
 
-Run:  python benchmarks/bench_recall_loss.py [--cases a,b,...] [--frames N]
+Run:  python benchmarks/bench_recall_loss.py [--cases a,b,...] [--frames N] [--set MODULE.NAME=VALUE]
+      [--opt NAME=VALUE]  (``--opt threshold='"auto"'``: an option of locate_tracers for the
+      pipeline, ``locate_options``; the "below" class then counts against a numeric threshold given)
 
 Each case of ``benchmarks/bench_foreign.py`` (``tests/_foreign.py``'s renderer, the
 truth known) is analysed as there (``ptv.analyze_video(video, processes=1)``) with the

@@ -18,7 +18,16 @@ from ._static import _static_of
 _BLOCK_SAMPLES = 4  # frames of a block whose noise estimates locate_block pools
 _BATCH_BYTES = 32 * 2**20  # significance maps locate_block holds at once
 # locate_block's threshold unless given: 6, or "auto" (ptv.detect._candidates._threshold_of:
-# the false-alarm threshold under the Poisson model, 6 under the Gaussian one)
+# the false-alarm threshold under the Poisson model, 4.6 on a 26k-px channel; 6 under the
+# Gaussian one).  Not the default: 6 is ~1e3 times stricter than noise needs (0.1 false
+# extrema per frame at 4.6), but what a lower threshold admits in the pipeline is the
+# defocused tracers (|z| 1-5 um), fitted 1-2 px off.  bench_recall_loss (270 frames),
+# in-focus recall / link precision, 6 -> "auto": few-photons (Poisson, its in-focus
+# tracers at significance ~5.5) 0.888 / 0.973 -> 0.934 / 0.973, but 16bit (Poisson by
+# its photon-transfer fit, bright tracers) 0.980 / 0.988 -> 0.980 / 0.973; the Gaussian
+# looks unchanged.  A fixed 5 for every model: base 0.979 / 0.993 -> 0.981 / 0.986,
+# h264-crf20 0.784 / 0.906 -> 0.774 / 0.876.  What would separate them is the in-focus
+# spots' own significance (low only in few-photons), not the noise
 DEFAULT_THRESHOLD = 6.0
 
 
