@@ -184,6 +184,32 @@ precision few-photons 0.974, h264-crf20 0.907 (compressed: 0.95), fluorescence 0
 case: the pair entering the view; leave meets every goal).  Met now that missed the day before:
 faint-tracers, v3-T20, tilt-3+bright16, dust-10 (d6-T25's link precision, 0.984); 100x-0.15um's
 link precision fell under 0.98.
+
+The "recall" helper (24 December 2026, h/recall; the six miss cases, the code of main
+95758b5 with the noise-model fix off (a wrapper setting ``ptv.detect._frame_noise.
+_CODEC_ZEROS = 1.1``) then on, run one after the other, load 8-9 then 2-4, 540 frames).
+Where the misses go (``bench_recall_loss.py``, 270 frames): few-photons 4.9 % of its
+wanted tracers under the threshold of 6 (significance ~5.5) and 6 % crowded pairs;
+H.264 4.8 % "neigh", 2.6 % "fit", 3.6 % "off", all crowded, then the cells' row mask
+(6.7 %) and stale copies (2.5 %).  The H.264 frames' pixel noise was estimated as 0
+(82 % of the neighbour differences are 0 after the codec: the model's floor of 1e-12
+ADU^2, every window's chi-square 30-1e7 times its dof, so never split, and ep 1e3-1e6
+times too small); such frames now get the variance their matched filter sees
+(``_frame_noise._CODEC_ZEROS``, 5-10 ADU^2 here), and the split runs on them.  Recall
+/ link recall / link precision, off -> on: h264-crf20 0.797 / 0.983 / 0.907 -> 0.846 /
+0.977 / 0.894 (its locate_block 3.2 -> 6.4 ms/frame CPU on its frames: the split);
+base, few-photons, fluorescence-dim, 40x-0.35um and d6-T25 identical (0.982 / 0.991,
+0.896 / 0.974, 0.931 / 0.982, 0.947 / 0.982, 0.933 / 0.984; raw frames do not take the
+new branch); walls, polarity, cells, d_RBC and period unchanged in all six.
+bench_robustness, same two runs: h264-crf18 recall 0.835 -> 0.873 (link precision
+0.993 -> 0.992), h264-crf23 0.761 -> 0.798 (0.842 -> 0.831), baseline 0.972 / 0.998
+both.  The faint spots: ``threshold="auto"`` (the false-alarm threshold of the
+significance map, ``_candidates.false_alarm_threshold``, 4.6 on these channels, under
+the Poisson model) gives few-photons 0.888 -> 0.934 at 270 frames (link precision 0.973
+both) but costs 16bit's link precision 0.988 -> 0.973 (defocused tracers admitted and
+fitted off): opt-in, not the default (``_locate_block.DEFAULT_THRESHOLD``).  Misses
+left: crowded pairs under 2-2.5 px (every case: the split's), fluorescence-dim's
+bright spots under the Gaussian model (no split), H.264's cell mask and stale copies.
 """
 
 import argparse
