@@ -79,7 +79,11 @@ def locate_tracers(image, diameter, *, polarity="auto", mask=None, threshold=6.0
         dark and auto) and none in 52 Mpx of Gaussian noise (float frames);
         at 5, about 0.3 (bright) and 0.6-1.5 (dark) per Mpx; at 5.5, 0.03 and 0.1-0.4.
         The rate falls as ``t exp(-t^2 / 2)`` (Gaussian random field); each spot
-        needs a matched-filter SNR of ~8 to be found reliably at 6.
+        needs a matched-filter SNR of ~8 to be found reliably at 6. ``"auto"``: under
+        the Poisson model the level at which pure noise gives 0.1 false detections per
+        frame over the mask (the Euler count of that field, 4.2-4.7 for 4k-32k px at
+        diameter 5; ``ptv.detect._candidates.false_alarm_threshold``), 6 under the
+        Gaussian model; it finds fainter spots, and more defocused ones.
     refine : {"mle", "fast"}
         Accurate maximum likelihood, or fast weighted centroid.
     sigma : float, optional
