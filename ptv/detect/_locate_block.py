@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from ..errors import InputError
-from ._candidates import _BRUTE_FORCE, _check, _check_sigma, _drop_close, _prepare
+from ._candidates import _BRUTE_FORCE, _check, _check_sigma, _drop_close, _prepare, _threshold_of
 from ._fits import _Frames, _segment_pairs, _split_allowed, _split_frames
 from ._frame_noise import _noise_model, _noise_model_of, _plan
 from ._locate_frame import COLUMNS, _empty_arrays, _locate_arrays, _spot_columns, _to_frame
@@ -17,6 +17,18 @@ from ._static import _static_of
 
 _BLOCK_SAMPLES = 4  # frames of a block whose noise estimates locate_block pools
 _BATCH_BYTES = 32 * 2**20  # significance maps locate_block holds at once
+# locate_block's threshold unless given: 6, or "auto" (ptv.detect._candidates._threshold_of:
+# the false-alarm threshold under the Poisson model, 4.6 on a 26k-px channel; 6 under the
+# Gaussian one).  Not the default: 6 is ~1e3 times stricter than noise needs (0.1 false
+# extrema per frame at 4.6), but what a lower threshold admits in the pipeline is the
+# defocused tracers (|z| 1-5 um), fitted 1-2 px off.  bench_recall_loss (270 frames),
+# in-focus recall / link precision, 6 -> "auto": few-photons (Poisson, its in-focus
+# tracers at significance ~5.5) 0.888 / 0.973 -> 0.934 / 0.973, but 16bit (Poisson by
+# its photon-transfer fit, bright tracers) 0.980 / 0.988 -> 0.980 / 0.973; the Gaussian
+# looks unchanged.  A fixed 5 for every model: base 0.979 / 0.993 -> 0.981 / 0.986,
+# h264-crf20 0.784 / 0.906 -> 0.774 / 0.876.  What would separate them is the in-focus
+# spots' own significance (low only in few-photons), not the noise
+DEFAULT_THRESHOLD = 6.0
 
 
 def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts, excludes=None, near=None):
@@ -31,7 +43,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     Returns the merged column arrays and the number of rows per frame.
     """
     refine, fit_sigma, noise = opts["refine"], opts["fit_sigma"], opts["noise"]
-    threshold, max_iter = float(opts["threshold"]), opts["max_iter"]
+    threshold, max_iter = opts["threshold"], opts["max_iter"]
     if fit_sigma and refine != "mle":
         raise InputError("fit_sigma needs refine='mle'.")
     _check_sigma(sigma)
@@ -51,8 +63,11 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         if saturation == "auto":
             saturation = float(np.iinfo(img.dtype).max) if np.issubdtype(img.dtype, np.integer) else None
         nm = noise_model if noise_model is not None else _noise_model(
-            img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"])
-        preps.append(_prepare(img, diameter, polarity, mask, threshold, sigma, opts["separation"], nm, out=F[t],
+            img, mask, noise, opts["gain"], opts["offset"], opts["read_noise"], diameter)
+        t_frame = _threshold_of(threshold, nm, mask, img.shape, diameter, sigma)
+        if t == 0:
+            threshold_split = t_frame  # (the split's, when it follows the detection's)
+        preps.append(_prepare(img, diameter, polarity, mask, t_frame, sigma, opts["separation"], nm, out=F[t],
                               plan=plan, static=_static_of(opts.get("background")),
                               exclude=None if excludes is None else excludes[k]))
         _drop_ring_fragments(preps[-1], diameter, img)
@@ -113,7 +128,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
             allowed[[t for t in ts if _split_allowed(models[t], sign)]] = True
             if allowed.any() and fits[5][allowed[fr.fi]].any():
                 fr, fits, chi, _, _ = _split_frames(
-                    fr, fits, chi, sig, sign=sign, allowed=allowed, r=r, threshold=threshold,
+                    fr, fits, chi, sig, sign=sign, allowed=allowed, r=r, threshold=threshold_split,
                     noise_model=nm3, saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter,
                     pairs=given)
             given = False
@@ -214,7 +229,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     polarity : str
     sigma : float or None
     """
-    opts = dict(threshold=6.0, refine="mle", fit_sigma=False, noise="auto", gain=None, offset=None,
+    opts = dict(threshold=DEFAULT_THRESHOLD, refine="mle", fit_sigma=False, noise="auto", gain=None, offset=None,
                 read_noise=None, saturation="auto", separation=None, max_iter=20, split=True, background=None)
     unknown = set(options) - set(opts)
     if unknown:
@@ -233,7 +248,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         sample = [_check(block[k], diameter, polarity, masks[k], opts["refine"], opts["noise"]) for k in picks]
         imgs, sample_masks = [im for im, _ in sample], [m for _, m in sample]
         noise_model = _noise_model_of(imgs, sample_masks, opts["noise"], opts["gain"], opts["offset"],
-                                      opts["read_noise"])
+                                      opts["read_noise"], diameter)
     excludes = None
     if exclude is not None:
         excludes = [None if e is None else np.asarray(e, dtype=bool) for e in exclude]
