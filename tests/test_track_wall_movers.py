@@ -54,3 +54,17 @@ def test_tilted_walls():
     t2["y"] = 10.0 + 0.05 * t2["x"] + 2.5
     mask, n = wall_mover_rows(pd.concat([t, t2], ignore_index=True), walls)
     assert n == 1 and mask[:len(t)].all() and not mask[len(t):].any()
+
+
+def test_band_in_um_where_the_tracks_carry_it():
+    # a fluorescence look's points 2.3 px (0.53 um at 0.228 um/px) inside a wall at the
+    # cell's speed: within the 0.6 um band (2.63 px) once the tracks carry x_um; a tracer
+    # there at a third of the cell's speed (the Couette flow of a 1.6 um gap) is kept, and
+    # 3 px (0.68 um) from the wall a point at the cell's speed too
+    t = pd.concat([_track(1, 12.3, 3.0), _track(2, 59.7, 2.2), _track(3, 12.3, 1.0), _track(4, 13.0, 3.0)],
+                  ignore_index=True)
+    assert wall_mover_rows(t, WALLS)[1] == 0  # pixels only: the 1.5 px band
+    t["x_um"] = 0.228 * t["x"]
+    mask, n = wall_mover_rows(t, WALLS)
+    assert n == 2 and set(t.loc[mask, "particle"]) == {1, 2}
+    assert wall_mover_rows(t, WALLS, wall_um=None)[1] == 0

@@ -17,6 +17,17 @@ whose median distance to the nearest wall is within ``wall_px`` and whose median
 along the channel is at least ``speed_fraction`` (0.5) of its cell's, in the cell's
 direction, is the cell's appearance.  Tracks without a cell (the cell's velocity is
 the lab velocity less the relative one of ``ptv.track.comoving``) are left alone.
+
+A fluorescence look (``bench_foreign``'s: the dyed plasma's glow ends at the walls, a
+passing cell darkens it) makes such points 1.7-2.5 px (0.4-0.6 um) inside the walls:
+on its 540 frames, 39 false tracks of 16-22 positions each, one per cell passing, at
+0.7-1.5 times the cells' speed (551 positions, half of the video's wrong links).  So
+where the tracks carry their size in um (``x_um``, as ``comoving`` gives them) the
+band is ``wall_um`` (0.6 um) wide if that is more than ``wall_px``.  The flow there is
+still slow: in the gap of width g between a cell and the wall the plasma moves at
+u(d) = v d / g (Couette), under half of v at d = 0.6 um unless g < 1.2 um (a 8.4 um wide
+cell in a 12 um channel leaves g = 1.8 um); in the duct's Poiseuille flow, 0.27 of
+the mean speed.
 """
 
 import numpy as np
@@ -25,7 +36,7 @@ import pandas as pd
 __all__ = ["wall_mover_rows"]
 
 
-def wall_mover_rows(tracks, walls, *, wall_px=1.5, speed_fraction=0.5):
+def wall_mover_rows(tracks, walls, *, wall_px=1.5, wall_um=0.6, speed_fraction=0.5):
     """Rows of ``tracks`` in tracks that run along a wall at their cell's speed.
 
     Parameters
@@ -38,6 +49,9 @@ def wall_mover_rows(tracks, walls, *, wall_px=1.5, speed_fraction=0.5):
         against the column).
     wall_px : float
         A track within this of a wall (its median distance, px).
+    wall_um : float or None
+        The same in um, used where wider than ``wall_px`` when ``tracks`` has ``x_um``
+        (the pixel size is then ``x_um / x``); None: ``wall_px`` alone.
     speed_fraction : float
         Its median speed along the channel, in its cell's direction, at least this
         fraction of the cell's.
@@ -58,6 +72,13 @@ def wall_mover_rows(tracks, walls, *, wall_px=1.5, speed_fraction=0.5):
     bottom = walls.bottom[0] + walls.bottom[1] * x
     scale = np.sqrt(1.0 + walls.tilt ** 2)  # rows to the distance across a tilted wall
     dist = np.minimum(y - top, bottom - y) / scale
+    if wall_um is not None and "x_um" in tracks:
+        x_um = tracks["x_um"].to_numpy(float)
+        ok = np.isfinite(x_um) & (np.abs(x) > 1.0)
+        if ok.any():
+            um_per_px = float(np.median(x_um[ok] / x[ok]))
+            if um_per_px > 0:
+                wall_px = max(wall_px, wall_um / um_per_px)
     vx = tracks["vx_mm_s"].to_numpy(float)
     vcell = vx - tracks["vx_rel_mm_s"].to_numpy(float)
     on_cell = (tracks["cell"].to_numpy() >= 0) & np.isfinite(vx) & np.isfinite(vcell)
