@@ -33,6 +33,27 @@ __all__ = ["close_gaps", "link", "link_arrays", "split_at_jumps"]
 _SMOOTH = 0.6  # weight of the newest step in the velocity estimate
 _FIRST_STEP = 1.5  # a track's first step is less certain: its search radius is wider
 _NEIGHBOURS = 4  # established tracks whose velocities predict a new track's first step
+# The ambiguity rule (off by default; issue 15's crowded vortex).  Measured on
+# bench_foreign (benchmarks/bench_switches.py): 83-94 % of the id switches are where two
+# trapped tracers run within 2 px of each other (median 1.6-1.7 px, relative speed
+# 0.04-0.08 px/frame), nearly all (104 of 107 on the base look) with a position within
+# 1.5 px of a second tracer: the detector's one spot between the two, which either
+# tracer's track may take.  With AMBIGUITY = M (px^2 of the assignment's cost, d^2 over
+# the frames since the track was seen, a first step's over 1.5^2 of that), a link of an
+# established track is refused when the best assignment without it costs less than M
+# more; every track whose link differs between the two is refused too.  Where more
+# tracks than detections are in doubt (two tracks meeting at one spot) the spots are
+# left out (each a track of one position; PASS_THROUGH: given to the track the
+# assignment chose, which is not moved on by it) and the tracks go on by ``memory``;
+# otherwise (a track splitting, two swapping) the tracks end and new ones start.  It
+# trades in-focus recall for link precision, not in the issue's favour (M = 1, 540
+# frames, recall / link precision off -> on): base 0.982 / 0.991 -> 0.971 / 0.995,
+# fluorescence 0.964 / 0.953 -> 0.948 / 0.961, bright16+faint+vign 0.982 / 0.969 ->
+# 0.964 / 0.974, enter 0.953 / 0.972 -> 0.948 / 0.977, train-3 link precision 0.974 ->
+# 0.982: the spots left out are within 1 px of both tracers, found positions of both.
+AMBIGUITY = None
+PASS_THROUGH = False
+_ENDED = -(2**40)  # a track's last frame once it is ended: never active again
 
 
 # The per-frame loop is compiled (numba): with a video's few dozen tracers a frame, its
@@ -391,6 +412,11 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
     r2 = search_range**2
     memory = int(memory)
     tracks = SimpleNamespace(pos=pos, vel=vel, last=last, seen=seen)
+    doubtful = AMBIGUITY is not None
+    if doubtful and prior is None:
+        # new tracks are added in Python, where the detections in doubt are left out
+        prior = lambda xy, frame: np.zeros_like(xy)  # noqa: E731
+    muted = []  # the detections of the current frame in doubt (rows of the frame)
     fi, resume = 0, 0
     while True:
         fi, need, rows, cols, cost = _run(
@@ -400,16 +426,31 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
         s, e = starts[fi], starts[fi + 1] if fi + 1 < len(starts) else len(fr)
         if need == _NEED_NOTHING:
             break
-        if need == _NEED_TREE:
-            out[: state[1]] = _tree_frame(tracks, act[: state[1]], fr[s], xs[s:e], search_range, r2)
-            need, resume = _NEED_ASSIGNMENT, 1
-        elif need == _NEED_ASSIGNMENT:
-            _solve_compiled(rows, cols, cost, state[1], e - s, r2, out)
+        if need in (_NEED_TREE, _NEED_ASSIGNMENT):
+            refused = [] if doubtful else None
+            muted = [] if doubtful else None
+            est = seen[act[: state[1]]] >= 2 if doubtful else None
+            if need == _NEED_TREE:
+                out[: state[1]] = _tree_frame(tracks, act[: state[1]], fr[s], xs[s:e], search_range, r2, refused,
+                                              muted, est)
+            else:
+                _solve_compiled(rows, cols, cost, state[1], e - s, r2, out, refused, est, muted)
+            if refused:
+                last[act[np.asarray(refused, np.int64)]] = _ENDED
             resume = 1
         elif need == _NEED_PRIOR:
             new = assigned[s:e] < 0
             start = np.asarray(prior(xs[s:e][new], int(fr[s])), dtype=float).reshape(-1, 2)
             _add(fr[s], xs, s, e, np.array(start, order="C"), pos, vel, last, seen, assigned, act, state)
+            if muted:
+                # a detection in doubt that no track kept starts no track: its own, of one
+                # position, ended at once
+                for j, a_slot in muted:
+                    if new[j]:
+                        last[assigned[s + j]] = _ENDED
+                        if PASS_THROUGH and a_slot >= 0:
+                            assigned[s + j] = act[a_slot]
+            muted = []
             fi += 1
     ids = np.empty(len(frames), np.int64)
     ids[order] = assigned
@@ -420,7 +461,7 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
     return rank[ids]
 
 
-def _solve_compiled(rows, cols, cost, n, m, r2, out):
+def _solve_compiled(rows, cols, cost, n, m, r2, out, refused=None, established=None, muted=None):
     """_solve_components with the components and their matrices built by numba."""
     mats, off, na, nb, ur, uc, a_off, b_off = _components(rows, cols, cost, n, m, r2)
     for c in range(len(na)):
@@ -431,10 +472,63 @@ def _solve_compiled(rows, cols, cost, n, m, r2, out):
         ii, jj = ii[pair], jj[pair]
         # a candidate (cost <= r2), not the placeholder 1e18 of "no pair"
         real = big[ii, jj] < 1e18
-        out[ur[a_off[c] + ii[real]]] = uc[b_off[c] + jj[real]]
+        ii, jj = ii[real], jj[real]
+        if AMBIGUITY is not None and len(ii):
+            est = None if established is None else established[ur[a_off[c]: a_off[c] + a]]
+            sure, doubt, dcols = _unambiguous(big, a, ii, jj, AMBIGUITY, est)
+            if refused is not None:
+                refused.extend(int(ur[a_off[c] + k]) for k in doubt)
+            if muted is not None:
+                muted.extend((int(uc[b_off[c] + v]), int(ur[a_off[c] + k]) if 0 <= k < a else -1) for v, k in dcols)
+            ii, jj = ii[sure], jj[sure]
+        out[ur[a_off[c] + ii]] = uc[b_off[c] + jj]
 
 
-def _tree_frame(tracks, active, t, xy, search_range, r2):
+def _unambiguous(big, a, ii, jj, margin, est=None):
+    """Which links (ii, jj) of the assignment of ``big`` to keep, and the rows in doubt.
+
+    ``big`` is a component's [[C, D], [D', 0]] matrix (its first rows the tracks); a link
+    of an established track (``est``, a bool per track row; None: all) is ambiguous
+    when the best assignment without it costs less than ``margin`` more; every
+    established track whose link differs between the two assignments (both tracers of
+    a crossing, or the two tracks that meet at one detection) is then in doubt, and
+    none of the links of those is kept.  New tracks (seen once) keep their choice in the
+    alternative: their first step is a guess, no evidence against an established track.
+    """
+    r, c = linear_sum_assignment(big)
+    best = float(big[r, c].sum())
+    col = dict(zip(r.tolist(), c.tolist()))
+    fixed = big.copy()
+    if est is not None:
+        for i in np.flatnonzero(~est).tolist():
+            keep = col[i]
+            fixed[i, :] = 1e18
+            fixed[i, keep] = big[i, keep]
+    doubt, ended, cols = set(), set(), set()
+    b = len(big) - a
+    for i, j in zip(ii.tolist(), jj.tolist()):
+        if est is not None and not est[i]:
+            continue
+        alt = fixed.copy()
+        alt[i, j] = 1e18
+        ra, ca = linear_sum_assignment(alt)
+        if float(alt[ra, ca].sum()) - best < margin:
+            alt_col = dict(zip(ra.tolist(), ca.tolist()))
+            rows = {i, *(k for k, v in alt_col.items() if k < a and col.get(k) != v and (est is None or est[k]))}
+            feats = {v for k in rows for v in (col[k], alt_col[k]) if v < b}
+            doubt |= rows
+            if len(rows) > len(feats):
+                # tracks meeting at a detection: it is left out (or passed through by the
+                # track the assignment gave it to), they go on
+                owner = {v: k for k, v in col.items()}
+                cols |= {(v, owner.get(v, -1)) for v in feats}
+            else:
+                ended |= rows  # a track splitting or two swapping: they end, new tracks start
+    keep = np.array([i not in doubt for i in ii.tolist()], bool)
+    return keep, ended, cols
+
+
+def _tree_frame(tracks, active, t, xy, search_range, r2, refused=None, muted=None, est=None):
     """A large frame's assignment with k-d trees: the row of ``xy`` of each active track, or -1."""
     gap = (t - tracks.last[active]).astype(float)
     vel = tracks.vel[active].copy()
@@ -443,7 +537,7 @@ def _tree_frame(tracks, active, t, xy, search_range, r2):
         vel[once] = _local_flow(tracks, active, once, vel[once], search_range)
     pred = tracks.pos[active] + gap[:, None] * vel
     radius = search_range * np.sqrt(gap) * np.where(once, _FIRST_STEP, 1.0)
-    return _assign(pred, radius, xy, r2)
+    return _assign(pred, radius, xy, r2, refused, muted, est)
 
 
 def _local_flow(tracks, active, once, fallback, search_range):
@@ -468,7 +562,7 @@ def _local_flow(tracks, active, once, fallback, search_range):
     return np.where((total > 0)[:, None], local, fallback)
 
 
-def _assign(pred, radius, xy, r2):
+def _assign(pred, radius, xy, r2, refused=None, muted=None, est=None):
     """For each predicted position, the row of xy it links to, or -1."""
     n, m = len(pred), len(xy)
     tree = cKDTree(xy)
@@ -488,11 +582,11 @@ def _assign(pred, radius, xy, r2):
         return out
     rows, cols = rows[rest], cols[rest]
     cost = np.sum((pred[rows] - xy[cols]) ** 2, axis=1) / (radius[rows] ** 2) * r2
-    _solve_components(rows, cols, cost, n, m, r2, out)
+    _solve_components(rows, cols, cost, n, m, r2, out, refused, muted, est)
     return out
 
 
-def _solve_components(rows, cols, cost, n, m, r2, out):
+def _solve_components(rows, cols, cost, n, m, r2, out, refused=None, muted=None, est=None):
     """Link the ambiguous pairs (``rows`` of n tracks, ``cols`` of m features) into ``out``.
 
     Each connected component is solved exactly with linear_sum_assignment.
@@ -515,9 +609,18 @@ def _solve_components(rows, cols, cost, n, m, r2, out):
         big[a:, b:] = 0.0
         finite = np.where(np.isfinite(big), big, 1e18)
         ii, jj = linear_sum_assignment(finite)
-        for i, j in zip(ii, jj):
-            if i < a and j < b and np.isfinite(big[i, j]):
-                out[ur[i]] = uc[j]
+        pair = (ii < a) & (jj < b)
+        ii, jj = ii[pair], jj[pair]
+        real = np.isfinite(big[ii, jj])
+        ii, jj = ii[real], jj[real]
+        if AMBIGUITY is not None and len(ii):
+            sure, doubt, dcols = _unambiguous(finite, a, ii, jj, AMBIGUITY, None if est is None else est[ur])
+            if refused is not None:
+                refused.extend(int(ur[k]) for k in doubt)
+            if muted is not None:
+                muted.extend((int(uc[v]), int(ur[k]) if 0 <= k < a else -1) for v, k in dcols)
+            ii, jj = ii[sure], jj[sure]
+        out[ur[ii]] = uc[jj]
 
 
 def link(features, search_range, *, memory=3, prior=None, pos_columns=("x", "y"), t_column="frame"):
