@@ -1,26 +1,65 @@
 """Id switches of the tracer linker on footage with a crowded vortex (issue 15), by cause.
 
-Run:  python benchmarks/bench_switches.py --cases base,fluorescence,enter [--frames N] [--cache DIR]
+Run:  python benchmarks/bench_switches.py --cases base,fluorescence,enter [--frames N] [--cache DIR] [--margin M]
       python benchmarks/bench_switches.py --bench robustness --cases tracers-rings,baseline
 
 Each case (``bench_foreign``'s independent renderer, or ``bench_robustness``'s pair scene)
 is rendered and analysed once with ``ptv.analyze_video(processes=1)``, recording what the
 pipeline hands to ``ptv.track.link_arrays`` (the detections off the cells, the search
-range, the cells' motion for the first-step prior).  That input is then linked by the
-linker as it was (``_link.AMBIGUITY = None``: the optimal assignment alone) and as it is,
-side by side, and each is scored against the truth the way the benches score it (every
-position given the id of the truth tracer within 1 px; tracks of 10 or more positions;
-the static tracks and the wall movers the pipeline dropped dropped again).
+range, the cells' motion for the first-step prior).  That input is then linked twice, side
+by side: as the pipeline links it ("off") and with the ambiguity rule
+``ptv.track._link.AMBIGUITY = M`` (off by default; ``--margin``, px^2), and each is scored
+against the truth the way the benches score it (every position given the id of the truth
+tracer within 1 px; tracks of 10 or more positions; the static tracks and the wall movers
+the pipeline dropped dropped again; the "bench" row is the bench's own score of the
+recorded run, which "off" reproduces).
 
-Per case and linker: link recall and precision, and the wrong links by kind: to a false
-position (no tracer within 1 px), an id switch (two positions of different tracers),
-a skip (the same tracer, a position of it between the two in another track).  The
-switches are then classified: frame-to-frame (one frame apart) or across missed frames
-(memory); whether the track's own tracer was detected in that frame at all ("absent":
-the track took a neighbour because its tracer's detection was missing or merged with
-the other's); the two tracers' true separation and relative speed then; and whether
-the linker's prediction (the track's smoothed velocity, or its first-step prior) lay
-nearer the tracer's true position than the detection it took ("pred nearer").
+Per case and linker: in-focus recall (bench_foreign's; NaN for bench_robustness), link
+recall and precision, and the wrong links by kind: to a false position (no tracer within
+1 px), an id switch (two positions of different tracers), a skip (the same tracer, a
+position of it between the two in another track).  The switches are then classified:
+frame-to-frame (one frame apart) or across missed frames (memory); whether the track's own
+tracer was detected in that frame at all ("absent"); the two tracers' true separation and
+relative speed then; and whether the track's prediction (its last step) lay nearer its
+tracer's true position than the detection it took ("p_near").
+
+Measured on 24 December 2026 (h/linker on main 95758b5, 540 frames, the recorded input of
+one run per case, ``--cache``; 149 s with the six cases cached):
+
+    case                 linker recall   lrec  lprec  links | wrong  fpos  swap  skip |   f2f   mem absent p_near   sep  <2px    dv
+    base                    off  0.982  0.993  0.991  17349 |   162    29   107    26 |    91    16   0.22   0.29  1.68  0.80  0.06
+    base                    M=1  0.971  0.997  0.995  17191 |    82    14    62     6 |    50    12   0.15   0.26  1.43  0.89  0.11
+    fluorescence            off  0.964  0.986  0.953  21929 |  1040   853   176    11 |   166    10   0.26   0.29  1.70  0.89  0.05
+    fluorescence            M=1  0.948  0.990  0.961  21644 |   838   710   128     0 |   124     4   0.30   0.17  1.64  0.90  0.04
+    bright16+faint+vign     off  0.982  0.983  0.969  18483 |   580   428   117    35 |   100    17   0.26   0.38  1.63  0.91  0.08
+    bright16+faint+vign     M=1  0.964  0.987  0.974  18217 |   481   403    77     1 |    62    15   0.22   0.23  1.42  0.94  0.11
+    enter                   off  0.953  0.986  0.972  15736 |   444   252   191     1 |   176    15   0.25   0.18  1.73  0.85  0.06
+    enter                   M=1  0.948  0.989  0.977  15642 |   352   168   184     0 |   175     9   0.25   0.16  1.73  0.89  0.06
+    train-3                 off  0.974  0.985  0.974  20947 |   536   268   253    15 |   238    15   0.16   0.10  1.69  0.83  0.04
+    train-3                 M=1  0.965  0.990  0.982  20759 |   382   171   210     1 |   202     8   0.10   0.05  1.65  0.93  0.03
+    100x-0.15um             off  0.974  0.992  0.980  18578 |   372   333    30     9 |    22     8   0.10   0.53  1.74  0.73  0.17
+    100x-0.15um             M=1  0.968  0.994  0.984  18448 |   303   276    25     2 |    20     5   0.12   0.44  1.74  0.76  0.16
+
+What the wrong links are.  Switches are frame-to-frame links (73-94 %), not the gap
+closing of ``memory``: two trapped tracers running side by side, 1.6-1.7 px apart (73-91 %
+under 2 px), at 0.04-0.17 px/frame relative to each other, where the detector gives one
+spot between the two (on base 104 of the 107 switches have a position within 1.5 px of a
+second tracer; 444 links have such a position, 30 % of them wrong): which tracer's truth
+that spot is nearest decides the score, and the track's prediction is no better a guide
+(nearer its own tracer in 10-53 % of the switches).  In fluorescence, bright16+faint+vign,
+enter and 100x most wrong links are false positions instead: fluorescence's 853 mostly
+tracks 1.7-2.5 px inside the walls moving with the cells (``ptv.track._wall_movers``'s band
+now 0.6 um: bench_foreign 0.953 -> 0.966), the others' positions 1-1.5 px off a tracer in
+otherwise accurate tracks (100x: tracks within 0.05 px of their tracer but for 1-5 % such
+spots; bright16+faint+vign: defocused tracers fitted 0.5 px off on average).  The
+ambiguity rule leaves the spots in doubt out and goes on by memory: link precision up
+0.004-0.008 (train-3 and 100x then meet 0.98), in-focus recall down 0.005-0.018 (enter and
+fluorescence then miss 0.95): the spots left out are within 1 px of both tracers, found
+positions of each.  A linker cannot tell which tracer a spot between two is; the detector
+can (a split of close pairs), so the rule stays off.  Dropping single positions that jump
+off their track and back (a residual from the chord of their neighbours above 6 x the
+track's median and 0.5 px, tried on the same input) trades the same way: base 0.982 /
+0.991 -> 0.976 / 0.993, train-3 0.974 / 0.974 -> 0.967 / 0.978.
 """
 
 import argparse
@@ -166,8 +205,6 @@ def tracks_of(rec, ids):
     t = t[~gone].reset_index(drop=True)
     # rows the real run dropped after linking (wall movers) and that are not in its output
     keys = list(zip(t["frame"].astype(int).tolist(), np.round(t["x"], 6).tolist(), np.round(t["y"], 6).tolist()))
-    all_keys = _keys(fr, xy)
-    del all_keys
     return t, keys
 
 
@@ -283,8 +320,8 @@ def main(argv=None):
     ap.add_argument("--margin", type=float, default=1.0, help="ptv.track._link.AMBIGUITY for the second row (px^2)")
     args = ap.parse_args(argv)
     names = args.cases.split(",")
-    print(f"bench_switches: {args.bench} cases, {args.frames or 540} frames; the linker before "
-          "(assignment alone) and now, on the same recorded input")
+    print(f"bench_switches: {args.bench} cases, {args.frames or 540} frames; the linker as the pipeline runs it "
+          f"(off) and with ptv.track._link.AMBIGUITY = {args.margin:g} px^2, on the same recorded input")
     print("swap: id switches; f2f / mem: of them one frame apart / across missed frames; absent: share whose "
           "own tracer had no detection within 1 px in that frame; p_near: share whose tracer was detected and "
           "nearer the prediction than the detection taken; sep, dv: median true separation (px) and relative "
@@ -313,9 +350,9 @@ def main(argv=None):
     for name in names:
         rec = recs[name]
         # the rows the pipeline dropped after linking besides the static tracks: the wall movers
-        ids0, _ = relink(rec)
-        t0, keys0 = tracks_of(rec, ids0)
-        wall = set(keys0) - rec["final_keys"] if np.array_equal(ids0, ids0) else set()
+        ids0, _ = relink(rec, ambiguity=None)
+        _, keys0 = tracks_of(rec, ids0)
+        wall = set(keys0) - rec["final_keys"]
         for label, amb in (("off", None), (f"M={args.margin:g}", args.margin)):
             ids, dt = relink(rec, ambiguity=amb)
             r = classify(rec, ids, wall)

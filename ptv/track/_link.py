@@ -34,9 +34,9 @@ _SMOOTH = 0.6  # weight of the newest step in the velocity estimate
 _FIRST_STEP = 1.5  # a track's first step is less certain: its search radius is wider
 _NEIGHBOURS = 4  # established tracks whose velocities predict a new track's first step
 # The ambiguity rule (off by default; issue 15's crowded vortex).  Measured on
-# bench_foreign (benchmarks/bench_switches.py): 83-94 % of the id switches are where two
+# bench_foreign (benchmarks/bench_switches.py): 73-91 % of the id switches are where two
 # trapped tracers run within 2 px of each other (median 1.6-1.7 px, relative speed
-# 0.04-0.08 px/frame), nearly all (104 of 107 on the base look) with a position within
+# 0.04-0.17 px/frame), nearly all (104 of 107 on the base look) with a position within
 # 1.5 px of a second tracer: the detector's one spot between the two, which either
 # tracer's track may take.  With AMBIGUITY = M (px^2 of the assignment's cost, d^2 over
 # the frames since the track was seen, a first step's over 1.5^2 of that), a link of an
@@ -49,8 +49,9 @@ _NEIGHBOURS = 4  # established tracks whose velocities predict a new track's fir
 # trades in-focus recall for link precision, not in the issue's favour (M = 1, 540
 # frames, recall / link precision off -> on): base 0.982 / 0.991 -> 0.971 / 0.995,
 # fluorescence 0.964 / 0.953 -> 0.948 / 0.961, bright16+faint+vign 0.982 / 0.969 ->
-# 0.964 / 0.974, enter 0.953 / 0.972 -> 0.948 / 0.977, train-3 link precision 0.974 ->
-# 0.982: the spots left out are within 1 px of both tracers, found positions of both.
+# 0.964 / 0.974, enter 0.953 / 0.972 -> 0.948 / 0.977, train-3 0.974 / 0.974 -> 0.965 /
+# 0.982, 100x-0.15um 0.974 / 0.980 -> 0.968 / 0.984: the spots left out are within 1 px
+# of both tracers, found positions of both.
 AMBIGUITY = None
 PASS_THROUGH = False
 _ENDED = -(2**40)  # a track's last frame once it is ended: never active again
