@@ -184,6 +184,35 @@ precision few-photons 0.974, h264-crf20 0.907 (compressed: 0.95), fluorescence 0
 case: the pair entering the view; leave meets every goal).  Met now that missed the day before:
 faint-tracers, v3-T20, tilt-3+bright16, dust-10 (d6-T25's link precision, 0.984); 100x-0.15um's
 link precision fell under 0.98.
+
+The link precision misses by cause (24 December 2026, the "linker" helper, h/linker on
+95758b5; ``benchmarks/bench_switches.py``: each case's linker input recorded once, linked
+again off and on, the wrong links classified against the truth).  Id switches are
+frame-to-frame links (73-94 %; across missed frames 6-27 %) between two trapped tracers
+running 1.6-1.7 px apart (median; 73-91 % under 2 px) at 0.04-0.17 px/frame relative to
+each other, where the detector gives one spot between the two: which tracer that spot is
+within 1 px of decides the score.  But in fluorescence, bright16+faint+vign, enter,
+train-3 (half) and 100x-0.15um most wrong links are false positions, not switches
+(fluorescence 853 of 1040, 100x 333 of 372).  Fluorescence's: tracks 1.7-2.5 px inside the
+walls moving with the cells (the glow's edge darkened by a passing cell), now dropped as
+wall movers (``ptv.track._wall_movers``: the band 0.6 um wide, not 1.5 px).  The others':
+positions 1-1.5 px off a tracer inside otherwise accurate tracks (crowded spots, a
+detection's matter).  Side by side, the wall band of 1.5 px (before) and of 0.6 um (after),
+the same code otherwise, one run after the other (load 8-12):
+
+    fluorescence     0.28 bright 2/2 +0.07 -0.0%  0.964  0.986  0.953* -0.1%n 12  ->  0.964  0.987  0.966*  -0.1%n 12
+    fluorescence-dim 0.27 bright 2/2 +0.07 -0.0%  0.931* 0.988  0.982  -0.1%n 10  ->  unchanged
+    base             0.08   dark 2/2 +0.07 -0.0%  0.982  0.993  0.991  +0.0%n 11  ->  unchanged
+    40x-0.35um       0.03   dark 2/2 +0.08 -0.0%  0.947* 0.986  0.982  +0.3%n 10  ->  unchanged
+    100x-0.15um      0.09   dark 2/2 +0.09 -0.0%  0.974  0.992  0.980* -0.2%  12  ->  unchanged
+
+An ambiguity rule in the linker (``ptv.track._link.AMBIGUITY``, off by default: a link
+refused when the best assignment without it costs under M px^2 more; the spots two tracks
+meet at left out, the tracks going on by memory) gives link precision +0.004-0.008 and
+costs in-focus recall 0.005-0.018 at M = 1 (train-3 0.974 -> 0.982 and 100x 0.980 -> 0.984
+would meet the goal, enter 0.953 -> 0.948 and fluorescence 0.964 -> 0.948 would miss
+recall's): the spots left out are found positions of both tracers.  Not a default; the
+close pairs' split in the detector is where these links are won.
 """
 
 import argparse
