@@ -13,7 +13,7 @@ NearestVelocityPredict predictor), measured in the same run.
 pipeline's input of a croissant video (16075 positions, 500 frames), ids identical, 30.6
 vs 40.2 ms and 43.5 vs 46.3 ms (old vs new, best of 5 each: 0.76x and 0.94x, the machine's
 noise; the default path only checks that the ambiguity rule is off).  With
-``ptv.track._link.AMBIGUITY = 1`` link_arrays takes 1.1-2.4x as long on bench_foreign's
+``ptv.track._link.AMBIGUITY = 1`` link_arrays takes 1.1-2.6x as long on bench_foreign's
 inputs (``bench_switches.py``'s ms column: each ambiguous component solved once more per
 link), still well under a second per 540-frame video.
 """
