@@ -368,7 +368,21 @@ threshold found)."""
 
 _DARK_GROW_PX = 2
 """The dark part of a cell (:func:`_dark_parts`) grown by this many px (0.46 um at 0.23
-um/px), within the cell's pixels."""
+um/px), within the cell's pixels: the footprint of a tracer's spot (sigma 0.6-0.9 px;
+2 px is 2.2-3.3 sigma), so that a detection is dropped when its spot overlaps the
+cell's image."""
+
+_IMAGE_FRACTION = 0.5
+"""The cell's image for the tracers' near-label image (:func:`_dark_parts`): its pixels
+whose smoothed contrast reaches this share of the cell's peak (the ``_IMAGE_PEAK_PCT``
+percentile of its dark pixels' contrast), with the holes they enclose; 0: every dark
+pixel (the code before 24 December 2026).  The segmentation's threshold (5 sigma of
+the noise) follows the rim's tail into the plasma, 1-2 um beyond the true outline on
+bench_foreign's looks (``benchmarks/bench_cell_mask.py``: 1.0-1.2 um at the sides on
+the base look, 1.5-2.2 um on H.264 at crf 20), and its label dropped the tracers there
+(issue 15); half the peak lies 0.2-0.3 um beyond the outline of a filled or rimmed
+cell (the rim's darkest line is the outline's)."""
+_IMAGE_PEAK_PCT = 95.0
 
 
 def _dark_parts(parts, signed, smooth_px):
@@ -384,9 +398,11 @@ def _dark_parts(parts, signed, smooth_px):
     (bench_robustness's cells-halo: recall 0.01 at 1-1.5 um from the outline).  The
     cell's body is its dark part: the pixels of the component darker than the
     background (the signed contrast, smoothed over ``smooth_px`` as for the
-    threshold, above 0), with the holes that part encloses (a bright centre inside a
-    dark outline belongs to the cell), grown by ``_DARK_GROW_PX`` within the cell's
-    pixels.  A cell with almost no dark part (a bright cell) keeps all its pixels.
+    threshold, above 0; of those, the cell's image: at least ``_IMAGE_FRACTION`` of
+    its peak contrast), with the holes that part encloses (a bright centre inside a
+    dark outline belongs to the cell), grown by ``_DARK_GROW_PX`` (a tracer's
+    footprint) within the cell's pixels.  A cell with almost no dark part (a bright
+    cell) keeps all its pixels.
     ``parts``: ``(label, rows, columns)``.
     """
     out = []
@@ -397,9 +413,23 @@ def _dark_parts(parts, signed, smooth_px):
         sub = np.nan_to_num(signed[r0:r1, c0:c1], nan=0.0, posinf=0.0, neginf=0.0)
         if smooth_px > 0:
             sub = cv2.GaussianBlur(sub, (0, 0), smooth_px, borderType=cv2.BORDER_REFLECT)
-        dark = sub[yy - r0, xx - c0] > 0
+        c = sub[yy - r0, xx - c0]
+        dark = c > 0
         n = int(np.count_nonzero(dark))
-        if n == dark.size or n < _DARK_MIN_SHARE * dark.size:
+        if n < _DARK_MIN_SHARE * dark.size:
+            if not _IMAGE_FRACTION > 0:
+                out.append((obj, yy, xx))
+                continue
+            # a bright blob: its image is its bright part (a bright cell's body stays
+            # whole; a cluster of bright tracers, fluorescence's trapped ones, shrinks to
+            # their spots, which the body's opening then removes)
+            c = np.negative(c)
+            dark = c > 0
+        if _IMAGE_FRACTION > 0:
+            # the cell's image: where its contrast reaches a share of its own peak (the
+            # outline at about half the rim's darkness), not the noise threshold's reach
+            dark &= c >= _IMAGE_FRACTION * float(np.percentile(c[dark], _IMAGE_PEAK_PCT))
+        if dark.all():
             out.append((obj, yy, xx))
             continue
         m = np.zeros((r1 - r0 + 2, c1 - c0 + 2), np.uint8)  # a frame of 0s: the outside is connected

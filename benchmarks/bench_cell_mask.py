@@ -1,0 +1,283 @@
+"""Where the cells' row mask drops true tracers and keeps false ones, on bench_foreign's looks.
+
+Run:  python benchmarks/bench_cell_mask.py [--cases base,fluorescence,...] [--frames N]
+
+Each case of ``benchmarks/bench_foreign.py`` (``tests/_foreign.py``'s renderer, the
+truth known: the cells' outline is its rounded rectangle ``r(u, v) = 1`` with the rear
+dimple, ``_cell_darkening``) is analysed as there (``ptv.analyze_video(video,
+processes=1)``) with the pipeline's cell mask recorded: the tracer detections before
+the row mask (their ``near_label``), the keep flags of ``_off_cell_parts``, the labels
+of the accepted cells (``_accepted_labels``) and the rest of what is masked (the blobs
+set aside as defocused tracers or joined blobs, ``_CellStage.defocused``).
+
+Every detection is matched to the nearest visible truth tracer within 1 px (a true
+detection; else false).  Printed per case, binned by the distance (um) of the truth
+tracer (of a false detection: of the detection) from the nearest true outline, for
+the in-focus (|z| < 1 um) true detections: their number and the share dropped by an
+accepted cell's label and by another masked blob's; for the false detections: the
+number kept (a false tracer near or on a cell; the dprec of the cells) and dropped.
+Then how far the accepted cells' near-label images reach beyond the true outline:
+the median and 95th percentile over the (frame, cell) of the farthest labelled pixel,
+per side of the cell (front: ahead of the nose's box edge, rear, sides).
+"""
+
+import argparse
+import dataclasses
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import ptv  # noqa: E402
+import ptv._cell_stage as cs  # noqa: E402
+import ptv.pipeline as pipeline  # noqa: E402
+from _foreign import _noses  # noqa: E402
+from _foreign import render as render_foreign  # noqa: E402
+from bench_foreign import BASE, CASES  # noqa: E402
+from bench_robustness import write_video  # noqa: E402
+
+BINS = [("in", -np.inf, 0.0), ("0-0.5", 0.0, 0.5), ("0.5-1", 0.5, 1.0), ("1-1.5", 1.0, 1.5),
+        ("1.5-2", 1.5, 2.0), ("2-3", 2.0, 3.0), (">3", 3.0, np.inf)]
+
+
+def _outline_um(s, step=0.01):
+    """Points (um, relative to the nose on the axis) of a croissant's true outline, and
+    a function telling whether relative points lie inside (``r < 1``)."""
+    L, W, dimple = s.cell_length_um, s.cell_width_um, s.dimple_um
+
+    def inside(xr, yr):
+        u = (xr + L / 2) / (L / 2)
+        v = yr / (W / 2)
+        shift = dimple * np.clip(1 - v ** 2, 0, None) / (L / 2)
+        u = np.where(u < 0, u / (1 - shift), u)
+        return (np.abs(u) ** 3.0 + np.abs(v) ** 3.0) < 1.0
+
+    xs = np.arange(-L - 1.0, 1.0, step)
+    ys = np.arange(-W / 2 - 1.0, W / 2 + 1.0, step)
+    X, Y = np.meshgrid(xs, ys)
+    m = inside(X, Y)
+    edge = m & ~(np.roll(m, 1, 0) & np.roll(m, -1, 0) & np.roll(m, 1, 1) & np.roll(m, -1, 1))
+    return np.column_stack([X[edge], Y[edge]]), inside
+
+
+class TrueOutline:
+    """Signed distance (um; negative inside) from the nearest true cell outline in a frame."""
+
+    def __init__(self, s):
+        if s.cell_shape != "croissant" or s.tilt_deg:
+            raise SystemExit("bench_cell_mask: croissant cells, untilted scenes only")
+        self.s = s
+        pts, self.inside = _outline_um(s)
+        self.tree = cKDTree(pts)
+
+    def __call__(self, frame, x_px, y_px):
+        s = self.s
+        x = np.asarray(x_px, float) * s.um_per_px
+        y = (np.asarray(y_px, float) - s.axis_row) * s.um_per_px
+        best = np.full(len(x), np.inf)
+        side = np.full(len(x), "", object)
+        for nose in _noses(s, frame / s.fps):
+            xr = x - nose
+            d, _ = self.tree.query(np.column_stack([xr, y]))
+            d = np.where(self.inside(xr, y), -d, d)
+            closer = np.abs(d) < np.abs(best)
+            best = np.where(closer, d, best)
+            where = np.where(xr > 0, "front", np.where(xr < -s.cell_length_um, "rear", "side"))
+            side = np.where(closer, where, side)
+        return best, side
+
+
+class Recorder:
+    """The pipeline's detections before the row mask, its keep flags, the masked labels and
+    the near-label images of every frame."""
+
+    def __init__(self):
+        self.tables, self.accepted, self.masked, self.near = [], set(), set(), {}
+
+    def install(self):
+        self._orig = (pipeline._off_cell_parts, pipeline._accepted_labels, cs._CellStage.segment)
+        orig_off, orig_acc, orig_seg = self._orig
+        rec = self
+
+        def off(features, masked):
+            rec.masked = set(masked)
+            parts, empty = orig_off(features, masked)
+            for f, keep in parts:
+                rec.tables.append(f[["frame", "x", "y", "near_label"]].assign(keep=keep) if "near_label" in f
+                                  else f[["frame", "x", "y"]].assign(near_label=0, keep=keep))
+            return parts, empty
+
+        def acc(table):
+            out = orig_acc(table)
+            rec.accepted = set(out)
+            return out
+
+        def seg(stage, start, block):
+            cells, masks, near = orig_seg(stage, start, block)
+            if near is not None:
+                for k in range(len(near)):
+                    if near[k].any():
+                        rec.near[int(start) + k] = near[k].astype(np.int16)
+            return cells, masks, near
+
+        pipeline._off_cell_parts, pipeline._accepted_labels = off, acc
+        cs._CellStage.segment = seg
+
+    def uninstall(self):
+        pipeline._off_cell_parts, pipeline._accepted_labels, cs._CellStage.segment = self._orig
+
+
+def run_case(name, frames_n, workdir):
+    opts, container, option, mirrored = CASES[name]
+    if mirrored:
+        raise SystemExit(f"{name}: mirrored cases not supported")
+    if frames_n:
+        opts = {**opts, "n_frames": frames_n}
+    scene = dataclasses.replace(BASE, **opts)
+    frames, truth = render_foreign(scene)
+    path = write_video(workdir / name, frames, container, option, scene.fps)
+    del frames
+    video = ptv.open_video(path, fps=scene.fps, um_per_px=scene.um_per_px)
+    rec = Recorder()
+    rec.install()
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ptv.analyze_video(video, processes=1)
+    finally:
+        rec.uninstall()
+    t_s = time.perf_counter() - t0
+    return scene, truth, rec, t_s
+
+
+def evaluate(scene, truth, rec):
+    outline = TrueOutline(scene)
+    det = pd.concat(rec.tables, ignore_index=True) if rec.tables else pd.DataFrame(
+        columns=["frame", "x", "y", "near_label", "keep"])
+    tr = truth["tracers"]
+    tr = tr[tr["visible"]]
+    by_frame = {int(f): g for f, g in tr.groupby("frame")}
+    rows = []
+    for f, g in det.groupby("frame"):
+        t = by_frame.get(int(f))
+        xy = g[["x", "y"]].to_numpy(float)
+        if t is None or not len(t):
+            d = np.full(len(g), np.inf)
+            j = np.zeros(len(g), int)
+        else:
+            d, j = cKDTree(t[["x", "y"]].to_numpy(float)).query(xy, distance_upper_bound=1.0)
+        true = np.isfinite(d)
+        jj = np.where(true, j, 0)
+        px = np.where(true[:, None], t[["x_scene", "y_scene"]].to_numpy(float)[jj] if t is not None else xy, xy)
+        z = np.where(true, t["z_um"].to_numpy(float)[jj] if t is not None else np.nan, np.nan)
+        dist, side = outline(int(f), px[:, 0], px[:, 1])
+        lab = g["near_label"].fillna(0).to_numpy(np.int64)
+        acc = np.array([(int(f), int(v)) in rec.accepted for v in lab]) & (lab > 0)
+        other = np.array([(int(f), int(v)) in rec.masked for v in lab]) & (lab > 0) & ~acc
+        rows.append(pd.DataFrame({"frame": int(f), "true": true, "z": z, "dist": dist, "side": side,
+                                  "keep": g["keep"].to_numpy(bool), "acc": acc, "other": other}))
+    det = pd.concat(rows, ignore_index=True)
+    return det
+
+
+def reach(scene, rec):
+    """Per (frame, accepted label): the farthest labelled pixel beyond the true outline (um), by side."""
+    outline = TrueOutline(scene)
+    out = []
+    for f, near in rec.near.items():
+        labs = {lab for (ff, lab) in rec.accepted if ff == f}
+        for lab in labs:
+            yy, xx = np.nonzero(near == lab)
+            if not len(yy):
+                continue
+            d, side = outline(f, xx, yy)
+            for sd in ("front", "rear", "side"):
+                m = side == sd
+                if m.any():
+                    out.append((sd, float(d[m].max())))
+    return pd.DataFrame(out, columns=["side", "reach"])
+
+
+def report(name, det, rch, t_s):
+    focus = det["true"] & (np.abs(det["z"]) < 1.0)
+    false = ~det["true"]
+    print(f"{name}  ({t_s:.0f} s)")
+    print(f"  {'bin':7s} {'n_true':>6s} {'drop_c':>6s} {'drop_o':>6s}  {'n_false':>7s} {'kept':>5s} {'dropped':>7s}"
+          f"   dropped true by side (front/rear/side)")
+    for label, lo, hi in BINS:
+        b = (det["dist"] > lo) & (det["dist"] <= hi) if np.isfinite(lo) else det["dist"] <= hi
+        t = focus & b
+        n = int(t.sum())
+        dc = int((t & ~det["keep"] & det["acc"]).sum())
+        do = int((t & ~det["keep"] & ~det["acc"]).sum())
+        fb = false & b
+        sides = "/".join(str(int((t & ~det["keep"] & (det["side"] == sd)).sum())) for sd in ("front", "rear", "side"))
+        print(f"  {label:7s} {n:6d} {dc / max(n, 1):6.3f} {do / max(n, 1):6.3f}  {int(fb.sum()):7d} "
+              f"{int((fb & det['keep']).sum()):5d} {int((fb & ~det['keep']).sum()):7d}   {sides}")
+    if len(rch):
+        parts = []
+        for sd in ("front", "rear", "side"):
+            r = rch.loc[rch["side"] == sd, "reach"].to_numpy()
+            if len(r):
+                parts.append(f"{sd} {np.median(r):.2f} / {np.percentile(r, 95):.2f}")
+        print("  accepted labels' reach beyond the true outline (um, median / 95th pct of the farthest pixel): "
+              + ", ".join(parts))
+
+
+def others(rec):
+    """The masked blobs that are not accepted cells: how many (frame, label), their size and place."""
+    extra = rec.masked - rec.accepted
+    if not extra:
+        return
+    areas, xs, ys = [], [], []
+    for f, lab in extra:
+        near = rec.near.get(f)
+        if near is None:
+            continue
+        yy, xx = np.nonzero(near == lab)
+        if len(yy):
+            areas.append(len(yy))
+            xs.append(xx.mean())
+            ys.append(yy.mean())
+    if areas:
+        print(f"  other masked blobs: {len(extra)} (frame, label), area px median {np.median(areas):.0f} "
+              f"(range {min(areas)}-{max(areas)}), centre x {np.min(xs):.0f}-{np.max(xs):.0f}, "
+              f"y {np.min(ys):.0f}-{np.max(ys):.0f}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default="base,fluorescence,h264-crf20")
+    ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--dump", type=Path, default=None, help="pickle each case's record into this folder")
+    args = ap.parse_args(argv)
+    names = args.cases.split(",")
+    unknown = sorted(set(names) - set(CASES))
+    if unknown:
+        ap.error(f"unknown case {unknown[0]!r}; cases: {', '.join(CASES)}")
+    workdir = Path(tempfile.mkdtemp(prefix="bench_cell_mask."))
+    for name in names:
+        scene, truth, rec, t_s = run_case(name, args.frames, workdir)
+        if args.dump:
+            import pickle
+
+            args.dump.mkdir(parents=True, exist_ok=True)
+            with open(args.dump / f"{name}.pkl", "wb") as fh:
+                pickle.dump((scene, truth, rec.tables, rec.accepted, rec.masked, rec.near), fh)
+        det = evaluate(scene, truth, rec)
+        report(name, det, reach(scene, rec), t_s)
+        others(rec)
+
+
+if __name__ == "__main__":
+    main()
