@@ -199,3 +199,116 @@ def test_cell_bodies_removes_a_bump_and_keeps_the_body():
     assert near_labels(lab, 2.0)[35, 30] == 1
     assert near_labels(lab, 2.0, body_px=3)[35, 30] == 0
     assert near_labels(lab, 2.0, body_px=3)[31, 30] == 1  # 1 px beyond the body: near
+
+
+# --- the cell's image, not the threshold's reach (issue 15) --------------------------
+# A cell whose rim's tail reaches far into the plasma (the rim line 2.5 px sigma: a
+# defocused edge, or tests/_foreign.py's rim at the sides, 0.5 um): the segmentation's
+# threshold (5 sigma, contrast floor 1.5 %) follows the tail to ~6.5 px (0.4 exp(-d^2 /
+# 2 2.5^2) = 0.015 at d = 6.4 px), while the cell's image (contrast >= half its peak)
+# ends ~2 px beyond the outline and the tracers' footprint 2 px further.
+WIDE = dict(rim=0.4, rim_px=2.5)
+WIDE_D_PX = 5.5  # the spots' centres beyond the outline: past the image and footprint, inside the threshold's reach
+
+
+def _wide_cell():
+    """(contrast, inside): one elliptic cell with a wide rim, and its true silhouette (px grid)."""
+    fy = (np.arange(ROWS * OS) + 0.5) / OS - 0.5
+    fx = (np.arange(COLS * OS) + 0.5) / OS - 0.5
+    X, Y = np.meshgrid(fx, fy)
+    xc, a, b = CELLS[0]
+    inside = ((X - xc) / a) ** 2 + ((Y - AXIS) / b) ** 2 <= 1
+    d_edge = np.where(inside, ndimage.distance_transform_edt(inside), ndimage.distance_transform_edt(~inside)) / OS
+    c = 0.2 * inside + WIDE["rim"] * np.exp(-0.5 * (d_edge / WIDE["rim_px"]) ** 2)
+    mean = np.clip(c, 0, 0.95).reshape(ROWS, OS, COLS, OS).mean(axis=(1, 3))
+    return mean, inside.reshape(ROWS, OS, COLS, OS).mean(axis=(1, 3)) > 0.5
+
+
+@pytest.fixture(scope="module")
+def wide_scene():
+    rng = np.random.default_rng(5)
+    bg = _background_image()
+    cell, inside = _wide_cell()
+    xc, a, b = CELLS[0]
+    frames, truth = [], []
+    for k in range(8):
+        t = rng.uniform(0, 2 * np.pi, 40)
+        px, py = a * np.cos(t), b * np.sin(t)
+        nx, ny = b * np.cos(t), a * np.sin(t)
+        nrm = np.hypot(nx, ny)
+        xy = np.column_stack([xc + px + nx / nrm * WIDE_D_PX, AXIS + py + ny / nrm * WIDE_D_PX])
+        xy = xy[np.abs(xy[:, 1] - AXIS) <= 18.0]  # away from the walls' lines
+        keep = [0]
+        for i in range(1, len(xy)):
+            if np.hypot(*(xy[keep] - xy[i]).T).min() > 5.0 and len(keep) < 6:
+                keep.append(i)
+        xy = xy[keep]
+        frames.append(_frame(bg, cell, xy, rng))
+        truth.append(np.column_stack([np.full(len(xy), k), xy, np.full(len(xy), WIDE_D_PX * UM_PER_PX)]))
+    model = Background(image=bg.astype(np.float32), sigma=np.full(bg.shape, NOISE, np.float32),
+                       frames_used=np.arange(1))
+    walls = find_walls(model, um_per_px=UM_PER_PX, channel_width_um=52 * UM_PER_PX, warn=False)
+    return np.array(frames), model, walls, np.concatenate(truth), inside
+
+
+def test_the_mask_is_the_cells_image_not_the_thresholds_reach(wide_scene, monkeypatch):
+    import ptv.detect.cells.detect as cells_detect
+
+    frames, model, walls, truth, inside = wide_scene
+    beyond = ndimage.distance_transform_edt(~inside)  # px from the true silhouette
+    reach, kept = {}, {}
+    for frac in (0.0, cells_detect._IMAGE_FRACTION):
+        monkeypatch.setattr(cells_detect, "_IMAGE_FRACTION", frac)
+        _, _, near = detect_cells_block(frames, model, walls, margin_px=_CellStage.margin_px, body_px=BODY_PX,
+                                        um_per_px=UM_PER_PX, flow_direction="+x")
+        reach[frac] = max(float(beyond[near[k] > 0].max()) for k in range(len(frames)))
+        # the whole silhouette stays masked but for its outermost pixel (digitization)
+        assert all((near[k][inside & (ndimage.distance_transform_edt(inside) > 1.0)] > 0).all()
+                   for k in range(len(frames)))
+        found, false = _recall_and_false(_detect(wide_scene[:4], BODY_PX)[1], truth)
+        kept[frac] = found.mean()
+        # no detection on the cell or its rim's tail in either case (every spot drawn is
+        # a tracer, so a detection > 1 px from all of them lies on the cell)
+        assert false == 0, (frac, false)
+    # the threshold's label reaches the tail (6.4 px for the contrast floor, smoothed
+    # over 1 px and opened: 9 px on this seed); the image: half the peak (~0.55) at 1.9
+    # px, the smoothing (1 px) and the spots' footprint (2 px) -> ~4.5 px, 5.0 on the
+    # pixel grid on this seed: it must stay short of the spots' 5.5 px
+    assert reach[0.0] > 7.0, reach
+    assert reach[cells_detect._IMAGE_FRACTION] < WIDE_D_PX, reach
+    # the spots at 5.5 px (1.4 um), all dropped by the threshold's label (0.0 on this
+    # seed), are kept now (0.96 of 48): each alone at SNR 45 is always found, 0.9
+    # leaves room for the few whose rounded centre falls on the image's last pixel
+    assert kept[0.0] < 0.5, kept
+    assert kept[cells_detect._IMAGE_FRACTION] >= 0.9, kept
+
+
+def test_a_cluster_of_bright_tracers_masks_nothing_a_bright_cell_stays_whole(monkeypatch):
+    """A blob without a dark part (bench_foreign's fluorescence: the trapped tracers' bright
+    spots in the gap, segmented as one blob of 290-490 px and set aside as no cell) gave
+    its whole label to the near-label image, and its tracers were dropped (8.7 % of the
+    in-focus tracers 1.5-3 um from the cells, benchmarks/bench_cell_mask.py); its image,
+    the spots' cores, does not survive the body's opening.  A bright cell keeps its body."""
+    import ptv.detect.cells.detect as cells_detect
+    from ptv.detect.cells.masks import _near_from_parts
+
+    yy, xx = np.mgrid[0:60, 0:60]
+    rng = np.random.default_rng(2)
+    centres = [(30 + 9 * np.cos(t), 30 + 9 * np.sin(t)) for t in np.linspace(0, 2 * np.pi, 7)[:-1]] + [(30, 30)]
+    cluster = -sum(0.6 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * 0.8**2)) for cx, cy in centres)
+    disc = -0.3 / (1 + np.exp(np.hypot(xx - 30, yy - 30) - 14.0))  # a bright cell, radius 14 px
+    blob = np.hypot(xx - 30, yy - 30) <= 14.0  # the component the segmentation gives either
+    by, bx = np.nonzero(blob)
+
+    def body(signed):
+        signed = (signed + rng.normal(0, 0.005, signed.shape)).astype(np.float32)
+        (obj, y, x), = cells_detect._dark_parts([(1, by, bx)], signed, 1.0)
+        out = np.zeros(signed.shape, np.int32)
+        _near_from_parts([(obj, y, x)], 0.0, BODY_PX, out)
+        return out > 0
+
+    core = np.hypot(xx - 30, yy - 30) <= 13.0
+    assert not body(cluster).any()  # the spots' cores (radius ~1.5 px) are narrower than the 4 px disc
+    assert body(disc)[core].all()  # the bright cell: its whole image, 1 px inside its outline
+    monkeypatch.setattr(cells_detect, "_IMAGE_FRACTION", 0.0)
+    assert body(cluster)[core].all()  # before: the cluster's whole blob masked its tracers
