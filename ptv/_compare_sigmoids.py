@@ -114,11 +114,12 @@ def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes, *
         _goal(difference, ids, passes, why)
         return
     ratio = both["amplitude_mm_s_meas"] / both["amplitude_mm_s_sim"]
+    ratio_se = _ratio_stderr(both, ratio)
     difference["sigmoid_amplitude_ratio"] = [
         {"particle": p, "ratio": float(r), "resolved": bool(k), "amplitude_measured_mm_s": float(am),
-         "amplitude_simulated_mm_s": float(as_)}
-        for p, r, k, am, as_ in zip(both["particle"], ratio, resolved, both["amplitude_mm_s_meas"],
-                                    both["amplitude_mm_s_sim"])]
+         "amplitude_simulated_mm_s": float(as_), "ratio_stderr": float(se)}
+        for p, r, k, am, as_, se in zip(both["particle"], ratio, resolved, both["amplitude_mm_s_meas"],
+                                        both["amplitude_mm_s_sim"], ratio_se)]
     if not resolved.any():
         why = (f"the {len(both)} tracks fitted on both sides ({len(passes)} of the {len(ids)} near the cells "
                f"passing a whole cell) show a transition that runs into a track's end (centre within "
@@ -130,10 +131,55 @@ def _sigmoids(sim_run, tracks, ids, experiment, simulation, difference, notes, *
         notes.append(f"sigmoid amplitudes compared on {int(resolved.sum())} of the {len(both)} tracks fitted on "
                      f"both sides: the others' transitions run into a track's end (one plateau seen)")
     difference["sigmoid_amplitude_ratio_median"] = amp = float(np.median(ratio[resolved]))
+    _weighted(ratio.to_numpy(float)[resolved], ratio_se[resolved], both["particle"].to_numpy()[resolved],
+              difference, notes)
     difference["sigmoid_width_ratio_median"] = float(np.median((both["width_s_meas"] / both["width_s_sim"])[resolved]))
     if not 0.5 <= amp <= 2.0:
         notes.append(f"measured and simulated sigmoid amplitudes differ {amp:.3g}-fold on the same tracks")
     _goal(difference, ids, passes, None)
+
+
+# A ratio whose own standard error exceeds this cannot test the 10 % goal on its own
+_GOAL = 0.1
+
+
+def _ratio_stderr(both, ratio):
+    """The standard error of each amplitude ratio measured / simulated: the two fits'
+    amplitude errors (``ptv.analysis.fit_sigmoid``'s, from the residuals: the
+    localization noise of the measured track) in quadrature, relative; NaN where a fit
+    gives none."""
+    rel = np.zeros(len(both))
+    for side in ("meas", "sim"):
+        col = f"amplitude_stderr_mm_s_{side}"
+        a = both[f"amplitude_mm_s_{side}"].to_numpy(float)
+        se = both[col].to_numpy(float) if col in both else np.full(len(both), np.nan)
+        rel = rel + (se / np.where(a != 0, a, np.nan)) ** 2
+    return np.abs(ratio.to_numpy(float)) * np.sqrt(rel)
+
+
+def _weighted(ratio, se, particles, difference, notes):
+    """The compared ratios' mean weighted by their fits' errors, and a note when some of
+    them are too uncertain to test the goal alone.
+
+    A small step (0.05-0.15 mm/s) fitted on a track whose transition lies a few widths
+    from its end has its amplitude to 15-20 % (the closed loop's single croissant,
+    benchmarks/bench_closed_loop.py: its tracers' own true positions with the measured
+    localization noise give amplitudes scattered 0.7-1.4 and beyond): the median of a
+    few such ratios is not a 10 % measurement.
+    """
+    ok = np.isfinite(se) & (se > 0)
+    if not ok.any():
+        return
+    w = 1.0 / se[ok] ** 2
+    mean = float(np.sum(w * ratio[ok]) / np.sum(w))
+    difference["sigmoid_amplitude_ratio_weighted"] = mean
+    difference["sigmoid_amplitude_ratio_weighted_stderr"] = err = float(1.0 / np.sqrt(np.sum(w)))
+    loose = ok & (se > _GOAL * np.abs(ratio))
+    if loose.any():
+        which = ", ".join(f"{p} ({r:.3g} +- {e:.2g})" for p, r, e in zip(particles[loose], ratio[loose], se[loose]))
+        notes.append(f"sigmoid amplitude ratios of tracks {which} are uncertain by more than {_GOAL:.0%} (the fit's "
+                     f"own error: a small step under the localization noise), so alone they cannot test a "
+                     f"{_GOAL:.0%} agreement; weighted by their errors the compared ratios give {mean:.3g} +- {err:.2g}")
 
 
 def _with_resolved(fits, samples):

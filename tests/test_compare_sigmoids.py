@@ -3,6 +3,7 @@
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from ptv._compare_sigmoids import _sigmoids, whole_passes
 
@@ -70,3 +71,41 @@ def test_not_measurable_says_why():
     assert not goal["measurable"] and goal["tracks_compared"] == [] and goal["whole_passes"] == 0
     assert "runs into a track's end" in goal["reason"]
     assert "sigmoid_amplitude_ratio_median" not in diff
+
+
+def test_each_ratio_carries_its_fits_error_and_the_noisy_ones_are_said_to_be_so():
+    """A small step under the localization noise (the closed loop's single croissant:
+    0.10-0.14 mm/s fitted to 16-18 %) gives a ratio that cannot test a 10 % goal alone:
+    the ratio's standard error is given per track, the ratios weighted by it, and a note."""
+    from ptv._compare_sigmoids import _weighted
+
+    rows = []
+    for pid, amp, noise in ((1, 0.5, 0.005), (2, 0.1, 0.02)):
+        rng = np.random.default_rng(pid)
+        rows.append(pd.DataFrame({"particle": pid, "t_s": T, "x_rel_um": np.linspace(-10.0, 10.0, len(T)),
+                                  "vx_rel_mm_s": -0.3 + amp * _logistic(T) + rng.normal(0, noise, len(T))}))
+    tracks = pd.concat(rows, ignore_index=True)
+    sim = _sim({1: (0.5, CENTRE), 2: (0.1, CENTRE)})
+    exp, simu, diff, notes = {}, {}, {}, []
+    _sigmoids(sim, tracks, [1, 2], exp, simu, diff, notes, fps=FPS)
+    by = {r["particle"]: r for r in diff["sigmoid_amplitude_ratio"]}
+    # the fit's amplitude error on 200 samples of noise s around a step 10 frames wide:
+    # about 0.17 s (0.0009 and 0.0035 mm/s here): 0.2 % and 3.5 % of the steps (the
+    # simulated fit's own error, its residual's, is far smaller)
+    assert by[1]["ratio_stderr"] < 0.005
+    assert 0.01 < by[2]["ratio_stderr"] < 0.1
+    # each ratio within 3 of its errors of 1 (the truth: equal amplitudes), plus the 1 %
+    # of the simulated side's estimator bias
+    for r in by.values():
+        assert abs(r["ratio"] - 1) < 3 * r["ratio_stderr"] + 0.01, r
+    w = diff["sigmoid_amplitude_ratio_weighted"]
+    assert abs(w - by[1]["ratio"]) < 0.005  # the precise track dominates (weights 1/se^2: 15x)
+    assert diff["sigmoid_amplitude_ratio_weighted_stderr"] <= by[1]["ratio_stderr"]
+    assert not any("uncertain" in n for n in notes)  # both within 10 %
+    # the closed loop's single croissant (main 95758b5): tracks 4, 34, 60 at 0.859 +- 0.155,
+    # 0.969 +- 0.078, 0.789 +- 0.126; by hand: weights 41.6, 164.4, 63.0 -> 0.910 +- 0.061
+    diff, notes = {}, []
+    _weighted(np.array([0.859, 0.969, 0.789]), np.array([0.155, 0.078, 0.126]), np.array([4, 34, 60]), diff, notes)
+    assert diff["sigmoid_amplitude_ratio_weighted"] == pytest.approx(0.910, abs=0.001)
+    assert diff["sigmoid_amplitude_ratio_weighted_stderr"] == pytest.approx(0.061, abs=0.001)
+    assert len(notes) == 1 and "tracks 4 (0.859 +- 0.15), 60 (0.789 +- 0.13)" in notes[0], notes
