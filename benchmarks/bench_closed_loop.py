@@ -278,7 +278,7 @@ def _sigmoid_truth(comp, tracks, gt, v_rbc):
         a_true = float(ft["amplitude_mm_s"]) if bool(ft["success"]) else float("nan")
         a_meas = float(fm["amplitude_mm_s"])
         rows.append({"particle": pid, "resolved": r.get("resolved", True), "n": int(sel.sum()),
-                     "meas/sim": r["ratio"], "meas/true": a_meas / a_true, "sim/true": a_meas / r["ratio"] / a_true,
+                     "meas/sim": r["ratio"], "+-": r.get("ratio_stderr", np.nan), "meas/true": a_meas / a_true, "sim/true": a_meas / r["ratio"] / a_true,
                      "a_true": a_true, "purity": float(np.mean(ids[sel] == gid)),
                      "z_fit": float(comp.depths["depth_um"].get(pid, np.nan)) if comp.depths is not None else np.nan,
                      "z_lo": _depth_col(comp, "depth_lo_um", pid), "z_hi": _depth_col(comp, "depth_hi_um", pid),
@@ -488,7 +488,10 @@ def report(res):
               f"the central plane instead: {_fmt(diff.get('velocity_rms_rel_central_plane'))}, near the cells "
               f"{_fmt(diff.get('velocity_rms_rel_near_cells_central_plane'))}), sigmoids compared on "
               f"{diff.get('sigmoid_tracks_compared', 0)} tracks (of {diff.get('sigmoid_tracks_fitted_both', 0)} fitted on "
-              "both sides)" + ("" if amp is None else f", amplitude ratio {amp:.3f}"))
+              "both sides)" + ("" if amp is None else f", amplitude ratio {amp:.3f}")
+              + ("" if diff.get("sigmoid_amplitude_ratio_weighted") is None else
+                 f" (weighted by the fits' errors {diff['sigmoid_amplitude_ratio_weighted']:.3f} +- "
+                 f"{diff['sigmoid_amplitude_ratio_weighted_stderr']:.3f})"))
         goal = diff.get("sigmoid_goal")
         if goal:
             print(f"  sigmoid goal: {'measurable' if goal['measurable'] else 'not measurable'}; "
