@@ -367,3 +367,36 @@ def test_pipeline_falls_back_on_the_motion_band(tmp_path):
     # within the uncertainty it states
     assert abs(w["top"] - s.top) <= w["uncertainty_px"] and abs(w["bottom"] - s.bottom) <= w["uncertainty_px"]
     assert any("band where things move" in m for m in summary["warnings"])
+
+
+@pytest.mark.parametrize("outside", [0.85, 1.0])
+def test_a_line_wall_with_darker_pdms_beyond_is_centred_on_the_wall(outside):
+    """ptv.synth's "line" walls: a dark line (sigma 0.3 um) on a step to the PDMS level
+    ``outside`` beyond it.  A line alone fitted to a line on a step is pulled to the
+    darker side (0.24-0.27 px outwards on each wall at 0.85, over four sub-pixel phases:
+    the channel 12.11-12.12 um for 12.00, what ptv compare's scene took); the line with
+    the step beside it is centred on the wall."""
+    from ptv.detect._background import Background
+    from ptv.synth._optics import Optics, background_rows
+
+    um, width = 0.228, 12.0
+    errs, widths = [], []
+    for axis in (39.5, 39.73, 40.0, 40.25):
+        b = background_rows(80, y_axis_px=axis, um_per_px=um, width_um=width, optics=Optics(outside_level=outside))
+        img = np.repeat(150.0 * b[:, None], 256, axis=1).astype(np.float32)
+        img += np.random.default_rng(0).normal(0, 0.3, img.shape).astype(np.float32)
+        bg = Background(image=img, sigma=np.full(img.shape, 0.3, np.float32), frames_used=np.arange(1))
+        w = find_walls(bg, um_per_px=um, channel_width_um=width, warn=False)
+        half = width / 2 / um
+        errs += [float(w.top[0]) - (axis - half), float(w.bottom[0]) - (axis + half)]
+        widths.append((float(w.bottom[0]) - float(w.top[0])) * um)
+        assert ("step" in w.appearance) == (outside != 1.0), w.appearance
+    # with the step: within 0.2 px on each wall (measured 0.06-0.15 px, either way: the
+    # line's depth is scaled by the PDMS level beyond the wall, a shape the additive
+    # model does not have, and the inner halo; a line alone: 0.24-0.27 px, all
+    # outwards), the width within 0.07 um (0.6 %) on each phase and 0.03 um on their
+    # mean; without the step (a line alone fits) as before: 0.035 px outwards (the faint
+    # bright halo inside the line)
+    assert np.max(np.abs(errs)) <= (0.2 if outside != 1.0 else 0.04), errs
+    assert np.max(np.abs(np.array(widths) - width)) <= 0.07, widths
+    assert abs(np.mean(widths) - width) <= 0.03, widths

@@ -310,6 +310,10 @@ _S_STEP = np.geomspace(0.25, 4.0, 9)  # blur of the step (px, erf sigma)
 _S_LINE = np.geomspace(0.5, 5.0, 9)  # width of the line (px, Gaussian sigma)
 _REACH = 4.0  # px: how far a wall's row may move from the coarse search's
 _MODELS = {"step": (True, False), "line": (False, True), "step + line": (True, True)}
+# a line's fit takes a step beside it (_refined_walls) when the step is at least this
+# share of the line's amplitude (log units: ptv.synth's line walls, a line of 0.75 over a
+# step of 0.22, 0.29; a symmetric line's is noise)
+_LINE_STEP = 0.1
 
 
 def _model_ssr(y, p, y0s, model, s1=_S_STEP, s2=_S_LINE):
@@ -555,6 +559,19 @@ def _refined_walls(cand, profiles, image_shape, *, channel_width_um, noise):
         fits["step + line"] = both = fit("step + line")
         if both[0] < f1[0] or (both[0] == f1[0] and f1[1] > max(0.05 * both[6], 3.0 * noise)
                                and both[1] < 0.5 * f1[1]):
+            model = "step + line"
+    if model == "line" and not f1[0] and f1[1] > 3.0 * noise:
+        # a line with a level change beside it (the PDMS darker or brighter beyond the
+        # wall's line): a line alone fits it within the 5 % above, but its centre is
+        # pulled towards the darker side (ptv.synth's "line" walls, PDMS at 0.85: 0.26 px
+        # outwards on each wall, the channel 12.11 um for 12.00).  A symmetric line of
+        # another shape gives the both-terms fit no step (the erf is odd); a step of
+        # another shape is fitted by the step model, not here.  Taken when the fit finds
+        # a step of at least _LINE_STEP of the line's amplitude and thirds the residual.
+        both = fits.get("step + line") or fit("step + line")
+        fits["step + line"] = both
+        if (not both[0] and both[5] and abs(float(np.median(both[4]))) >= _LINE_STEP * abs(float(np.median(both[5])))
+                and both[1] < f1[1] / 3.0):
             model = "step + line"
     _, _, tops, bots, steps, lines, _ = fits[model]
     top, bottom, keep, res = _line_fit(cand.xs, np.array(tops), np.array(bots))
