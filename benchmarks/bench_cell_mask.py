@@ -101,16 +101,17 @@ class Recorder:
     the near-label images of every frame."""
 
     def __init__(self):
-        self.tables, self.accepted, self.masked, self.near = [], set(), set(), {}
+        self.tables, self.accepted, self.masked, self.whole, self.near = [], set(), set(), set(), {}
 
     def install(self):
         self._orig = (pipeline._off_cell_parts, pipeline._accepted_labels, cs._CellStage.segment)
         orig_off, orig_acc, orig_seg = self._orig
         rec = self
 
-        def off(features, masked):
-            rec.masked = set(masked)
-            parts, empty = orig_off(features, masked)
+        def off(features, accepted, whole=None):
+            rec.masked = set(accepted) | set(whole or ())
+            rec.whole = set(whole or ())
+            parts, empty = orig_off(features, accepted, whole=whole)
             for f, keep in parts:
                 rec.tables.append(f[["frame", "x", "y", "near_label"]].assign(keep=keep) if "near_label" in f
                                   else f[["frame", "x", "y"]].assign(near_label=0, keep=keep))
@@ -183,7 +184,7 @@ def evaluate(scene, truth, rec):
         dist, side = outline(int(f), px[:, 0], px[:, 1])
         lab = g["near_label"].fillna(0).to_numpy(np.int64)
         acc = np.array([(int(f), int(v)) in rec.accepted for v in lab]) & (lab > 0)
-        other = np.array([(int(f), int(v)) in rec.masked for v in lab]) & (lab > 0) & ~acc
+        other = np.array([(int(f), abs(int(v))) in rec.whole for v in lab]) & (lab != 0) & ~acc
         rows.append(pd.DataFrame({"frame": int(f), "true": true, "z": z, "dist": dist, "side": side,
                                   "keep": g["keep"].to_numpy(bool), "acc": acc, "other": other}))
     det = pd.concat(rows, ignore_index=True)
@@ -244,7 +245,7 @@ def others(rec):
         near = rec.near.get(f)
         if near is None:
             continue
-        yy, xx = np.nonzero(near == lab)
+        yy, xx = np.nonzero(np.abs(near) == lab)
         if len(yy):
             areas.append(len(yy))
             xs.append(xx.mean())
@@ -259,23 +260,31 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="base,fluorescence,h264-crf20")
     ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--before", action="store_true",
+                    help="also run each case with ptv.detect.cells.detect._IMAGE_FRACTION = 0 (the code before)")
     ap.add_argument("--dump", type=Path, default=None, help="pickle each case's record into this folder")
     args = ap.parse_args(argv)
     names = args.cases.split(",")
     unknown = sorted(set(names) - set(CASES))
     if unknown:
         ap.error(f"unknown case {unknown[0]!r}; cases: {', '.join(CASES)}")
+    import ptv.detect.cells.detect as cells_detect
+
     workdir = Path(tempfile.mkdtemp(prefix="bench_cell_mask."))
-    for name in names:
+    now = cells_detect._IMAGE_FRACTION
+    runs = [(name, frac) for name in names for frac in ((0.0, now) if args.before and now > 0 else (now,))]
+    for name, frac in runs:
+        cells_detect._IMAGE_FRACTION = frac
+        label = f"{name} [{'before: the threshold' if frac == 0 else 'the image'}: _IMAGE_FRACTION {frac:g}]"
         scene, truth, rec, t_s = run_case(name, args.frames, workdir)
         if args.dump:
             import pickle
 
             args.dump.mkdir(parents=True, exist_ok=True)
-            with open(args.dump / f"{name}.pkl", "wb") as fh:
+            with open(args.dump / f"{name}-{frac:g}.pkl", "wb") as fh:
                 pickle.dump((scene, truth, rec.tables, rec.accepted, rec.masked, rec.near), fh)
         det = evaluate(scene, truth, rec)
-        report(name, det, reach(scene, rec), t_s)
+        report(label, det, reach(scene, rec), t_s)
         others(rec)
 
 

@@ -139,8 +139,8 @@ class Recorder:
             rec._start = int(start)
             return block(frames, diameter, start=start, **k)
 
-        def off(features, accepted):
-            parts, empty = orig_off(features, accepted)
+        def off(features, accepted, **kw):
+            parts, empty = orig_off(features, accepted, **kw)
             for f, keep in parts:
                 rec.kept.append(f[["frame", "x", "y"]].to_numpy(float)[keep])
             return parts, empty

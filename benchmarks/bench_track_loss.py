@@ -118,9 +118,9 @@ def capture_analysis(path, *, wall_band=True):
     got = {}
     orig_off, orig_link = pl._off_cell_parts, tk.link_arrays
 
-    def off(features, masked):
+    def off(features, masked, **kw):
         feats = [f.copy() for f in features if len(f)]
-        parts, empty = orig_off(features, masked)
+        parts, empty = orig_off(features, masked, **kw)
         got["features"] = pd.concat(feats, ignore_index=True) if feats else pd.DataFrame(columns=["frame", "x", "y"])
         keep = []
         for f in feats:

@@ -14,24 +14,31 @@ def _accepted_labels(cell_table):
     return set(zip(cell_table["frame"].to_numpy(np.int64).tolist(), cell_table["label"].to_numpy(np.int64).tolist()))
 
 
-def _on_accepted_cell(feats, cells):
+def _on_accepted_cell(feats, cells, whole=None):
     """True for features whose nearest segmented blob (within the margin) is an accepted cell.
 
     ``cells``: the cell table, or its :func:`_accepted_labels` (computed once for many
-    chunks of features).
+    chunks of features): a feature on a cell's image (a positive near label; not its
+    halo or the threshold's fringe beyond its image, negative) is on the cell.
+    ``whole``: ``(frame, label)`` of blobs whose every pixel drops a feature (a
+    defocused dark tracer's rings: no position in them is usable), negative or not.
     """
     near = feats["near_label"].fillna(0).to_numpy(np.int64)
     accepted = cells if isinstance(cells, set) else _accepted_labels(cells)
-    if not accepted:
+    if not accepted and not whole:
         return np.zeros(len(feats), bool)
-    frames = feats["frame"].to_numpy(np.int64)
-    return np.fromiter(((f, l) in accepted for f, l in zip(frames.tolist(), near.tolist())), bool, len(feats)) & (near > 0)
+    frames = feats["frame"].to_numpy(np.int64).tolist()
+    on = np.fromiter(((f, l) in accepted for f, l in zip(frames, near.tolist())), bool, len(feats)) & (near > 0)
+    if whole:
+        on |= np.fromiter(((f, l) in whole for f, l in zip(frames, np.abs(near).tolist())), bool, len(feats)) & (near != 0)
+    return on
 
 
-def _off_cell_parts(features, accepted):
+def _off_cell_parts(features, accepted, whole=None):
     """The chunks' feature tables with rows to keep, ``[(table, keep)]``, and an empty table.
 
-    ``keep`` is False for the features on an accepted cell (:func:`_on_accepted_cell`).
+    ``keep`` is False for the features on an accepted cell or anywhere on a blob of
+    ``whole`` (:func:`_on_accepted_cell`).
     Chunks without a kept row are let go; the empty table (zero rows, the columns
     without ``near_label``) is the first such chunk's, or None.  ``features`` is
     emptied.
@@ -41,7 +48,7 @@ def _off_cell_parts(features, accepted):
         features[i] = None
         if len(f) == 0:
             continue
-        keep = ~_on_accepted_cell(f, accepted) if "near_label" in f else np.ones(len(f), bool)
+        keep = ~_on_accepted_cell(f, accepted, whole) if "near_label" in f else np.ones(len(f), bool)
         if keep.any():
             parts.append((f, keep))
         elif empty is None:
@@ -428,12 +435,18 @@ class _CellStage:
             con = whole.groupby("cell")["contrast"].median().reindex(good["cell"]).to_numpy(float)
             con_ref = float(np.nanmedian(con[seen])) if seen.any() else float("nan")
             large |= keep & ~seen & (con < self.min_contrast_ratio * con_ref)
+            # a blob of the other sign than the cells' (bright among dark cells) is no cell
+            # joined by dark blobs nor a dark defocused tracer: fluorescence's bright
+            # tracers, in focus, crowded in the gap into one blob (bench_foreign's
+            # fluorescence: 8.7 % of the in-focus tracers 1.5-3 um from the cells were
+            # dropped in it, benchmarks/bench_cell_mask.py); its detections are kept
+            opposite = np.isfinite(con) & (np.sign(con) == -np.sign(con_ref))
             if large.any():
                 self.notes.append(f"{int(np.count_nonzero(large))} short tracks of moving dark blobs over "
                                   f"{1 / self.min_area_ratio:.3g} times the area, or under {self.min_contrast_ratio:g} "
                                   "of the contrast, of the cells seen longest not taken for cells (a cell joined by "
                                   "other dark blobs, compression blocks, dirt)")
-                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][large])]
+                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][large & ~opposite])]
                 self.defocused |= set(zip(rows["frame"].to_numpy(np.int64).tolist(),
                                           rows["label"].to_numpy(np.int64).tolist()))
                 keep &= ~large
@@ -444,9 +457,9 @@ class _CellStage:
                 # a defocused tracer's rings give no usable position (the in-focus ones
                 # are small spots, not cell-sized blobs): its detections are dropped, as
                 # on a cell
-                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][keep & small])]
-                self.defocused = set(zip(rows["frame"].to_numpy(np.int64).tolist(),
-                                         rows["label"].to_numpy(np.int64).tolist()))
+                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][keep & small & ~opposite])]
+                self.defocused |= set(zip(rows["frame"].to_numpy(np.int64).tolist(),
+                                          rows["label"].to_numpy(np.int64).tolist()))
             keep &= ~small
         good = good[keep]
         if blobs and not len(good):

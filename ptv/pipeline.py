@@ -264,8 +264,10 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     # drop detections on or within margin_px of an accepted cell (rim and body features;
     # blobs that were not accepted as cells, beads or dirt, mask nothing): a row mask per
     # chunk, the chunks' tables kept as they are until the tracks are gathered from them
-    masked = _accepted_labels(cell_table) | (cell_stage.defocused if cell_stage else set())
-    parts, empty = _off_cell_parts(features, masked)
+    # (blobs set aside as defocused tracers or cells joined by other blobs: all of their
+    # label, their threshold's fringe too)
+    parts, empty = _off_cell_parts(features, _accepted_labels(cell_table),
+                                   whole=cell_stage.defocused if cell_stage else set())
     diagnostics = cell_stage.snapshot(video, cell_table, parts) if cell_stage else {}
     n_features = sum(int(keep.sum()) for _, keep in parts)
     if n_features == 0 and len(cell_table) == 0:

@@ -144,12 +144,20 @@ def test_tracers_next_to_a_cell_are_kept_and_its_rim_gives_none(scene):
 
 def test_without_the_body_opening_the_bumps_hide_the_tracers(scene, monkeypatch):
     """The same scene with the mask as segmented (body_px=0), and with no filter."""
+    import ptv.detect.cells.detect as cells_detect
+
     truth = scene[3]
-    old, _ = _recall_and_false(_detect(scene, 0.0)[1], truth)
     far = truth[:, 3] >= 1.75
+    # the cell's image alone (no opening) keeps them too: a bump's own pixels are the
+    # spot's, whose contrast reaches the cell's only in its core (this seed: 0.97)
+    image_only, _ = _recall_and_false(_detect(scene, 0.0)[1], truth)
+    assert image_only[far].mean() >= 0.9, image_only[far].mean()
     # the bumps grown over touching spots hide those spots: the test above fails on
-    # the masks as segmented (this seed: 0.37 at 1.75 um, 0.84 at 2.5 um, 0.6 of all;
-    # 0.75 is more than 3 binomial sd, 0.05, above)
+    # the masks as segmented (the threshold's label, no opening; this seed: 0.37 at
+    # 1.75 um, 0.84 at 2.5 um, 0.6 of all; 0.75 is more than 3 binomial sd, 0.05, above)
+    with monkeypatch.context() as m:
+        m.setattr(cells_detect, "_IMAGE_FRACTION", 0.0)
+        old, _ = _recall_and_false(_detect(scene, 0.0)[1], truth)
     assert old[far].mean() < 0.75, old[far].mean()
     # the detector itself finds every spot of the scene, on the rim or not, but those
     # squeezed between a wall's dark line and a cell's rim: the bright gaps on either

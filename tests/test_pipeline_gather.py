@@ -83,3 +83,17 @@ def test_sigmoid_table_in_batches_is_one_call():
     # each track is fitted alone: the same table (the fits of clean steps are
     # reproducible to rounding; 1e-9 relative leaves MINPACK's last bits free)
     pd.testing.assert_frame_equal(got, expected, check_exact=False, rtol=1e-9)
+
+
+def test_a_blob_masked_whole_drops_on_its_fringe_an_accepted_cell_on_its_image_only():
+    """Near labels: positive on a blob's image, negative on its halo or the threshold's
+    fringe beyond its image.  An accepted cell drops the features on its image only; a
+    blob set aside as a defocused tracer (``whole``) drops them on every pixel of it."""
+    from ptv._cell_stage import _on_accepted_cell
+
+    f = pd.DataFrame({"frame": [0, 0, 0, 0, 0, 1], "x": np.arange(6.0), "y": 0.0,
+                      "near_label": [2, -2, 3, -3, 0, 3]})
+    on = _on_accepted_cell(f, {(0, 2)}, whole={(0, 3)})
+    assert on.tolist() == [True, False, True, True, False, False]
+    assert _on_accepted_cell(f, {(0, 2)}).tolist() == [True, False, False, False, False, False]
+    assert _on_accepted_cell(f, set(), whole={(1, 3)}).tolist() == [False] * 5 + [True]
