@@ -20,6 +20,25 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
+The single croissant's tracks 4 and 60 (2026-12-24, 05:30-05:45 UTC, the analysis of main
+95758b5: median amplitude ratio 0.859, as below): they are measured right.  Against their
+own ground truth, per 1 um of the co-moving x, their positions are off by at most
+0.01-0.03 um (median per bin, no trend towards the cell) and their velocities agree
+with the truth's within the noise (e.g. 4, 0-3 um ahead of the nose: -1.59 / -1.61 /
+-1.66 mm/s measured, -1.60 / -1.62 / -1.65 true).  Both end where the tracer reaches the
+cell (4 at the nose, 60 at the rear), at |y| 4.35-4.40 um, 0.2-0.3 um beyond the cell's
+half-width, and |z| 3.5-3.7 um: over the rim's image in projection, where its spot
+overlaps the cell's and no position is usable (the cells' mask, ``ptv/detect/cells``,
+rightly drops it there).  The transition is a small step (0.10-0.14 mm/s) whose centre
+lies 4 widths from the track's end (track 4) and the fit's own amplitude error is 18 %
+and 16 % (track 34: 8 %): the truth's own positions with the measured localization noise
+(23-25 nm) give amplitude ratios scattered 0.68 to far beyond 1 (10-90 %, 20 draws;
+track 34's 0.98-1.02).  So meas/true 0.80 is one standard error of those fits, not a
+bias of the measurement; compare now gives each ratio its standard error (from the two
+fits') and the ratios weighted by it (``ptv/_compare_sigmoids.py``: 0.910 +- 0.061 on
+this run's three, against the median 0.859), and says which ratios are too uncertain to
+test 10 % alone.
+
 Measured (2026-12-24, 03:01-03:24 UTC, ``--fine 0``, compare's depths with their range,
 ``ptv/_compare_depth.py``; the analysis of main 4a177d9; columns as in the tables below;
 sigmoid: the median amplitude ratio measured / simulated of the tracks compared, in
