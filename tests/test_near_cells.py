@@ -320,3 +320,34 @@ def test_a_cluster_of_bright_tracers_masks_nothing_a_bright_cell_stays_whole(mon
     assert body(disc)[core].all()  # the bright cell: its whole image, 1 px inside its outline
     monkeypatch.setattr(cells_detect, "_IMAGE_FRACTION", 0.0)
     assert body(cluster)[core].all()  # before: the cluster's whole blob masked its tracers
+
+
+def test_fluorescence_trapped_tracers_are_not_masked_as_a_blob(tmp_path):
+    """tests/_foreign.py's fluorescence look (bench_foreign's case), 120 frames: the trapped
+    tracers, bright and crowded in the gap, were segmented as one bright blob, set aside
+    as no cell, and every detection in it was dropped.  Now the blob (the other sign
+    than the dark cells) masks nothing and a bright blob's image is its spots' cores."""
+    import warnings
+
+    from _foreign import ForeignScene, render
+
+    import ptv
+    from ptv.io import write_avi
+
+    s = ForeignScene(mode="fluorescence", wall="none", photons=300.0, level=0.3, n_frames=120)
+    frames, truth = render(s)
+    write_avi(tmp_path / "v.avi", iter(frames), fps=s.fps)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = ptv.analyze_video(ptv.open_video(tmp_path / "v.avi", fps=s.fps, um_per_px=s.um_per_px), processes=1)
+    tr = truth["tracers"]
+    want = tr[tr["trapped"] & tr["visible"] & (tr["z_um"].abs() < 1.0)]
+    pts = {int(f): g[["x", "y"]].to_numpy() for f, g in res.tracks.groupby("frame")}
+    hit = [len(pts.get(int(f), ())) > 0 and spatial.cKDTree(pts[int(f)]).query(g[["x", "y"]].to_numpy())[0] <= 1.0
+           for f, g in want.groupby("frame")]
+    found = float(np.mean(np.concatenate([np.atleast_1d(h) for h in hit])))
+    # 1440 in-focus trapped samples: found 0.80 now, 0.67 on main 95758b5 (the blob's
+    # mask); the rest are lost to overlapping spots and the detector's threshold at 300
+    # photons (bench_recall_loss's classes).  0.75 lies 2.5 binomial sd of 12 tracers
+    # followed for 120 frames (~0.02, the samples of one tracer correlated) from either
+    assert found >= 0.75, found
