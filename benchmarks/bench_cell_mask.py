@@ -110,7 +110,9 @@ class Recorder:
 
         def off(features, accepted, whole=None):
             rec.masked = set(accepted) | set(whole or ())
-            rec.whole = set(whole or ())
+            # (the code before 24 December 2026 passed the accepted cells and the blobs
+            # set aside in one set)
+            rec.whole = set(whole) if whole is not None else rec.masked - rec.accepted
             parts, empty = orig_off(features, accepted, whole=whole)
             for f, keep in parts:
                 rec.tables.append(f[["frame", "x", "y", "near_label"]].assign(keep=keep) if "near_label" in f
