@@ -210,6 +210,8 @@ class _CellStage:
         self.detections = []
         self.tracks = None
         self.defocused = set()  # (frame, label) of moving blobs too small for cells
+        self.defocused_other_sign = set()  # the same, of the other sign than the cells' contrast
+        self.cells_sign = 0.0  # the sign of the cells' contrast (> 0: darker than the background)
 
     # The band along each wall (px inside it, and everything beyond it) where the static
     # scene is taken out of the frames the tracer detector sees (:meth:`flatten`): a wall's
@@ -435,20 +437,17 @@ class _CellStage:
             con = whole.groupby("cell")["contrast"].median().reindex(good["cell"]).to_numpy(float)
             con_ref = float(np.nanmedian(con[seen])) if seen.any() else float("nan")
             large |= keep & ~seen & (con < self.min_contrast_ratio * con_ref)
-            # a blob of the other sign than the cells' (bright among dark cells) is no cell
-            # joined by dark blobs nor a dark defocused tracer: fluorescence's bright
-            # tracers, in focus, crowded in the gap into one blob (bench_foreign's
-            # fluorescence: 8.7 % of the in-focus tracers 1.5-3 um from the cells were
-            # dropped in it, benchmarks/bench_cell_mask.py); its detections are kept
+            # the blobs of the other sign than the cells' (bright among dark cells) are
+            # kept apart (masked_whole): where the tracers have their sign they are the
+            # tracers (fluorescence's, in focus, crowded in the gap into one blob)
             opposite = np.isfinite(con) & (np.sign(con) == -np.sign(con_ref))
+            self.cells_sign = float(np.sign(con_ref)) if np.isfinite(con_ref) else 0.0
             if large.any():
                 self.notes.append(f"{int(np.count_nonzero(large))} short tracks of moving dark blobs over "
                                   f"{1 / self.min_area_ratio:.3g} times the area, or under {self.min_contrast_ratio:g} "
                                   "of the contrast, of the cells seen longest not taken for cells (a cell joined by "
                                   "other dark blobs, compression blocks, dirt)")
-                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][large & ~opposite])]
-                self.defocused |= set(zip(rows["frame"].to_numpy(np.int64).tolist(),
-                                          rows["label"].to_numpy(np.int64).tolist()))
+                self._set_aside(good["cell"][large], opposite[large])
                 keep &= ~large
             if (keep & small).any():
                 self.notes.append(f"{int(np.count_nonzero(keep & small))} moving dark blobs under "
@@ -457,9 +456,7 @@ class _CellStage:
                 # a defocused tracer's rings give no usable position (the in-focus ones
                 # are small spots, not cell-sized blobs): its detections are dropped, as
                 # on a cell
-                rows = self.tracks.cells[self.tracks.cells["cell"].isin(good["cell"][keep & small & ~opposite])]
-                self.defocused |= set(zip(rows["frame"].to_numpy(np.int64).tolist(),
-                                          rows["label"].to_numpy(np.int64).tolist()))
+                self._set_aside(good["cell"][keep & small], opposite[keep & small])
             keep &= ~small
         good = good[keep]
         if blobs and not len(good):
@@ -506,6 +503,30 @@ class _CellStage:
                     self.warnings.append("d_rbc_um ends at the outline of the leading croissant, where no dimple was "
                                          "seen inside it: the gap may be larger, by up to the cell's axial length")
         return cells, records
+
+    def _set_aside(self, cells, opposite):
+        """Add the (frame, label) of the blobs ``cells`` (not cells) to the masked sets:
+        ``defocused``, or ``defocused_other_sign`` where ``opposite`` (their contrast of
+        the other sign than the cells')."""
+        cells, opposite = np.asarray(cells), np.asarray(opposite, bool)
+        for sel, target in ((~opposite, self.defocused), (opposite, self.defocused_other_sign)):
+            rows = self.tracks.cells[self.tracks.cells["cell"].isin(cells[sel])]
+            target |= set(zip(rows["frame"].to_numpy(np.int64).tolist(), rows["label"].to_numpy(np.int64).tolist()))
+
+    def masked_whole(self, polarity):
+        """The (frame, label) of the blobs whose every pixel drops a tracer detection:
+        those set aside as no cells (defocused tracers' rings, cells joined by other
+        blobs), but for those of the other sign than the cells' when the tracers have
+        that sign (``polarity`` "bright" among dark cells: fluorescence, where the
+        trapped tracers crowded in the gap were one bright blob; bench_foreign's
+        fluorescence: 8.7 % of the in-focus tracers 1.5-3 um from the cells dropped in
+        it, ``benchmarks/bench_cell_mask.py``).  In bright field a bright blob among dark
+        cells and dark tracers is a defocused tracer's bright centre or a halo: masked
+        (bench_robustness's tracers-rings: link precision 0.96 with, 0.64 without)."""
+        tracer_sign = {"dark": 1.0, "bright": -1.0}.get(polarity, 0.0)
+        if tracer_sign and tracer_sign == -self.cells_sign:
+            return set(self.defocused)
+        return self.defocused | self.defocused_other_sign
 
     def _warn_unseen(self, video):
         """With the cell stage active but no cell reported: warn when dark cell-sized blobs

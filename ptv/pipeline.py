@@ -267,7 +267,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     # (blobs set aside as defocused tracers or cells joined by other blobs: all of their
     # label, their threshold's fringe too)
     parts, empty = _off_cell_parts(features, _accepted_labels(cell_table),
-                                   whole=cell_stage.defocused if cell_stage else set())
+                                   whole=cell_stage.masked_whole(polarity) if cell_stage else set())
     diagnostics = cell_stage.snapshot(video, cell_table, parts) if cell_stage else {}
     n_features = sum(int(keep.sum()) for _, keep in parts)
     if n_features == 0 and len(cell_table) == 0:

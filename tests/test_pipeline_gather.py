@@ -97,3 +97,17 @@ def test_a_blob_masked_whole_drops_on_its_fringe_an_accepted_cell_on_its_image_o
     assert on.tolist() == [True, False, True, True, False, False]
     assert _on_accepted_cell(f, {(0, 2)}).tolist() == [True, False, False, False, False, False]
     assert _on_accepted_cell(f, set(), whole={(1, 3)}).tolist() == [False] * 5 + [True]
+
+
+def test_blobs_of_the_tracers_sign_among_cells_of_the_other_are_not_masked():
+    """Fluorescence (bright tracers, dark cells): a bright blob set aside as no cell is the
+    tracers themselves, crowded; in bright field (dark tracers, dark cells) a bright blob
+    is a defocused tracer's centre or a halo, masked as before."""
+    from ptv._cell_stage import _CellStage
+
+    stage = object.__new__(_CellStage)  # the sets finish() fills, without a video
+    stage.defocused, stage.defocused_other_sign, stage.cells_sign = {(0, 1)}, {(0, 2)}, 1.0
+    assert stage.masked_whole("bright") == {(0, 1)}
+    assert stage.masked_whole("dark") == {(0, 1), (0, 2)}
+    stage.cells_sign = 0.0  # no cell to say which sign they have: everything set aside is masked
+    assert stage.masked_whole("bright") == {(0, 1), (0, 2)}

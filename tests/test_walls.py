@@ -370,14 +370,18 @@ def test_pipeline_falls_back_on_the_motion_band(tmp_path):
 
 
 @pytest.mark.parametrize("outside", [0.85, 1.0])
-def test_a_line_wall_with_darker_pdms_beyond_is_centred_on_the_wall(outside):
+def test_a_line_wall_with_darker_pdms_beyond_is_centred_on_the_wall(outside, monkeypatch):
     """ptv.synth's "line" walls: a dark line (sigma 0.3 um) on a step to the PDMS level
     ``outside`` beyond it.  A line alone fitted to a line on a step is pulled to the
     darker side (0.24-0.27 px outwards on each wall at 0.85, over four sub-pixel phases:
     the channel 12.11-12.12 um for 12.00, what ptv compare's scene took); the line with
-    the step beside it is centred on the wall."""
+    the step beside it is centred on the wall (``ptv.detect._walls._LINE_STEP``, an
+    option off by default: see there)."""
+    import ptv.detect._walls as walls_module
     from ptv.detect._background import Background
     from ptv.synth._optics import Optics, background_rows
+
+    monkeypatch.setattr(walls_module, "_LINE_STEP", 0.1)
 
     um, width = 0.228, 12.0
     errs, widths = [], []

@@ -312,8 +312,14 @@ _REACH = 4.0  # px: how far a wall's row may move from the coarse search's
 _MODELS = {"step": (True, False), "line": (False, True), "step + line": (True, True)}
 # a line's fit takes a step beside it (_refined_walls) when the step is at least this
 # share of the line's amplitude (log units: ptv.synth's line walls, a line of 0.75 over a
-# step of 0.22, 0.29; a symmetric line's is noise)
-_LINE_STEP = 0.1
+# step of 0.22, 0.29; a symmetric line's is noise).  None: off (the default).  An
+# experiment of 24 December 2026, off because the tracer stage is tuned to the line's
+# biased row: with 0.1, ptv.synth's line walls come out within 0.11-0.12 px (0.24
+# before; the channel 12.00-12.07 um for 12.00, 12.11 before) but bench_robustness's
+# link precision falls on cells-halo 0.993 -> 0.944 and tracers-rings 0.93 -> 0.58
+# (270 frames; false tracks along the walls, not analysed yet: the walls' band and mask,
+# ptv._cell_stage, were set on the old rows)
+_LINE_STEP = None
 
 
 def _model_ssr(y, p, y0s, model, s1=_S_STEP, s2=_S_LINE):
@@ -560,7 +566,7 @@ def _refined_walls(cand, profiles, image_shape, *, channel_width_um, noise):
         if both[0] < f1[0] or (both[0] == f1[0] and f1[1] > max(0.05 * both[6], 3.0 * noise)
                                and both[1] < 0.5 * f1[1]):
             model = "step + line"
-    if model == "line" and not f1[0] and f1[1] > 3.0 * noise:
+    if _LINE_STEP is not None and model == "line" and not f1[0] and f1[1] > 3.0 * noise:
         # a line with a level change beside it (the PDMS darker or brighter beyond the
         # wall's line): a line alone fits it within the 5 % above, but its centre is
         # pulled towards the darker side (ptv.synth's "line" walls, PDMS at 0.85: 0.26 px
