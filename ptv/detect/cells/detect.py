@@ -381,7 +381,12 @@ the noise) follows the rim's tail into the plasma, 1-2 um beyond the true outlin
 bench_foreign's looks (``benchmarks/bench_cell_mask.py``: 1.0-1.2 um at the sides on
 the base look, 1.5-2.2 um on H.264 at crf 20), and its label dropped the tracers there
 (issue 15); half the peak lies 0.2-0.3 um beyond the outline of a filled or rimmed
-cell (the rim's darkest line is the outline's)."""
+cell (the rim's darkest line is the outline's).  The pixels of the label beyond the
+image keep a negative label (left out of the tracers' local mean, as the halo's).  Its
+cost: what joins a cell's label beyond its image is no longer masked with it
+(bench_robustness's tracers-rings, 270 frames: link precision 0.958 -> 0.926, the
+defocused tracers' rings joined to the cells; every other look of the matrix measured
+the same or better)."""
 _IMAGE_PEAK_PCT = 95.0
 
 
@@ -401,8 +406,10 @@ def _dark_parts(parts, signed, smooth_px):
     threshold, above 0; of those, the cell's image: at least ``_IMAGE_FRACTION`` of
     its peak contrast), with the holes that part encloses (a bright centre inside a
     dark outline belongs to the cell), grown by ``_DARK_GROW_PX`` (a tracer's
-    footprint) within the cell's pixels.  A cell with almost no dark part (a bright
-    cell) keeps all its pixels.
+    footprint) within the cell's pixels.  A blob with almost no dark part (a bright
+    cell, or bright tracers crowded into one blob) has its bright part at least
+    ``_IMAGE_FRACTION`` of its peak as its image: a bright cell keeps its body, a
+    cluster of spots their cores, which the body's opening (``BODY_PX``) removes.
     ``parts``: ``(label, rows, columns)``.
     """
     out = []
@@ -425,6 +432,9 @@ def _dark_parts(parts, signed, smooth_px):
             # their spots, which the body's opening then removes)
             c = np.negative(c)
             dark = c > 0
+            if not dark.any():  # neither dark nor bright (a flat blob): whole, as before
+                out.append((obj, yy, xx))
+                continue
         if _IMAGE_FRACTION > 0:
             # the cell's image: where its contrast reaches a share of its own peak (the
             # outline at about half the rim's darkness), not the noise threshold's reach
