@@ -20,6 +20,29 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
+Measured (2026-12-24, 06:22-06:29 UTC, ``--cases single --fine 0``; before: the run of
+05:30 on main 95758b5, the same command), after the cells' near-label mask became the
+cell's image (``ptv.detect.cells.detect._IMAGE_FRACTION``) and compare's sigmoid ratios
+their standard errors:
+
+    single          median (range; verdict)                 weighted (fits' errors)   oracle median
+    before          0.859 (0.739-1.070; within range)        0.910 +- 0.061 (by hand)   0.858
+    after           0.907 (0.739-1.083; met)                 0.885 +- 0.070              0.894
+
+    track   meas/sim before -> after   +- (after)   meas/true   sim/true before -> after
+    4       0.859 -> 0.907             0.166        0.796        0.927 -> 0.878
+    34      0.969 -> 0.930             0.096        0.997        1.029 -> 1.072
+    60      0.789 -> 0.792             0.128        0.803        1.018 -> 1.014
+
+The measured amplitudes did not change (meas/true the same: the three tracks end where
+they did, at the cell's rim, below); the median moved with the simulated side (the
+tracks' fitted depths, from a depth calibration on 50 tracks instead of 49: z 3.601 ->
+3.610 um on 4, whose amplitude is steep in z).  So the goal "sigmoid amplitudes within
+10 %" reads "met" on the median and 0.885 +- 0.070 on the error-weighted mean: the three
+tracks' fits (10-17 % each) cannot decide a 10 % agreement; a video with a larger step
+or more passing tracers can.  Links 0.9994 / 0.9997 (before 0.9994 / 0.9997), field
+RMS 1.6 / 2.2 % of v_RBC (1.5 / 2.1), compare 71 s.
+
 The single croissant's tracks 4 and 60 (2026-12-24, 05:30-05:45 UTC, the analysis of main
 95758b5: median amplitude ratio 0.859, as below): they are measured right.  Against their
 own ground truth, per 1 um of the co-moving x, their positions are off by at most
