@@ -113,7 +113,7 @@ class Recorder:
             # (the code before 24 December 2026 passed the accepted cells and the blobs
             # set aside in one set)
             rec.whole = set(whole) if whole is not None else rec.masked - rec.accepted
-            parts, empty = orig_off(features, accepted, whole=whole)
+            parts, empty = orig_off(features, accepted) if whole is None else orig_off(features, accepted, whole=whole)
             for f, keep in parts:
                 rec.tables.append(f[["frame", "x", "y", "near_label"]].assign(keep=keep) if "near_label" in f
                                   else f[["frame", "x", "y"]].assign(near_label=0, keep=keep))
@@ -273,10 +273,11 @@ def main(argv=None):
     import ptv.detect.cells.detect as cells_detect
 
     workdir = Path(tempfile.mkdtemp(prefix="bench_cell_mask."))
-    now = cells_detect._IMAGE_FRACTION
+    now = getattr(cells_detect, "_IMAGE_FRACTION", 0.0)  # (the code before has none)
     runs = [(name, frac) for name in names for frac in ((0.0, now) if args.before and now > 0 else (now,))]
     for name, frac in runs:
-        cells_detect._IMAGE_FRACTION = frac
+        if hasattr(cells_detect, "_IMAGE_FRACTION"):
+            cells_detect._IMAGE_FRACTION = frac
         label = f"{name} [{'before: the threshold' if frac == 0 else 'the image'}: _IMAGE_FRACTION {frac:g}]"
         scene, truth, rec, t_s = run_case(name, args.frames, workdir)
         if args.dump:
