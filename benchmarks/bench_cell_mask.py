@@ -19,6 +19,39 @@ number kept (a false tracer near or on a cell; the dprec of the cells) and dropp
 Then how far the accepted cells' near-label images reach beyond the true outline:
 the median and 95th percentile over the (frame, cell) of the farthest labelled pixel,
 per side of the cell (front: ahead of the nose's box edge, rear, sides).
+``--before``: each case also with ``_IMAGE_FRACTION = 0`` (the threshold's label).  The
+code of main runs it too (``PYTHONPATH`` to a copy of it: one set of masked labels).
+
+Measured (2026-12-24, 06:36-06:39 UTC, ``--cases base,rim-cells,faint-cells,fluorescence,
+h264-crf20 --frames 120``; before: main 95758b5, after: the cell's image as its body
+(``ptv.detect.cells.detect._IMAGE_FRACTION`` 0.5), a bright blob's image its bright
+part, the blobs set aside masked whole but, under bright tracers, not those of their
+sign (``_CellStage.masked_whole``)).  The share of the in-focus true detections dropped
+by an accepted cell's label (drop_c) or another masked blob's (drop_o), by distance to
+the true outline (no visible in-focus tracer lies within 1 um: ``_foreign`` hides
+those inside the cell's box, and the trapped orbits keep 1 um off); the labels' reach
+beyond the true outline (um, median / 95th percentile over frames and cells):
+
+    case          1-1.5 um drop_c   1.5-2 um drop_c   >1.5 um drop_o     reach side        reach front/rear
+                  before  after     before  after     before  after      before   after    before -> after
+    base          0.159   0.079     0       0         0       0          1.03/1.23 0.87/0.99  0.79/1.29 -> 0.77/-
+    rim-cells     0.359   0.327     0       0         0       0          1.24/1.45 1.12/1.29  1.02/1.12 -> 0.99/1.06
+    faint-cells   0.022   0.022     0       0         0       0          0.76/0.96 0.76/0.89  0.49/- -> 0.49/-
+    fluorescence  0.436   0         0       0         0.084-0.087  0-0.005   1.23/1.69 0.81/0.99  0.66/4.91 -> 0.66/-
+    h264-crf20    0.912   0.053     0.399   0         0.006-0.038  0.006-0.051  1.70/2.14 0.93/1.00  1.49/1.54 -> 0.87/0.96
+
+False detections kept within 0.5-3 um of the outlines: the same before and after on
+every case (fluorescence: 24 / 63 / 16 / 12 in the bins 0.5-1 ... 2-3 um before, 24 / 64
+/ 16 / 13 after; h264 1 / 2 / 33 -> 5 / 2 / 34 at 1-1.5 / 1.5-2 / 2-3 um); inside the
+outlines every false detection is dropped, before and after.  fluorescence's other
+masked blob is the trapped tracers' bright spots crowded in the gap (290-490 px, set
+aside as no cell), 8.7 % of the tracers 1.5 um and more from the cells dropped in it;
+h264's (57-434 px) are dark: the trapped tracers' cluster too, or compression blocks,
+now masked with their fringe (0.038 -> 0.051 beyond 3 um; left, see the report of
+24 December: a cluster of in-focus spots and a defocused tracer's rings are not told
+apart).  rim-cells: the rim's tail is wide at the sides (0.5 um); the image at half the
+rim's peak still reaches 1.1-1.3 um there, so a third of the tracers at 1-1.5 um stay
+dropped.
 """
 
 import argparse
