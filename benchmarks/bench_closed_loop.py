@@ -20,6 +20,48 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
+Measured (2026-12-24, 06:22-06:29 UTC, ``--cases single --fine 0``; before: the run of
+05:30 on main 95758b5, the same command), after the cells' near-label mask became the
+cell's image (``ptv.detect.cells.detect._IMAGE_FRACTION``) and compare's sigmoid ratios
+their standard errors:
+
+    single          median (range; verdict)                 weighted (fits' errors)   oracle median
+    before          0.859 (0.739-1.070; within range)        0.910 +- 0.061 (by hand)   0.858
+    after           0.907 (0.739-1.083; met)                 0.885 +- 0.070              0.894
+
+    track   meas/sim before -> after   +- (after)   meas/true   sim/true before -> after
+    4       0.859 -> 0.907             0.166        0.796        0.927 -> 0.878
+    34      0.969 -> 0.930             0.096        0.997        1.029 -> 1.072
+    60      0.789 -> 0.792             0.128        0.803        1.018 -> 1.014
+
+The measured amplitudes did not change (meas/true the same: the three tracks end where
+they did, at the cell's rim, below); the median moved with the simulated side (the
+tracks' fitted depths, from a depth calibration on 50 tracks instead of 49: z 3.601 ->
+3.610 um on 4, whose amplitude is steep in z).  So the goal "sigmoid amplitudes within
+10 %" reads "met" on the median and 0.885 +- 0.070 on the error-weighted mean: the three
+tracks' fits (10-17 % each) cannot decide a 10 % agreement; a video with a larger step
+or more passing tracers can.  Links 0.9994 / 0.9997 (before 0.9994 / 0.9997), field
+RMS 1.6 / 2.2 % of v_RBC (1.5 / 2.1), compare 71 s.
+
+The single croissant's tracks 4 and 60 (2026-12-24, 05:30-05:45 UTC, the analysis of main
+95758b5: median amplitude ratio 0.859, as below): they are measured right.  Against their
+own ground truth, per 1 um of the co-moving x, their positions are off by at most
+0.01-0.03 um (median per bin, no trend towards the cell) and their velocities agree
+with the truth's within the noise (e.g. 4, 0-3 um ahead of the nose: -1.59 / -1.61 /
+-1.66 mm/s measured, -1.60 / -1.62 / -1.65 true).  Both end where the tracer reaches the
+cell (4 at the nose, 60 at the rear), at |y| 4.35-4.40 um, 0.2-0.3 um beyond the cell's
+half-width, and |z| 3.5-3.7 um: over the rim's image in projection, where its spot
+overlaps the cell's and no position is usable (the cells' mask, ``ptv/detect/cells``,
+rightly drops it there).  The transition is a small step (0.10-0.14 mm/s) whose centre
+lies 4 widths from the track's end (track 4) and the fit's own amplitude error is 18 %
+and 16 % (track 34: 8 %): the truth's own positions with the measured localization noise
+(23-25 nm) give amplitude ratios scattered 0.68 to far beyond 1 (10-90 %, 20 draws;
+track 34's 0.98-1.02).  So meas/true 0.80 is one standard error of those fits, not a
+bias of the measurement; compare now gives each ratio its standard error (from the two
+fits') and the ratios weighted by it (``ptv/_compare_sigmoids.py``: 0.910 +- 0.061 on
+this run's three, against the median 0.859), and says which ratios are too uncertain to
+test 10 % alone.
+
 Measured (2026-12-24, 03:01-03:24 UTC, ``--fine 0``, compare's depths with their range,
 ``ptv/_compare_depth.py``; the analysis of main 4a177d9; columns as in the tables below;
 sigmoid: the median amplitude ratio measured / simulated of the tracks compared, in
@@ -278,7 +320,7 @@ def _sigmoid_truth(comp, tracks, gt, v_rbc):
         a_true = float(ft["amplitude_mm_s"]) if bool(ft["success"]) else float("nan")
         a_meas = float(fm["amplitude_mm_s"])
         rows.append({"particle": pid, "resolved": r.get("resolved", True), "n": int(sel.sum()),
-                     "meas/sim": r["ratio"], "meas/true": a_meas / a_true, "sim/true": a_meas / r["ratio"] / a_true,
+                     "meas/sim": r["ratio"], "+-": r.get("ratio_stderr", np.nan), "meas/true": a_meas / a_true, "sim/true": a_meas / r["ratio"] / a_true,
                      "a_true": a_true, "purity": float(np.mean(ids[sel] == gid)),
                      "z_fit": float(comp.depths["depth_um"].get(pid, np.nan)) if comp.depths is not None else np.nan,
                      "z_lo": _depth_col(comp, "depth_lo_um", pid), "z_hi": _depth_col(comp, "depth_hi_um", pid),
@@ -488,7 +530,10 @@ def report(res):
               f"the central plane instead: {_fmt(diff.get('velocity_rms_rel_central_plane'))}, near the cells "
               f"{_fmt(diff.get('velocity_rms_rel_near_cells_central_plane'))}), sigmoids compared on "
               f"{diff.get('sigmoid_tracks_compared', 0)} tracks (of {diff.get('sigmoid_tracks_fitted_both', 0)} fitted on "
-              "both sides)" + ("" if amp is None else f", amplitude ratio {amp:.3f}"))
+              "both sides)" + ("" if amp is None else f", amplitude ratio {amp:.3f}")
+              + ("" if diff.get("sigmoid_amplitude_ratio_weighted") is None else
+                 f" (weighted by the fits' errors {diff['sigmoid_amplitude_ratio_weighted']:.3f} +- "
+                 f"{diff['sigmoid_amplitude_ratio_weighted_stderr']:.3f})"))
         goal = diff.get("sigmoid_goal")
         if goal:
             print(f"  sigmoid goal: {'measurable' if goal['measurable'] else 'not measurable'}; "
