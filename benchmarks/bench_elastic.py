@@ -500,7 +500,7 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
     duct = bim.Channel.rectangular(*DUCT)
     print(f"## pair, longer joint settling: u_mean = {u_mean:.3f} mm/s, chunks {chunks_ms} ms, gaps {gaps} um")
     print("  t ms  model     " + "  ".join(f"T({g:g}) ms" for g in gaps) + "  v_RBC mm/s  v_t/v_RBC  x travelled um"
-          "  area change  time s")
+          "  area change  time s   (largest orbit; d between outlines; d on the axis um)")
     t_ms = 0.0
     if resume:
         loaded = {d: load_pair(f"{resume}_d{d:g}.npz") for d in gaps}
@@ -527,24 +527,46 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
                          positions=np.array([c.position_um for c in r.cells]),
                          **{f"vertices_{i}": c.shape.vertices for i, c in enumerate(r.cells)},
                          **{f"reference_{i}": c.reference_shape.vertices for i, c in enumerate(r.cells)})
-            sol = r.solution
-            rows["elastic"].append((_period(sol, d)[0], float(sol.cell_velocity_mm_s[:, 0].mean())))
+            gap = pair_gaps(r.cells)
+            sols = {"elastic": r.solution}
             if rigid:
                 frozen = [bim.Cell(c.shape, position_um=c.position_um) for c in r.cells]
-                sol = bim.solve(bim.Scene(frozen, channel=duct, mean_velocity_mm_s=u_mean))
-                rows["rigid"].append((_period(sol, d)[0], float(sol.cell_velocity_mm_s[:, 0].mean())))
+                sols["rigid"] = bim.solve(bim.Scene(frozen, channel=duct, mean_velocity_mm_s=u_mean))
+            for k, sol in sols.items():
+                _, span, T = orbit_table(sol, d)
+                rows[k].append((float(np.median(T)) if len(T) else np.nan,
+                                float(T[np.argmax(span)]) if len(T) else np.nan,
+                                float(sol.cell_velocity_mm_s[:, 0].mean()), gap))
             x = np.mean([c.shape.centroid()[0] + c.position_um[0] for c in r.cells]) - x0[d]
             info.append((x, sum(c.shape.area() for c in r.cells) / a0[d] - 1))
         for k, rr in rows.items():
-            T = np.array([a for a, _ in rr])
-            v = float(np.mean([b for _, b in rr]))
-            fit = fit_period_law(np.array(gaps), T, a_um=3.0)
-            ratio = fit.v_t_mm_s / v if fit else np.nan
-            out.append((t_ms, k, ratio))
-            Ts = "  ".join(f"{x * 1e3:9.2f}" for x in T)
-            print(f"{t_ms:6.1f}  {k:8s}  {Ts}  {v:10.4f}  {ratio:9.3f}  {max(i[0] for i in info):14.1f}  "
-                  f"{max(abs(i[1]) for i in info):+11.2%}  {time.perf_counter() - t0:6.0f}", flush=True)
+            Tm, Tl, v, g = (np.array(a) for a in zip(*rr))
+            v = float(v.mean())
+            # d: the on-axis gap each pair actually has after the chunk (DESIGN's d_RBC;
+            # it drifts by < 0.1 um over 50 ms, measured); beside it the two readings of
+            # the paper's definition that it does not fix: T of the largest orbit (its
+            # "largest ellipse") and d between the outlines (as a projected image shows
+            # the gap).  Printed, not adopted.
+            r3 = []
+            for T, dd in ((Tm, g[:, 0]), (Tl, g[:, 0]), (Tm, g[:, 1])):
+                fit = fit_period_law(dd, T, a_um=3.0)
+                r3.append(fit.v_t_mm_s / v if fit else np.nan)
+            out.append((t_ms, k, r3[0]))
+            Ts = "  ".join(f"{x * 1e3:9.2f}" for x in Tm)
+            print(f"{t_ms:6.1f}  {k:8s}  {Ts}  {v:10.4f}  {r3[0]:9.3f}  {max(i[0] for i in info):14.1f}  "
+                  f"{max(abs(i[1]) for i in info):+11.2%}  {time.perf_counter() - t0:6.0f}   ({r3[1]:.3f}; {r3[2]:.3f}; "
+                  + " ".join(f"{x:.2f}" for x in g[:, 0]) + ")", flush=True)
     return out
+
+
+def pair_gaps(cells):
+    """Interior gap of a pair (trailing cell first), um: on the axis (DESIGN's d_RBC,
+    the leading cell's rear dimple included) and between the outlines (the leading
+    cell's rearmost vertex less the trailing cell's frontmost: the gap a projected
+    image shows)."""
+    trail, lead = (c.shape.translated(c.position_um) for c in cells)
+    return (lead.axis_extent()[0] - trail.axis_extent()[1],
+            float(lead.vertices[:, 0].min() - trail.vertices[:, 0].max()))
 
 
 def orbit_table(sol, d, n_seeds=9):
@@ -730,7 +752,11 @@ if __name__ == "__main__":
     ap.add_argument("--chunks-ms", type=float, nargs="+", default=(5.0, 5.0, 5.0), help="--pair-relax chunks")
     ap.add_argument("--resume", default=None, metavar="PREFIX", help="--pair-relax: continue from saved pairs")
     ap.add_argument("--elastic-only", action="store_true", help="--pair-relax: without the frozen rigid pairs")
-    ap.add_argument("--flow-cfl", type=float, default=None, help="--pair-relax: strain cap per step (0.05)")
+    ap.add_argument("--flow-cfl", type=float, default=None,
+                    help="--pair-relax / --settle: strain cap per step (0.05)")
+    ap.add_argument("--u-mean", type=float, default=U_MEAN,
+                    help="--settle / --pair-relax: mean flow (mm/s; v_RBC ~ 1.60-1.66 u_mean)")
+    ap.add_argument("--chunk-ms", type=float, default=2.0, help="--settle: chunk length (ms)")
     ap.add_argument("--h", type=float, default=None, help="element size (um) of --speed / --settle")
     ap.add_argument("--save", default=None, help="--settle: save the settled cell (npz) here; --pair-relax: prefix")
     ap.add_argument("--max-ms", type=float, default=40.0, help="--settle: stop after this many ms")
@@ -757,13 +783,14 @@ if __name__ == "__main__":
         pair(a.pair)
     if a.pair_relax:
         pair_relax(a.pair_relax, chunks_ms=a.chunks_ms, flow_cfl=a.flow_cfl, save=a.save, rigid=not a.elastic_only,
-                   resume=a.resume)
+                   resume=a.resume, u_mean=a.u_mean)
     if a.levers is not None:
         levers(cells=dict(x.rsplit("=", 1) for x in a.levers), parametric=not a.no_parametric)
     if a.fig4:
         fig4(speeds=a.speeds, save=a.save, **({} if a.h is None else {"h": a.h}))
     if a.settle:
-        r = settle_one(max_ms=a.max_ms, start=a.start, keep_going=a.keep_going, **({} if a.h is None else {"h": a.h}))
+        r = settle_one(max_ms=a.max_ms, start=a.start, keep_going=a.keep_going, cfl=a.flow_cfl, u_mean=a.u_mean,
+                       chunk_ms=a.chunk_ms, **({} if a.h is None else {"h": a.h}))
         if a.save:
             c = r.cells[0]
             np.savez(a.save, vertices=c.shape.vertices, triangles=c.shape.triangles,
