@@ -15,6 +15,7 @@
     python benchmarks/bench_elastic.py --pair-relax NPZ     # lever: longer joint settling
         [--flow-cfl 0.2] [--save PREFIX] [--resume PREFIX] [--elastic-only]
     python benchmarks/bench_elastic.py --settle --h 0.9 --start NPZ --keep-going  # stays steady?
+    python benchmarks/bench_elastic.py --slipper [--h 1.2] [--max-ms 20]  # off-axis start at 6.50 mm/s
 
 1. A spherical Skalak capsule (C = 1, no bending, viscosity ratio 1) in simple shear:
    Taylor deformation D at gamma t = 2 on three meshes, against the small-deformation
@@ -399,6 +400,53 @@ def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN, start=
     return r
 
 
+def tank_treading_rate(x0, x1, dt_s):
+    """Membrane rotation about the z axis (rad/s) between two states of the same
+    mesh: the mean unwrapped change of each vertex's angle about the centroid in the
+    x-y plane, over the vertices within 1 um of the centroid's z (the plane the camera
+    sees).  Zero for a steady shape whose membrane does not move (a croissant); a
+    tank-treading slipper turns its membrane steadily (a material point goes round)."""
+    x0, x1 = np.asarray(x0, float), np.asarray(x1, float)
+    r0, r1 = x0 - x0.mean(0), x1 - x1.mean(0)
+    near = (np.abs(r0[:, 2]) < 1.0) & (np.hypot(r0[:, 0], r0[:, 1]) > 1.0)
+    dphi = np.angle(np.exp(1j * (np.arctan2(r1[near, 1], r1[near, 0]) - np.arctan2(r0[near, 1], r0[near, 0]))))
+    return float(np.mean(dphi) / dt_s)
+
+
+def slipper(h=0.9, v_rbc=6.5, beta=1.65, y0_um=1.0, chunk_ms=2.0, max_ms=20.0, cfl=0.2):
+    """The slipper at ``v_rbc``: one red cell (default membrane) released ``y0_um``
+    off the axis along the 12 um side (the camera's), u_mean = v_rbc / beta, settled
+    in chunks; each chunk: speed, centroid y / z, extents, the rear dimple, and the
+    membrane's rotation about z (``tank_treading_rate``; a slipper tank-treads, a
+    croissant's membrane is still)."""
+    u_mean = v_rbc / beta
+    cell = bim.Cell(bim.biconcave(element_size_um=h), position_um=(0.0, y0_um, 0.0), membrane=bim.Membrane())
+    scene = bim.Scene([cell], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=u_mean)
+    print(f"## slipper: red cell (h {h} um) released at y = {y0_um} um, u_mean = {u_mean:.3f} mm/s "
+          f"(v_RBC ~ {v_rbc}), chunks of {chunk_ms} ms, strain cap {cfl}")
+    print("  t ms  steps  v_RBC mm/s  v_RBC/u_mean    y um    z um   L um   W um   H um  dimple um  "
+          "omega_tt 1/s  area change  time s")
+    t0, t_ms, steps, a0 = time.perf_counter(), 0.0, 0, None
+    r = None
+    while t_ms < max_ms - 1e-9:
+        x_before = np.asarray(scene.cells[0].shape.vertices)
+        r = bim.settle(scene, duration_s=chunk_ms * 1e-3, flow_cfl=cfl)
+        hh = r.history
+        a0 = hh.area_um2.iloc[0] if a0 is None else a0
+        t_ms += chunk_ms
+        steps += r.info["steps"]
+        m = shape_metrics(r.shapes[0])
+        w = tank_treading_rate(x_before, r.cells[0].shape.vertices, chunk_ms * 1e-3)
+        vx = hh.vx_mm_s.iloc[-1]
+        print(f"{t_ms:6.1f} {steps:6d} {vx:11.4f} {vx / u_mean:13.4f} {hh.y_um.iloc[-1]:+7.3f} {hh.z_um.iloc[-1]:+7.3f} "
+              f"{m[0]:6.2f} {m[1]:6.2f} {m[2]:6.2f} {m[3]:10.2f} {w:13.0f} {hh.area_um2.iloc[-1] / a0 - 1:+12.2%} "
+              f"{time.perf_counter() - t0:7.0f}   {'' if r else r.reason}", flush=True)
+        if not r:
+            break
+        scene = bim.Scene(r.cells, channel=scene.channel, mean_velocity_mm_s=u_mean)
+    return r
+
+
 def load_settled(path):
     """The settled cell saved by ``--settle --save path`` (shape in the cell frame,
     stress-free state kept)."""
@@ -744,6 +792,7 @@ if __name__ == "__main__":
     ap.add_argument("--levers", nargs="*", metavar="LABEL=NPZ", default=None,
                     help="frozen rigid pairs of saved cells (NPZ@s: scaled by s): what moves v_t / v_RBC")
     ap.add_argument("--no-parametric", action="store_true", help="--levers without the parametric croissant")
+    ap.add_argument("--slipper", action="store_true", help="a cell released off the axis at 6.50 mm/s")
     ap.add_argument("--fig4", action="store_true", help="three speeds: settled pairs, v_t / v_RBC")
     ap.add_argument("--speeds", type=float, nargs="+", default=(2.2, 4.7, 8.6), help="--fig4: v_RBC (mm/s)")
     ap.add_argument("--pair", default=None, metavar="NPZ", help="settled cell saved by --settle --save")
@@ -786,6 +835,8 @@ if __name__ == "__main__":
                    resume=a.resume, u_mean=a.u_mean)
     if a.levers is not None:
         levers(cells=dict(x.rsplit("=", 1) for x in a.levers), parametric=not a.no_parametric)
+    if a.slipper:
+        slipper(max_ms=a.max_ms if a.max_ms != 40.0 else 20.0, cfl=a.flow_cfl or 0.2, **({} if a.h is None else {"h": a.h}))
     if a.fig4:
         fig4(speeds=a.speeds, save=a.save, **({} if a.h is None else {"h": a.h}))
     if a.settle:
