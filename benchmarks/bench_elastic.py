@@ -37,7 +37,19 @@
    2001 (Ca_E = 0.05, E_B / (a^2 E_s) = 0.0375; BENDING_SHEAR) on three meshes.
 6. Fig. 4 (``--fig4``): at v_RBC = 2.2, 4.7, 8.6 mm/s a cell settled for 45 um of
    travel, pairs at d = 10, 15, 20 um, v_t / v_RBC elastic and rigid beside the
-   paper's simulated value (about 17 min per speed, measured: docs/bim.md).
+   paper's simulated value (about 17 min per speed, measured: docs/bim.md).  At the
+   recommended resolution (h 0.9 um, 252 vertices) run as ``--settle`` + ``--pair-relax``
+   with ``--u-mean`` (docs/bim.md, "The three speeds at the recommended resolution"),
+   after 10 ms of joint settling, v_t / v_RBC (median orbit, actual on-axis gap):
+
+       v_RBC mm/s   elastic   frozen rigid   rigid parametric   paper sim.   time
+          2.2        0.187         -              0.214           0.129      15 min
+          2.83       0.181       0.178            0.214          ~0.126      27 min
+          8.6        0.139       0.134            0.214           0.113      32 min
+
+   (2.83 mm/s continued: 0.179 / 0.169 after 30 / 50 ms together.)  Speed goals: one
+   cell settled < 10 min (met: 154 s at 8.6 mm/s, 252 vertices), the three-speed table
+   < 1 h (met at 162 vertices, 51 min; ~74 min at 252 vertices and load ~8-9).
 7. Levers (``--levers``): frozen rigid pairs of saved cells (mesh, settle length) and
    of the parametric croissant, T from the median and from the largest orbit, d on
    the axis or between the outlines.
