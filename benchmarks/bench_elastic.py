@@ -47,7 +47,9 @@
           2.83       0.181       0.178            0.214          ~0.126      27 min
           8.6        0.139       0.134            0.214           0.113      32 min
 
-   (2.83 mm/s continued: 0.179 / 0.169 after 30 / 50 ms together.)  Speed goals: one
+   (2.83 mm/s continued: 0.179 / 0.169 after 30 / 50 ms together, from cells with
+   mesh-scale folds; at 8.6 mm/s the cell folds on the 0.9 um mesh after ~6 ms, alone as
+   in the pair: the resolved values are the 2.2 and 2.83 mm/s ones.)  Speed goals: one
    cell settled < 10 min (met: 154 s at 8.6 mm/s, 252 vertices), the three-speed table
    < 1 h (met at 162 vertices, 51 min; ~74 min at 252 vertices and load ~8-9).
 7. Levers (``--levers``): frozen rigid pairs of saved cells (mesh, settle length) and
