@@ -15,6 +15,7 @@
     python benchmarks/bench_elastic.py --pair-relax NPZ     # lever: longer joint settling
         [--flow-cfl 0.2] [--save PREFIX] [--resume PREFIX] [--elastic-only]
     python benchmarks/bench_elastic.py --settle --h 0.9 --start NPZ --keep-going  # stays steady?
+    python benchmarks/bench_elastic.py --slipper [--h 1.2] [--max-ms 20]  # off-axis start at 6.50 mm/s
 
 1. A spherical Skalak capsule (C = 1, no bending, viscosity ratio 1) in simple shear:
    Taylor deformation D at gamma t = 2 on three meshes, against the small-deformation
@@ -36,7 +37,21 @@
    2001 (Ca_E = 0.05, E_B / (a^2 E_s) = 0.0375; BENDING_SHEAR) on three meshes.
 6. Fig. 4 (``--fig4``): at v_RBC = 2.2, 4.7, 8.6 mm/s a cell settled for 45 um of
    travel, pairs at d = 10, 15, 20 um, v_t / v_RBC elastic and rigid beside the
-   paper's simulated value (about 17 min per speed, measured: docs/bim.md).
+   paper's simulated value (about 17 min per speed, measured: docs/bim.md).  At the
+   recommended resolution (h 0.9 um, 252 vertices) run as ``--settle`` + ``--pair-relax``
+   with ``--u-mean`` (docs/bim.md, "The three speeds at the recommended resolution"),
+   after 10 ms of joint settling, v_t / v_RBC (median orbit, actual on-axis gap):
+
+       v_RBC mm/s   elastic   frozen rigid   rigid parametric   paper sim.   time
+          2.2        0.187         -              0.214           0.129      15 min
+          2.83       0.181       0.178            0.214          ~0.126      27 min
+          8.6        0.139       0.134            0.214           0.113      32 min
+
+   (2.83 mm/s continued: 0.179 / 0.169 after 30 / 50 ms together, from cells with
+   mesh-scale folds; at 8.6 mm/s the cell folds on the 0.9 um mesh after ~6 ms, alone as
+   in the pair: the resolved values are the 2.2 and 2.83 mm/s ones.)  Speed goals: one
+   cell settled < 10 min (met: 154 s at 8.6 mm/s, 252 vertices), the three-speed table
+   < 1 h (met at 162 vertices, 51 min; ~74 min at 252 vertices and load ~8-9).
 7. Levers (``--levers``): frozen rigid pairs of saved cells (mesh, settle length) and
    of the parametric croissant, T from the median and from the largest orbit, d on
    the axis or between the outlines.
@@ -399,6 +414,53 @@ def settle_one(h=1.2, chunk_ms=2.0, max_ms=40.0, cfl=None, u_mean=U_MEAN, start=
     return r
 
 
+def tank_treading_rate(x0, x1, dt_s):
+    """Membrane rotation about the z axis (rad/s) between two states of the same
+    mesh: the mean unwrapped change of each vertex's angle about the centroid in the
+    x-y plane, over the vertices within 1 um of the centroid's z (the plane the camera
+    sees).  Zero for a steady shape whose membrane does not move (a croissant); a
+    tank-treading slipper turns its membrane steadily (a material point goes round)."""
+    x0, x1 = np.asarray(x0, float), np.asarray(x1, float)
+    r0, r1 = x0 - x0.mean(0), x1 - x1.mean(0)
+    near = (np.abs(r0[:, 2]) < 1.0) & (np.hypot(r0[:, 0], r0[:, 1]) > 1.0)
+    dphi = np.angle(np.exp(1j * (np.arctan2(r1[near, 1], r1[near, 0]) - np.arctan2(r0[near, 1], r0[near, 0]))))
+    return float(np.mean(dphi) / dt_s)
+
+
+def slipper(h=0.9, v_rbc=6.5, beta=1.65, y0_um=1.0, chunk_ms=2.0, max_ms=20.0, cfl=0.2):
+    """The slipper at ``v_rbc``: one red cell (default membrane) released ``y0_um``
+    off the axis along the 12 um side (the camera's), u_mean = v_rbc / beta, settled
+    in chunks; each chunk: speed, centroid y / z, extents, the rear dimple, and the
+    membrane's rotation about z (``tank_treading_rate``; a slipper tank-treads, a
+    croissant's membrane is still)."""
+    u_mean = v_rbc / beta
+    cell = bim.Cell(bim.biconcave(element_size_um=h), position_um=(0.0, y0_um, 0.0), membrane=bim.Membrane())
+    scene = bim.Scene([cell], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=u_mean)
+    print(f"## slipper: red cell (h {h} um) released at y = {y0_um} um, u_mean = {u_mean:.3f} mm/s "
+          f"(v_RBC ~ {v_rbc}), chunks of {chunk_ms} ms, strain cap {cfl}")
+    print("  t ms  steps  v_RBC mm/s  v_RBC/u_mean    y um    z um   L um   W um   H um  dimple um  "
+          "omega_tt 1/s  area change  time s")
+    t0, t_ms, steps, a0 = time.perf_counter(), 0.0, 0, None
+    r = None
+    while t_ms < max_ms - 1e-9:
+        x_before = np.asarray(scene.cells[0].shape.vertices)
+        r = bim.settle(scene, duration_s=chunk_ms * 1e-3, flow_cfl=cfl)
+        hh = r.history
+        a0 = hh.area_um2.iloc[0] if a0 is None else a0
+        t_ms += chunk_ms
+        steps += r.info["steps"]
+        m = shape_metrics(r.shapes[0])
+        w = tank_treading_rate(x_before, r.cells[0].shape.vertices, chunk_ms * 1e-3)
+        vx = hh.vx_mm_s.iloc[-1]
+        print(f"{t_ms:6.1f} {steps:6d} {vx:11.4f} {vx / u_mean:13.4f} {hh.y_um.iloc[-1]:+7.3f} {hh.z_um.iloc[-1]:+7.3f} "
+              f"{m[0]:6.2f} {m[1]:6.2f} {m[2]:6.2f} {m[3]:10.2f} {w:13.0f} {hh.area_um2.iloc[-1] / a0 - 1:+12.2%} "
+              f"{time.perf_counter() - t0:7.0f}   {'' if r else r.reason}", flush=True)
+        if not r:
+            break
+        scene = bim.Scene(r.cells, channel=scene.channel, mean_velocity_mm_s=u_mean)
+    return r
+
+
 def load_settled(path):
     """The settled cell saved by ``--settle --save path`` (shape in the cell frame,
     stress-free state kept)."""
@@ -500,7 +562,7 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
     duct = bim.Channel.rectangular(*DUCT)
     print(f"## pair, longer joint settling: u_mean = {u_mean:.3f} mm/s, chunks {chunks_ms} ms, gaps {gaps} um")
     print("  t ms  model     " + "  ".join(f"T({g:g}) ms" for g in gaps) + "  v_RBC mm/s  v_t/v_RBC  x travelled um"
-          "  area change  time s")
+          "  area change  time s   (largest orbit; d between outlines; d on the axis um)")
     t_ms = 0.0
     if resume:
         loaded = {d: load_pair(f"{resume}_d{d:g}.npz") for d in gaps}
@@ -527,24 +589,46 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
                          positions=np.array([c.position_um for c in r.cells]),
                          **{f"vertices_{i}": c.shape.vertices for i, c in enumerate(r.cells)},
                          **{f"reference_{i}": c.reference_shape.vertices for i, c in enumerate(r.cells)})
-            sol = r.solution
-            rows["elastic"].append((_period(sol, d)[0], float(sol.cell_velocity_mm_s[:, 0].mean())))
+            gap = pair_gaps(r.cells)
+            sols = {"elastic": r.solution}
             if rigid:
                 frozen = [bim.Cell(c.shape, position_um=c.position_um) for c in r.cells]
-                sol = bim.solve(bim.Scene(frozen, channel=duct, mean_velocity_mm_s=u_mean))
-                rows["rigid"].append((_period(sol, d)[0], float(sol.cell_velocity_mm_s[:, 0].mean())))
+                sols["rigid"] = bim.solve(bim.Scene(frozen, channel=duct, mean_velocity_mm_s=u_mean))
+            for k, sol in sols.items():
+                _, span, T = orbit_table(sol, d)
+                rows[k].append((float(np.median(T)) if len(T) else np.nan,
+                                float(T[np.argmax(span)]) if len(T) else np.nan,
+                                float(sol.cell_velocity_mm_s[:, 0].mean()), gap))
             x = np.mean([c.shape.centroid()[0] + c.position_um[0] for c in r.cells]) - x0[d]
             info.append((x, sum(c.shape.area() for c in r.cells) / a0[d] - 1))
         for k, rr in rows.items():
-            T = np.array([a for a, _ in rr])
-            v = float(np.mean([b for _, b in rr]))
-            fit = fit_period_law(np.array(gaps), T, a_um=3.0)
-            ratio = fit.v_t_mm_s / v if fit else np.nan
-            out.append((t_ms, k, ratio))
-            Ts = "  ".join(f"{x * 1e3:9.2f}" for x in T)
-            print(f"{t_ms:6.1f}  {k:8s}  {Ts}  {v:10.4f}  {ratio:9.3f}  {max(i[0] for i in info):14.1f}  "
-                  f"{max(abs(i[1]) for i in info):+11.2%}  {time.perf_counter() - t0:6.0f}", flush=True)
+            Tm, Tl, v, g = (np.array(a) for a in zip(*rr))
+            v = float(v.mean())
+            # d: the on-axis gap each pair actually has after the chunk (DESIGN's d_RBC;
+            # it drifts by < 0.1 um over 50 ms, measured); beside it the two readings of
+            # the paper's definition that it does not fix: T of the largest orbit (its
+            # "largest ellipse") and d between the outlines (as a projected image shows
+            # the gap).  Printed, not adopted.
+            r3 = []
+            for T, dd in ((Tm, g[:, 0]), (Tl, g[:, 0]), (Tm, g[:, 1])):
+                fit = fit_period_law(dd, T, a_um=3.0)
+                r3.append(fit.v_t_mm_s / v if fit else np.nan)
+            out.append((t_ms, k, r3[0]))
+            Ts = "  ".join(f"{x * 1e3:9.2f}" for x in Tm)
+            print(f"{t_ms:6.1f}  {k:8s}  {Ts}  {v:10.4f}  {r3[0]:9.3f}  {max(i[0] for i in info):14.1f}  "
+                  f"{max(abs(i[1]) for i in info):+11.2%}  {time.perf_counter() - t0:6.0f}   ({r3[1]:.3f}; {r3[2]:.3f}; "
+                  + " ".join(f"{x:.2f}" for x in g[:, 0]) + ")", flush=True)
     return out
+
+
+def pair_gaps(cells):
+    """Interior gap of a pair (trailing cell first), um: on the axis (DESIGN's d_RBC,
+    the leading cell's rear dimple included) and between the outlines (the leading
+    cell's rearmost vertex less the trailing cell's frontmost: the gap a projected
+    image shows)."""
+    trail, lead = (c.shape.translated(c.position_um) for c in cells)
+    return (lead.axis_extent()[0] - trail.axis_extent()[1],
+            float(lead.vertices[:, 0].min() - trail.vertices[:, 0].max()))
 
 
 def orbit_table(sol, d, n_seeds=9):
@@ -722,6 +806,7 @@ if __name__ == "__main__":
     ap.add_argument("--levers", nargs="*", metavar="LABEL=NPZ", default=None,
                     help="frozen rigid pairs of saved cells (NPZ@s: scaled by s): what moves v_t / v_RBC")
     ap.add_argument("--no-parametric", action="store_true", help="--levers without the parametric croissant")
+    ap.add_argument("--slipper", action="store_true", help="a cell released off the axis at 6.50 mm/s")
     ap.add_argument("--fig4", action="store_true", help="three speeds: settled pairs, v_t / v_RBC")
     ap.add_argument("--speeds", type=float, nargs="+", default=(2.2, 4.7, 8.6), help="--fig4: v_RBC (mm/s)")
     ap.add_argument("--pair", default=None, metavar="NPZ", help="settled cell saved by --settle --save")
@@ -730,7 +815,11 @@ if __name__ == "__main__":
     ap.add_argument("--chunks-ms", type=float, nargs="+", default=(5.0, 5.0, 5.0), help="--pair-relax chunks")
     ap.add_argument("--resume", default=None, metavar="PREFIX", help="--pair-relax: continue from saved pairs")
     ap.add_argument("--elastic-only", action="store_true", help="--pair-relax: without the frozen rigid pairs")
-    ap.add_argument("--flow-cfl", type=float, default=None, help="--pair-relax: strain cap per step (0.05)")
+    ap.add_argument("--flow-cfl", type=float, default=None,
+                    help="--pair-relax / --settle: strain cap per step (0.05)")
+    ap.add_argument("--u-mean", type=float, default=U_MEAN,
+                    help="--settle / --pair-relax: mean flow (mm/s; v_RBC ~ 1.60-1.66 u_mean)")
+    ap.add_argument("--chunk-ms", type=float, default=2.0, help="--settle: chunk length (ms)")
     ap.add_argument("--h", type=float, default=None, help="element size (um) of --speed / --settle")
     ap.add_argument("--save", default=None, help="--settle: save the settled cell (npz) here; --pair-relax: prefix")
     ap.add_argument("--max-ms", type=float, default=40.0, help="--settle: stop after this many ms")
@@ -757,13 +846,16 @@ if __name__ == "__main__":
         pair(a.pair)
     if a.pair_relax:
         pair_relax(a.pair_relax, chunks_ms=a.chunks_ms, flow_cfl=a.flow_cfl, save=a.save, rigid=not a.elastic_only,
-                   resume=a.resume)
+                   resume=a.resume, u_mean=a.u_mean)
     if a.levers is not None:
         levers(cells=dict(x.rsplit("=", 1) for x in a.levers), parametric=not a.no_parametric)
+    if a.slipper:
+        slipper(max_ms=a.max_ms if a.max_ms != 40.0 else 20.0, cfl=a.flow_cfl or 0.2, **({} if a.h is None else {"h": a.h}))
     if a.fig4:
         fig4(speeds=a.speeds, save=a.save, **({} if a.h is None else {"h": a.h}))
     if a.settle:
-        r = settle_one(max_ms=a.max_ms, start=a.start, keep_going=a.keep_going, **({} if a.h is None else {"h": a.h}))
+        r = settle_one(max_ms=a.max_ms, start=a.start, keep_going=a.keep_going, cfl=a.flow_cfl, u_mean=a.u_mean,
+                       chunk_ms=a.chunk_ms, **({} if a.h is None else {"h": a.h}))
         if a.save:
             c = r.cells[0]
             np.savez(a.save, vertices=c.shape.vertices, triangles=c.shape.triangles,
