@@ -87,11 +87,7 @@ def _robustness_cases(names, n_frames, workdir):
     looks = [(n, B.pair_scene(cols, **B.PAIR_CASES[n][0]), *B.PAIR_CASES[n][1:]) for n in names]
     files, tt, tc = B.render_group(B.pair_scene(cols), [lk[1] for lk in looks], n_frames, workdir, "pair")
     sil = B.cell_distance_maps(B.pair_scene(cols), tc)
-    for (name, look, container, option), f in zip(looks, files):
-        frames = np.load(f, mmap_mode="r")
-        path = B.write_video(workdir / name, frames, container, option, look.fps)
-        del frames
-        f.unlink()
+    for (name, look, container, _), path in B.written_videos(looks, files, workdir):
 
         def run(path=path, look=look, compressed=container in ("mjpeg", "h264")):
             video = ptv.open_video(path, fps=look.fps, um_per_px=look.um_per_px,

@@ -394,6 +394,18 @@ def render_group(base, looks, n_frames, workdir, prefix):
     return files, pd.concat(tl, ignore_index=True), pd.concat(cl, ignore_index=True)
 
 
+def written_videos(cases, files, workdir):
+    """Each case ``(name, look, container, option)`` of a :func:`render_group` written in its
+    container when reached: yields ``(case, video path)``, one raw memmap deleted per video."""
+    for case, f in zip(cases, files):
+        name, look, container, option = case
+        frames = np.load(f, mmap_mode="r")
+        path = write_video(workdir / name, frames, container, option, look.fps)
+        del frames
+        f.unlink()
+        yield case, path
+
+
 def walls_found(result, video, scene):
     """(top, bottom) rows at the middle column as the pipeline used them, or None."""
     from ptv.detect import estimate_background, find_walls
@@ -631,11 +643,7 @@ def run(args, wanted, n_frames, cols, h264, workdir):
               f"{base.frame_shape[1]}) in {t_render:.0f} s", flush=True)
         sil = cell_distance_maps(base, truth_c)
         print(head)
-        for (name, look, container, option), f in zip(cases, files):
-            frames = np.load(f, mmap_mode="r")
-            path = write_video(workdir / name, frames, container, option, look.fps)
-            del frames
-            f.unlink()
+        for (name, look, container, _), path in written_videos(cases, files, workdir):
             r = analyse(path, look, truth_t, sil, container in ("mjpeg", "h264"), args.polarity)
             rows_out.append((name, r))
             print(fmt_row(name, r), flush=True)
