@@ -150,7 +150,11 @@ def test_without_the_body_opening_the_bumps_hide_the_tracers(scene, monkeypatch)
     far = truth[:, 3] >= 1.75
     # the cell's image alone (no opening) keeps them too: a bump's own pixels are the
     # spot's, whose contrast reaches the cell's only in its core (this seed: 0.97)
-    image_only, _ = _recall_and_false(_detect(scene, 0.0)[1], truth)
+    # (at half the peak: the default, a quarter, takes a touching spot's core into the
+    # cell's image, this seed 0.60; see _IMAGE_FRACTION for why the default is lower)
+    with monkeypatch.context() as m:
+        m.setattr(cells_detect, "_IMAGE_FRACTION", 0.5)
+        image_only, _ = _recall_and_false(_detect(scene, 0.0)[1], truth)
     assert image_only[far].mean() >= 0.9, image_only[far].mean()
     # the bumps grown over touching spots hide those spots: the test above fails on
     # the masks as segmented (the threshold's label, no opening; this seed: 0.37 at
@@ -265,7 +269,11 @@ def test_the_mask_is_the_cells_image_not_the_thresholds_reach(wide_scene, monkey
     frames, model, walls, truth, inside = wide_scene
     beyond = ndimage.distance_transform_edt(~inside)  # px from the true silhouette
     reach, kept = {}, {}
-    for frac in (0.0, cells_detect._IMAGE_FRACTION):
+    # the mechanism at half the peak (the default is a quarter: a cell seen through a
+    # shallow depth of field keeps its faint part in its image, at the cost of most of
+    # this gain on a wide rim's tail; _IMAGE_FRACTION), and the default between the two
+    half, default = 0.5, cells_detect._IMAGE_FRACTION
+    for frac in (0.0, half, default):
         monkeypatch.setattr(cells_detect, "_IMAGE_FRACTION", frac)
         _, _, near = detect_cells_block(frames, model, walls, margin_px=_CellStage.margin_px, body_px=BODY_PX,
                                         um_per_px=UM_PER_PX, flow_direction="+x")
@@ -283,12 +291,14 @@ def test_the_mask_is_the_cells_image_not_the_thresholds_reach(wide_scene, monkey
     # px, the smoothing (1 px) and the spots' footprint (2 px) -> ~4.5 px, 5.0 on the
     # pixel grid on this seed: it must stay short of the spots' 5.5 px
     assert reach[0.0] > 7.0, reach
-    assert reach[cells_detect._IMAGE_FRACTION] < WIDE_D_PX, reach
+    assert reach[half] < WIDE_D_PX, reach
+    assert reach[half] <= reach[default] <= reach[0.0], reach
     # the spots at 5.5 px (1.4 um), all dropped by the threshold's label (0.0 on this
     # seed), are kept now (0.96 of 48): each alone at SNR 45 is always found, 0.9
     # leaves room for the few whose rounded centre falls on the image's last pixel
     assert kept[0.0] < 0.5, kept
-    assert kept[cells_detect._IMAGE_FRACTION] >= 0.9, kept
+    assert kept[half] >= 0.9, kept
+    assert kept[0.0] <= kept[default] <= kept[half], kept
 
 
 def test_a_cluster_of_bright_tracers_masks_nothing_a_bright_cell_stays_whole(monkeypatch):

@@ -372,7 +372,7 @@ um/px), within the cell's pixels: the footprint of a tracer's spot (sigma 0.6-0.
 2 px is 2.2-3.3 sigma), so that a detection is dropped when its spot overlaps the
 cell's image."""
 
-_IMAGE_FRACTION = 0.5
+_IMAGE_FRACTION = 0.25
 """The cell's image for the tracers' near-label image (:func:`_dark_parts`): its pixels
 whose smoothed contrast reaches this share of the cell's peak (the ``_IMAGE_PEAK_PCT``
 percentile of its dark pixels' contrast), with the holes they enclose; 0: every dark
@@ -386,8 +386,21 @@ image keep a negative label (left out of the tracers' local mean, as the halo's)
 cost: what joins a cell's label beyond its image is no longer masked with it
 (bench_robustness's tracers-rings, 270 frames: link precision 0.958 -> 0.926, the
 defocused tracers' rings joined to the cells; every other look of the matrix measured
-the same or better)."""
+the same or better).  At 0.5 a cell seen through a shallow depth of field (its
+in-focus section dark, the rest faint) has its faint part outside its image, and its
+texture there is detected as tracers: bench_robustness (540 frames, the lead's run of
+24 December 2026 on the merged code) cells-section link precision 0.910, section+
+vignetting 0.961, rings+mjpeg 0.947 at 0.5 against 0.998, 0.999, 0.954 at 0.25 and
+0.998, 0.999, 0.968 at 0 (the code before); in-focus recall baseline 0.987 / 0.973 /
+0.972, cells-rim 0.995 / 0.980 / 0.980; bench_foreign h264-crf20 recall 0.936 at 0.5,
+0.902 at 0.25, rim-cells 0.985 / 0.977, base 0.985 / 0.983, fluorescence 0.966 both
+(the blobs of the tracers' sign, ``_CellStage.masked_whole``, give its gain).  0.25
+keeps every goal that 0 meets and part of 0.5's recall near the cells."""
 _IMAGE_PEAK_PCT = 95.0
+_IMAGE_FRACTION_BRIGHT = 0.5
+"""The same share for a blob with almost no dark part (a bright cell, or bright tracers
+crowded into one blob: fluorescence's trapped ones, whose image at half their peak is
+their spots' cores, which the body's opening removes)."""
 
 
 def _dark_parts(parts, signed, smooth_px):
@@ -408,7 +421,7 @@ def _dark_parts(parts, signed, smooth_px):
     dark outline belongs to the cell), grown by ``_DARK_GROW_PX`` (a tracer's
     footprint) within the cell's pixels.  A blob with almost no dark part (a bright
     cell, or bright tracers crowded into one blob) has its bright part at least
-    ``_IMAGE_FRACTION`` of its peak as its image: a bright cell keeps its body, a
+    ``_IMAGE_FRACTION_BRIGHT`` of its peak as its image: a bright cell keeps its body, a
     cluster of spots their cores, which the body's opening (``BODY_PX``) removes.
     ``parts``: ``(label, rows, columns)``.
     """
@@ -423,6 +436,7 @@ def _dark_parts(parts, signed, smooth_px):
         c = sub[yy - r0, xx - c0]
         dark = c > 0
         n = int(np.count_nonzero(dark))
+        frac = _IMAGE_FRACTION
         if n < _DARK_MIN_SHARE * dark.size:
             if not _IMAGE_FRACTION > 0:
                 out.append((obj, yy, xx))
@@ -432,13 +446,14 @@ def _dark_parts(parts, signed, smooth_px):
             # their spots, which the body's opening then removes)
             c = np.negative(c)
             dark = c > 0
+            frac = _IMAGE_FRACTION_BRIGHT
             if not dark.any():  # neither dark nor bright (a flat blob): whole, as before
                 out.append((obj, yy, xx))
                 continue
         if _IMAGE_FRACTION > 0:
             # the cell's image: where its contrast reaches a share of its own peak (the
             # outline at about half the rim's darkness), not the noise threshold's reach
-            dark &= c >= _IMAGE_FRACTION * float(np.percentile(c[dark], _IMAGE_PEAK_PCT))
+            dark &= c >= frac * float(np.percentile(c[dark], _IMAGE_PEAK_PCT))
         if dark.all():
             out.append((obj, yy, xx))
             continue
