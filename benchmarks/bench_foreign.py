@@ -421,6 +421,22 @@ def score(result, scene, truth, compressed, mirrored):
     return out
 
 
+def written_case(name, n_frames, workdir):
+    """Case ``name`` rendered (``n_frames`` frames if given) and written in its container:
+    ``(scene, truth, video path, compressed)``.  Mirrored cases are refused (their
+    truth's x is the unmirrored one)."""
+    opts, container, option, mirrored = CASES[name]
+    if mirrored:
+        raise SystemExit(f"{name}: mirrored cases are not handled here (the truth's x)")
+    if n_frames:
+        opts = {**opts, "n_frames": n_frames}
+    scene = dataclasses.replace(BASE, **opts)
+    frames, truth = render(scene)
+    path = write_video(workdir / name, frames, container, option, scene.fps)
+    del frames
+    return scene, truth, path, container in ("mjpeg", "h264")
+
+
 def _away_from_cells(scene, f, x_px, mirrored, clearance):
     """Tracers at least ``clearance`` px from the cells' axial extent (their boxes)."""
     from _foreign import _noses

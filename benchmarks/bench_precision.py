@@ -19,7 +19,6 @@ point or another object's part; beyond) and that tracer's |z|.
 """
 
 import argparse
-import dataclasses
 import sys
 import tempfile
 import time
@@ -104,17 +103,9 @@ def _foreign_cases(names, n_frames, workdir):
     import bench_foreign as B
 
     for name in names:
-        opts, container, option, mirrored = B.CASES[name]
-        if mirrored:
-            raise SystemExit(f"{name}: mirrored cases are not handled here (the truth's x)")
-        if n_frames:
-            opts = {**opts, "n_frames": n_frames}
-        scene = dataclasses.replace(B.BASE, **opts)
-        frames, truth = B.render(scene)
-        path = B.write_video(workdir / name, frames, container, option, scene.fps)
-        del frames
+        scene, truth, path, compressed = B.written_case(name, n_frames, workdir)
 
-        def run(path=path, scene=scene, truth=truth, compressed=container in ("mjpeg", "h264")):
+        def run(path=path, scene=scene, truth=truth, compressed=compressed):
             video = ptv.open_video(path, fps=scene.fps, um_per_px=scene.um_per_px)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")

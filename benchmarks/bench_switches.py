@@ -126,17 +126,9 @@ def _keys(frames, coords):
 def capture_foreign(name, n_frames, workdir):
     import bench_foreign as B
 
-    opts, container, option, mirrored = B.CASES[name]
-    if mirrored:
-        raise SystemExit(f"{name}: mirrored cases are not handled here (the truth's x)")
-    if n_frames:
-        opts = {**opts, "n_frames": n_frames}
-    scene = dataclasses.replace(B.BASE, **opts)
-    frames, truth = B.render(scene)
-    path = B.write_video(workdir / name, frames, container, option, scene.fps)
-    del frames
+    scene, truth, path, compressed = B.written_case(name, n_frames, workdir)
     rec, res = _capture_run(path, scene.fps, scene.um_per_px)
-    r = B.score(res, scene, truth, container in ("mjpeg", "h264"), False)
+    r = B.score(res, scene, truth, compressed, False)
     rec.update(truth=truth["tracers"][["frame", "particle", "x", "y"]].copy(), bench=r,
                want=foreign_want(scene, truth["tracers"]))
     return rec
