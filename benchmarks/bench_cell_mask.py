@@ -55,7 +55,6 @@ dropped.
 """
 
 import argparse
-import dataclasses
 import sys
 import tempfile
 import time
@@ -74,9 +73,7 @@ import ptv  # noqa: E402
 import ptv._cell_stage as cs  # noqa: E402
 import ptv.pipeline as pipeline  # noqa: E402
 from _foreign import _noses  # noqa: E402
-from _foreign import render as render_foreign  # noqa: E402
-from bench_foreign import BASE, CASES  # noqa: E402
-from bench_robustness import write_video  # noqa: E402
+from bench_foreign import CASES, written_case  # noqa: E402
 
 BINS = [("in", -np.inf, 0.0), ("0-0.5", 0.0, 0.5), ("0.5-1", 0.5, 1.0), ("1-1.5", 1.0, 1.5),
         ("1.5-2", 1.5, 2.0), ("2-3", 2.0, 3.0), (">3", 3.0, np.inf)]
@@ -173,15 +170,7 @@ class Recorder:
 
 
 def run_case(name, frames_n, workdir):
-    opts, container, option, mirrored = CASES[name]
-    if mirrored:
-        raise SystemExit(f"{name}: mirrored cases not supported")
-    if frames_n:
-        opts = {**opts, "n_frames": frames_n}
-    scene = dataclasses.replace(BASE, **opts)
-    frames, truth = render_foreign(scene)
-    path = write_video(workdir / name, frames, container, option, scene.fps)
-    del frames
+    scene, truth, path, _ = written_case(name, frames_n, workdir)
     video = ptv.open_video(path, fps=scene.fps, um_per_px=scene.um_per_px)
     rec = Recorder()
     rec.install()

@@ -82,11 +82,8 @@ def _kinds(tracks, truth, memory=3):
 def _robustness_cases(names, n_frames, workdir):
     import bench_robustness as B
 
-    cols = 640 if n_frames <= 300 else 1024
-    looks = [(n, B.pair_scene(cols, **B.PAIR_CASES[n][0]), *B.PAIR_CASES[n][1:]) for n in names]
-    files, tt, tc = B.render_group(B.pair_scene(cols), [lk[1] for lk in looks], n_frames, workdir, "pair")
-    sil = B.cell_distance_maps(B.pair_scene(cols), tc)
-    for (name, look, container, _), path in B.written_videos(looks, files, workdir):
+    _, tt, sil, videos = B.pair_looks(names, n_frames, workdir)
+    for (name, look, container, _), path in videos:
 
         def run(path=path, look=look, compressed=container in ("mjpeg", "h264")):
             video = ptv.open_video(path, fps=look.fps, um_per_px=look.um_per_px,

@@ -394,6 +394,16 @@ def render_group(base, looks, n_frames, workdir, prefix):
     return files, pd.concat(tl, ignore_index=True), pd.concat(cl, ignore_index=True)
 
 
+def pair_looks(names, n_frames, workdir):
+    """The pair cases ``names`` (PAIR_CASES) rendered in one pass (640 columns up to 300
+    frames, else 1024): ``(looks, truth tracers, cells' distance maps, videos)``, videos
+    as :func:`written_videos` yields them."""
+    cols = 640 if n_frames <= 300 else 1024
+    looks = [(n, pair_scene(cols, **PAIR_CASES[n][0]), *PAIR_CASES[n][1:]) for n in names]
+    files, tt, tc = render_group(pair_scene(cols), [lk[1] for lk in looks], n_frames, workdir, "pair")
+    return looks, tt, cell_distance_maps(pair_scene(cols), tc), written_videos(looks, files, workdir)
+
+
 def written_videos(cases, files, workdir):
     """Each case ``(name, look, container, option)`` of a :func:`render_group` written in its
     container when reached: yields ``(case, video path)``, one raw memmap deleted per video."""

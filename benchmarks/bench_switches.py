@@ -155,11 +155,8 @@ def foreign_want(scene, t):
 def capture_robustness(names, n_frames, workdir):
     import bench_robustness as B
 
-    cols = 640 if n_frames <= 300 else 1024
-    looks = [(n, B.pair_scene(cols, **B.PAIR_CASES[n][0]), *B.PAIR_CASES[n][1:]) for n in names]
-    files, tt, tc = B.render_group(B.pair_scene(cols), [lk[1] for lk in looks], n_frames, workdir, "pair")
-    sil = B.cell_distance_maps(B.pair_scene(cols), tc)
-    for (name, look, container, _), path in B.written_videos(looks, files, workdir):
+    _, tt, sil, videos = B.pair_looks(names, n_frames, workdir)
+    for (name, look, container, _), path in videos:
         rec, res = _capture_run(path, look.fps, look.um_per_px, channel_width_um=look.channel_width_um,
                                 channel_depth_um=look.channel_depth_um)
         video = ptv.open_video(path, fps=look.fps, um_per_px=look.um_per_px)
