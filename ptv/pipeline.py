@@ -310,7 +310,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     del gone
     tracks = comoving(tracks, cell_table, fps=acq.fps, um_per_px=acq.um_per_px)
     # tracks along a wall at their cell's speed: the cell's halo meeting the wall, no flow
-    gone, n_wall_movers = wall_mover_rows(tracks, cell_stage.walls if cell_stage else None)
+    gone, n_wall_movers = wall_mover_rows(tracks, cell_stage.walls if cell_stage else None,
+                                          um_per_px=acq.um_per_px)
     if n_wall_movers:
         notes.append(f"{n_wall_movers} tracks within 0.6 um of a wall moving at their cell's speed were dropped "
                      f"({int(gone.sum())} positions: a cell's appearance; the plasma there is slow)")

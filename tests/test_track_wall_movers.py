@@ -68,3 +68,10 @@ def test_band_in_um_where_the_tracks_carry_it():
     mask, n = wall_mover_rows(t, WALLS)
     assert n == 2 and set(t.loc[mask, "particle"]) == {1, 2}
     assert wall_mover_rows(t, WALLS, wall_um=None)[1] == 0
+    # the acquisition's pixel size given: the same band without x_um, and it wins over x_um
+    # (a 0.1 um/px scale makes the band 6 px: track 4, 3 px inside, joins)
+    t = t.drop(columns=["x_um"])
+    mask2, n2 = wall_mover_rows(t, WALLS, um_per_px=0.228)
+    assert n2 == 2 and (mask2 == mask).all()
+    t["x_um"] = 0.228 * t["x"]
+    assert wall_mover_rows(t, WALLS, um_per_px=0.1)[1] == 3

@@ -36,7 +36,7 @@ import pandas as pd
 __all__ = ["wall_mover_rows"]
 
 
-def wall_mover_rows(tracks, walls, *, wall_px=1.5, wall_um=0.6, speed_fraction=0.5):
+def wall_mover_rows(tracks, walls, *, wall_px=1.5, wall_um=0.6, speed_fraction=0.5, um_per_px=None):
     """Rows of ``tracks`` in tracks that run along a wall at their cell's speed.
 
     Parameters
@@ -50,11 +50,14 @@ def wall_mover_rows(tracks, walls, *, wall_px=1.5, wall_um=0.6, speed_fraction=0
     wall_px : float
         A track within this of a wall (its median distance, px).
     wall_um : float or None
-        The same in um, used where wider than ``wall_px`` when ``tracks`` has ``x_um``
-        (the pixel size is then ``x_um / x``); None: ``wall_px`` alone.
+        The same in um, used where wider than ``wall_px`` when the pixel size is known
+        (``um_per_px``, else ``x_um / x`` where ``tracks`` has ``x_um``); None:
+        ``wall_px`` alone.
     speed_fraction : float
         Its median speed along the channel, in its cell's direction, at least this
         fraction of the cell's.
+    um_per_px : float or None
+        The acquisition's pixel size (um); None: from ``x_um / x`` if there.
 
     Returns
     -------
@@ -72,13 +75,13 @@ def wall_mover_rows(tracks, walls, *, wall_px=1.5, wall_um=0.6, speed_fraction=0
     bottom = walls.bottom[0] + walls.bottom[1] * x
     scale = np.sqrt(1.0 + walls.tilt ** 2)  # rows to the distance across a tilted wall
     dist = np.minimum(y - top, bottom - y) / scale
-    if wall_um is not None and "x_um" in tracks:
+    if wall_um is not None and um_per_px is None and "x_um" in tracks:
         x_um = tracks["x_um"].to_numpy(float)
         ok = np.isfinite(x_um) & (np.abs(x) > 1.0)
         if ok.any():
             um_per_px = float(np.median(x_um[ok] / x[ok]))
-            if um_per_px > 0:
-                wall_px = max(wall_px, wall_um / um_per_px)
+    if wall_um is not None and um_per_px is not None and um_per_px > 0:
+        wall_px = max(wall_px, wall_um / um_per_px)
     vx = tracks["vx_mm_s"].to_numpy(float)
     vcell = vx - tracks["vx_rel_mm_s"].to_numpy(float)
     on_cell = (tracks["cell"].to_numpy() >= 0) & np.isfinite(vx) & np.isfinite(vcell)
