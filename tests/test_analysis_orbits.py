@@ -436,3 +436,18 @@ def test_shape_error_of_a_half_seen_physical_loop():
     # up to 17; with the shape error (10-12% from half an orbit) every pull is below 1.5
     assert np.max(np.abs(pulls_stat)) > 5
     assert np.max(np.abs(pulls_total)) < 2.0
+
+
+def test_arc_length_against_the_elliptic_integral():
+    # the ellipse model's arc length (cumulative trapezoid with its Euler-Maclaurin end
+    # correction, fourth order on 512 intervals) against scipy's incomplete elliptic
+    # integral: the interpolated inverse it feeds is good to ~1e-4 of b, so 1e-8 of the
+    # larger semi-axis (measured 1e-10 for b/a in [0.2, 5], 1.1e-8 at 0.05) is far inside
+    from scipy import special
+
+    from ptv.analysis import _orbits_core as oc
+
+    for a, b in [(1.0, 1.0), (1.0, 0.5), (1.0, 0.2), (1.0, 2.0), (0.3, 1.5), (2.0, 0.1)]:
+        ref = a * special.ellipeinc(oc._S, 1.0 - (b / a) ** 2)
+        tol = 1e-9 if 0.2 <= b / a <= 5 else 1e-7
+        assert np.max(np.abs(oc._arc(a, b) - ref)) <= tol * max(a, b)

@@ -147,19 +147,51 @@ _D_S = np.diff(_S)
 _COS2_HI, _COS2_LO = np.cos(_S[1:]) ** 2, np.cos(_S[:-1]) ** 2
 _SIN2_HI, _SIN2_LO = np.sin(_S[1:]) ** 2, np.sin(_S[:-1]) ** 2
 # the ellipse's arc length at the nodes for the last few (a, b): MINPACK asks for the
-# Jacobian at the point whose residuals it has just had, and scipy's ellipeinc over the
-# 513 nodes was half of the model's time (0.22 ms a call)
+# Jacobian at the point whose residuals it has just had
 _ARCS = {}
+_H2_12 = _D_S[0] ** 2 / 12.0
 
 
 def _arc(a, b):
+    """Arc length ``L(s) = a E(s | 1 - b^2/a^2)`` of the ellipse at the nodes ``_S``.
+
+    The cumulative trapezoid rule of ``g(s) = sqrt(b^2 sin^2 s + a^2 cos^2 s)`` with its
+    Euler-Maclaurin end correction ``-h^2/12 (g'(s) - g'(0))`` (``g'(0) = 0``): fourth
+    order, within 1e-10 of scipy's ``ellipeinc`` relative to the larger semi-axis for
+    b/a in [0.2, 5], 1e-8 at 0.05 (far below the 1e-4 of the interpolated inverse),
+    and 4-5x cheaper (55 against 257 us a call; ``ellipeinc`` was most of the orbit
+    fits' time, every Levenberg-Marquardt step moving a and b).
+    """
     key = (float(a), float(b))
     arc = _ARCS.get(key)
     if arc is None:
         if len(_ARCS) >= 8:
             _ARCS.clear()
-        arc = _ARCS[key] = a * special.ellipeinc(_S, 1.0 - (b / a) ** 2)
+        g = np.hypot(b * _SIN_S, a * _COS_S)
+        arc = np.empty(_S.size)
+        arc[0] = 0.0
+        np.cumsum(0.5 * _D_S * (g[1:] + g[:-1]), out=arc[1:])
+        arc -= _H2_12 * (b * b - a * a) * _SIN_S * _COS_S / g
+        _ARCS[key] = arc
     return arc
+
+
+_ARC_DERIVATIVES = {}
+
+
+def _arc_derivatives(a, b):
+    """dL/da and dL/db at the nodes (trapezoid rule), for the last few (a, b)."""
+    key = (float(a), float(b))
+    out = _ARC_DERIVATIVES.get(key)
+    if out is None:
+        if len(_ARC_DERIVATIVES) >= 8:
+            _ARC_DERIVATIVES.clear()
+        gs = np.hypot(b * _SIN_S, a * _COS_S)
+        d = _D_S
+        la = np.r_[0.0, np.cumsum(0.5 * d * (a * _COS2_HI / gs[1:] + a * _COS2_LO / gs[:-1]))]
+        lb = np.r_[0.0, np.cumsum(0.5 * d * (b * _SIN2_HI / gs[1:] + b * _SIN2_LO / gs[:-1]))]
+        out = _ARC_DERIVATIVES[key] = la, lb
+    return out
 
 
 def _ellipse_model(p, tc, jacobian=False):
@@ -169,7 +201,7 @@ def _ellipse_model(p, tc, jacobian=False):
     ``r = rc + a sin s``, seen in projection as ``y = yc + a c sin s`` with
     ``c = cos(azimuth)``; the 3-D speed is constant, so the arc fraction
     ``u = w t / 2 pi + u0`` advances uniformly. The arc length of the ellipse is
-    ``L(s) = a E(s | 1 - b^2/a^2)`` (scipy.special.ellipeinc), inverted by
+    ``L(s) = a E(s | 1 - b^2/a^2)`` (:func:`_arc`), inverted by
     interpolation. With ``jacobian`` also returns the (2n, 7) derivative of
     ``[x; y]``, from ``ds = (d(u C) - dL(s)) / L'(s)`` with ``L'(s) = g(s) =
     sqrt(b^2 sin^2 s + a^2 cos^2 s)`` and the parameter derivatives of ``L``
@@ -184,10 +216,7 @@ def _ellipse_model(p, tc, jacobian=False):
     mx, my = xc + b * cos, yc + a * c * sin
     if not jacobian:
         return mx, my
-    gs = np.hypot(b * _SIN_S, a * _COS_S)
-    d = _D_S
-    la = np.r_[0.0, np.cumsum(0.5 * d * (a * _COS2_HI / gs[1:] + a * _COS2_LO / gs[:-1]))]
-    lb = np.r_[0.0, np.cumsum(0.5 * d * (b * _SIN2_HI / gs[1:] + b * _SIN2_LO / gs[:-1]))]
+    la, lb = _arc_derivatives(a, b)
     g = np.hypot(b * sin, a * cos)
     ds_du0 = circ / g
     ds_dw = ds_du0 * tc / (2 * np.pi)
@@ -228,7 +257,7 @@ def _fit_ellipse(tc, x, y, w1, cx, cy):
 
     def resid(q):
         mx, my = _ellipse_model(to_p(q), tc)
-        return np.r_[mx, my] - xy
+        return np.concatenate((mx, my)) - xy
 
     def jac(q):
         p = to_p(q)
