@@ -1,0 +1,14 @@
+"""Compiled kernels built at install time (issue 14: the first run must not compile them)."""
+from Cython.Build import cythonize
+from setuptools import Extension, setup
+
+_DIRECTIVES = {"boundscheck": False, "wraparound": False, "cdivision": True,
+               "initializedcheck": False, "language_level": 3}
+EXTENSIONS = [
+    # native-a (detection, cells): IEEE arithmetic as numba's (no contraction of a * b + c
+    # into one FMA, which gcc does by default where the target has FMA: aarch64)
+    *(Extension(name, [name.replace(".", "/") + ".pyx"], extra_compile_args=["-ffp-contract=off"])
+      for name in ("ptv.detect.cells._axial_cy",)),
+    # native-b (linker, sigmoid)
+]
+setup(ext_modules=cythonize(EXTENSIONS, compiler_directives=_DIRECTIVES))
