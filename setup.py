@@ -8,7 +8,8 @@ EXTENSIONS = [
     # native-a (detection, cells): IEEE arithmetic as numba's (no contraction of a * b + c
     # into one FMA, which gcc does by default where the target has FMA: aarch64)
     *(Extension(name, [name.replace(".", "/") + ".pyx"], extra_compile_args=["-ffp-contract=off"])
-      for name in ("ptv.detect.cells._axial_cy",)),
+      for name in ("ptv.detect.cells._axial_cy", "ptv.detect.cells._segment_cy", "ptv.detect.cells._measure_cy",
+                   "ptv.detect._background_cy")),
     # native-b (linker, sigmoid)
 ]
 setup(ext_modules=cythonize(EXTENSIONS, compiler_directives=_DIRECTIVES))

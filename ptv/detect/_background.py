@@ -17,13 +17,16 @@ import math
 import warnings
 
 import cv2
-import numba
 import numpy as np
 from scipy import ndimage
 
 from ptv.errors import InputError
 
 from . import _noise
+
+# the per-pixel kernels, compiled at install time (Cython, _background_cy.pyx; issue 14:
+# numba compiled them on the first run)
+from ._background_cy import _count_beyond, _sorted_mad, _window_median
 
 # ChannelWalls and find_walls live in ptv.detect._walls (reached here through __getattr__)
 __all__ = ["Background", "BackgroundWarning", "ChannelScaleWarning", "estimate_background"]
@@ -201,98 +204,6 @@ def _half_sum(a, b):
     return np.float32(0.5) * (a.astype(np.float32) + b.astype(np.float32))
 
 
-@numba.njit(cache=True, nogil=True)
-def _first_at_least(row, x, strict):
-    """Number of entries of the sorted ``row`` below ``x`` (``strict``) or at most ``x``."""
-    lo, hi = 0, row.shape[0]
-    while lo < hi:
-        mid = (lo + hi) // 2
-        v = np.float32(row[mid])
-        if v < x or (not strict and v == x):
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@numba.njit(cache=True, nogil=True)
-def _sorted_mad(srt, med):
-    """``np.median(np.abs(srt - med[:, None]), axis=1)`` for rows sorted in increasing order.
-
-    The absolute deviations of a sorted row form two sorted lists, one on each side of
-    the median (read outwards), so each middle order statistic is the k-th smallest of
-    two sorted lists: a binary search, O(log k) per row (no partition, no merge);
-    float32 arithmetic as numpy's on float32 samples (``srt`` may hold 8- or 16-bit
-    integers: exact in float32).
-    """
-    n, k = srt.shape
-    out = np.empty(n, np.float32)
-    lo_rank = (k - 1) // 2
-    hi_rank = k // 2
-    half = np.float32(0.5)
-    for i in range(n):
-        m = med[i]
-        row = srt[i]
-        p = _first_at_least(row, m, np.bool_(True))  # the first sample >= m
-        a = _kth_deviation(row, m, p, lo_rank + 1)
-        if lo_rank != hi_rank:
-            out[i] = (a + _kth_deviation(row, m, p, hi_rank + 1)) * half
-        else:
-            out[i] = a
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _kth_deviation(row, m, p, t):
-    """The ``t``-th smallest (1-based) of ``|row - m|``, ``row`` sorted, ``row[p:] >= m > row[:p]``.
-
-    Left list ``A[i] = |row[p - 1 - i] - m|`` and right list ``B[j] = |row[p + j] - m|``
-    are both increasing; the t smallest are ``A[:i]`` and ``B[:t - i]`` for the
-    smallest ``i`` with ``A[i] >= B[t - i - 1]``.
-    """
-    na = p
-    nb = row.shape[0] - p
-    lo = max(0, t - nb)
-    hi = min(t, na)
-    while lo < hi:
-        i = (lo + hi) // 2
-        if abs(np.float32(row[p - 1 - i]) - m) < abs(np.float32(row[p + t - i - 1]) - m):
-            lo = i + 1
-        else:
-            hi = i
-    i = lo
-    j = t - i
-    best = np.float32(-1.0)
-    if i > 0:
-        best = abs(np.float32(row[p - i]) - m)
-    if j > 0:
-        best = max(best, abs(np.float32(row[p + j - 1]) - m))
-    return best
-
-
-@numba.njit(cache=True, nogil=True)
-def _window_median(srt, sig, top_rank):
-    """Per row: the median of the samples within 4 ``sig`` of the row's ``top_rank``-th.
-
-    ``srt`` sorted rows: the window's ends are two binary searches; float32 arithmetic
-    as numpy's on float32 samples.
-    """
-    n, k = srt.shape
-    out = np.empty(n, np.float32)
-    four = np.float32(4.0)
-    half = np.float32(0.5)
-    for i in range(n):
-        row = srt[i]
-        top = np.float32(row[top_rank])
-        j0 = _first_at_least(row, top - four * sig[i], np.bool_(True))  # not literals: one compile
-        j1 = _first_at_least(row, top + four * sig[i], np.bool_(False))
-        cnt = max(j1 - j0, 1)
-        a = np.float32(row[min(j0 + (cnt - 1) // 2, k - 1)])
-        b = np.float32(row[min(j0 + cnt // 2, k - 1)])
-        out[i] = half * (a + b)
-    return out
-
-
 def _noise_model(level, mad_sigma):
     """Noise of a pixel as a function of its background level (shot noise grows with it).
 
@@ -355,33 +266,6 @@ def _check_coverage(sample, med, sigma, *, dark_objects, k=5.0, min_px=50):
                       f"{fraction:.0%} of the sampled frames: something (a slow or resting cell) covers them "
                       "in most of the video, and the median holds it; cells there will be missed",
                       BackgroundWarning, stacklevel=3)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")  # no zero-division check: vectorized
-def _count_beyond(sample, scale, med, sigma, k, n_hi, n_lo, both):
-    """Per pixel: frames whose ``(sample / scale - med) / sigma`` exceeds ``k`` (and, with
-    ``both``, is below ``-k``), float32 arithmetic; ``sample`` (frames, pixels).
-
-    Branch-free inner loops over pixels (which the compiler vectorizes)."""
-    nf, npx = sample.shape
-    hi = np.zeros(npx, np.int32)
-    lo = np.zeros(npx, np.int32)
-    for a in range(nf):
-        sc = scale[a]
-        row = sample[a]
-        if both:
-            for p in range(npx):
-                dev = (np.float32(row[p]) / sc - med[p]) / sigma[p]
-                hi[p] += np.int32(dev > k)
-                lo[p] += np.int32(dev < -k)
-        else:
-            for p in range(npx):
-                dev = (np.float32(row[p]) / sc - med[p]) / sigma[p]
-                hi[p] += np.int32(dev > k)
-    for p in range(npx):
-        n_hi[p] += hi[p]
-        if both:
-            n_lo[p] += lo[p]
 
 
 def _spatial_noise(image):

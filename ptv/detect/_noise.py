@@ -21,9 +21,11 @@ zero and says so. Pure numerics: arrays in, a small result out.
 import dataclasses
 import math
 
-import numba
 import numpy as np
 from scipy import stats
+
+# the clipped moments' pass, compiled at install time (Cython, ptv/detect/_background_cy.pyx; issue 14)
+from ._background_cy import _clipped_pass
 
 __all__ = ["CameraNoise", "camera_noise", "fit_photon_transfer", "frame_gains", "temporal_moments"]
 
@@ -133,38 +135,6 @@ def frame_gains(sample, background, *, mask=None, step=3):
         near = np.abs(d) <= 4.0 * 1.4826 * max(float(np.median(np.abs(d))), 0.5)
         out[t] = float(x[near].sum() / b[near].sum()) if near.any() else g0
     return np.where(np.isfinite(out) & (out > 0), out, 1.0)
-
-
-@numba.njit(cache=True, nogil=True)
-def _clipped_pass(sample, keep, gains, centre, half, mean, msq, frac):
-    """Per pixel (column of ``sample``, (T, P)) of ``sample / gain``: the mean, the mean
-    square deviation about it and the fraction of the kept samples (``keep`` nonzero:
-    no object near the pixel in that frame) within ``half`` of ``centre``. Frames outer,
-    pixels inner: contiguous rows, vectorized."""
-    nf, npx = sample.shape
-    s1 = np.zeros(npx)
-    s2 = np.zeros(npx)
-    n = np.zeros(npx)
-    nk = np.zeros(npx)
-    for t in range(nf):
-        g = 1.0 / gains[t]
-        row = sample[t]
-        krow = keep[t]
-        for p in range(npx):
-            d = row[p] * g - centre[p]
-            k = krow[p] != 0
-            # & not and: no branch, so the loop vectorizes (8x faster than the
-            # short-circuit; the same sums)
-            inside = k & (abs(d) <= half[p])
-            s1[p] += d if inside else 0.0
-            s2[p] += d * d if inside else 0.0
-            n[p] += 1.0 if inside else 0.0
-            nk[p] += 1.0 if k else 0.0
-    for p in range(npx):
-        m = s1[p] / n[p] if n[p] > 0 else 0.0
-        mean[p] = centre[p] + m
-        msq[p] = s2[p] / n[p] - m * m if n[p] > 1 else np.nan
-        frac[p] = n[p] / nk[p] if nk[p] > 0 else 0.0
 
 
 _OBJECT_BOX = 5     # px: the box over which a frame's residual is averaged to find objects

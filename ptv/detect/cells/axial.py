@@ -10,20 +10,8 @@ time.  Python's min and max are spelled out (they keep the first argument on tie
 -0.0 included).
 """
 
-import numba
-
 # the kernels: _axis_edges (with _band_profile and _find_peaks) compiled at install time
 # (issue 14: on a fresh install numba compiled _axis_edges for ~4.4 s of the first run)
 from ._axial_cy import _axis_edges, _band_profile, _find_peaks
 
-__all__ = ["_axis_edges", "_band_profile", "_find_peaks", "_pymax", "_pymin"]
-
-
-@numba.njit(cache=True, nogil=True)
-def _pymax(a, b):
-    return b if b > a else a
-
-
-@numba.njit(cache=True, nogil=True)
-def _pymin(a, b):
-    return b if b < a else a
+__all__ = ["_axis_edges", "_band_profile", "_find_peaks"]

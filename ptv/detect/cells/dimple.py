@@ -4,9 +4,11 @@ contrast at the bottom of the dimple, on the mean axial profile of a track."""
 import functools
 import math
 
-import numba
 import numpy as np
 from scipy import ndimage, optimize
+
+# the blurred cusp model, compiled at install time (Cython, _measure_cy.pyx; issue 14)
+from ._measure_cy import _cusp_model
 
 
 def dimple_position(u, prof, u_tail, u_nose, noise):
@@ -178,55 +180,3 @@ def _gauss_weights(sigma):
     w = np.ascontiguousarray((phi / phi.sum())[::-1])
     w.flags.writeable = False
     return w
-
-
-@numba.njit(cache=True, nogil=True)
-def _cusp_model(u, fine, c0, a, b, k, w):
-    """``np.interp(u, fine, gaussian_filter1d(f, sigma, mode="nearest"))`` of the cusp
-    ``f = c0 - a sqrt(max(k - fine, 0)) - b max(fine - k, 0)``, with the filter's
-    weights ``w``: scipy's correlation for a symmetric kernel (the centre times its
-    weight, then each pair of samples summed and times its weight, outermost last)
-    and numpy's interpolation, operation for operation.  The model is evaluated some
-    fifty times per fit, and numpy's and scipy's per-call costs were most of it."""
-    n = fine.size
-    r = (w.size - 1) // 2
-    g = np.empty(n + 2 * r)  # the cusp, extended by its edge values (mode "nearest")
-    for i in range(n):
-        g[r + i] = c0 - a * math.sqrt(max(k - fine[i], 0.0)) - b * max(fine[i] - k, 0.0)
-    for i in range(r):
-        g[i] = g[r]
-        g[n + r + i] = g[n + r - 1]
-    sm = np.empty(n)
-    for i in range(n):
-        sm[i] = g[i + r] * w[r]
-    for d in range(r, 0, -1):
-        wd = w[r + d]
-        for i in range(n):
-            sm[i] += (g[i + r - d] + g[i + r + d]) * wd
-    out = np.empty(u.size)
-    for q in range(u.size):
-        v = u[q]
-        if v < fine[0]:
-            out[q] = sm[0]
-            continue
-        if v >= fine[n - 1]:
-            out[q] = sm[n - 1]
-            continue
-        lo, hi = 0, n - 1
-        while hi - lo > 1:
-            m = (lo + hi) // 2
-            if fine[m] <= v:
-                lo = m
-            else:
-                hi = m
-        if fine[lo] == v:
-            out[q] = sm[lo]
-            continue
-        slope = (sm[lo + 1] - sm[lo]) / (fine[lo + 1] - fine[lo])
-        res = slope * (v - fine[lo]) + sm[lo]
-        if np.isnan(res):
-            res = slope * (v - fine[lo + 1]) + sm[lo + 1]
-            if np.isnan(res) and sm[lo] == sm[lo + 1]:
-                res = sm[lo]
-        out[q] = res
-    return out

@@ -9,11 +9,13 @@ The compiled axial steps are in :mod:`.axial`; the rear surface inside a cup
 import math
 
 import cv2
-import numba
 import numpy as np
 from scipy import ndimage
 
-from .axial import _axis_edges, _band_profile, _find_peaks, _pymax, _pymin
+# the kernels _moments, _mirror_asymmetry and _bilinear2, compiled at install time (Cython,
+# _measure_cy.pyx; issue 14: numba compiled them on the first run)
+from ._measure_cy import _bilinear2, _mirror_asymmetry, _moments
+from .axial import _axis_edges, _band_profile, _find_peaks
 from .segment import _median
 
 
@@ -28,35 +30,6 @@ def _gauss_vertex(p, i):
     if den >= 0:
         return float(i)
     return float(i + min(max(0.5 * (a - c) / den, -0.5), 0.5))
-
-
-@numba.njit(cache=True, nogil=True)
-def _moments(yy, xx, signed):
-    """Centroid, box, central second moments and mean contrast of a cell's pixels.
-
-    ``(xc, yc, x0, x1, y0, y1, mu20, mu02, mu11, mean_c)``: one pass for the means and
-    one for the moments (instead of ten numpy reductions of a few hundred pixels).
-    """
-    n = yy.size
-    sx = 0
-    sy = 0
-    sc = 0.0
-    x0, x1, y0, y1 = xx[0], xx[0], yy[0], yy[0]
-    for k in range(n):
-        x, y = xx[k], yy[k]
-        sx += x
-        sy += y
-        sc += signed[y, x]
-        x0, x1 = min(x0, x), max(x1, x)
-        y0, y1 = min(y0, y), max(y1, y)
-    xc, yc = sx / n, sy / n
-    m20 = m02 = m11 = 0.0
-    for k in range(n):
-        dx, dy = xx[k] - xc, yy[k] - yc
-        m20 += dx * dx
-        m02 += dy * dy
-        m11 += dx * dy
-    return xc, yc, x0, x1, y0, y1, m20 / n, m02 / n, m11 / n, sc / n
 
 
 def _outer_edge(prof, lo, hi, direction, noise, allow_rim=True):
@@ -198,38 +171,6 @@ def _rim_peaks(prof, lo, hi, noise):
     top = float(seg.max())
     peaks = _find_peaks(np.ascontiguousarray(seg, dtype=np.float64), 0.6 * top, max(0.25 * top, 4 * noise), 3)
     return np.array([_gauss_vertex(prof, off + i) for i in peaks], float)
-
-
-@numba.njit(cache=True, nogil=True)
-def _mirror_asymmetry(signed, own, yy, xx, mrows):
-    """``sum|c - c'| / sum(c + c')`` over a cell's pixels, c' its contrast at the mirror row.
-
-    ``c = max(signed, 0)`` on the cell's pixels (rows ``yy``, columns ``xx`` of the box),
-    ``c'`` that of the cell (0 off its mask) at rows ``mrows``, same columns, read
-    bilinearly (0 beyond the box's rows); pixels whose mirror (nearest pixel) is off the
-    mask add their whole ``c``.  The values of ``map_coordinates`` (order 1 and 0,
-    mode "constant") in one loop, summed in double precision.
-    """
-    rows = signed.shape[0]
-    num = 0.0
-    den = 0.0
-    for k in range(yy.size):
-        c = xx[k]
-        cv = max(float(signed[yy[k], c]), 0.0)
-        r = mrows[k]
-        cm = 0.0
-        inside = False
-        if 0.0 <= r <= rows - 1.0:
-            r0 = min(int(r), rows - 1)
-            r1 = min(r0 + 1, rows - 1)
-            f = r - r0
-            v0 = max(float(signed[r0, c]), 0.0) if own[r0, c] else 0.0
-            v1 = max(float(signed[r1, c]), 0.0) if own[r1, c] else 0.0
-            cm = (1.0 - f) * v0 + f * v1
-            inside = own[int(math.floor(r + 0.5)), c]
-        den += cv + cm
-        num += abs(cv - cm) if inside else cv
-    return min(num / den, 1.0) if den > 0 else 0.0
 
 
 def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axis=True, clip=(-np.inf, np.inf),
@@ -390,21 +331,6 @@ def _crossing_cos(image, idx, xs, line):
         norm = math.hypot(vx, vy)
         out.append(abs(vx) / norm if norm > 0 else 1.0)
     return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _bilinear2(a, b, py, px):
-    """``a`` and ``b`` (same shape) at (py, px) by bilinear interpolation, clamped to
-    the array (mode "nearest")."""
-    h, w = a.shape
-    py, px = _pymin(_pymax(py, 0.0), h - 1.0), _pymin(_pymax(px, 0.0), w - 1.0)
-    i = min(int(py), h - 2) if h > 1 else 0
-    j = min(int(px), w - 2) if w > 1 else 0
-    fy, fx = py - i, px - j
-    i1, j1 = min(i + 1, h - 1), min(j + 1, w - 1)
-    va = (1 - fy) * ((1 - fx) * a[i, j] + fx * a[i, j1]) + fy * ((1 - fx) * a[i1, j] + fx * a[i1, j1])
-    vb = (1 - fy) * ((1 - fx) * b[i, j] + fx * b[i, j1]) + fy * ((1 - fx) * b[i1, j] + fx * b[i1, j1])
-    return float(va), float(vb)
 
 
 def _split_columns(m, min_part_px=0.0):

@@ -4,15 +4,20 @@ Pure numerics, the per-pixel half of :func:`ptv.detect.cells.detect_cells`: the
 frame's median ratio to the background (:func:`_gain`), the flat-fielded contrast and
 noise-normalized residual (:func:`_flatfield`), the thresholded mask
 (:func:`_threshold`) and its components with their holes filled
-(:func:`_big_components`, by runs), with the caches of what a video's frames share
+(:func:`_big_components`, by runs; these four compiled at install time, in
+``_segment_cy.pyx``), with the caches of what a video's frames share
 (the background's arrays, the channel's mask).
 """
 
 import math
 
 import cv2
-import numba
 import numpy as np
+
+# the per-pixel kernels, compiled at install time (Cython, _segment_cy.pyx; issue 14: on a
+# fresh install numba compiled them for ~3.5 s of the first run); detect.py imports them from here
+from ._segment_cy import _big_components, _flatfield, _threshold  # noqa: F401 (re-exported)
+from ._segment_cy import _clip_count, _clipped_ratio, _ratio_at
 
 
 def _evict(cache):
@@ -151,87 +156,6 @@ def _usable(ins, bg_b):
     return hit[1:]
 
 
-@numba.njit(cache=True, nogil=True)
-def _clip_count(raw, ins, sat):
-    """Channel pixels (``ins``) of an integer frame at ``sat`` or above, or at 0 or below."""
-    n = 0
-    for i in range(raw.shape[0]):
-        for j in range(raw.shape[1]):
-            v = raw[i, j]
-            n += ins[i, j] & ((v >= sat) | (v <= 0))
-    return n
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _ratio_at(raw, idx, bg_at):
-    """``raw[idx].astype(float32) / bg_at`` (flat ``raw``)."""
-    out = np.empty(idx.size, bg_at.dtype)
-    for q in range(idx.size):
-        out[q] = np.float32(raw[idx[q]]) / bg_at[q]
-    return out
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _clipped_ratio(raw, bg, ins, sat):
-    """Clipped channel pixels (``>= sat`` or ``<= 0``) of an integer frame, and
-    ``float32(I) / B`` at every 5th usable one (channel, not clipped; raster order)."""
-    h, w = raw.shape
-    ratio = np.empty((h * w + 4) // 5, bg.dtype)
-    n_clip = 0
-    m = 0
-    u = 0
-    for i in range(h):
-        for j in range(w):
-            if not ins[i, j]:
-                continue
-            v = raw[i, j]
-            if v >= sat or v <= 0:
-                n_clip += 1
-                continue
-            if u % 5 == 0:
-                ratio[m] = np.float32(v) / bg[i, j]
-                m += 1
-            u += 1
-    return n_clip, ratio[:m]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _flatfield(raw, bg, sig_z, gain, p0, p1, mode, contrast, z):
-    """``contrast = (B - I / g) / B`` over the frame, ``z = (B - I / g) / sigma`` over
-    rows p0:p1 (negated for mode 1, "bright"; absolute for mode 2, "both").
-
-    numpy's steps fused: ``f = I.astype(float32); f /= g; d = B - f`` (stored as
-    float32), then ``d / B`` (stored as float32) and ``d / sigma`` (in the promotion
-    of float32 and sigma's dtype, as ``z``).  Branch-free inner loops (vectorized).
-    """
-    rows, cols = raw.shape
-    d = np.empty(cols, np.float32)
-    for i in range(rows):
-        for j in range(cols):
-            d[j] = bg[i, j] - np.float32(raw[i, j]) / gain
-        for j in range(cols):
-            contrast[i, j] = d[j] / bg[i, j]
-        if p0 <= i < p1:
-            q = i - p0
-            if mode == 0:
-                for j in range(cols):
-                    z[q, j] = d[j] / sig_z[i, j]
-            elif mode == 1:
-                for j in range(cols):
-                    z[q, j] = -(d[j] / sig_z[i, j])
-            else:
-                for j in range(cols):
-                    z[q, j] = abs(d[j] / sig_z[i, j])
-
-
-@numba.njit(cache=True, nogil=True)
-def _threshold(zs, thr, inside, out):
-    """``out = (zs > thr) & inside`` as 0/1 (the comparison in the promotion of the two)."""
-    for i in range(zs.shape[0]):
-        for j in range(zs.shape[1]):
-            out[i, j] = 1 if (zs[i, j] > thr and inside[i, j]) else 0
-
-
 _BG_CACHE = {}
 _CHANNEL_CACHE = {}
 
@@ -332,225 +256,6 @@ def _channel(walls, shape):
             _evict(_CHANNEL_CACHE)
         hit = _CHANNEL_CACHE[key] = (inside, band)
     return hit
-
-
-@numba.njit(cache=True, nogil=True)
-def _find(parent, a):
-    while parent[a] != a:
-        parent[a] = parent[parent[a]]
-        a = parent[a]
-    return a
-
-
-@numba.njit(cache=True, nogil=True)
-def _runs(mask, words):
-    """The horizontal runs of nonzero pixels of an image, in raster order: their rows,
-    first and last columns.  ``words``: the image's rows as uint64 words (8 pixels), to
-    skip empty stretches quickly; an empty (0, 0) array when the width is not a
-    multiple of 8."""
-    h, w = mask.shape
-    nw = words.shape[1] if words.shape[0] == h else 0
-    n_runs = 0  # pass 1: count the runs
-    for i in range(h):
-        prev = 0
-        if nw:
-            for q in range(nw):
-                if words[i, q] == 0:
-                    prev = 0
-                    continue
-                for j in range(8 * q, 8 * q + 8):
-                    v = mask[i, j]
-                    if v and not prev:
-                        n_runs += 1
-                    prev = v
-        else:
-            for j in range(w):
-                v = mask[i, j]
-                if v and not prev:
-                    n_runs += 1
-                prev = v
-    row = np.empty(n_runs, np.int64)
-    c0 = np.empty(n_runs, np.int64)
-    c1 = np.empty(n_runs, np.int64)
-    r = 0  # pass 2: the runs
-    for i in range(h):
-        prev = 0
-        if nw:
-            for q in range(nw):
-                if words[i, q] == 0:
-                    if prev:
-                        c1[r - 1] = 8 * q - 1
-                    prev = 0
-                    continue
-                for j in range(8 * q, 8 * q + 8):
-                    v = mask[i, j]
-                    if v and not prev:
-                        row[r] = i
-                        c0[r] = j
-                        r += 1
-                    elif prev and not v:
-                        c1[r - 1] = j - 1
-                    prev = v
-        else:
-            for j in range(w):
-                v = mask[i, j]
-                if v and not prev:
-                    row[r] = i
-                    c0[r] = j
-                    r += 1
-                elif prev and not v:
-                    c1[r - 1] = j - 1
-                prev = v
-        if prev:
-            c1[r - 1] = w - 1
-    return row, c0, c1
-
-
-@numba.njit(cache=True, nogil=True)
-def _join_runs(row, c0, c1):
-    """Union-find of runs (raster order) into 4-connected components: a run joins each
-    run of the row above that shares a column.  Returns each run's root, the first run
-    of its component in raster order."""
-    n_runs = row.size
-    parent = np.empty(n_runs, np.int64)  # not np.arange: one numba function less on a first run
-    for k in range(n_runs):
-        parent[k] = k
-    a = 0  # first run of the row above
-    b = 0  # first run of this row
-    while b < n_runs:
-        i = row[b]
-        e = b
-        while e < n_runs and row[e] == i:
-            e += 1
-        while a < b and row[a] < i - 1:
-            a += 1
-        p = a
-        for k in range(b, e):
-            while p < b and c1[p] < c0[k]:
-                p += 1
-            t = p
-            while t < b and c0[t] <= c1[k]:
-                ra, rb = _find(parent, t), _find(parent, k)
-                if ra != rb:  # the smaller index is the root: roots are first runs
-                    if ra < rb:
-                        parent[rb] = ra
-                    else:
-                        parent[ra] = rb
-                t += 1
-            if t > p:
-                p = t - 1  # the last overlapping run may overlap the next run too
-        a = b
-        b = e
-    for k in range(n_runs):
-        parent[k] = _find(parent, k)
-    return parent
-
-
-@numba.njit(cache=True, nogil=True)
-def _big_components(mask, words, min_area, fill):
-    """The 4-connected components of a 0/1 image with at least ``min_area`` pixels,
-    after filling its holes when ``fill``.
-
-    Returns ``(yy, xx, offsets)``: the pixels of component q are ``yy[offsets[q]:
-    offsets[q + 1]]`` (rows) and ``xx[...]`` (columns), in raster order, and the
-    components are in raster order of their first pixel: the order and the pixels of
-    ``np.nonzero(labels == k)`` over cv2.connectedComponents' labels (connectivity 4)
-    sorted by first pixel, which this replaces with no label image.  By runs: the
-    horizontal runs of each row, joined (union-find) to the runs of the row above that
-    share a column.  The holes (``ndimage.binary_fill_holes``: the background not
-    4-connected to the image's border) are the gaps between runs whose background
-    component, joined the same way, touches no border; each fills the gap between
-    two runs of its row, which then make one run.  ``words``: see :func:`_runs`.
-    """
-    h, w = mask.shape
-    row, c0, c1 = _runs(mask, words)
-    n = row.size
-    if fill and n:
-        # the background runs: the gaps of each row (before, between, after its runs)
-        starts = np.zeros(h + 1, np.int64)  # runs of row i: starts[i]..starts[i + 1]
-        for k in range(n):
-            starts[row[k] + 1] += 1
-        for i in range(h):
-            starts[i + 1] += starts[i]
-        m = 0
-        for i in range(h):
-            k0, k1 = starts[i], starts[i + 1]
-            m += 1 if k1 == k0 else (k1 - k0 - 1) + (c0[k0] > 0) + (c1[k1 - 1] < w - 1)
-        brow = np.empty(m, np.int64)
-        b0 = np.empty(m, np.int64)
-        b1 = np.empty(m, np.int64)
-        after = np.empty(n, np.int64)  # the background run right of each run (-1: none)
-        for k in range(n):  # not np.full: one numba function less on a first run
-            after[k] = -1
-        q = 0
-        for i in range(h):
-            k0, k1 = starts[i], starts[i + 1]
-            if k1 == k0:
-                brow[q], b0[q], b1[q] = i, 0, w - 1
-                q += 1
-                continue
-            if c0[k0] > 0:
-                brow[q], b0[q], b1[q] = i, 0, c0[k0] - 1
-                q += 1
-            for k in range(k0, k1):
-                if k + 1 < k1 or c1[k] < w - 1:
-                    brow[q], b0[q], b1[q] = i, c1[k] + 1, (c0[k + 1] - 1 if k + 1 < k1 else w - 1)
-                    after[k] = q
-                    q += 1
-        broot = _join_runs(brow, b0, b1)
-        border = np.zeros(m, np.bool_)
-        for q in range(m):
-            if brow[q] == 0 or brow[q] == h - 1 or b0[q] == 0 or b1[q] == w - 1:
-                border[broot[q]] = True
-        # the filled runs: a run and the next ones of its row across hole gaps
-        frow = np.empty(n, np.int64)
-        f0 = np.empty(n, np.int64)
-        f1 = np.empty(n, np.int64)
-        nf = 0
-        k = 0
-        while k < n:
-            start = c0[k]
-            while after[k] >= 0 and not border[broot[after[k]]]:
-                k += 1  # a hole lies between run k - 1 and run k (the same row)
-            frow[nf], f0[nf], f1[nf] = row[k], start, c1[k]
-            nf += 1
-            k += 1
-        row, c0, c1 = frow[:nf], f0[:nf], f1[:nf]
-        n = nf
-    parent = _join_runs(row, c0, c1)
-    area = np.zeros(n, np.int64)
-    for k in range(n):
-        area[parent[k]] += c1[k] - c0[k] + 1
-    slot = np.empty(n, np.int64)
-    for k in range(n):
-        slot[k] = -1
-    n_big = 0
-    total = 0
-    for k in range(n):
-        if parent[k] == k and area[k] >= min_area:
-            slot[k] = n_big
-            n_big += 1
-            total += area[k]
-    offsets = np.zeros(n_big + 1, np.int64)
-    for k in range(n):
-        if slot[k] >= 0:
-            offsets[slot[k] + 1] = area[k]
-    for q in range(n_big):
-        offsets[q + 1] += offsets[q]
-    fill_at = offsets[:-1].copy()
-    yy = np.empty(total, np.int64)
-    xx = np.empty(total, np.int64)
-    for k in range(n):
-        s = slot[parent[k]]
-        if s < 0:
-            continue
-        f = fill_at[s]
-        for j in range(c0[k], c1[k] + 1):
-            yy[f] = row[k]
-            xx[f] = j
-            f += 1
-        fill_at[s] = f
-    return yy, xx, offsets
 
 
 class _Buffers:
