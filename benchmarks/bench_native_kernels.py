@@ -85,7 +85,7 @@ def main(argv=None):
     sides = [("new", None), ("old", Path(args.versus).resolve())]
     tests = str(ROOT / "tests")
     if "kernels" in what:
-        for name, root in sides:  # warm-up: numba's cache filled for the old side
+        for _name, root in sides:  # warm-up: numba's cache filled for the old side
             _run(_KERNELS, [str(DATA), "1", tests], root, cwd)
     kern = {n: [] for n, _ in sides}
     job = {n: [] for n, _ in sides}
