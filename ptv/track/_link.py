@@ -23,20 +23,21 @@ from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
-from numba import njit
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ptv.errors import InputError
+from ptv.track import _link_cy
 from ptv.track._fragments import close_gaps, split_at_jumps
 
 __all__ = ["close_gaps", "link", "link_arrays", "split_at_jumps"]
 
-_SMOOTH = 0.6  # weight of the newest step in the velocity estimate
-_FIRST_STEP = 1.5  # a track's first step is less certain: its search radius is wider
-_NEIGHBOURS = 4  # established tracks whose velocities predict a new track's first step
+# the velocity estimate's weight of the newest step, a first step's wider search radius and
+# the established tracks whose velocities predict a new track's first step: the compiled
+# loop's constants (ptv/track/_link_cy.pyx), used by the k-d tree path too
+_SMOOTH, _FIRST_STEP, _NEIGHBOURS = _link_cy._SMOOTH, _link_cy._FIRST_STEP, _link_cy._NEIGHBOURS
 # The ambiguity rule (off by default; issue 15's crowded vortex).  Measured on
 # bench_foreign (benchmarks/bench_switches.py): 73-91 % of the id switches are where two
 # trapped tracers run within 2 px of each other (median 1.6-1.7 px, relative speed
@@ -61,313 +62,25 @@ PASS_THROUGH = False
 _ENDED = -(2**40)  # a track's last frame once it is ended: never active again
 
 
-# The per-frame loop is compiled (numba): with a video's few dozen tracers a frame, its
-# cost was the ~20 numpy calls a frame, not the arithmetic (a dense distance matrix in
+# The per-frame loop is compiled (Cython, ptv/track/_link_cy.pyx, built at install time:
+# numba compiled it on a fresh install's first run, 3.6-5.1 s of CPU): with a video's few
+# dozen tracers a frame, its cost was the ~20 numpy calls a frame, not the arithmetic (a dense distance matrix in
 # numpy gained 1.2x, this 7x).  It does by hand, in the same order of floating-point
 # operations, what the k-d tree path below does with cKDTree and numpy, so that both
 # give the same ids: brute-force pairs and nearest established tracks (ties, which
 # need two exactly equal float distances, go to the lower track id; cKDTree's order of
-# exact ties is unspecified).  Python is called back only for what numba cannot do:
+# exact ties is unspecified).  Python is called back only for what the loop does not do:
 # linear_sum_assignment on the ambiguous components, the caller's ``prior`` for new
 # tracks, and frames too large for the brute-force search (the k-d tree path).
 _BRUTE_MAX = 250_000  # active tracks x features in a frame above which the k-d tree path is used
 
-_NEED_NOTHING, _NEED_ASSIGNMENT, _NEED_PRIOR, _NEED_TREE = 0, 1, 2, 3
+_NEED_NOTHING, _NEED_ASSIGNMENT, _NEED_PRIOR, _NEED_TREE = (
+    _link_cy._NEED_NOTHING, _link_cy._NEED_ASSIGNMENT, _link_cy._NEED_PRIOR, _link_cy._NEED_TREE)
 
 
-@njit(nogil=True, cache=True)
-def _predict(t, xs, s, e, act, nact, pos, vel, last, seen, search_range, pred, radius):
-    """Predicted position and search radius of each active track (brute-force local flow)."""
-    n_est = 0
-    est = np.empty(nact, np.int64)
-    for a in range(nact):
-        if seen[act[a]] >= 2:
-            est[n_est] = act[a]
-            n_est += 1
-    k = min(_NEIGHBOURS, n_est)
-    ub2 = (10 * search_range) ** 2
-    bd = np.empty(_NEIGHBOURS)
-    bi = np.empty(_NEIGHBOURS, np.int64)
-    for a in range(nact):
-        i = act[a]
-        gap = float(t - last[i])
-        vx, vy = vel[i, 0], vel[i, 1]
-        factor = 1.0
-        if seen[i] == 1:
-            factor = _FIRST_STEP
-            if n_est:
-                # the k nearest established tracks strictly within 10 search ranges, by
-                # distance (ties: lower track index first), as cKDTree.query gives them
-                nb = 0
-                for q in range(n_est):
-                    j = est[q]
-                    dx = pos[i, 0] - pos[j, 0]
-                    dy = pos[i, 1] - pos[j, 1]
-                    d2 = dx * dx + dy * dy
-                    if not d2 < ub2:
-                        continue
-                    if nb == k and not d2 < bd[k - 1]:
-                        continue
-                    p = nb if nb < k else k - 1
-                    while p > 0 and bd[p - 1] > d2:
-                        bd[p] = bd[p - 1]
-                        bi[p] = bi[p - 1]
-                        p -= 1
-                    bd[p] = d2
-                    bi[p] = j
-                    if nb < k:
-                        nb += 1
-                if nb:
-                    total = 0.0
-                    sx = 0.0
-                    sy = 0.0
-                    for q in range(nb):
-                        w = 1.0 / (np.sqrt(bd[q]) + search_range)
-                        total += w
-                        sx += w * vel[bi[q], 0]
-                        sy += w * vel[bi[q], 1]
-                    total = max(total, 1e-300)
-                    vx, vy = sx / total, sy / total
-        pred[a, 0] = pos[i, 0] + gap * vx
-        pred[a, 1] = pos[i, 1] + gap * vy
-        radius[a] = search_range * np.sqrt(gap) * factor
-
-
-@njit(nogil=True, cache=True)
-def _pairs(xs, s, e, nact, pred, radius, r2, out):
-    """Candidate pairs; links the unambiguous ones into ``out``, returns the others."""
-    m = e - s
-    counts = np.zeros(nact, np.int64)
-    col_counts = np.zeros(m, np.int64)
-    n_pairs = 0
-    cap = 4 * nact + 16
-    prow = np.empty(cap, np.int64)
-    pcol = np.empty(cap, np.int64)
-    for a in range(nact):
-        out[a] = -1
-        rr = radius[a] * radius[a]
-        for j in range(m):
-            dx = pred[a, 0] - xs[s + j, 0]
-            dy = pred[a, 1] - xs[s + j, 1]
-            if dx * dx + dy * dy <= rr:
-                if n_pairs == cap:
-                    cap *= 2
-                    prow2 = np.empty(cap, np.int64)
-                    pcol2 = np.empty(cap, np.int64)
-                    for q in range(n_pairs):  # element by element: a slice copy compiles numba's
-                        prow2[q] = prow[q]    # shape-error path (~3 s on a cold first run)
-                        pcol2[q] = pcol[q]
-                    prow, pcol = prow2, pcol2
-                prow[n_pairs] = a
-                pcol[n_pairs] = j
-                n_pairs += 1
-                counts[a] += 1
-                col_counts[j] += 1
-    n_rest = 0
-    for p in range(n_pairs):
-        a, j = prow[p], pcol[p]
-        if counts[a] == 1 and col_counts[j] == 1:
-            out[a] = j
-        else:
-            n_rest += 1
-    rows = np.empty(n_rest, np.int64)
-    cols = np.empty(n_rest, np.int64)
-    cost = np.empty(n_rest)
-    q = 0
-    for p in range(n_pairs):
-        a, j = prow[p], pcol[p]
-        if not (counts[a] == 1 and col_counts[j] == 1):
-            dx = pred[a, 0] - xs[s + j, 0]
-            dy = pred[a, 1] - xs[s + j, 1]
-            rows[q] = a
-            cols[q] = j
-            cost[q] = (dx * dx + dy * dy) / (radius[a] * radius[a]) * r2
-            q += 1
-    return rows, cols, cost
-
-
-@njit(nogil=True, cache=True)
-def _components(rows, cols, cost, n, m, r2):
-    """The connected components of the ambiguous pairs, each as its assignment matrix.
-
-    The matrix of a component with tracks ``ur`` and features ``uc`` (each sorted) is
-    [[C, D], [D', 0]]: C the pair costs (1e18 where not a candidate), D "not linked"
-    (r2 on the diagonal, 1e18 elsewhere), as _solve_components builds it.  Returns
-    the matrices (flat), each one's offset, a and b, and ur, uc (flat, offsets by
-    the cumulative a and b).
-    """
-    # np.empty and loops, not np.arange/np.full: fewer numba functions to compile on the first run
-    parent = np.empty(n + m, np.int64)
-    for x in range(n + m):
-        parent[x] = x
-
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for p in range(len(rows)):
-        ra, rb = find(rows[p]), find(n + cols[p])
-        if ra != rb:
-            parent[max(ra, rb)] = min(ra, rb)
-    label = np.empty(n + m, np.int64)
-    n_comp = 0
-    root_label = np.empty(n + m, np.int64)
-    for x in range(n + m):
-        label[x] = -1
-        root_label[x] = -1
-    used = np.zeros(n + m, np.bool_)
-    for p in range(len(rows)):
-        used[rows[p]] = True
-        used[n + cols[p]] = True
-    for x in range(n + m):  # in node order: rows (sorted), then cols (sorted)
-        if used[x]:
-            r = find(x)
-            if root_label[r] < 0:
-                root_label[r] = n_comp
-                n_comp += 1
-            label[x] = root_label[r]
-    na = np.zeros(n_comp, np.int64)
-    nb = np.zeros(n_comp, np.int64)
-    local = np.empty(n + m, np.int64)  # index of a node within its component
-    for x in range(n + m):
-        if label[x] >= 0:
-            c = label[x]
-            if x < n:
-                local[x] = na[c]
-                na[c] += 1
-            else:
-                local[x] = nb[c]
-                nb[c] += 1
-    off = np.zeros(n_comp + 1, np.int64)
-    a_off = np.zeros(n_comp + 1, np.int64)
-    b_off = np.zeros(n_comp + 1, np.int64)
-    for c in range(n_comp):
-        k = na[c] + nb[c]
-        off[c + 1] = off[c] + k * k
-        a_off[c + 1] = a_off[c] + na[c]
-        b_off[c + 1] = b_off[c] + nb[c]
-    mats = np.empty(off[n_comp])
-    for q in range(off[n_comp]):
-        mats[q] = 1e18
-    ur = np.empty(a_off[n_comp], np.int64)
-    uc = np.empty(b_off[n_comp], np.int64)
-    for x in range(n + m):
-        if label[x] >= 0:
-            c = label[x]
-            a, b = na[c], nb[c]
-            k = a + b
-            if x < n:
-                i = local[x]
-                ur[a_off[c] + i] = x
-                mats[off[c] + i * k + b + i] = r2  # row i "not linked"
-            else:
-                j = local[x]
-                uc[b_off[c] + j] = x - n
-                mats[off[c] + (a + j) * k + j] = r2  # column j "not linked"
-    for c in range(n_comp):
-        a, b = na[c], nb[c]
-        k = a + b
-        for i in range(a, k):
-            for j in range(b, k):
-                mats[off[c] + i * k + j] = 0.0
-    for p in range(len(rows)):
-        c = label[rows[p]]
-        k = na[c] + nb[c]
-        mats[off[c] + local[rows[p]] * k + local[n + cols[p]]] = cost[p]
-    return mats, off, na, nb, ur, uc, a_off, b_off
-
-
-@njit(nogil=True, cache=True)
-def _update(t, xs, s, e, act, nact, out, pos, vel, last, seen, assigned):
-    """Move the linked tracks on; returns how many features of the frame are unlinked."""
-    m = e - s
-    for j in range(m):
-        assigned[s + j] = -1
-    for a in range(nact):
-        if out[a] >= 0:
-            assigned[s + out[a]] = act[a]
-    n_new = 0
-    for j in range(m):
-        tid = assigned[s + j]
-        if tid < 0:
-            n_new += 1
-            continue
-        dt = float(t - last[tid])
-        w = 1.0 if seen[tid] == 1 else _SMOOTH
-        for c in range(2):
-            step = (xs[s + j, c] - pos[tid, c]) / dt
-            vel[tid, c] = w * step + (1 - w) * vel[tid, c]
-            pos[tid, c] = xs[s + j, c]
-        last[tid] = t
-        seen[tid] += 1
-    return n_new
-
-
-@njit(nogil=True, cache=True)
-def _add(t, xs, s, e, start, pos, vel, last, seen, assigned, act, state):
-    """New tracks for the unlinked features of the frame, moving by ``start`` (k, 2)."""
-    n, nact = state[0], state[1]
-    q = 0
-    for j in range(e - s):
-        if assigned[s + j] < 0:
-            pos[n, 0], pos[n, 1] = xs[s + j, 0], xs[s + j, 1]
-            vel[n, 0], vel[n, 1] = start[q, 0], start[q, 1]
-            last[n] = t
-            seen[n] = 1
-            assigned[s + j] = n
-            act[nact] = n
-            n += 1
-            nact += 1
-            q += 1
-    state[0], state[1] = n, nact
-
-
-@njit(nogil=True, cache=True)
-def _run(fi, resume, fr, starts, xs, memory, search_range, r2, has_prior, brute_max,
-         pos, vel, last, seen, act, state, pred, radius, out, assigned):
-    """Link frames from chunk ``fi`` on until Python is needed.
-
-    ``resume``: 0 start frame ``fi``; 1 its pairs are assigned (``out``), update.
-    Returns (chunk, need, rows, cols, cost): ``need`` says what Python must do for
-    chunk ``chunk`` (_NEED_NOTHING: all done).
-    """
-    empty_i = np.empty(0, np.int64)
-    empty_f = np.empty(0)
-    n_chunks = len(starts) - 1
-    while fi < n_chunks:
-        s, e = starts[fi], starts[fi + 1]
-        t = fr[s]
-        if resume == 0:
-            # tracks missed for more than memory frames end (they never come back)
-            nact = np.int64(0)  # not a literal 0: _predict and _pairs would compile twice
-            for a in range(state[1]):
-                if t - last[act[a]] <= memory + 1:
-                    act[nact] = act[a]
-                    nact += 1
-            state[1] = nact
-            for a in range(nact):
-                out[a] = -1
-            if nact and e > s:
-                if nact * (e - s) > brute_max:
-                    return fi, _NEED_TREE, empty_i, empty_i, empty_f
-                _predict(t, xs, s, e, act, nact, pos, vel, last, seen, search_range, pred, radius)
-                rows, cols, cost = _pairs(xs, s, e, nact, pred, radius, r2, out)
-                if len(rows):
-                    return fi, _NEED_ASSIGNMENT, rows, cols, cost
-        resume = 0
-        n_new = _update(t, xs, s, e, act, state[1], out, pos, vel, last, seen, assigned)
-        if n_new:
-            if has_prior:
-                return fi, _NEED_PRIOR, empty_i, empty_i, empty_f
-            start = np.empty((n_new, 2))
-            for q in range(n_new):
-                start[q, 0] = 0.0
-                start[q, 1] = 0.0
-            _add(t, xs, s, e, start, pos, vel, last, seen, assigned, act, state)
-        fi += 1
-    return fi, _NEED_NOTHING, empty_i, empty_i, empty_f
+_run = _link_cy.run
+_add = _link_cy.add
+_components = _link_cy.components
 
 
 def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
@@ -467,7 +180,7 @@ def link_arrays(frames, coords, search_range, *, memory=3, prior=None):
 
 
 def _solve_compiled(rows, cols, cost, n, m, r2, out, refused=None, established=None, muted=None):
-    """_solve_components with the components and their matrices built by numba."""
+    """_solve_components with the components and their matrices built by the compiled loop."""
     mats, off, na, nb, ur, uc, a_off, b_off = _components(rows, cols, cost, n, m, r2)
     for c in range(len(na)):
         a, b = int(na[c]), int(nb[c])
