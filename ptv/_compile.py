@@ -34,10 +34,6 @@ __all__ = ["ensure_compiled", "KERNELS"]
 # (module:function, weight (CPU s of compilation, callees included, measured one kernel per
 # fresh process in December 2026: for balancing the workers), argument types as numba's repr)
 KERNELS = [
-    ("ptv.track._link:_run", 3.6,
-     "(int64, int64, Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 2, 'C'), int64, float64, float64, bool, int64, Array(float64, 2, 'C'), Array(float64, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 2, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'))"),
-    ("ptv.analysis._sigmoid:_fit_scaled", 4.7,
-     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64)"),
     ("ptv.detect._mle:_mle_kernel", 4.2,
      "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64, float64, float64, bool, int64, float64, float64, int64, Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 3, 'C'), Array(bool, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'))"),
     # the split of windows hiding a second spot (dark spots split under the Gaussian model
@@ -45,14 +41,8 @@ KERNELS = [
     # inside the detection (~3.5 s with the clipped noise pass, now compiled at install time)
     ("ptv.detect._mle:_split_kernel", 2.0,
      "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), float64, float64, float64, float64, Array(bool, 1, 'C'), float64, float64, Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'))"),
-    ("ptv.track._link:_components", 1.1,
-     "(Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'), int64, int64, float64)"),
     ("ptv.detect._refine:_start_kernel", 0.8,
      "(Array(uint8, 3, 'C'), Array(float32, 3, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), int64, float64, float64, Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
-    ("ptv.track._link:_add", 0.1,
-     "(int64, Array(float64, 2, 'C'), int64, int64, Array(float64, 2, 'C'), Array(float64, 2, 'C'), Array(float64, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'))"),
-    ("ptv.analysis._sigmoid:_jacobian", 0.25,
-     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
     ("ptv.detect._centroid:_moments_kernel", 0.3,
      "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
     ("ptv.detect._candidates:_is_extremum", 0.3,
