@@ -74,6 +74,8 @@ from ptv import bim  # noqa: E402
 from ptv.bim import _elastic as E  # noqa: E402
 
 DUCT = (12.0, 10.0)
+#: Membrane keywords of the red cells of every run (``--area-law`` sets ``area_law``).
+MEMBRANE_KW = {}
 #: u_mean for v_RBC ~ 2.83 mm/s (a settling red cell moves at ~1.60 u_mean, measured).
 U_MEAN = 2.83 / 1.60
 
@@ -340,7 +342,7 @@ def shear_bending(sizes=(0.5, 0.35, 0.25), gamma_t=2.0):
 
 
 def _red_cell_scene(h, u_mean=U_MEAN):
-    c = bim.Cell(bim.biconcave(element_size_um=h), membrane=bim.Membrane())
+    c = bim.Cell(bim.biconcave(element_size_um=h), membrane=bim.Membrane(**MEMBRANE_KW))
     return bim.Scene([c], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=u_mean)
 
 
@@ -434,7 +436,8 @@ def slipper(h=0.9, v_rbc=6.5, beta=1.65, y0_um=1.0, chunk_ms=2.0, max_ms=20.0, c
     membrane's rotation about z (``tank_treading_rate``; a slipper tank-treads, a
     croissant's membrane is still)."""
     u_mean = v_rbc / beta
-    cell = bim.Cell(bim.biconcave(element_size_um=h), position_um=(0.0, y0_um, 0.0), membrane=bim.Membrane())
+    cell = bim.Cell(bim.biconcave(element_size_um=h), position_um=(0.0, y0_um, 0.0),
+                    membrane=bim.Membrane(**MEMBRANE_KW))
     scene = bim.Scene([cell], channel=bim.Channel.rectangular(*DUCT), mean_velocity_mm_s=u_mean)
     print(f"## slipper: red cell (h {h} um) released at y = {y0_um} um, u_mean = {u_mean:.3f} mm/s "
           f"(v_RBC ~ {v_rbc}), chunks of {chunk_ms} ms, strain cap {cfl}")
@@ -466,7 +469,7 @@ def load_settled(path):
     stress-free state kept)."""
     z = np.load(path)
     t = z["triangles"]
-    return bim.Cell(bim.Shape(z["vertices"], t, name="settled"), membrane=bim.Membrane(),
+    return bim.Cell(bim.Shape(z["vertices"], t, name="settled"), membrane=bim.Membrane(**MEMBRANE_KW),
                     reference_shape=bim.Shape(z["reference"], t, name="reference"))
 
 
@@ -531,18 +534,19 @@ def pair(path, gaps=(10.0, 20.0), relax_ms=1.0, u_mean=U_MEAN):
     return res
 
 
-def load_pair(path):
-    """The two cells of a pair saved by ``pair_relax(..., save=...)`` and its joint time (ms)."""
+def load_pair(path, viscosity_ratio=1.0):
+    """The two cells of a pair saved by ``pair_relax(..., save=...)`` and its joint time (ms)
+    (default membrane at ``viscosity_ratio``)."""
     z = np.load(path)
     t = z["triangles"]
     cells = [bim.Cell(bim.Shape(z[f"vertices_{i}"], t, name="settled"), position_um=z["positions"][i],
-                      membrane=bim.Membrane(), reference_shape=bim.Shape(z[f"reference_{i}"], t, name="reference"))
+                      membrane=bim.Membrane(viscosity_ratio=viscosity_ratio, **MEMBRANE_KW), reference_shape=bim.Shape(z[f"reference_{i}"], t, name="reference"))
              for i in range(2)]
     return cells, float(z["t_ms"])
 
 
 def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN, flow_cfl=None, save=None,
-               rigid=True, resume=None):
+               rigid=True, resume=None, viscosity_ratio=1.0):
     """Lever: longer joint settling.  Pairs of copies of the settled cell at ``gaps``
     settled together in chunks (each continuing from the last; the wall window follows
     the cells), and after each chunk T(d) and v_t / v_RBC of the elastic pairs and of
@@ -555,21 +559,26 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
     ``rigid=False``: the elastic pairs only (the tracers of the frozen pairs cost as much
     as the elastic ones'; at 252 vertices they, not the settle, set the time).
     ``resume``: a ``save`` prefix to continue from (its pairs and joint time; ``path``
-    is then not read; travel and area change are counted from the resumed state)."""
+    is then not read; travel and area change are counted from the resumed state).
+    ``viscosity_ratio``: the pairs' membranes get this inner / outer viscosity ratio (the
+    saved cell's shape and stress-free state kept; default membrane otherwise)."""
     from ptv.analysis import fit_period_law
 
     cell = None if resume else load_settled(path) if isinstance(path, str) else path
     duct = bim.Channel.rectangular(*DUCT)
-    print(f"## pair, longer joint settling: u_mean = {u_mean:.3f} mm/s, chunks {chunks_ms} ms, gaps {gaps} um")
+    print(f"## pair, longer joint settling: u_mean = {u_mean:.3f} mm/s, chunks {chunks_ms} ms, gaps {gaps} um, "
+          f"viscosity ratio {viscosity_ratio:g}")
     print("  t ms  model     " + "  ".join(f"T({g:g}) ms" for g in gaps) + "  v_RBC mm/s  v_t/v_RBC  x travelled um"
           "  area change  time s   (largest orbit; d between outlines; d on the axis um)")
     t_ms = 0.0
     if resume:
-        loaded = {d: load_pair(f"{resume}_d{d:g}.npz") for d in gaps}
+        loaded = {d: load_pair(f"{resume}_d{d:g}.npz", viscosity_ratio) for d in gaps}
         cells = {d: c for d, (c, _) in loaded.items()}
         t_ms = loaded[gaps[0]][1]
     else:
-        cells = {d: _pair_cells(cell, d) for d in gaps}
+        mem = bim.Membrane(viscosity_ratio=viscosity_ratio, **MEMBRANE_KW)
+        cells = {d: [bim.Cell(c.shape, position_um=c.position_um, membrane=mem, reference_shape=c.reference_shape)
+                     for c in _pair_cells(cell, d)] for d in gaps}
     a0 = {d: sum(c.shape.area() for c in cells[d]) for d in gaps}
     x0 = {d: np.mean([c.shape.centroid()[0] + c.position_um[0] for c in cells[d]]) for d in gaps}
     t0, out = time.perf_counter(), []
@@ -619,6 +628,64 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
                   f"{max(abs(i[1]) for i in info):+11.2%}  {time.perf_counter() - t0:6.0f}   ({r3[1]:.3f}; {r3[2]:.3f}; "
                   + " ".join(f"{x:.2f}" for x in g[:, 0]) + ")", flush=True)
     return out
+
+
+def _triangle_neighbours(t, n):
+    """Pairs of triangles sharing an edge (e, 2)."""
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    o = np.argsort(e[:, 0] * n + e[:, 1], kind="stable")
+    return np.tile(np.arange(len(t)), 3)[o].reshape(-1, 2)
+
+
+def fold_measures(cell):
+    """Mesh-scale fold measures of a settled cell (docs/bim.md, "Mesh-scale folds: the
+    cause"): bending energy (pN um), mean curvature min / max (1/um), the largest and
+    rms jump of H across an edge (1/um), the triangles' area dilatation J: its rms
+    deviation and the rms difference across an edge / sqrt(2) over that rms (~1: a
+    triangle-scale checkerboard, white noise; << 1: a smooth field), the most
+    compressive principal tension (pN/um, Skalak) and the fraction of triangles with a
+    compressive one, and the lowest eigenvalue (pN/um) of the membrane's Hessian
+    (elastic + bending, central differences of the exact forces) restricted to normal
+    displacements of the vertices: negative = a mesh-scale buckling mode is growing."""
+    x = np.asarray(cell.shape.vertices, float)
+    t = np.asarray(cell.shape.triangles)
+    m = E.make_mechanics(cell.shape, cell.reference_shape, cell.membrane)
+    H = m.mean_curvature(x)
+    ed = m.edges[:, :2]
+    jump = np.abs(H[ed[:, 0]] - H[ed[:, 1]])
+    _, Cg, detC, _, _ = m._strain(x)
+    J = np.sqrt(detC)
+    pr = _triangle_neighbours(t, len(x))
+    checker = np.sqrt(((J[pr[:, 0]] - J[pr[:, 1]]) ** 2).mean() / 2) / J.std() if J.std() > 1e-12 else np.nan
+    l2 = np.linalg.eigvalsh(Cg)[:, 0]
+    Tmin = m.G / J * (l2 * (l2 - 1) + m.C * J ** 2 * (J ** 2 - 1))
+    n = len(x)
+    nv, _ = E.vertex_normals(x, t)
+    eps = 1e-6
+    Hn = np.zeros((n, n))
+    for i in range(n):
+        d = np.zeros_like(x)
+        d[i] = eps * nv[i]
+        Hn[:, i] = -np.einsum("nd,nd->n", m.forces(x + d) - m.forces(x - d), nv) / (2 * eps)
+    lowest = float(np.linalg.eigvalsh(0.5 * (Hn + Hn.T))[0])
+    return (m.bending_energy(x), H.min(), H.max(), jump.max(), float(np.sqrt((jump ** 2).mean())), J.std(), checker,
+            Tmin.min(), float((Tmin < 0).mean()), lowest)
+
+
+def folds(paths):
+    """``fold_measures`` of saved cells (``--settle --save``) or pairs (``--pair-relax
+    --save``: both cells), with the membrane of ``--area-law``."""
+    print("## mesh-scale folds of saved cells (fold_measures)")
+    print("cell                         bendE pN um   H min/max 1/um  H jump max/rms   J-1 rms  checker  "
+          "T min pN/um  compressive  lowest normal mode pN/um")
+    for p in paths:
+        z = np.load(p)
+        cells = [load_settled(p)] if "reference" in z else load_pair(p)[0]
+        for i, c in enumerate(cells):
+            b, h0, h1, jm, jr, js, ch, tm, fc, lo = fold_measures(c)
+            name = os.path.basename(p) + ("" if len(cells) == 1 else f"[{i}]")
+            print(f"{name:28s} {b:11.1f}   {h0:+6.2f}/{h1:+5.2f}   {jm:6.2f}/{jr:5.2f}   {js:8.4f} {ch:8.2f}  "
+                  f"{tm:11.1f}  {fc:11.0%}  {lo:+10.2f}", flush=True)
 
 
 def pair_gaps(cells):
@@ -814,6 +881,11 @@ if __name__ == "__main__":
                     help="lever: pairs of the saved cell settled together in chunks (--chunks-ms)")
     ap.add_argument("--chunks-ms", type=float, nargs="+", default=(5.0, 5.0, 5.0), help="--pair-relax chunks")
     ap.add_argument("--resume", default=None, metavar="PREFIX", help="--pair-relax: continue from saved pairs")
+    ap.add_argument("--viscosity-ratio", type=float, default=1.0, help="--pair-relax: the pairs' viscosity ratio")
+    ap.add_argument("--area-law", default="triangle", choices=("triangle", "vertex"),
+                    help="the red cells' Membrane(area_law=...) (--settle, --pair-relax, --slipper, --fig4)")
+    ap.add_argument("--folds", nargs="+", default=None, metavar="NPZ",
+                    help="mesh-scale folds of saved cells or pairs: bending energy, area checkerboard, buckling")
     ap.add_argument("--elastic-only", action="store_true", help="--pair-relax: without the frozen rigid pairs")
     ap.add_argument("--flow-cfl", type=float, default=None,
                     help="--pair-relax / --settle: strain cap per step (0.05)")
@@ -826,6 +898,9 @@ if __name__ == "__main__":
     ap.add_argument("--start", default=None, metavar="NPZ", help="--settle: continue from a saved cell")
     ap.add_argument("--keep-going", action="store_true", help="--settle: do not stop when steady")
     a = ap.parse_args()
+    MEMBRANE_KW["area_law"] = a.area_law
+    if a.folds:
+        folds(a.folds)
     if a.shear:
         shear()
     if a.shear_nh:
@@ -846,7 +921,7 @@ if __name__ == "__main__":
         pair(a.pair)
     if a.pair_relax:
         pair_relax(a.pair_relax, chunks_ms=a.chunks_ms, flow_cfl=a.flow_cfl, save=a.save, rigid=not a.elastic_only,
-                   resume=a.resume, u_mean=a.u_mean)
+                   resume=a.resume, u_mean=a.u_mean, viscosity_ratio=a.viscosity_ratio)
     if a.levers is not None:
         levers(cells=dict(x.rsplit("=", 1) for x in a.levers), parametric=not a.no_parametric)
     if a.slipper:

@@ -114,6 +114,50 @@ def test_forces_are_minus_energy_gradient(law):
         assert np.abs(np.cross(x, f).sum(0)).max() < 1e-9 * np.abs(f).max() * len(f)
 
 
+@pytest.mark.parametrize("lam", [0.8, 1.5])
+def test_vertex_area_law_same_tensions_exact_gradient(lam):
+    """Skalak's area term on the vertex rings (Membrane(area_law="vertex")): every
+    uniform strain gives every ring the triangles' dilatation, so the tensions and the
+    energy are the per-triangle law's to round-off; the forces are the exact gradient."""
+    v, t = _patch()
+    G, K = 5.0, 55.0
+    C = 0.5 * (K / G - 1)
+    mm = MembraneMechanics(v, t, shear_modulus=G, area_modulus=K, closed=False, area_law="vertex")
+    mt = MembraneMechanics(v, t, shear_modulus=G, area_modulus=K, closed=False)
+    T1, T2, x = _edge_forces(mm, v, lam, 1.0, 2.0)
+    assert T1 == pytest.approx(G * lam * (lam ** 2 - 1) * (1 + C), rel=1e-10)
+    assert T2 == pytest.approx(G * C * lam * (lam ** 2 - 1), rel=1e-10)
+    T1, T2, x = _edge_forces(mm, v, lam, 0.9, 2.0)
+    assert T1 == pytest.approx(skalak_T(lam, 0.9, G, C), rel=1e-10)
+    assert T2 == pytest.approx(skalak_T(0.9, lam, G, C), rel=1e-10)
+    assert mm.elastic_energy(x) == pytest.approx(mt.elastic_energy(x), rel=1e-12)
+    # A non-uniform strain: the two laws differ (the area term is placed differently),
+    # and the vertex law's forces are -dE/dx to central-difference accuracy.
+    s = biconcave(element_size_um=1.5)
+    X = s.vertices
+    mv = MembraneMechanics(X, s.triangles, shear_modulus=5, area_modulus=500, area_law="vertex")
+    mt = MembraneMechanics(X, s.triangles, shear_modulus=5, area_modulus=500)
+    assert np.abs(mv.elastic_forces(X)).max() < 1e-10          # the rest shape is stress-free
+    rng = np.random.default_rng(3)
+    x = X * 1.02 + 0.04 * rng.standard_normal(X.shape)
+    assert abs(mv.elastic_energy(x) / mt.elastic_energy(x) - 1) > 1e-3
+    f = mv.elastic_forces(x)
+    sel = np.arange(0, len(x), 7)
+    fd = np.zeros((len(sel), 3))
+    h = 1e-6
+    for k, i in enumerate(sel):
+        for d in range(3):
+            xp = x.copy(); xp[i, d] += h
+            xm = x.copy(); xm[i, d] -= h
+            fd[k, d] = -(mv.elastic_energy(xp) - mv.elastic_energy(xm)) / (2 * h)
+    # Central differences, h = 1e-6 um: as in test_forces_are_minus_energy_gradient.
+    assert np.abs(f[sel] - fd).max() < 1e-6 * np.abs(fd).max()
+    assert np.abs(f.sum(0)).max() < 1e-10 * np.abs(f).max() * len(f)
+    assert np.abs(np.cross(x, f).sum(0)).max() < 1e-9 * np.abs(f).max() * len(f)
+    with pytest.raises(InputError, match="area_law"):
+        Membrane(area_law="edge")
+
+
 def test_reference_shape_is_stress_free_and_rigid_motion_costs_nothing():
     s = biconcave(element_size_um=1.2)
     mm = MembraneMechanics(s.vertices, s.triangles, shear_modulus=5, area_modulus=500)

@@ -405,7 +405,8 @@ def make_mechanics(shape_current, shape_reference, membrane):
     return MembraneMechanics(shape_reference.vertices, shape_current.triangles,
                              shear_modulus=membrane.shear_modulus_uN_m, area_modulus=membrane.area_modulus_uN_m,
                              bending_modulus=membrane.bending_modulus_pN_um,
-                             spontaneous_curvature=membrane.spontaneous_curvature_1_um, law=membrane.law)
+                             spontaneous_curvature=membrane.spontaneous_curvature_1_um, law=membrane.law,
+                             area_law=getattr(membrane, "area_law", "triangle"))
 
 
 def correct_volume(x, t, target):

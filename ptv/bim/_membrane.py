@@ -115,10 +115,20 @@ class Membrane:
         c_0 of the Helfrich energy (1/um), default 0.
     law : {"skalak", "neo-hookean"}
         The shear law; neo-Hookean ignores ``area_modulus_uN_m`` (its K_a is 3 G_s).
+    area_law : {"triangle", "vertex"}
+        Where Skalak's area term C I2^2 is evaluated.  "triangle" (default): on every
+        flat triangle, as the rest of the law.  "vertex": on the ring of triangles
+        around every vertex (the dilatation J_i = ring area / its stress-free area;
+        the shear part, Skalak with C = 0, stays per triangle).  Both give the same
+        energy for every uniform strain (the element tests); "vertex" removes the
+        triangle-scale checkerboard of the area dilatation (and of the isotropic
+        tension) that a nearly incompressible law on linear triangles develops
+        (area locking), which drove the mesh-scale folds of red cells at 8.6 mm/s
+        (docs/bim.md, "Mesh-scale folds: the cause").  Ignored by the neo-Hookean law.
     """
 
     def __init__(self, shear_modulus_uN_m=5.0, area_modulus_uN_m=500.0, bending_modulus_J=3e-19,
-                 viscosity_ratio=1.0, *, spontaneous_curvature_1_um=0.0, law="skalak"):
+                 viscosity_ratio=1.0, *, spontaneous_curvature_1_um=0.0, law="skalak", area_law="triangle"):
         self.shear_modulus_uN_m = _positive(shear_modulus_uN_m, "shear_modulus_uN_m")
         self.area_modulus_uN_m = _positive(area_modulus_uN_m, "area_modulus_uN_m")
         kb = float(bending_modulus_J)
@@ -135,6 +145,9 @@ class Membrane:
         self.law = law
         if law == "skalak" and self.area_modulus_uN_m <= 0.0:
             raise InputError("area_modulus_uN_m must be positive")
+        if area_law not in ("triangle", "vertex"):
+            raise InputError('area_law must be "triangle" or "vertex"')
+        self.area_law = area_law
 
     @property
     def skalak_c(self):
@@ -154,7 +167,8 @@ class Membrane:
     def __repr__(self):
         return (f"Membrane(shear_modulus_uN_m={self.shear_modulus_uN_m}, area_modulus_uN_m="
                 f"{self.area_modulus_uN_m}, bending_modulus_J={self.bending_modulus_J}, "
-                f"viscosity_ratio={self.viscosity_ratio}, law={self.law!r})")
+                f"viscosity_ratio={self.viscosity_ratio}, law={self.law!r}"
+                + ("" if self.area_law == "triangle" else f", area_law={self.area_law!r}") + ")")
 
 
 def _positive(v, name):
@@ -235,13 +249,15 @@ class MembraneMechanics:
     spontaneous_curvature : float
         c_0 (1/um).
     law : {"skalak", "neo-hookean"}
+    area_law : {"triangle", "vertex"}
+        Skalak's area term per triangle or per vertex ring (:class:`Membrane`).
     closed : bool
         False for an open patch (element tests of the shear law): no bending, no
         topology or orientation check.
     """
 
     def __init__(self, reference_vertices, triangles, *, shear_modulus, area_modulus=None, bending_modulus=0.0,
-                 spontaneous_curvature=0.0, law="skalak", closed=True):
+                 spontaneous_curvature=0.0, law="skalak", area_law="triangle", closed=True):
         X = np.asarray(reference_vertices, float)
         t = np.asarray(triangles, np.int64)
         self.triangles = t
@@ -252,6 +268,11 @@ class MembraneMechanics:
         self.G = float(shear_modulus)
         self.law = law
         self.C = 0.0 if law != "skalak" else 0.5 * (float(area_modulus) / self.G - 1.0)
+        if area_law not in ("triangle", "vertex"):
+            raise InputError('area_law must be "triangle" or "vertex"')
+        self.area_law = area_law
+        #: C of the per-triangle part (0 when the area term is on the vertex rings).
+        self._C_tri = 0.0 if area_law == "vertex" else self.C
         self.kappa = float(bending_modulus)
         self.c0 = float(spontaneous_curvature)
         p = X[t]
@@ -269,6 +290,9 @@ class MembraneMechanics:
         D[:, 1, 0] = np.einsum("md,md->m", e1, b)
         D[:, 1, 1] = np.einsum("md,md->m", e2, b)
         self.Dinv = np.linalg.inv(D)
+        self.A0_ring = np.zeros(self.n)          # stress-free area of the triangles at each vertex
+        for k in range(3):
+            np.add.at(self.A0_ring, t[:, k], self.A0)
         vol = np.einsum("md,md->", p[:, 0], nrm) / 6.0
         if closed and vol <= 0:
             raise InputError("the membrane mesh must be oriented with outward normals (its volume is negative)")
@@ -286,8 +310,9 @@ class MembraneMechanics:
         I2 = detC - 1.0
         return F, Cg, detC, I1, I2
 
-    def _W(self, I1, I2):
-        G, C = self.G, self.C
+    def _W(self, I1, I2, C=None):
+        G = self.G
+        C = self._C_tri if C is None else C
         if self.law == "skalak":
             W = G / 4 * (I1 ** 2 + 2 * I1 - 2 * I2 + C * I2 ** 2)
             dW1 = G / 2 * (I1 + 1)
@@ -300,16 +325,44 @@ class MembraneMechanics:
 
     def elastic_energy(self, x):
         """Shear + area energy (pN um) of vertices ``x`` (n, 3)."""
-        _, _, detC, I1, I2 = self._strain(np.asarray(x, float))
+        x = np.asarray(x, float)
+        _, _, detC, I1, I2 = self._strain(x)
         if np.any(detC <= 0):
             return np.inf
-        return float((self.A0 * self._W(I1, I2)[0]).sum())
+        E = float((self.A0 * self._W(I1, I2)[0]).sum())
+        if self.area_law == "vertex" and self.C:
+            J = self._ring_areas(x) / self.A0_ring
+            E += float((self.C * self.G / 12.0 * self.A0_ring * (J ** 2 - 1.0) ** 2).sum())
+        return E
 
-    def _triangle_gradients(self, p):
+    def _ring_areas(self, x):
+        p = x[self.triangles]
+        At = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+        A = np.zeros(self.n)
+        for k in range(3):
+            np.add.at(A, self.triangles[:, k], At)
+        return A
+
+    def _vertex_area_gradients(self, x):
+        """dE/dp (m, 3, 3) of the vertex-ring area energy sum_i C G / 12 A0_i (J_i^2 - 1)^2
+        (A0_i the ring's stress-free area, J_i = A_i / A0_i): dE/dA_i = C G / 3 (J_i^2 - 1) J_i,
+        and each triangle's area enters the rings of its three corners."""
+        t = self.triangles
+        J = self._ring_areas(x) / self.A0_ring
+        s = (self.C * self.G / 3.0 * (J ** 2 - 1.0) * J)[t].sum(1)       # dE/dA_t
+        p = x[t]
+        N = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        n = N / np.linalg.norm(N, axis=1, keepdims=True)
+        # dA_t/dx_k = n x (x_{k+2} - x_{k+1}) / 2 (in the plane, normal to the opposite edge)
+        g = np.stack([0.5 * np.cross(n, p[:, (k + 2) % 3] - p[:, (k + 1) % 3]) for k in range(3)], axis=1)
+        return s[:, None, None] * g
+
+    def _triangle_gradients(self, p, C=None):
         """dE_t/dp (m, 3, 3) of each triangle's shear + area energy at corner
-        positions p (m, 3, 3): [triangle, corner, coordinate]."""
+        positions p (m, 3, 3): [triangle, corner, coordinate] (``C``: Skalak's C of
+        the per-triangle law, default the membrane's per-triangle part)."""
         F, Cg, detC, I1, I2 = self._strain_p(p)
-        _, dW1, dW2 = self._W(I1, I2)
+        _, dW1, dW2 = self._W(I1, I2, C)
         Cinv = np.empty_like(Cg)
         Cinv[:, 0, 0] = Cg[:, 1, 1]; Cinv[:, 1, 1] = Cg[:, 0, 0]
         Cinv[:, 0, 1] = -Cg[:, 0, 1]; Cinv[:, 1, 0] = -Cg[:, 1, 0]
@@ -322,6 +375,8 @@ class MembraneMechanics:
         """-dE/dx of the shear + area energy (n, 3) pN."""
         x = np.asarray(x, float)
         g = self._triangle_gradients(x[self.triangles])
+        if self.area_law == "vertex" and self.C:
+            g = g + self._vertex_area_gradients(x)
         f = np.zeros_like(x)
         for k in range(3):
             np.add.at(f, self.triangles[:, k], -g[:, k])
@@ -342,7 +397,11 @@ class MembraneMechanics:
         "projected Newton" Hessian of Teran, Sifakis, Irving & Fedkiw 2005): the
         exact Hessian of a membrane under compression is indefinite (its buckling
         modes), and a time-step Jacobian with such modes can be singular.
-        ``sparse=True`` returns a scipy.sparse CSR matrix."""
+        ``sparse=True`` returns a scipy.sparse CSR matrix.  With ``area_law="vertex"``
+        this is the Hessian of the per-triangle law (area term on the triangles): an
+        approximation, stiffer than the exact one for the triangle-scale area modes
+        the vertex law leaves to the shear modulus; the semi-implicit step needs only
+        an approximate Jacobian (a W-method)."""
         x = np.asarray(x, float)
         t = self.triangles
         p = x[t]
@@ -352,7 +411,7 @@ class MembraneMechanics:
             k, d = divmod(c, 3)
             dp = np.zeros_like(p)
             dp[:, k, d] = eps
-            Ht[:, :, c] = ((self._triangle_gradients(p + dp) - self._triangle_gradients(p - dp))
+            Ht[:, :, c] = ((self._triangle_gradients(p + dp, self.C) - self._triangle_gradients(p - dp, self.C))
                            / (2 * eps)).reshape(len(t), 9)
         Ht = 0.5 * (Ht + np.transpose(Ht, (0, 2, 1)))
         if psd:
