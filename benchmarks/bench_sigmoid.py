@@ -20,6 +20,19 @@ parameter differences in standard errors; for (b) also the ``sigmoid_fits`` tabl
 against the former per-group loop.
 
     python benchmarks/bench_sigmoid.py [--cases 400] [--repeats 3] [--no-video]
+    python benchmarks/bench_sigmoid.py --against OLD_DIR   # the kernels of OLD_DIR/ptv against these
+
+``--against``: the fit's kernels (``_fit_scaled`` on the scaled inputs fit_sigmoid gives
+it, ``_jacobian`` at its end point) and the whole ``fit_sigmoid``, OLD_DIR's
+ptv/analysis/_sigmoid.py (e.g. numba's, before the Cython port) against this one, on the
+synthetic tracks, taking turns, best of ``--repeats``; and whether all their outputs are
+identical.
+
+Measured (2026-12-24, 09:28 UTC, load 4.5: two helpers' jobs; ``--against`` a copy of
+56b9958, numba's kernels, ``--repeats 3``): 400 synthetic tracks, 349 kernel calls;
+``_fit_scaled`` 534 ms (numba) against 465 ms (Cython, 0.87x), ``_jacobian`` 2.4 against
+3.8 ms (1.54x: 349 calls of a few microseconds, the call overhead), ``fit_sigmoid`` 611
+against 590 ms (0.97x); all outputs identical.
 """
 
 import argparse
@@ -194,7 +207,7 @@ def chi2(f, t, v):
 def compare(name, cases, repeats, max_shown=4):
     times = {"old": np.inf, "new": np.inf}
     fits = {}
-    fit_sigmoid(*cases[0][1:])  # compile (numba, cached on disk) outside the timing
+    fit_sigmoid(*cases[0][1:])  # first call outside the timing
     for _ in range(repeats):
         for key, fn in (("old", minpack_fit_sigmoid), ("new", fit_sigmoid)):
             start = time.perf_counter()
@@ -237,13 +250,65 @@ def compare(name, cases, repeats, max_shown=4):
     return fits
 
 
+def against(old_dir, cases, repeats):
+    """The kernels and fit_sigmoid of ``old_dir``'s _sigmoid against this one's, on ``cases``."""
+    import importlib.util
+
+    from ptv.analysis import _sigmoid as new
+
+    # in the package ptv.analysis, so that its relative imports (._fitting) resolve
+    spec = importlib.util.spec_from_file_location("ptv.analysis._sigmoid_old",
+                                                  Path(old_dir) / "ptv/analysis/_sigmoid.py")
+    old = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(old)
+    inputs, ends = [], []
+    real = new._fit_scaled
+
+    def capture(*args):
+        out = real(*args)
+        inputs.append(args)
+        ends.append(out[0] if np.all(np.isfinite(out[0])) else out[1])
+        return out
+
+    new._fit_scaled = capture
+    try:
+        for _, t, v in cases:
+            new.fit_sigmoid(t, v)
+    finally:
+        new._fit_scaled = real
+    for mod in (old, new):  # numba's (cached on disk) compiled outside the timing
+        mod.fit_sigmoid(*cases[0][1:])
+        mod._jacobian(*inputs[0][:3], ends[0])
+    jobs = {"_fit_scaled": lambda mod: [mod._fit_scaled(*a) for a in inputs],
+            "_jacobian": lambda mod: [mod._jacobian(*a[:3], p) for a, p in zip(inputs, ends)],
+            "fit_sigmoid": lambda mod: [mod.fit_sigmoid(t, v).params for _, t, v in cases]}
+    print(f"{len(cases)} synthetic tracks ({len(inputs)} kernel calls), best of {repeats}, old = {old_dir}")
+    print(f"  {'':12} {'old ms':>9} {'new ms':>9} {'new/old':>8}  outputs identical")
+    for name, job in jobs.items():
+        best = {"old": np.inf, "new": np.inf}
+        outs = {}
+        for r in range(repeats):
+            for key, mod in (("old", old), ("new", new))[:: -1 if r % 2 else 1]:
+                start = time.perf_counter()
+                outs[key] = job(mod)
+                best[key] = min(best[key], time.perf_counter() - start)
+        flat = [[np.concatenate([np.ravel(x) for x in (o if isinstance(o, tuple) else (o,))]) for o in outs[k]]
+                for k in ("old", "new")]
+        same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(*flat))
+        print(f"  {name:12} {best['old'] * 1e3:9.2f} {best['new'] * 1e3:9.2f} {best['new'] / best['old']:8.2f}  {same}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=400)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-video", action="store_true")
+    ap.add_argument("--against", metavar="OLD_DIR", help="time the fit's kernels against OLD_DIR/ptv's instead")
     args = ap.parse_args()
+    if args.against:
+        against(args.against, synthetic_tracks(args.cases, np.random.default_rng(args.seed)), args.repeats)
+        return
     compare("(a) synthetic tracks", synthetic_tracks(args.cases, np.random.default_rng(args.seed)),
             args.repeats)
     if not args.no_video:
