@@ -20,6 +20,41 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
+Measured (2026-12-24, 09:29-09:48 UTC, ``--fine 0``, main b37d355, load 4-5; then
+09:55-10:03 ``--cases pair6 pair10`` after compare fits each orbit's simulated period
+over the time the measured orbit was seen and T_true is traced over that window too;
+before -> after):
+
+    case    orbit  seen  T/T_sim          T/T_true         T/T_oracle
+    pair6   39     1.25  0.989 -> 0.997   1.002 -> 1.001   1.051 -> 1.063
+    pair6   41     1.20  0.991 -> 0.999   1.002 -> 1.001   1.045 -> 1.058
+    pair6   10     1.36  0.930 -> 0.943   0.974 -> 0.999   0.966 -> 0.980   (set aside by the analysis)
+    pair6   25     1.36  0.921 -> 0.935   0.941 -> 0.997   0.958 -> 0.973   (set aside by the analysis)
+    pair10  31     1.64  0.977 -> 0.977   0.999 -> 1.000   1.000 -> 1.000
+    pair10  6      1.55  0.986 -> 0.986   0.995 -> 1.000   1.005 -> 1.005   (set aside)
+    pair10  11     1.50  0.976 -> 0.977   0.993 -> 1.001   1.001 -> 1.001   (set aside)
+    pair14  6, 11  1.64  0.982, 0.982     1.000, 1.000     1.001, 1.001     (before only)
+    pair14  23     1.55  0.971            0.993            0.994            (set aside; before only)
+
+The loops at d = 6 um are not closed: the ground-truth tracer behind orbit 10, traced
+finely in the video's own flow, takes 37.07, 38.40, 40.06, 42.21 ms for its first four
+turns (it drifts outwards from loop to loop on the central plane; orbit 39's tracer
+41.3, 43.9, 47.5 ms), so a period depends on the window it is fitted over: 37.19 ms over
+the 1.36 turns the video shows, 39.41 ms over three times that.  The measured periods
+are exact over their window (T/T_true 0.997-1.001 on every orbit; before, T_true was
+fitted over three times the track's duration and gave orbits 10 and 25 3-6 % short),
+and compare's simulated period over the same window moves 39 and 41 to 0.997-0.999 and
+10 and 25 to 0.943 / 0.935: those two, set aside by the analysis, stay 6 % off, which is
+the scene compare rebuilds at d = 6 um (the oracle scene gives 0.97-0.98 on them and
+1.06 on 39 and 41: at this gap the period of a loop is that sensitive to the cells'
+lengths and the gap; not resolved).  The rest of the run (per case: v_RBC 1.000; field
+RMS 1.4 / 1.4 / 1.9 / 1.7 % of v_RBC; sigmoid amplitude ratio 1.043 / 0.973 / 0.890 /
+0.849, verdicts met / met / met within the depth range / met within the depth range,
+weighted by the fits' errors 1.017 +- 0.087, 0.973 +- 0.102, 0.890 +- 0.094, 0.858 +-
+0.068; compare 43.5 / 37.2 / 75.2 / 29.6 s; links precision 0.9984-0.9995, recall
+0.9990-0.9997; pair6 d_RBC 3.69 um for the true 5.94 in the low look, with its range
+3.69-6.80 um in the note).
+
 Measured (2026-12-24, 06:22-06:29 UTC, ``--cases single --fine 0``; before: the run of
 05:30 on main 95758b5, the same command), after the cells' near-label mask became the
 cell's image (``ptv.detect.cells.detect._IMAGE_FRACTION``) and compare's sigmoid ratios
@@ -228,8 +263,13 @@ CASES = {"pair6": ("cluster", 6.0), "pair10": ("cluster", 10.0), "pair14": ("clu
 LOOKS = {"pair6": "low"}
 
 
-def _true_period(flow, gt, track, fps):
-    """Orbit period (s) of the ground-truth tracer behind a measured track, traced in the video's flow."""
+def _true_period(flow, gt, track, fps, window_s=None):
+    """Orbit period (s) of the ground-truth tracer behind a measured track, traced in the video's flow.
+
+    Over ``window_s`` from the track's start (the time the measured orbit was seen:
+    a loop need not be closed, and its period then changes from turn to turn; see
+    ``ptv.compare._windowed_periods``); None: over three times the track's duration.
+    """
     from ptv.analysis import orbit_periods
     from ptv.synth._flow import follow_comoving
 
@@ -243,8 +283,8 @@ def _true_period(flow, gt, track, fps):
         return None
     t0 = f0 / fps
     p = np.array([[g["x_um"].iloc[k] - flow.v * 1e3 * t0, g["y_um"].iloc[k], g["z_um"].iloc[k]]])
-    T = float(track["t_s"].max() - track["t_s"].min()) * 3.0 + 0.01
-    n = 600
+    T = float(track["t_s"].max() - track["t_s"].min()) * 3.0 + 0.01 if window_s is None else float(window_s)
+    n = max(200, int(round(T * fps)))
     path = follow_comoving(flow, p, T / n, n)
     tr = pd.DataFrame({"particle": 0, "t_s": np.arange(n + 1) * T / n, "x": path[:, 0, 0], "y": path[:, 0, 1]})
     fit = orbit_periods(tr, x="x", y="y", t="t_s", id="particle")
@@ -472,10 +512,13 @@ def run_case(name, args, tmp):
         res["width_meas"] = fits[0]["measured"]["width"] if fits[0].get("measured") else None
     # the true period of each measured orbit's tracer
     true_T = {}
-    pids = [o["particle"] for o in (s or {}).get("difference", {}).get("period_ratio", [])]
-    for pid in pids or [o["particle"] for o in a.summary.get("orbits") or []]:
-        tr = a.tracks[a.tracks["particle"] == pid]
-        true_T[pid] = _true_period(scene.flow, gt, tr, fps)
+    orbits = (s or {}).get("difference", {}).get("period_ratio", []) or [
+        {"particle": o["particle"], "period_measured_s": o["period_s"], "fraction_observed": o["fraction_observed"]}
+        for o in a.summary.get("orbits") or []]
+    for o in orbits:
+        tr = a.tracks[a.tracks["particle"] == o["particle"]]
+        true_T[o["particle"]] = _true_period(scene.flow, gt, tr, fps,
+                                             window_s=o["fraction_observed"] * o["period_measured_s"])
     res["true_T"] = true_T
     return res
 

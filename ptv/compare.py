@@ -20,7 +20,9 @@ there, and passing tracers start there and are traced in 3D.  A compared sigmoid
 amplitude ratio is given over its track's depth range too (``ratio_range``), and
 ``sigmoid_goal["verdict"]`` judges the 10 % goal on the ratio and on that range.  A
 pair's orbit tracers start in the central plane z = 0 (the paper's choice) unless
-``three_d`` asks for the depth too.  A train: the gap whose d_RBC the analysis gives is
+``three_d`` asks for the depth too; each orbit's simulated period is fitted over the
+time its measured orbit was seen, from the same start (a loop need not be closed: its
+period may change from turn to turn), the fit over ``orbit_turns`` given beside it.  A train: the gap whose d_RBC the analysis gives is
 simulated, with its own tracers' orbits.
 """
 
@@ -399,6 +401,47 @@ def _measured_seeds(summary, tracks, *, max_seeds):
     return g[g["particle"].isin(keep)].rename(columns={"x": "x_um", "y": "y_um"}), kind
 
 
+def _orbit_windows(orbits):
+    """The time (s) each measured orbit was seen (particle -> fraction_observed x period)."""
+    out = {}
+    for o in orbits:
+        f, T = o.get("fraction_observed"), o.get("period_s")
+        if f is not None and T is not None and np.isfinite(f) and np.isfinite(T) and f > 0 and T > 0:
+            out[o["particle"]] = float(f) * float(T)
+    return out
+
+
+def _windowed_periods(orbit_run, windows, full, orbit_periods, full_window_s=None):
+    """Each virtual orbit's period over its measured orbit's window (``windows``).
+
+    A loop of a pair's vortex need not be closed: in the pair at d = 6 um of
+    ``benchmarks/bench_closed_loop.py`` a tracer on the central plane drifts outwards
+    from loop to loop, its turn taking 37.1, 38.4, 40.1, 42.2 ms one after the other (the
+    video's flow, traced finely: the same in the video's ground truth), and a fit over
+    two turns gave 39.9 ms where the 1.36 turns the video shows give 37.1.  The measured
+    period is that of the turns seen, so the simulated one is fitted over the same time
+    from the same start.  Seeds without a window, or whose windowed fit fails, keep
+    ``full``'s (the fit over ``orbit_turns``, ``full_window_s``; None: the whole run).
+    Returns a frame indexed by particle:
+    ``period_s, window_s``.
+    """
+    rows = []
+    for pid, g in orbit_run.groupby("particle", sort=False):
+        w = windows.get(pid)
+        fit = None
+        if w is not None:
+            part = g[g["t_s"] <= w * (1 + 1e-9)]
+            res = orbit_periods(part, x="x_um", y="y_um", t="t_s", id="particle")
+            if len(res) and bool(res["success"].iloc[0]):
+                fit = (float(res["period_s"].iloc[0]), w)
+        if fit is None and pid in full.index:
+            fit = (float(full.at[pid, "period_s"]),
+                   float(g["t_s"].max()) if full_window_s is None else float(full_window_s))
+        if fit is not None:
+            rows.append({"particle": pid, "period_s": fit[0], "window_s": fit[1]})
+    return pd.DataFrame(rows, columns=["particle", "period_s", "window_s"]).set_index("particle")
+
+
 def _trace(sol, seeds, durations, scale, *, three_d, n_samples=120, table=None):
     """Trace seeds (m, 3) for their durations (s, at the measured speed), scaled flow.
 
@@ -518,8 +561,10 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
         runs.append(tr)
         if kind == "pair":
             T_meas = summary.get("period_s") or float(2 * span.max())
-            tr = _trace(sol, seeds, np.full(len(seeds), orbit_turns * T_meas), scale, three_d=three_d,
-                        n_samples=240, table=table)
+            windows = _orbit_windows(summary.get("orbits") or [])
+            longest = max([orbit_turns * T_meas, *windows.values()])
+            tr = _trace(sol, seeds, np.full(len(seeds), longest), scale, three_d=three_d,
+                        n_samples=max(240, int(np.ceil(240 * longest / (orbit_turns * T_meas)))), table=table)
             tr["run"] = "orbit"
             runs.append(tr)
         sim = pd.concat(runs, ignore_index=True)
@@ -529,9 +574,12 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
         measured = measured.assign(t_s=measured["t_s"] - t_rel)
         if kind == "pair":
             meas_orbits = pd.DataFrame(summary.get("orbits") or []).set_index("particle")
-            sim_orbits = orbit_periods(sim_tracks[sim_tracks["run"] == "orbit"], x="x_um", y="y_um", t="t_s",
-                                       id="particle")
-            ok = sim_orbits[sim_orbits["success"]].set_index("particle")
+            orbit_run = sim_tracks[sim_tracks["run"] == "orbit"]
+            turns_s = orbit_turns * T_meas
+            full = orbit_periods(orbit_run[orbit_run["t_s"] <= turns_s * (1 + 1e-9)],
+                                 x="x_um", y="y_um", t="t_s", id="particle")
+            full = full[full["success"]].set_index("particle")
+            ok = _windowed_periods(orbit_run, windows, full, orbit_periods, full_window_s=turns_s)
             per_seed = []
             rejected = meas_orbits["rejected"] if "rejected" in meas_orbits else pd.Series(None, meas_orbits.index)
             for pid, row in meas_orbits.iterrows():
@@ -540,9 +588,23 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                 per_seed.append({"particle": pid, "period_measured_s": float(row["period_s"]),
                                  "fraction_observed": float(row["fraction_observed"]),
                                  "period_simulated_s": t_sim,
+                                 "period_simulated_turns_s": float(full.at[pid, "period_s"]) if pid in full.index
+                                 else None,
                                  "ratio": None if t_sim is None else float(row["period_s"]) / t_sim,
                                  "rejected_by_analysis": why if isinstance(why, str) else None})
-            simulation["orbits"] = [{"particle": p, "period_s": float(r.period_s)} for p, r in ok.iterrows()]
+            drift = [p for p in per_seed if p["period_simulated_s"] and p["period_simulated_turns_s"]
+                     and abs(p["period_simulated_turns_s"] / p["period_simulated_s"] - 1) > 0.02]
+            if drift:
+                notes.append(
+                    f"the simulated loops of {', '.join(str(p['particle']) for p in drift)} are not closed (a tracer "
+                    "on them drifts to another loop, its period changing from turn to turn: "
+                    + ", ".join(f"{1e3 * p['period_simulated_s']:.3g} ms over the measured window against "
+                                f"{1e3 * p['period_simulated_turns_s']:.3g} ms over {orbit_turns:g} turns"
+                                for p in drift[:3])
+                    + "); each orbit's ratio compares the measured and simulated periods over the measured "
+                    "track's own window")
+            simulation["orbits"] = [{"particle": p, "period_s": float(r.period_s),
+                                     "window_s": float(r.window_s)} for p, r in ok.iterrows()]
             kept = ok[~ok.index.isin([p["particle"] for p in per_seed if p["rejected_by_analysis"]])]
             simulation["period_s"] = float(np.median(kept["period_s"])) if len(kept) else None
             difference["period_ratio"] = per_seed
