@@ -10,6 +10,8 @@ _MODULES = (
     # detection, cells
     "ptv.detect.cells._axial_cy", "ptv.detect.cells._segment_cy", "ptv.detect.cells._measure_cy",
     "ptv.detect._background_cy",
+    # tracers: candidates, windows and starts, MLE fit and split, centroid and moments
+    "ptv.detect._candidates_cy", "ptv.detect._refine_cy", "ptv.detect._mle_cy", "ptv.detect._centroid_cy",
     # linker, sigmoid
     "ptv.track._link_cy", "ptv.analysis._sigmoid_cy",
 )

@@ -1,5 +1,11 @@
 """Compiling the numba kernels of the main job once, in parallel, on the first run.
 
+Since issue 14 the main job has none: its kernels are compiled at install time (Cython,
+setup.py), :data:`KERNELS` is empty and :func:`ensure_compiled` returns at once, without
+importing numba (the job no longer imports it at all; ptv.bim's solver still uses it,
+and compiles its kernels on their first call).  The machinery stays for a kernel that
+comes back to the job's path, and for callers that pass their own ``kernels``.
+
 The kernels (``cache=True``) are compiled on their first call and the machine code is
 cached beside the sources (or in ``NUMBA_CACHE_DIR``): every later run loads them in
 milliseconds.  On a fresh install the first run of ``ptv analyze`` paid that
@@ -34,23 +40,11 @@ __all__ = ["ensure_compiled", "KERNELS"]
 # (module:function, weight (CPU s of compilation, callees included, measured one kernel per
 # fresh process in December 2026: for balancing the workers), argument types as numba's repr)
 KERNELS = [
-    ("ptv.detect._mle:_mle_kernel", 4.2,
-     "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, float64, float64, float64, bool, int64, float64, float64, int64, Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 3, 'C'), Array(bool, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'))"),
-    # the split of windows hiding a second spot (dark spots split under the Gaussian model
-    # too since issue 15's crowded-vortex work): without it here, the first run compiled it
-    # inside the detection (~3.5 s with the clipped noise pass, now compiled at install time)
-    ("ptv.detect._mle:_split_kernel", 2.0,
-     "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), float64, float64, float64, float64, Array(bool, 1, 'C'), float64, float64, Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(float64, 1, 'C'))"),
-    ("ptv.detect._refine:_start_kernel", 0.8,
-     "(Array(uint8, 3, 'C'), Array(float32, 3, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'), int64, float64, float64, Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
-    ("ptv.detect._centroid:_moments_kernel", 0.3,
-     "(Array(float64, 3, 'C'), Array(float64, 3, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(float64, 1, 'C'), float64, float64, Array(float64, 1, 'C'), Array(float64, 1, 'C'))"),
-    ("ptv.detect._candidates:_is_extremum", 0.3,
-     "(Array(float32, 2, 'C'), float64, Array(int32, 2, 'C'), Array(int64, 1, 'C'), Array(int64, 1, 'C'))"),
-    ("ptv.detect._refine:_segment_close_kernel", 0.5,
-     "(Array(float64, 1, 'C'), Array(float64, 1, 'C'), Array(int64, 1, 'C'), Array(bool, 1, 'C'), Array(int64, 1, 'C'), float64, bool, Array(int64, 2, 'C'))"),
-    ("ptv.detect._candidates:_minus_mean", 0.15,
-     "(Array(float32, 2, 'C'), Array(int32, 2, 'C'), float64, Array(float32, 2, 'C'))"),
+    # none left: the main job's kernels are compiled at install time since issue 14 (Cython,
+    # setup.py's _MODULES); the last seven (_mle_kernel 4.2, _split_kernel 2.0,
+    # _start_kernel 0.8, _segment_close_kernel 0.5, _moments_kernel 0.3, _is_extremum 0.3,
+    # _minus_mean 0.15 s) moved to ptv/detect/*_cy.pyx.  A numba kernel the job comes to
+    # call again goes here, with its argument types
 ]
 
 
@@ -116,9 +110,9 @@ def ensure_compiled(*, processes=None, kernels=None):
     from ptv._pool import _context, available_cores
     from ptv._progress import progress
 
-    if multiprocessing.current_process().daemon:
-        return 0.0
     kernels = KERNELS if kernels is None else kernels
+    if not kernels or multiprocessing.current_process().daemon:
+        return 0.0  # nothing to compile (the main job, since issue 14): no numba import
     missing = [(key, w, sig) for key, w, sig in kernels if not _load(key, sig)]
     if not missing:
         return 0.0

@@ -1,64 +1,48 @@
-"""The first run's compilation step (ptv._compile): its table of kernels and the call sites agree.
+"""The first run's compilation step (ptv._compile) and the main job without numba.
 
-After :func:`ensure_compiled` the README's main job must compile nothing more: every
-kernel it calls is in the table with the argument types it is called with (else the
-job would still stall on a compilation inside a stage, unannounced).
+Since issue 14 every kernel the README's main job calls is compiled at install time
+(Cython): nothing is left for the first run to compile, ``ensure_compiled`` returns at
+once (no "compiling kernels (first run only)" step) and neither ``ptv analyze`` nor
+``analyze_video`` imports numba at all (it cost 0.4-0.6 s of every run to import, and
+its kernels' loading more).  The step's machinery still works for kernels passed to it.
 """
 
-import importlib
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-from numba.core.registry import CPUDispatcher
-
-from ptv._compile import KERNELS, _cached, _dispatcher, _signature
-
-CLUSTER = Path(__file__).resolve().parents[1] / "sample_videos" / "cluster.avi"
-def test_the_table_parses_and_names_real_kernels():
-    for key, weight, sig in KERNELS:
-        module, name = key.split(":")
-        assert isinstance(getattr(importlib.import_module(module), name), CPUDispatcher), key
-        assert isinstance(_signature(sig), tuple) and weight > 0
-    assert len({key for key, _, _ in KERNELS}) == len(KERNELS)  # one specialisation each
 
 
-def test_the_cache_probe_agrees_with_numbas_loader():
-    # _cached reads numba's cache index (private API) instead of loading the code: it
-    # must say what numba's own loader finds, for every kernel of the table, whatever
-    # the cache holds (both True after a run, both False on an empty cache)
-    for key, _, sig in KERNELS:
-        disp = _dispatcher(key)
-        args = tuple(_signature(sig))
-        assert _cached(disp, args) == (disp._cache.load_overload(args, disp.targetctx) is not None), key
-    assert _cached(object(), ()) is None  # no numba cache: "cannot tell", not a guess
+HERE = Path(__file__).resolve().parent
+CLUSTER = HERE.parents[0] / "sample_videos" / "cluster.avi"
 
 
-# the job in a fresh process: a kernel that an earlier test of this pytest process
-# compiled (the split's, by tests/test_locate_split_*.py on the same xdist worker) would
-# otherwise be there before the job, and a missing table entry went unseen.  Every
-# dispatcher of every ptv module loaded by then is compared before and after the job
-# (the table's kernels are the only ones loaded before it), and the job must reach the
-# paths whose kernels only some scenes call: the split of windows hiding a second spot
-# (dark spots under the Gaussian model: its scan, its refit, its "explained" pass)
+def _python(code, *args, env=None):
+    proc = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True,
+                          cwd=str(HERE), env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+def test_nothing_is_left_to_compile_and_numba_is_not_imported():
+    out = _python("import json, sys, ptv, ptv.pipeline, ptv.cli, ptv._compile as C\n"
+                  "t = C.ensure_compiled()\n"
+                  "print(json.dumps({'t': t, 'n': len(C.KERNELS), 'numba': 'numba' in sys.modules}))")
+    assert out == {"t": 0.0, "n": 0, "numba": False}
+
+
+# the job through the command line in a fresh process (an earlier test of this pytest
+# process may have imported numba); it must reach the paths whose kernels only some
+# scenes call: the split of windows hiding a second spot (dark spots under the Gaussian
+# model: its scan and its refit)
 _JOB = """
-import json, sys
-import numba
-from numba.core.registry import CPUDispatcher
-import ptv._compile as C
+import json, sys, tempfile
 import ptv.detect._fits as fits
-from ptv.pipeline import analyze_video
+from ptv.cli import main
 
-def signatures():
-    out = {}
-    for name, mod in list(sys.modules.items()):
-        if name.split(".")[0] == "ptv":
-            for attr, obj in list(vars(mod).items()):
-                if isinstance(obj, CPUDispatcher):
-                    out[name + ":" + attr] = set(map(str, obj.signatures))
-    return out
-
-C.ensure_compiled()
-left = C.ensure_compiled()
 reached = {"scan": 0, "refit": 0}
 scan, refit = fits.split_scan, fits._refine_frames
 def counted_scan(*a, **kw):
@@ -68,27 +52,44 @@ def counted_refit(*a, **kw):
     reached["refit"] += 1
     return refit(*a, **kw)
 fits.split_scan, fits._refine_frames = counted_scan, counted_refit
-before = signatures()
-analyze_video(sys.argv[1], processes=1)
-after = signatures()
-new = {k: sorted(v - before.get(k, set())) for k, v in after.items() if v - before.get(k, set())}
-print(json.dumps({"left": left, "new": new, "reached": reached}))
+with tempfile.TemporaryDirectory() as out:
+    code = main(["analyze", sys.argv[1], "-q", "-o", out])
+    steps = json.load(open(out + "/summary.json"))["timings_s"]
+print(json.dumps({"code": code, "numba": sorted(m for m in sys.modules if m.split(".")[0] == "numba")[:5],
+                  "reached": reached, "compile_s": steps["compile_s"]}))
 """
 
 
 @pytest.mark.slow
-def test_after_ensure_compiled_the_main_job_compiles_nothing():
-    import json
-    import subprocess
-    import sys
-
-    proc = subprocess.run([sys.executable, "-c", _JOB, str(CLUSTER)], capture_output=True, text=True,
-                          cwd=str(CLUSTER.parent))
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(proc.stdout.splitlines()[-1])
-    assert out["left"] == 0.0  # all loaded: nothing left to compile
-    # the split ran (its chi-square/scan passes and a refit): had its kernels been left
-    # out of the table, they would be compiled (or loaded) during the job, below
+def test_ptv_analyze_runs_without_numba():
+    out = _python(_JOB, CLUSTER, env=dict(os.environ, PTV_QUIET="1", MPLBACKEND="Agg"))
+    assert out["code"] == 0
+    assert out["numba"] == []  # not one numba module imported
+    assert out["compile_s"] == 0.0
+    # the split ran (its chi-square/scan passes and a refit): its kernels were called
     assert out["reached"]["scan"] >= 2 and out["reached"]["refit"] >= 1, out["reached"]
-    new = out["new"]
-    assert not new, f"compiled during the job (add to ptv._compile.KERNELS, or fix the call's dtypes): {new}"
+
+
+_OWN = """
+import json, sys
+import ptv._compile as C
+table = [("_numba_kernel:scaled_sum", 0.1, "(Array(float64, 1, 'C'), float64)")]
+disp = C._dispatcher(table[0][0])
+args = tuple(C._signature(table[0][2]))
+before = C._cached(disp, args)
+t = C.ensure_compiled(kernels=table, processes=int(sys.argv[1]))
+print(json.dumps({"before": before, "t": t, "after": C._cached(disp, args),
+                  "loaded": args in disp.overloads, "none": C._cached(object(), ())}))
+"""
+
+
+@pytest.mark.parametrize("processes", [1, 2])
+def test_ensure_compiled_still_compiles_the_kernels_it_is_given(tmp_path, processes):
+    # an empty cache: compiled (in workers with processes=2), written to the cache and
+    # loaded; a second fresh process finds it cached and compiles nothing
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    first = _python(_OWN, processes, env=env)
+    assert first["before"] is False and first["t"] > 0.0 and first["after"] is True and first["loaded"]
+    assert first["none"] is None  # no numba cache: "cannot tell", not a guess
+    second = _python(_OWN, processes, env=env)
+    assert second["before"] is True and second["t"] == 0.0 and second["loaded"]

@@ -5,11 +5,13 @@ import functools
 import math
 
 import cv2
-import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
+# the per-pixel kernels, compiled at install time (Cython, _candidates_cy.pyx; issue 14:
+# numba compiled them on the first run)
+from ._candidates_cy import _excess, _is_extremum, _minus_mean
 from ._frame_noise import _plan, _robust_std_of, _subsample
 from ._refine import close_pairs
 
@@ -89,15 +91,6 @@ def _filtered_int(img, sigma_k, box, out=None):
         out = np.empty(img.shape, np.float32)
     _minus_mean(g, total, 1.0 / (box * box), out)
     return out, None
-
-
-@numba.njit(cache=True, nogil=True)
-def _minus_mean(g, total, scale, out):
-    """``out = g - float32(total * scale)`` (the scaling in double, as OpenCV's box mean)."""
-    h, w = g.shape
-    for i in range(h):
-        for j in range(w):
-            out[i, j] = g[i, j] - np.float32(total[i, j] * scale)
 
 
 @functools.lru_cache(maxsize=16)
@@ -198,29 +191,6 @@ def false_alarm_threshold(n_pixels, sigma_k, box, rate=None):
     return float(brentq(excess, 3.0, 6.0, xtol=1e-3))
 
 
-@numba.njit(cache=True, nogil=True)
-def _excess(z, mask, level):
-    """``sum(max(z - level, 0))`` and ``sum(max(-z - level, 0))`` over ``mask`` (empty: all).
-
-    One compiled pass (two OpenCV thresholds, a masking and two sums cost 5-10 % of a
-    frame's detection).
-    """
-    h, w = z.shape
-    use_mask = mask.shape[0] > 0
-    pos = 0.0
-    neg = 0.0
-    for i in range(h):
-        for j in range(w):
-            if use_mask and not mask[i, j]:
-                continue
-            v = z[i, j]
-            if v > level:
-                pos += v - level
-            elif v < -level:
-                neg += -v - level
-    return pos, neg
-
-
 def _peaks(f, sign, level, separation, mask):
     """Local extrema of ``sign * f`` above ``level`` (strict: a plateau gives several).
 
@@ -256,30 +226,6 @@ def _disc_offsets(separation):
     dy, dx = np.meshgrid(r, r, indexing="ij")
     disc = dy**2 + dx**2 <= separation**2
     return dy[disc].astype(np.int64), dx[disc].astype(np.int64)
-
-
-@numba.njit(cache=True, nogil=True)
-def _is_extremum(f, sign, pts, dy, dx):
-    """For each (x, y) of ``pts``: no pixel at the offsets (within the image) has a
-    larger ``sign * f``."""
-    h, w = f.shape
-    out = np.empty(pts.shape[0], np.bool_)
-    neg = sign < 0
-    for n in range(pts.shape[0]):
-        j, i = pts[n, 0], pts[n, 1]
-        v = -f[i, j] if neg else f[i, j]
-        peak = True
-        for o in range(dy.shape[0]):
-            ii = i + dy[o]
-            jj = j + dx[o]
-            if ii < 0 or ii >= h or jj < 0 or jj >= w:
-                continue
-            q = -f[ii, jj] if neg else f[ii, jj]
-            if q > v:
-                peak = False
-                break
-        out[n] = peak
-    return out
 
 
 def _drop_close(cy, cx, score, dist):

@@ -5,112 +5,14 @@ radial-symmetry centre (the pixel-integrated Gaussian and the noise model are th
 
 import math
 
-import numba
 import numpy as np
 from scipy import ndimage
 
-from ._mle import _EPS, _erf_parts
+# the kernels, compiled at install time (Cython, _centroid_cy.pyx; issue 14: numba
+# compiled them on the first run)
+from ._centroid_cy import _centroid_kernel, _moments_kernel
 
 __all__ = ["fit_centroid", "shape_moments", "radial_symmetry_centre"]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _centroid_kernel(win, wt, x, y, s, sign, gain, offset, read_var, n_iter, out_A, out_b, sd, ok):
-    n, w, _ = win.shape
-    r = (w - 1) // 2
-    u = np.arange(-r, r + 1).astype(np.float64)
-    gx = np.empty(w)
-    gy = np.empty(w)
-    ex = np.empty(w)
-    ey = np.empty(w)
-    d1 = np.empty(w)
-    d2 = np.empty(w)
-    I = np.empty((w, w))
-    for i in range(n):
-        # background: mean of the valid pixels on the outer ring
-        acc = 0.0
-        nring = 0.0
-        for a in range(w):
-            for c in range(w):
-                if (a == 0 or a == w - 1 or c == 0 or c == w - 1) and wt[i, a, c] > 0:
-                    acc += win[i, a, c]
-                    nring += 1.0
-        nring = max(nring, 1.0)
-        b = acc / nring
-        for a in range(w):
-            for c in range(w):
-                I[a, c] = (win[i, a, c] - b) * wt[i, a, c]
-        inv2s2 = 0.5 / (s[i] * s[i])
-        S = 0.0
-        for it in range(n_iter + 1):
-            for k in range(w):
-                gx[k] = math.exp(-(u[k] - x[i]) ** 2 * inv2s2)
-                gy[k] = math.exp(-(u[k] - y[i]) ** 2 * inv2s2)
-            S = 0.0
-            mx = 0.0
-            my = 0.0
-            for a in range(w):
-                for c in range(w):
-                    v = gy[a] * gx[c] * I[a, c]
-                    S += v
-                    mx += v * (u[c] - x[i])
-                    my += v * (u[a] - y[i])
-            if S == 0.0 or not math.isfinite(S):
-                break
-            if it == n_iter:
-                break
-            # Newton step of the fixed point: twice the weighted offset (s_w = s)
-            x[i] += min(max(2.0 * mx / S, -1.0), 1.0)
-            y[i] += min(max(2.0 * my / S, -1.0), 1.0)
-        # amplitude: least squares of the pixel-integrated model at the estimate
-        _erf_parts(u, x[i], s[i], ex, d1, d2)
-        _erf_parts(u, y[i], s[i], ey, d1, d2)
-        num = 0.0
-        den = 0.0
-        for a in range(w):
-            for c in range(w):
-                e = ey[a] * ex[c]
-                num += e * I[a, c]
-                den += e * e * wt[i, a, c]
-        A = num / max(den, _EPS)
-        out_A[i] = A
-        out_b[i] = b
-        # delta method: derivative of the offset with respect to every pixel, directly
-        # and through the ring mean b; times twice (the fixed point's gain)
-        good = S != 0.0 and math.isfinite(S)
-        for axis in range(2):
-            if not good:
-                sd[i, axis] = np.nan
-                continue
-            dlt = 0.0
-            for a in range(w):
-                for c in range(w):
-                    d = (u[c] - x[i]) if axis == 0 else (u[a] - y[i])
-                    dlt += gy[a] * gx[c] * I[a, c] * d
-            dlt /= S
-            gb = 0.0
-            for a in range(w):
-                for c in range(w):
-                    d = (u[c] - x[i]) if axis == 0 else (u[a] - y[i])
-                    gb -= gy[a] * gx[c] * wt[i, a, c] * (d - dlt)
-            gb /= S * nring
-            tot = 0.0
-            for a in range(w):
-                for c in range(w):
-                    if wt[i, a, c] == 0.0:
-                        continue
-                    d = (u[c] - x[i]) if axis == 0 else (u[a] - y[i])
-                    g = gy[a] * gx[c] * (d - dlt) / S
-                    if a == 0 or a == w - 1 or c == 0 or c == w - 1:
-                        g += gb
-                    mu = b + A * ey[a] * ex[c]
-                    m = max(mu - offset, _EPS)
-                    var = gain * m + read_var
-                    tot += g * g * var
-            sd[i, axis] = 2.0 * math.sqrt(tot)
-        ok[i] = (good and math.isfinite(x[i]) and math.isfinite(y[i]) and sign * A > 0
-                 and abs(x[i]) <= r and abs(y[i]) <= r
-                 and math.isfinite(sd[i, 0]) and math.isfinite(sd[i, 1]))
 
 
 def fit_centroid(win, wt, x0, y0, sigma, *, sign, noise=(1.0, 0.0, 0.0), n_iter=3):
@@ -124,7 +26,7 @@ def fit_centroid(win, wt, x0, y0, sigma, *, sign, noise=(1.0, 0.0, 0.0), n_iter=
 
     The error is the delta method on that estimator: the derivative of the fixed point
     with respect to every pixel (including through ``b``), times the model variance of
-    the pixel, summed. Compiled with numba for the same reason as :func:`fit_mle`.
+    the pixel, summed. Compiled for the same reason as :func:`fit_mle`.
 
     Returns
     -------
@@ -148,41 +50,6 @@ def fit_centroid(win, wt, x0, y0, sigma, *, sign, noise=(1.0, 0.0, 0.0), n_iter=
         _centroid_kernel(np.ascontiguousarray(win, np.float64), np.ascontiguousarray(wt, np.float64),
                          x, y, s, float(sign), gain, offset, read_var, int(n_iter), A, b, sd, ok)
     return np.stack([x, y, A, b, s], axis=1), sd, ok
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _moments_kernel(win, wt, x, y, b, sign, radius, size, ecc):
-    n, w, _ = win.shape
-    r = (w - 1) // 2
-    rr = radius * radius
-    for i in range(n):
-        m = 0.0
-        m2 = 0.0
-        mc = 0.0
-        ms = 0.0
-        for a in range(w):
-            dy = a - r - y[i]
-            for c in range(w):
-                if wt[i, a, c] == 0.0:
-                    continue
-                dx = c - r - x[i]
-                d2 = dx * dx + dy * dy
-                if d2 > rr:
-                    continue
-                v = sign * (win[i, a, c] - b[i])
-                if v <= 0.0:
-                    continue
-                m += v
-                m2 += v * d2
-                if d2 > 0.0:
-                    mc += v * (dx * dx - dy * dy) / d2
-                    ms += v * 2.0 * dx * dy / d2
-        if m > 0.0:
-            size[i] = math.sqrt(m2 / m)
-            ecc[i] = math.sqrt(mc * mc + ms * ms) / m
-        else:
-            size[i] = np.nan
-            ecc[i] = np.nan
 
 
 def shape_moments(win, wt, x, y, b, sign, radius):

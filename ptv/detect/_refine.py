@@ -2,7 +2,7 @@
 
 Every candidate is a square window of ``(2 r + 1)**2`` pixels around an integer pixel.
 All windows are stacked into one ``(n, w, w)`` array and refined together in one
-compiled (numba) call: a candidate costs a few microseconds per iteration, whereas
+compiled call: a candidate costs a few microseconds per iteration, whereas
 the same loop written as numpy array operations spent most of its time in call
 overhead (about 0.5 ms per iteration for 30 spots, more than trackpy's whole frame).
 
@@ -17,57 +17,16 @@ frame=)`` and :func:`segment_close_pairs` keep every candidate's neighbours with
 its own frame.
 """
 
-import numba
 import numpy as np
 
 from ._centroid import fit_centroid, radial_symmetry_centre, shape_moments
 from ._mle import _erf_parts, fit_mle, split_scan
+# the windows' and pairs' kernels, compiled at install time (Cython, _refine_cy.pyx; issue
+# 14: numba compiled them on the first run, 0.8 + 0.5 s of CPU by ptv._compile's table)
+from ._refine_cy import _segment_close_kernel, _start_kernel
 
 __all__ = ["windows_and_start", "close_pairs", "segment_close_pairs", "fit_mle", "split_scan", "fit_centroid",
            "shape_moments", "radial_symmetry_centre", "_erf_parts"]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _start_kernel(image, f, fi, cy, cx, r, saturation, sign, win, wt, x0, y0, A0, b0):
-    """``image, f`` (T, M, N): candidate ``i`` lies in frame ``fi[i]``."""
-    _, h, w_img = image.shape
-    w = 2 * r + 1
-    for i in range(cy.shape[0]):
-        yc, xc = cy[i], cx[i]
-        img = image[fi[i]]
-        fk = f[fi[i]]
-        ring_sum = 0.0
-        ring_n = 0.0
-        for a in range(w):
-            row = yc - r + a
-            rc = min(max(row, 0), h - 1)
-            for c in range(w):
-                col = xc - r + c
-                v = float(img[rc, min(max(col, 0), w_img - 1)])
-                win[i, a, c] = v
-                inside = 0 <= row < h and 0 <= col < w_img and v < saturation
-                wt[i, a, c] = 1.0 if inside else 0.0
-                if inside and (a == 0 or a == w - 1 or c == 0 or c == w - 1):
-                    ring_sum += v
-                    ring_n += 1.0
-        b = ring_sum / max(ring_n, 1.0)
-        amp = 0.0
-        for a in range(w):
-            for c in range(w):
-                amp += (win[i, a, c] - b) * wt[i, a, c]
-        b0[i] = b
-        A0[i] = amp if sign * amp > 0 else sign * 1e-3 * (abs(b) + 1.0)
-        # parabola through the filtered image at the peak and its two neighbours
-        f0 = float(fk[yc, xc])
-        x0[i] = _vertex(float(fk[yc, max(xc - 1, 0)]), f0, float(fk[yc, min(xc + 1, w_img - 1)]))
-        y0[i] = _vertex(float(fk[max(yc - 1, 0), xc]), f0, float(fk[min(yc + 1, h - 1), xc]))
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _vertex(fm, f0, fp):
-    den = fm - 2.0 * f0 + fp
-    off = 0.5 * (fm - fp) / den if den != 0.0 else 0.0
-    return min(max(off, -0.5), 0.5)
 
 
 def windows_and_start(image, f, cy, cx, r, saturation=None, sign=1.0, *, frame=None):
@@ -127,37 +86,6 @@ def _by_rows(out, n):
     if len(out) < 2:
         return out
     return out[np.argsort(out[:, 0] * n + out[:, 1])]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _segment_close_kernel(x, y, seg, skip, order, dmax, both, out):
-    """Pairs within ``dmax`` by a sweep along ``x``: ``order`` lists each segment's points
-    by increasing ``x``, and a point is compared only with those after it until their
-    ``x`` is ``dmax`` beyond its own (217 points of a dense frame: ~9 comparisons each
-    instead of 216).  Rows ``(min, max)`` (and ``(max, min)`` with ``both``), unsorted."""
-    d2max = dmax * dmax
-    m = 0
-    for g in range(seg.shape[0] - 1):
-        if skip[g]:
-            continue
-        for pi in range(seg[g], seg[g + 1]):
-            i = order[pi]
-            for pj in range(pi + 1, seg[g + 1]):
-                j = order[pj]
-                dx = x[j] - x[i]
-                if dx > dmax:
-                    break
-                dy = y[i] - y[j]
-                if dx * dx + dy * dy <= d2max:
-                    lo, hi = min(i, j), max(i, j)
-                    out[m, 0] = lo
-                    out[m, 1] = hi
-                    m += 1
-                    if both:
-                        out[m, 0] = hi
-                        out[m, 1] = lo
-                        m += 1
-    return m
 
 
 def segment_close_pairs(x, y, seg, dist, *, both=False, skip=None):
