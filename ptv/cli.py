@@ -24,6 +24,13 @@ SUBCOMMANDS = [
     "ptv.bim._cli",
     "ptv._cli_compare",
 ]
+# the subcommand each registers: a command line naming one builds only its parser (the
+# others' imports are not paid: ``ptv analyze`` imported ptv.bim, and with it numba,
+# 0.4-0.6 s of every run, for the ``simulate`` subcommand's options)
+_COMMAND_OF = {"ptv._cli_info": "info", "ptv._cli_analyze": "analyze", "ptv._cli_batch": "batch",
+               "ptv.synth._cli": "synth", "ptv.bim._cli": "simulate", "ptv._cli_compare": "compare"}
+# options before the subcommand that take no value
+_GLOBAL_FLAGS = ("-q", "--quiet", "--debug")
 
 
 class _UsageError(Exception):
@@ -49,7 +56,17 @@ def add_acquisition_options(parser):
                              "(default: luminance)")
 
 
-def build_parser():
+def _named_command(argv):
+    """The subcommand ``argv`` names (its first word after the global flags), or None."""
+    for word in argv:
+        if word in _GLOBAL_FLAGS:
+            continue
+        return word if word in _COMMAND_OF.values() else None
+    return None
+
+
+def build_parser(command=None):
+    """The parser of every subcommand, or (``command``) of that one only."""
     parser = _Parser(prog="ptv", description="Particle tracking velocimetry around red blood cells in capillaries.")
     parser.add_argument("--version", action="version", version=f"ptv {_version()}")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
@@ -57,7 +74,8 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in SUBCOMMANDS:
-        importlib.import_module(name).register(sub)
+        if command is None or _COMMAND_OF[name] == command:
+            importlib.import_module(name).register(sub)
     for command in sub.choices.values():
         _add_global_options(command)
     return parser
@@ -91,7 +109,7 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     debug = "--debug" in argv
     try:
-        parser = build_parser()
+        parser = build_parser(_named_command(argv))
         args = parser.parse_args(argv)
         if args.quiet:
             from ptv._progress import set_quiet
