@@ -118,3 +118,17 @@ def test_noise_and_bias_against_known_trajectory(window, order):
     # and the noisy mean recovers the bias within 5 standard errors of the mean
     se = sigma / DT * gain * 1e-3 / np.sqrt(n_seeds)
     assert np.all(np.abs(mean_err - exact) < 5 * se + 1e-12)
+
+
+def test_the_coefficients_are_scipys_savgol_coeffs_bit_for_bit():
+    # written out (ptv.analysis._derivative._savgol_deriv1) so that the main job does not
+    # import scipy.signal: the same least-squares solve, the same doubles
+    from ptv.analysis._derivative import _savgol_deriv1
+
+    for window in range(2, 32):
+        for order in range(0, min(window, 7)):
+            want = signal.savgol_coeffs(window, order, deriv=1, delta=1.0, use="dot")
+            got = _savgol_deriv1(window, order)
+            assert got.dtype == want.dtype and np.array_equal(got, want), (window, order)
+    with pytest.raises(ValueError):
+        _savgol_deriv1(5, 5)

@@ -6,7 +6,6 @@ because savgol_filter needs uniform sampling and tracks have missed frames.
 """
 
 import numpy as np
-from scipy import signal
 from math import factorial
 
 from ptv.errors import InputError
@@ -122,6 +121,26 @@ def velocity(t_s, x_um, *, window=7, order=2):
     return out
 
 
+def _savgol_deriv1(window, order):
+    """``scipy.signal.savgol_coeffs(window, order, deriv=1, delta=1.0, use="dot")``, the
+    same computation (the Vandermonde system solved by scipy.linalg.lstsq with the same
+    cutoff: the same doubles, tests/test_analysis_derivative.py): importing scipy.signal cost the
+    main job 0.4-1.8 s of every run (its whole package, for these few lines)."""
+    from scipy.linalg import lstsq
+
+    if order >= window:
+        raise ValueError("polyorder must be less than window_length.")
+    if order < 1:
+        return np.zeros(window)
+    half, rem = divmod(window, 2)
+    pos = half if rem else half - 0.5
+    x = np.arange(-pos, window - pos, dtype=np.float64)
+    A = x ** np.arange(order + 1, dtype=np.float64).reshape(-1, 1)
+    y = np.zeros(order + 1)
+    y[1] = 1.0  # 1! / delta
+    return lstsq(A, y, cond=np.finfo(np.float64).eps * max(A.shape))[0]
+
+
 def derivative_noise_gain(window, order):
     """Noise gain of the smoothing derivative on a uniform grid.
 
@@ -130,7 +149,7 @@ def derivative_noise_gain(window, order):
     of the Savitzky-Golay first-derivative coefficients for unit spacing
     (:func:`scipy.signal.savgol_coeffs`).
     """
-    c = signal.savgol_coeffs(int(window), int(order), deriv=1, delta=1.0, use="dot")
+    c = _savgol_deriv1(int(window), int(order))
     return float(np.sqrt(np.sum(c**2)))
 
 
@@ -144,7 +163,7 @@ def derivative_bias(window, order):
     ``c_j``, with k the first order above ``order`` whose moment does not vanish
     (k = 3 for orders 1 and 2, k = 5 for 3 and 4).
     """
-    c = signal.savgol_coeffs(int(window), int(order), deriv=1, delta=1.0, use="dot")
+    c = _savgol_deriv1(int(window), int(order))
     m = (int(window) - 1) // 2
     j = np.arange(-m, m + 1, dtype=float)
     for k in range(int(order) + 1, int(window) + 1):

@@ -22,7 +22,8 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy import stats
+
+from .._theil import theilslopes  # scipy.stats.theilslopes' computation (its import: 0.5-0.7 s)
 
 # the clipped moments' pass, compiled at install time (Cython, ptv/detect/_background_cy.pyx; issue 14)
 from ._background_cy import _clipped_pass
@@ -414,7 +415,7 @@ def _fit_binned(mean, var, *, n_samples, saturation=None, integer=True):
     rng = (float(np.quantile(m, 0.01)), float(np.quantile(m, 0.99)))
     why = f"only {len(xs)} level bins"
     if len(xs) >= 6:
-        slope, icpt, s_lo, s_hi = stats.theilslopes(ys, xs, alpha=0.95)
+        slope, icpt, s_lo, s_hi = theilslopes(ys, xs, alpha=0.95)
         pred = icpt + slope * xs
         rel = float(np.median(np.abs(ys - pred) / np.maximum(pred, 1e-12))) if (pred > 0).all() else np.inf
         half = 0.5 * (s_hi - s_lo) / slope if slope > 0 else np.inf

@@ -15,7 +15,7 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy import ndimage, signal
+from scipy import ndimage
 
 from ptv.detect._background import Background
 from ptv.detect._walls import _EDGE_ROWS, _MAD_TO_SIGMA, _block_edges, _fallback, _line_fit, _walls
@@ -200,6 +200,8 @@ def _bands(occ, edges, n_frames):
             touching += 1
             continue
         # distinct streamlines seen: the nearest of n to a wall is ~width / (n + 1) from it
+        from scipy import signal  # here: scipy.signal (with scipy.stats) took 0.6-0.9 s to import
+
         n_lines = len(signal.find_peaks(q[i0:i1 + 1], prominence=max(6 * sd, 0.05 * (peak - out)))[0])
         if n_lines < 6:
             continue

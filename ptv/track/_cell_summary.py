@@ -11,7 +11,8 @@ import warnings
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+
+from .._theil import theilslopes  # scipy.stats.theilslopes' computation (its import: 0.5-0.7 s)
 
 _UM_PER_MM = 1000.0
 
@@ -86,7 +87,7 @@ def fit_velocity(frame, x, *, min_points=5):
         return VelocityFit(False, n=n, reason=f"{n} usable positions, fewer than {min_points}")
     if np.ptp(t) == 0:
         return VelocityFit(False, n=n, reason="all positions are from one frame")
-    slope = stats.theilslopes(y, t)[0]
+    slope = theilslopes(y, t)[0]
     icpt = float(np.median(y - slope * t))  # not median(y) - slope median(t): an outlier shifts that
     res = y - (icpt + slope * t)
     mad = 1.4826 * np.median(np.abs(res - np.median(res)))
