@@ -4,12 +4,14 @@ Two measures, each in fresh processes, this package and an older copy (``--versu
 the numba kernels, their cache filled by a first untimed call) taking turns:
 
 - ``kernels``: each kernel on the calls recorded in tests/data/native_kernels.npz (the
-  main job's calls on reduced data and the edge cases), ``--calls`` times over; CPU
+  main job's calls on reduced data and the edge cases; ``--data``: another recording, e.g.
+  tests/data/native_detect.npz, the detection's kernels), ``--calls`` times over; CPU
   seconds per kernel (process time; the first call of each, numba's loading, untimed);
 - ``job``: ``analyze_video(cluster.avi, processes=1)`` in one process, its CPU time (the
   job called once untimed first: imports, caches, numba's loading), ``--repeats`` calls.
 
 Usage: python benchmarks/bench_native_kernels.py --versus DIR [--rounds 3] [--calls 20] [--what kernels,job]
+       [--data tests/data/native_detect.npz]
 (run it from outside any repository directory: ``python -c`` imports the cwd's checkout).
 """
 
@@ -28,8 +30,10 @@ _KERNELS = """
 import importlib, json, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[3])
-from test_native_kernels import _arg, _calls
-meta, arrays = _calls()
+from test_native_kernels import _arg
+with np.load(sys.argv[1]) as z:
+    arrays = {k: z[k] for k in z.files}
+meta = json.loads(str(arrays.pop("meta")))
 reps = int(sys.argv[2])
 out = {}
 for key in sorted({c["kernel"] for c in meta}):
@@ -79,6 +83,8 @@ def main(argv=None):
     ap.add_argument("--calls", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=1, help="job calls per process")
     ap.add_argument("--what", default="kernels,job")
+    ap.add_argument("--data", default=str(DATA), help="the recorded calls (default tests/data/native_kernels.npz; "
+                    "the detection's: tests/data/native_detect.npz)")
     args = ap.parse_args(argv)
     what = args.what.split(",")
     cwd = str(Path(args.versus).resolve().parent)
@@ -86,13 +92,13 @@ def main(argv=None):
     tests = str(ROOT / "tests")
     if "kernels" in what:
         for _name, root in sides:  # warm-up: numba's cache filled for the old side
-            _run(_KERNELS, [str(DATA), "1", tests], root, cwd)
+            _run(_KERNELS, [args.data, "1", tests], root, cwd)
     kern = {n: [] for n, _ in sides}
     job = {n: [] for n, _ in sides}
     for r in range(args.rounds):
         for name, root in sides[::-1] if r % 2 else sides:
             if "kernels" in what:
-                kern[name].append(_run(_KERNELS, [str(DATA), str(args.calls), tests], root, cwd))
+                kern[name].append(_run(_KERNELS, [args.data, str(args.calls), tests], root, cwd))
             if "job" in what:
                 job[name] += _run(_JOB, [str(VIDEO), str(args.repeats)], root, cwd)
             print(f"round {r + 1} {name} done (load {os.getloadavg()[0]:.1f})", flush=True)
