@@ -215,6 +215,37 @@ fits ~15 % (six Levenberg-Marquardt starts per orbit), the candidates' filter ~8
 ring filter ~5-8 %, the MLE fits ~5 %, the gap calibration ~8 %.  First run: not
 touched (no kernel added or changed).
 
+24 December, 09:41-09:43 UTC ("native-c" helper, h/native-c against h/integ 44d1252 =
+"old", whose last seven numba kernels, the tracers' detection, compiled on the first run;
+the machine shared with two other helpers, load 2.3-3.1, so wall clock runs ~1.0-1.3x
+the CPU; ``--variants up-front,warm --versus <44d1252, built> --repeats 2``, taking turns):
+
+    variant         wall s   CPU s  compile  detect   link analysis  view   total  load
+    up-front           8.0     8.0      0.0     1.5    0.1      0.6   0.1     3.0   2.3
+    warm               7.6     7.5      0.0     1.5    0.1      0.6   0.1     2.9   2.3
+    old up-front      25.4    25.2     15.2     1.6    0.1      0.8   0.1    18.6   2.8
+    old warm          10.2    10.0      0.0     1.6    0.1      0.7   0.1     3.4   2.8
+    old up-front      22.5    22.2     12.0     1.5    0.1      0.6   0.1    15.0   3.1
+    old warm          10.4    10.2      0.0     2.0    0.1      0.6   0.1     3.7   3.0
+    up-front           8.3     8.2      0.0     1.4    0.1      0.7   0.1     3.0   2.8
+    warm               8.8     8.7      0.0     1.7    0.1      0.7   0.1     3.3   2.8
+
+- First run (goal <= 15 s of job time): 3.0 s, met (old 15.0-18.6 s, of which 12.0-15.2 s
+  compiling): nothing is compiled any more (ptv._compile.KERNELS empty, no "compiling
+  kernels (first run only)" step), the first run is a warm run.
+- Warm (goal <= 3 s): job time 2.9-3.3 s against old 3.4-3.7 s in the same run: on the
+  goal at this load, NOT shown below it with margin.  The whole CLI process: 7.6-8.8 s
+  wall, 7.5-8.7 s CPU against 10.2-10.4 s and 10.0-10.2 s (0.75-0.85x): the process no
+  longer imports numba (ptv.cli built every subcommand's parser, ``simulate``'s imported
+  ptv.bim and numba) nor scipy.stats and scipy.signal (0.6-0.9 s: two Theil-Sen lines and
+  the Savitzky-Golay coefficients, now ptv._theil and _derivative._savgol_deriv1, the same
+  doubles), and loads no cached kernels.
+- Outputs: tracks.parquet, cells.parquet and summary.json (timings aside) of the sample
+  equal to old's; the ported kernels bit-identical to numba's on 494 recorded calls
+  (tests/test_native_detect.py).
+- ``lazy`` and ``--kernels`` have nothing left to measure for the main job (no kernel in
+  the table); they stay for a kernel that comes back to it.
+
 For the lead, on a quiet machine, one command (old = main before the merge):
 ``git -C /work/main archive <old> | tar -x -C /tmp/old && python
 benchmarks/bench_first_run.py --variants up-front,warm --versus /tmp/old --repeats 2``.

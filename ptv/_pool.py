@@ -5,7 +5,7 @@ consume their whole input ahead of the workers: over a video's chunks that would
 the video into memory.  Here at most ``window`` tasks are in flight, results come back
 in input order, and the pool is torn down (pending tasks cancelled) when the consumer
 stops early or a task raises.  Where the platform has ``fork`` (Linux), workers are
-forked: they start in milliseconds with the parent's imports, compiled numba kernels
+forked: they start in milliseconds with the parent's imports, compiled kernels
 and the ``initargs`` objects, which are not pickled; elsewhere they are spawned.
 """
 
