@@ -189,7 +189,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     given = _given_walls(walls, acq, video.frame_shape)  # in the pipeline's columns
     from ptv._compile import ensure_compiled
 
-    compile_s = ensure_compiled()  # the first run's step "compiling kernels (first run only)"
+    compile_s = ensure_compiled()  # 0.0: nothing left to compile since issue 14 (ptv._compile.KERNELS empty)
     stored_shape = tuple(video.frame_shape)
     if acq.flow_direction != "+x":
         # turn the frames once, so that every stage sees the channel along x and the
