@@ -76,8 +76,8 @@ def build_parser(command=None):
     for name in SUBCOMMANDS:
         if command is None or _COMMAND_OF[name] == command:
             importlib.import_module(name).register(sub)
-    for command in sub.choices.values():
-        _add_global_options(command)
+    for subparser in sub.choices.values():
+        _add_global_options(subparser)
     return parser
 
 
