@@ -17,6 +17,26 @@ and the job's own ``timings_s`` from summary.json (compile, detect, link, analys
 total).  On a shared machine, wall clock grows with the other jobs' load while CPU
 time does not; both are shown, with the load average.
 
+Met (24 December 2026, 10:51-10:53 UTC, main e85591d, this machine quiet, load 0.8-1.2;
+``--variants up-front,warm --versus <56b9958, numba's kernels> --repeats 2``, run from
+/tmp): since every kernel of the main job is Cython built by ``pip install``, the first
+run compiles nothing and imports no numba:
+
+    variant         wall s   CPU s  compile  detect   link analysis  view   total  load
+    up-front           9.5     9.5      0.0     2.1    0.1      0.7   0.1     4.0   0.8
+    warm               6.7     7.0      0.0     1.3    0.1      0.6   0.1     2.6   0.9
+    old up-front      24.8    41.1     16.3     1.3    0.1      0.7   0.1    19.1   1.1
+    old warm           9.6     9.9      0.0     1.4    0.1      0.8   0.1     3.2   1.1
+    old up-front      27.7    44.9     17.2     1.4    0.1      0.7   0.1    20.0   1.2
+    old warm           9.5     9.8      0.0     1.5    0.1      0.8   0.1     3.4   1.2
+    up-front           7.7     8.0      0.0     1.5    0.1      0.6   0.1     2.9   1.2
+    warm               7.6     7.9      0.0     1.4    0.1      0.7   0.1     2.8   1.2
+
+First run 4.0 / 2.9 s of job time (goal <= 15 s; the first row's detect 2.1 s is the
+page cache's: the fresh build's shared objects read from disk once), against 19.1 / 20.0
+s before; warm 2.6 / 2.8 s (goal <= 3 s) against 3.2 / 3.4 s; the whole warm process
+6.7-7.6 s against 9.5-9.6 s (numba's import and cache loading gone).
+
 What is met and what is not (23 December 2026, this 2-core machine quiet, load 1.1-1.4;
 "before": the code of af56ec9 run from a copy with PYTHONPATH, **from a directory
 other than the repository's**, or ``python -c`` imports the checkout in the current
