@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_native_kernels import _arg, _same  # noqa: E402  (the same replay and comparison)
+from test_native_kernels import replay  # noqa: E402  (the same replay and comparison)
 
 DATA = Path(__file__).resolve().parent / "data" / "native_detect.npz"
 PORTED = ["ptv.detect._mle:_mle_kernel", "ptv.detect._mle:_split_kernel", "ptv.detect._mle:_erf_parts",
@@ -55,27 +55,7 @@ def test_compiled_kernel_equals_numbas_outputs(key):
     module, name = key.split(":")
     fn = getattr(importlib.import_module(module), name)
     assert type(fn).__name__ in ("cython_function_or_method", "fused_cython_function"), key
-    n = 0
-    for i, call in enumerate(META):
-        if call["kernel"] != key:
-            continue
-        args = [None if kind == "x" else _arg(kind, ARRAYS[call["in"][j]], call["readonly"][j])
-                for j, kind in enumerate(call["args"])]
-        out = fn(*args)
-        outs = out if call["tuple"] else (out,)
-        assert len(outs) == len(call["outs"]), (key, i)
-        for j, (o, kind) in enumerate(zip(outs, call["outs"])):
-            if kind == "x":
-                assert o is None, (key, i, j)
-                continue
-            _same(o, ARRAYS[call["out"][j]], (key, i, "out", j))
-            if kind in "if":
-                assert type(o) is {"i": int, "f": float}[kind], (key, i, j, type(o))
-        for j, kind in enumerate(call["args"]):
-            if kind == "a":
-                _same(args[j], ARRAYS[call["post"][j]], (key, i, "arg", j))
-        n += 1
-    assert n >= 5
+    assert replay(fn, key, META, ARRAYS) >= 5
 
 
 def test_the_detection_modules_do_not_import_numba():

@@ -62,15 +62,15 @@ def test_the_recorded_calls_cover_every_ported_kernel():
     assert len(KERNELS) == 17
 
 
-@pytest.mark.parametrize("key", KERNELS)
-def test_compiled_kernel_equals_numbas_outputs(key):
-    module, name = key.split(":")
-    fn = getattr(importlib.import_module(module), name)
-    assert type(fn).__name__ in ("cython_function_or_method", "fused_cython_function", "function"), key
-    for i, call in enumerate(META):
+def replay(fn, key, meta, arrays):
+    """Replay the recorded calls of ``key`` on ``fn``: outputs and array arguments after
+    the call as recorded (see :func:`_same`), output types as recorded.  Returns the
+    number of calls replayed."""
+    n = 0
+    for i, call in enumerate(meta):
         if call["kernel"] != key:
             continue
-        args = [None if kind == "x" else _arg(kind, ARRAYS[call["in"][j]], call["readonly"][j])
+        args = [None if kind == "x" else _arg(kind, arrays[call["in"][j]], call["readonly"][j])
                 for j, kind in enumerate(call["args"])]
         out = fn(*args)
         outs = out if call["tuple"] else (out,)
@@ -79,9 +79,19 @@ def test_compiled_kernel_equals_numbas_outputs(key):
             if kind == "x":
                 assert o is None, (key, i, j)
                 continue
-            _same(o, ARRAYS[call["out"][j]], (key, i, "out", j))
+            _same(o, arrays[call["out"][j]], (key, i, "out", j))
             if kind in "if":
                 assert type(o) is {"i": int, "f": float}[kind], (key, i, j, type(o))
         for j, kind in enumerate(call["args"]):
             if kind == "a":
-                _same(args[j], ARRAYS[call["post"][j]], (key, i, "arg", j))
+                _same(args[j], arrays[call["post"][j]], (key, i, "arg", j))
+        n += 1
+    return n
+
+
+@pytest.mark.parametrize("key", KERNELS)
+def test_compiled_kernel_equals_numbas_outputs(key):
+    module, name = key.split(":")
+    fn = getattr(importlib.import_module(module), name)
+    assert type(fn).__name__ in ("cython_function_or_method", "fused_cython_function", "function"), key
+    assert replay(fn, key, META, ARRAYS) >= 3
