@@ -1,4 +1,6 @@
 """Compiled kernels built at install time (issue 14: the first run must not compile them)."""
+import os
+
 from Cython.Build import cythonize
 from setuptools import Extension, setup
 
@@ -17,4 +19,7 @@ _MODULES = (
 )
 EXTENSIONS = [Extension(name, [name.replace(".", "/") + ".pyx"], extra_compile_args=["-ffp-contract=off"])
               for name in _MODULES]
-setup(ext_modules=cythonize(EXTENSIONS, compiler_directives=_DIRECTIVES))
+# translated and compiled on every core (one after the other took 2 min of each install)
+_JOBS = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+setup(ext_modules=cythonize(EXTENSIONS, compiler_directives=_DIRECTIVES, nthreads=_JOBS),
+      options={"build_ext": {"parallel": _JOBS}})
