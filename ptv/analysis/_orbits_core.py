@@ -8,6 +8,7 @@ model is linear in its coefficients and solved by least squares, so only the
 one nonlinear parameter w is searched (a grid, then a bounded scalar refinement).
 """
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -146,9 +147,6 @@ _SIN_S, _COS_S = np.sin(_S), np.cos(_S)
 _D_S = np.diff(_S)
 _COS2_HI, _COS2_LO = np.cos(_S[1:]) ** 2, np.cos(_S[:-1]) ** 2
 _SIN2_HI, _SIN2_LO = np.sin(_S[1:]) ** 2, np.sin(_S[:-1]) ** 2
-# the ellipse's arc length at the nodes for the last few (a, b): MINPACK asks for the
-# Jacobian at the point whose residuals it has just had
-_ARCS = {}
 _H2_12 = _D_S[0] ** 2 / 12.0
 
 
@@ -162,36 +160,33 @@ def _arc(a, b):
     and 4-5x cheaper (55 against 257 us a call; ``ellipeinc`` was most of the orbit
     fits' time, every Levenberg-Marquardt step moving a and b).
     """
-    key = (float(a), float(b))
-    arc = _ARCS.get(key)
-    if arc is None:
-        if len(_ARCS) >= 8:
-            _ARCS.clear()
-        g = np.hypot(b * _SIN_S, a * _COS_S)
-        arc = np.empty(_S.size)
-        arc[0] = 0.0
-        np.cumsum(0.5 * _D_S * (g[1:] + g[:-1]), out=arc[1:])
-        arc -= _H2_12 * (b * b - a * a) * _SIN_S * _COS_S / g
-        _ARCS[key] = arc
+    return _arc_at(float(a), float(b))
+
+
+# both kept for the last few (a, b): MINPACK asks for the Jacobian at the point whose
+# residuals it has just had
+@functools.lru_cache(maxsize=8)
+def _arc_at(a, b):
+    g = np.hypot(b * _SIN_S, a * _COS_S)
+    arc = np.empty(_S.size)
+    arc[0] = 0.0
+    np.cumsum(0.5 * _D_S * (g[1:] + g[:-1]), out=arc[1:])
+    arc -= _H2_12 * (b * b - a * a) * _SIN_S * _COS_S / g
     return arc
-
-
-_ARC_DERIVATIVES = {}
 
 
 def _arc_derivatives(a, b):
     """dL/da and dL/db at the nodes (trapezoid rule), for the last few (a, b)."""
-    key = (float(a), float(b))
-    out = _ARC_DERIVATIVES.get(key)
-    if out is None:
-        if len(_ARC_DERIVATIVES) >= 8:
-            _ARC_DERIVATIVES.clear()
-        gs = np.hypot(b * _SIN_S, a * _COS_S)
-        d = _D_S
-        la = np.r_[0.0, np.cumsum(0.5 * d * (a * _COS2_HI / gs[1:] + a * _COS2_LO / gs[:-1]))]
-        lb = np.r_[0.0, np.cumsum(0.5 * d * (b * _SIN2_HI / gs[1:] + b * _SIN2_LO / gs[:-1]))]
-        out = _ARC_DERIVATIVES[key] = la, lb
-    return out
+    return _arc_derivatives_at(float(a), float(b))
+
+
+@functools.lru_cache(maxsize=8)
+def _arc_derivatives_at(a, b):
+    gs = np.hypot(b * _SIN_S, a * _COS_S)
+    d = _D_S
+    la = np.r_[0.0, np.cumsum(0.5 * d * (a * _COS2_HI / gs[1:] + a * _COS2_LO / gs[:-1]))]
+    lb = np.r_[0.0, np.cumsum(0.5 * d * (b * _SIN2_HI / gs[1:] + b * _SIN2_LO / gs[:-1]))]
+    return la, lb
 
 
 def _ellipse_model(p, tc, jacobian=False):
