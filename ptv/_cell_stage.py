@@ -509,8 +509,6 @@ class _CellStage:
         ``defocused``, or ``defocused_other_sign`` where ``opposite`` (their contrast of
         the other sign than the cells')."""
         cells, opposite = np.asarray(cells), np.asarray(opposite, bool)
-        if not hasattr(self, "defocused_other_sign"):  # (a stage made without __init__)
-            self.defocused_other_sign = set()
         for sel, target in ((~opposite, self.defocused), (opposite, self.defocused_other_sign)):
             rows = self.tracks.cells[self.tracks.cells["cell"].isin(cells[sel])]
             target |= set(zip(rows["frame"].to_numpy(np.int64).tolist(), rows["label"].to_numpy(np.int64).tolist()))
@@ -526,10 +524,9 @@ class _CellStage:
         cells and dark tracers is a defocused tracer's bright centre or a halo: masked
         (bench_robustness's tracers-rings: link precision 0.96 with, 0.64 without)."""
         tracer_sign = {"dark": 1.0, "bright": -1.0}.get(polarity, 0.0)
-        other = getattr(self, "defocused_other_sign", set())
-        if tracer_sign and tracer_sign == -getattr(self, "cells_sign", 0.0):
+        if tracer_sign and tracer_sign == -self.cells_sign:
             return set(self.defocused)
-        return self.defocused | other
+        return self.defocused | self.defocused_other_sign
 
     def _warn_unseen(self, video):
         """With the cell stage active but no cell reported: warn when dark cell-sized blobs

@@ -50,6 +50,7 @@ def _stage(detections, shape=(80, 1024)):
     st.walls = types.SimpleNamespace(width_px=12.0 / UM)  # (finish reads the width only)
     st.active, st.out_of_view = True, False
     st.notes, st.warnings, st.defocused = [], [], set()
+    st.defocused_other_sign, st.cells_sign = set(), 0.0  # (as __init__ sets them)
     st.walls_reason = ""
     st.detections = [detections]
     return st
