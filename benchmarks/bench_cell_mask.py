@@ -280,7 +280,89 @@ def others(rec):
               f"y {np.min(ys):.0f}-{np.max(ys):.0f}")
 
 
+# the masks compared by --matrix: settings of ptv.detect.cells.detect
+VARIANTS = {
+    "quarter": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0},  # the code of 24 December 2026 (main 56b9958)
+    "half": {"_IMAGE_FRACTION": 0.5, "_FAINT_OPEN_PX": 0},
+    "thick2": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2},
+    "thick3": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 3},
+}
+
+
+def _set_variant(name):
+    import ptv.detect.cells.detect as cells_detect
+
+    for k, v in VARIANTS[name].items():
+        setattr(cells_detect, k, v)
+
+
+def matrix(bench, variants, rest):
+    """Run ``bench_robustness`` or ``bench_foreign`` (their own arguments ``rest``) with each
+    case analysed once per mask of ``variants`` on the same video, the rows side by side."""
+    import bench_foreign
+    import bench_robustness
+
+    counts = {v: [0, 0] for v in variants}
+    if bench == "robustness":
+        orig = bench_robustness.analyse
+
+        def analyse(path, scene, *a):
+            for v in variants:
+                _set_variant(v)
+                r = orig(path, scene, *a)
+                ok = all(r[f"{k}_ok"] for k in ("walls", "polarity", "cells", "d", "recall", "link_recall",
+                                                "precision", "period"))
+                counts[v][0] += ok
+                counts[v][1] += 1
+                if v != variants[-1]:
+                    print(bench_robustness.fmt_row(f"  [{v}]", r), flush=True)
+            print(f"  [{variants[-1]}]", flush=True)
+            return r
+
+        bench_robustness.analyse = analyse
+        bench_robustness.main(rest)
+    else:
+        real = bench_foreign.ptv.analyze_video
+        results = []
+
+        class _Ptv:  # bench_foreign's ptv, its analyze_video run once per mask
+            def __getattr__(self, k):
+                return getattr(ptv, k)
+
+            @staticmethod
+            def analyze_video(video, **kw):
+                results.clear()
+                for v in variants:
+                    _set_variant(v)
+                    t0 = time.perf_counter()
+                    results.append((v, real(video, **kw), time.perf_counter() - t0))
+                return results[-1][1]
+
+        orig_score = bench_foreign.score
+
+        def score(result, *a):
+            for v, res, t_s in results:
+                r = orig_score(res, *a)
+                r["time_s"] = t_s
+                counts[v][0] += all(val for k, val in r.items() if k.endswith("_ok"))
+                counts[v][1] += 1
+                print(bench_foreign.fmt_row(f"  [{v}]", r), flush=True)
+            return orig_score(result, *a)
+
+        bench_foreign.ptv, bench_foreign.score = _Ptv(), score
+        bench_foreign.main(rest)
+    print("every goal met: " + ", ".join(f"{v} {n}/{m}" for v, (n, m) in counts.items()))
+
+
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--matrix"]:
+        # python benchmarks/bench_cell_mask.py --matrix robustness|foreign quarter,thick2 [bench args]
+        names = argv[2].split(",")
+        unknown = sorted(set(names) - set(VARIANTS))
+        if unknown:
+            raise SystemExit(f"unknown mask {unknown[0]!r}; masks: {', '.join(VARIANTS)}")
+        return matrix(argv[1], names, argv[3:])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="base,fluorescence,h264-crf20")
     ap.add_argument("--frames", type=int, default=None)

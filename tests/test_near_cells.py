@@ -361,3 +361,67 @@ def test_fluorescence_trapped_tracers_are_not_masked_as_a_blob(tmp_path):
     # photons (bench_recall_loss's classes).  0.75 lies 2.5 binomial sd of 12 tracers
     # followed for 120 frames (~0.02, the samples of one tracer correlated) from either
     assert found >= 0.75, found
+
+
+# --- a cell's faint part against a rim's tail (issue 15) ----------------------------
+# A cell seen through a shallow depth of field (ptv.synth's "section" look): the part of
+# the body in the focal slab dark, the rest faint (here a dark crescent at the front,
+# 0.6, and the body behind it at 0.2, a third of the peak, blurred over 1.5 px).  At half
+# the peak the faint part lies outside the cell's image and its texture gave tracers
+# (bench_robustness's cells-section, link precision 0.910); a quarter took it in, and a
+# rim's tail with it (the test above).  The image is the core at half the peak and the
+# faint part's thick regions (opened by a disc of ``_FAINT_OPEN_PX``).
+
+
+def _section_cell():
+    """(contrast, faint): one elliptic cell, its front crescent dark and its body faint,
+    and the faint part's pixels at least 2 px inside the outline (px grid)."""
+    fy = (np.arange(ROWS * OS) + 0.5) / OS - 0.5
+    fx = (np.arange(COLS * OS) + 0.5) / OS - 0.5
+    X, Y = np.meshgrid(fx, fy)
+    xc, a, b = CELLS[0]
+    r = np.sqrt(((X - xc) / a) ** 2 + ((Y - AXIS) / b) ** 2)
+    inside = r <= 1
+    crescent = inside & (X > xc + 3.0)  # the cup's front wall in the focal slab
+    c = ndimage.gaussian_filter(0.2 * inside, 1.5 * OS) + 0.4 * crescent
+    mean = np.clip(c, 0, 0.95).reshape(ROWS, OS, COLS, OS).mean(axis=(1, 3))
+    d_in = ndimage.distance_transform_edt(inside.reshape(ROWS, OS, COLS, OS).mean(axis=(1, 3)) > 0.5)
+    xs = np.arange(COLS)[None, :]
+    return mean, (d_in > 2.0) & (xs < xc + 1.0)
+
+
+def test_a_cells_faint_part_is_in_its_image_a_rims_tail_is_not(wide_scene, monkeypatch):
+    import ptv.detect.cells.detect as cells_detect
+
+    rng = np.random.default_rng(6)
+    frames, model, walls = wide_scene[:3]
+    cell, faint = _section_cell()
+    bg = model.image.astype(float)
+    section = np.array([np.clip(np.rint(bg * (1 - cell) + rng.normal(0, NOISE, bg.shape)), 0, 255).astype(np.uint8)
+                        for _ in range(3)])
+
+    def masked(frac, open_px):
+        monkeypatch.setattr(cells_detect, "_IMAGE_FRACTION", frac)
+        monkeypatch.setattr(cells_detect, "_FAINT_OPEN_PX", open_px)
+        _, _, near = detect_cells_block(section, model, walls, margin_px=_CellStage.margin_px, body_px=BODY_PX,
+                                        um_per_px=UM_PER_PX, flow_direction="+x")
+        return np.mean([(near[k][faint] > 0).mean() for k in range(len(section))])
+
+    # the faint part (218 px): at half the peak (0.3) outside the image (this seed:
+    # none of it masked; 0.6 leaves room for the crescent's grown edge); at a quarter, and with the
+    # faint part's thick regions, all of it (1.0: nothing but noise could take a pixel
+    # 2 px inside the outline out, and the noise is 1.3 % against the 5 % margin over
+    # a quarter of the peak)
+    default = cells_detect._FAINT_OPEN_PX
+    assert masked(0.5, 0) < 0.6
+    assert masked(0.25, 0) == 1.0
+    assert masked(cells_detect._IMAGE_FRACTION, default) == 1.0
+    # and the wide rim's tail (the test above) stays out: the spots at 5.5 px beyond the
+    # outline are kept as at half the peak (0.96 of 48 on this seed; 0.9 as there), and
+    # not at a quarter with the whole faint part (this seed 0.0)
+    kept = {}
+    for open_px in (0, default):
+        monkeypatch.setattr(cells_detect, "_FAINT_OPEN_PX", open_px)
+        kept[open_px] = _recall_and_false(_detect(wide_scene[:4], BODY_PX)[1], wide_scene[3])[0].mean()
+    assert kept[default] >= 0.9, kept
+    assert kept[0] < 0.5, kept

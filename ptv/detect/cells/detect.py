@@ -403,6 +403,35 @@ crowded into one blob: fluorescence's trapped ones, whose image at half their pe
 their spots' cores, which the body's opening removes)."""
 
 
+_IMAGE_FRACTION_CORE = 0.5
+"""The core of a dark cell's image: its pixels at this share of its peak or more (the
+outline lies at about half the rim's darkness).  Its pixels between ``_IMAGE_FRACTION``
+and this share join the image where they are thick (:func:`_thick_faint`)."""
+_FAINT_OPEN_PX = 2
+"""Radius (px) of the disc that opens a cell's faint part (its pixels between
+``_IMAGE_FRACTION`` and ``_IMAGE_FRACTION_CORE`` of its peak) before it joins the core
+(:func:`_thick_faint`); 0: the whole faint part joins (the image at
+``_IMAGE_FRACTION``, the code of 24 December 2026)."""
+
+
+def _thick_faint(core, low, ry, rx, shape):
+    """The cell's image: its core and the thick regions of its faint part.
+
+    ``core``, ``low``: the cell's pixels (at ``ry, rx`` on a box of ``shape``) at
+    ``_IMAGE_FRACTION_CORE`` and at ``_IMAGE_FRACTION`` of its peak or more (bool, per
+    pixel).  A rim's tail is a band 1-3 px wide hugging the outline, between a
+    quarter and a half of the peak: opened by a disc of ``_FAINT_OPEN_PX`` it is gone,
+    and the tracers 0.5-1.5 um from the outline are kept.  A cell seen through a shallow
+    depth of field (its in-focus section dark, the rest of the body faint) has its
+    faint part extended, as wide as the cell: it stays, and the tracers on its texture
+    are dropped.
+    """
+    m = np.zeros((shape[0] + 2, shape[1] + 2), np.uint8)  # a frame of 0s
+    m[ry[low & ~core] + 1, rx[low & ~core] + 1] = 1
+    thick = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disc(_FAINT_OPEN_PX))
+    return core | (thick[ry + 1, rx + 1] != 0)
+
+
 def _dark_parts(parts, signed, smooth_px):
     """Each cell's pixels without its bright halo, for the tracers' near-label image.
 
@@ -436,7 +465,7 @@ def _dark_parts(parts, signed, smooth_px):
         c = sub[yy - r0, xx - c0]
         dark = c > 0
         n = int(np.count_nonzero(dark))
-        frac = _IMAGE_FRACTION
+        frac, bright = _IMAGE_FRACTION, False
         if n < _DARK_MIN_SHARE * dark.size:
             if not _IMAGE_FRACTION > 0:
                 out.append((obj, yy, xx))
@@ -446,14 +475,19 @@ def _dark_parts(parts, signed, smooth_px):
             # their spots, which the body's opening then removes)
             c = np.negative(c)
             dark = c > 0
-            frac = _IMAGE_FRACTION_BRIGHT
+            frac, bright = _IMAGE_FRACTION_BRIGHT, True
             if not dark.any():  # neither dark nor bright (a flat blob): whole, as before
                 out.append((obj, yy, xx))
                 continue
         if _IMAGE_FRACTION > 0:
             # the cell's image: where its contrast reaches a share of its own peak (the
             # outline at about half the rim's darkness), not the noise threshold's reach
-            dark &= c >= frac * float(np.percentile(c[dark], _IMAGE_PEAK_PCT))
+            peak = float(np.percentile(c[dark], _IMAGE_PEAK_PCT))
+            thick = not bright and _FAINT_OPEN_PX > 0 and _IMAGE_FRACTION < _IMAGE_FRACTION_CORE
+            core = dark & (c >= _IMAGE_FRACTION_CORE * peak) if thick else None
+            dark &= c >= frac * peak
+            if thick:  # (a dark cell: its core and the thick regions of its faint part)
+                dark = _thick_faint(core, dark, yy - r0, xx - c0, (r1 - r0, c1 - c0))
         if dark.all():
             out.append((obj, yy, xx))
             continue
