@@ -137,7 +137,8 @@ def _decide_sigma(block, diameter, core, near, polarity, opts, *, n_spots=30):
     candidates, which in a pair video are the cells' dark rims: on ptv.synth cluster
     videos it came out at 1.8-2.6 px for 0.5 px spots and the detector then found 230
     of ~4300 tracer positions. Here it is the median of per-spot fits in the channel's
-    core with every blob masked, over the block's first frames (at least 5 spots).
+    core with every blob masked, over the block's first frames (at least 5 spots): their
+    lower quartile (``ptv.detect._fits._SIGMA_QUANTILE``), the in-focus ones'.
     """
     from ptv.detect import locate_tracers
 
@@ -148,7 +149,9 @@ def _decide_sigma(block, diameter, core, near, polarity, opts, *, n_spots=30):
         widths.extend(f["sigma"].dropna().tolist() if "sigma" in f else [])
         if len(widths) >= n_spots:
             break
-    return float(np.median(widths)) if len(widths) >= 5 else None
+    from ptv.detect._fits import _in_focus_sigma  # (the in-focus spots' width, not the median of all)
+
+    return _in_focus_sigma(np.asarray(widths, float)) if len(widths) >= 5 else None
 
 
 def _libc_trim():

@@ -8,6 +8,15 @@ from ._candidates import _BRUTE_FORCE, _Prepared
 from ._refine import close_pairs, fit_centroid, fit_mle, segment_close_pairs, split_scan, windows_and_start
 
 _MAX_SIGMA_SAMPLES = 40
+# The video's sigma from its spots' own fits (ptv._chunks._decide_sigma, the pipeline's): in a crowded bright-field frame they are
+# a cluster of in-focus spots (tests/_foreign.py: 0.65-0.8 px) and a tail of defocused
+# and blurred ones and pairs fitted as one (0.9-3.8 px, a third to a half of them):
+# their median (0.81-0.96 px on the first frames of bench_foreign's base, train-3,
+# enter, d6-T25) is wider than an in-focus tracer, so a close pair of in-focus tracers
+# fits one wide spot within the split's gate and its score stays low (bench_split:
+# train-3 at sigma 1.01, 124 of 215 merged pairs; enter at 1.08).  The median of the
+# lower half (0.69-0.79 px there) is the in-focus cluster's.  0.5: the median
+_SIGMA_QUANTILE = 0.25
 # the joint refit of a split: two spots 2-3 px apart (2.5-4 sigma of an in-focus
 # tracer) are strongly coupled, and the fit's block-coordinate steps (each window with
 # its neighbours' current light) shrink slowly there; the main fit's stall rule (stop
@@ -40,6 +49,11 @@ _SPLIT_GATE = 3.0  # sd of chi-square above its dof from which a window is scann
 # (the windows of two spots pass 3), and the spots invented next to lone tracers stay
 # those of no split at all (tests/test_locate_split_close.py)
 _SPLIT_T = 5.0
+# rounds of the split: a window's scan adds one spot, at its largest score, which may be
+# a third tracer's flank rather than the close pair the window's fit sits between
+# (bench_split, base: 33 of 37 merged pairs whose split fired had it so); a second
+# round scans the windows the first one refitted
+_SPLIT_ROUNDS = 2
 _SPLIT_MIN_DISTANCE = 1.0
 _SPLIT_MIN_SIGMAS = 1.0
 # The windows the gate opens for, refitted with their own sigma before the split
@@ -94,6 +108,11 @@ def _estimate_sigma(img, p, sigma_guess, *, noise_model, saturation, r):
     if len(s) < 3:
         return None, start
     return float(np.median(s)), start
+
+
+def _in_focus_sigma(s):
+    """The frame's sigma from its spots' fitted sigmas ``s`` (see ``_SIGMA_QUANTILE``)."""
+    return float(np.quantile(s, _SIGMA_QUANTILE))
 
 
 def _pairs(cy, cx, r):
@@ -190,6 +209,23 @@ def _frame_quantile(values, fi, n_fr, q):
 
 def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_model, saturation, fit_sigma,
                   max_iter, pairs=False, gate=None):
+    """Up to ``_SPLIT_ROUNDS`` rounds of :func:`_split_round`: the first over every
+    window, the next ones over the windows the round before refitted (its new spots, their
+    parents and neighbours; not those of a split it undid).  Returns as
+    :func:`_split_round` (``n_new`` summed over the rounds, ``disp`` the first round's)."""
+    kw = dict(sign=sign, allowed=allowed, r=r, threshold=threshold, noise_model=noise_model,
+              saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter, gate=gate)
+    fr, fits, chi, n_new, disp, again = _split_round(fr, fits, chi, sig, pairs=pairs, **kw)
+    for _ in range(_SPLIT_ROUNDS - 1):
+        if again is None or not again.any():
+            break
+        fr, fits, chi, n2, _, again = _split_round(fr, fits, chi, sig, only=again, **kw)
+        n_new = n_new + n2
+    return fr, fits, chi, n_new, disp
+
+
+def _split_round(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_model, saturation, fit_sigma,
+                 max_iter, pairs=False, gate=None, only=None):
     """One round of "is there a second spot in this window?" and a joint refit, for the
     candidates of the frames ``fr`` (a :class:`_Frames`) whose ``allowed`` is True (the
     others pass through).
@@ -218,8 +254,9 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
 
     Returns ``fr2, fits2, chi2, n_new, disp``: the candidates with each frame's new
     ones after its old ones (``fr`` itself when none was added), their fits, ``chi``
-    in that order (NaN where refitted), the spots added per frame and each frame's
-    dispersion.
+    in that order (NaN where refitted), the spots added per frame, each frame's
+    dispersion, and ``again`` (None when nothing was split): the refitted candidates
+    of kept splits, for the next round.
     """
     win, wt, params, ex, ey, ok = fits
     gate = _SPLIT_GATE if gate is None else gate
@@ -273,7 +310,7 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     # single beads in two
     check &= (disp <= _MAX_SPLIT_DISPERSION)[fi]
     if not check.any():
-        return fr, fits, chi_in, n_new, disp
+        return fr, fits, chi_in, n_new, disp, None
     # the scan only where the gate may open: the kernel's own test (chi2 / disp - dof
     # >= gate sqrt(2 dof)) on the chi-square just computed, with a margin for the
     # summation order of dof; the kernel decides exactly, and a window left out gives
@@ -281,6 +318,8 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     dw = disp[fi]
     with np.errstate(invalid="ignore"):
         scan = check & ~(chi * dof / dw - dof < gate * np.sqrt(2.0 * dof) - margin * (1.0 + dof))
+    if only is not None:  # (a later round: the windows the round before refitted)
+        scan &= only
     T, px, py, _ = split_scan(win, wt, params, pairs, fr.cy, fr.cx, dispersion=dw, gate=gate, check=scan, **kw)
     new = check & (T > (threshold if _SPLIT_T is None else _SPLIT_T))
     # a window on a blob (a cell and its margin, ``fr.blobs``) is not split: its spots
@@ -304,7 +343,7 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     parents = parents[inside]
     if len(parents) == 0:
         if on_blob is None or not on_blob.any():
-            return fr, fits, chi_in, n_new, disp
+            return fr, fits, chi_in, n_new, disp, None
         # no split, but frames that found a second spot on a blob: their failed fits'
         # second chance alone
         fits_q = tuple(a.copy() for a in fits)
@@ -312,7 +351,7 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
         _second_chance(fr, pairs, fits_q, chi_q, ~ok & on_blob[fi] & off, np.ones(len(fr.cy), bool), sig,
                        sign=sign, noise_model=noise_model, saturation=saturation, fit_sigma=fit_sigma,
                        max_iter=max_iter, r=r)
-        return fr, fits_q, chi_q, n_new, disp
+        return fr, fits_q, chi_q, n_new, disp, None
     ncy, ncx = ncy[inside], ncx[inside]
     n_old, n_add = len(fr.cy), len(parents)
     # each frame's new candidates after its old ones: ``at`` the merged position of the
@@ -375,6 +414,7 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     # a split whose joint refit failed (the parent or the new spot did not converge)
     # leaves the parent as it was: a split may add a spot, never lose the one it had
     lost = ok[parents] & ~(ok_q[parents_q] & ok_q[child])
+    failed = lost.copy()
     if (~lost).any():
         # and a split must explain its window: a second spot halves the parent's
         # chi-square at least or brings it within the gate; a window spoiled by
@@ -390,6 +430,8 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
             after <= _SPLIT_MIN_GAIN * chi_fixed[parents])
         lost |= ~lost & ~explained
     lost = lost.astype(bool)
+    # (what became of each split, for benchmarks/bench_split.py)
+    _split_round.last = dict(parents=parents, child=child, failed=failed, lost=lost.copy())
     if lost.any():
         back, back_q = parents[lost], parents_q[lost]
         win_q[back_q], wt_q[back_q], params_q[back_q] = win[back], wt[back], params[back]
@@ -418,7 +460,10 @@ def _split_frames(fr, fits, chi, sig, *, sign, allowed, r, threshold, noise_mode
     fits_q = (win_q, wt_q, params_q, ex_q, ey_q, ok_q)
     _second_chance(q, qpairs, fits_q, chi_q, revive, real, sig, sign=sign, noise_model=noise_model,
                    saturation=saturation, fit_sigma=fit_sigma, max_iter=max_iter, r=r)
-    return q, fits_q, chi_q, n_new, disp
+    again = ring1 & ok_q
+    again[parents_q[lost]] = False
+    again[child[lost]] = False
+    return q, fits_q, chi_q, n_new, disp, again
 
 
 def _second_chance(q, qpairs, fits_q, chi_q, revive, real, sig, *, sign, noise_model, saturation, fit_sigma,
