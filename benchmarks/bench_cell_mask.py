@@ -280,20 +280,40 @@ def others(rec):
               f"y {np.min(ys):.0f}-{np.max(ys):.0f}")
 
 
-# the masks compared by --matrix: settings of ptv.detect.cells.detect
+# the settings compared by --matrix: constants of ptv.detect.cells.detect (the cells' mask)
+# and of ptv.detect._fits (the close pairs' split); a variant sets every constant of
+# OWNERS, those it does not name to the value the code has at import
 VARIANTS = {
     "quarter": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0},  # the code of 24 December 2026 (main 56b9958)
     "half": {"_IMAGE_FRACTION": 0.5, "_FAINT_OPEN_PX": 0},
     "thick2": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2},
     "thick3": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 3},
+    # main's mask and split (main 56b9958: one round, the median sigma), and h/split's with each mask
+    "main": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 1, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.5},
+    "split": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.25},
+    "mask": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 1, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.5},
+    "both": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.25},
+    # h/split's two changes apart, on main's mask
+    "rounds2": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.5},
+    "q25": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 1, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.25},
+    # h/robust: the mask, two rounds, the video's sigma the most significant half's median width
+    "maskr2": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None,
+               "_SIGMA_QUANTILE": 0.5},
+    "top": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": 0.5},
+    "split-top": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": 0.5},
 }
+OWNERS = {"_IMAGE_FRACTION": "ptv.detect.cells.detect", "_FAINT_OPEN_PX": "ptv.detect.cells.detect",
+          "_SPLIT_ROUNDS": "ptv.detect._fits", "_SIGMA_QUANTILE": "ptv.detect._fits", "_SIGMA_TOP": "ptv.detect._fits"}
+_AT_IMPORT = {}
 
 
 def _set_variant(name):
-    import ptv.detect.cells.detect as cells_detect
+    import importlib
 
-    for k, v in VARIANTS[name].items():
-        setattr(cells_detect, k, v)
+    for k, mod in OWNERS.items():
+        m = importlib.import_module(mod)
+        _AT_IMPORT.setdefault(k, getattr(m, k))
+        setattr(m, k, VARIANTS[name].get(k, _AT_IMPORT[k]))
 
 
 def matrix(bench, variants, rest):

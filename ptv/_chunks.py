@@ -137,21 +137,24 @@ def _decide_sigma(block, diameter, core, near, polarity, opts, *, n_spots=30):
     candidates, which in a pair video are the cells' dark rims: on ptv.synth cluster
     videos it came out at 1.8-2.6 px for 0.5 px spots and the detector then found 230
     of ~4300 tracer positions. Here it is the median of per-spot fits in the channel's
-    core with every blob masked, over the block's first frames (at least 5 spots): their
-    lower quartile (``ptv.detect._fits._SIGMA_QUANTILE``), the in-focus ones'.
+    core with every blob masked, over the block's first frames (at least 5 spots): of the
+    most significant, the in-focus ones' (``ptv.detect._fits._SIGMA_TOP``).
     """
     from ptv.detect import locate_tracers
 
-    widths = []
+    widths, signif = [], []
     for k, frame in enumerate(block):
         f = locate_tracers(frame, diameter, polarity=polarity, mask=_free_mask(near[k], core), fit_sigma=True,
                            **opts)
-        widths.extend(f["sigma"].dropna().tolist() if "sigma" in f else [])
+        if "sigma" in f:
+            f = f[f["sigma"].notna()]
+            widths.extend(f["sigma"].tolist())
+            signif.extend(f["significance"].tolist() if "significance" in f else [np.nan] * len(f))
         if len(widths) >= n_spots:
             break
     from ptv.detect._fits import _in_focus_sigma  # (the in-focus spots' width, not the median of all)
 
-    return _in_focus_sigma(np.asarray(widths, float)) if len(widths) >= 5 else None
+    return _in_focus_sigma(np.asarray(widths, float), np.asarray(signif, float)) if len(widths) >= 5 else None
 
 
 def _libc_trim():

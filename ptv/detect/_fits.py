@@ -15,8 +15,23 @@ _MAX_SIGMA_SAMPLES = 40
 # enter, d6-T25) is wider than an in-focus tracer, so a close pair of in-focus tracers
 # fits one wide spot within the split's gate and its score stays low (bench_split:
 # train-3 at sigma 1.01, 124 of 215 merged pairs; enter at 1.08).  The median of the
-# lower half (0.69-0.79 px there) is the in-focus cluster's.  0.5: the median
-_SIGMA_QUANTILE = 0.25
+# lower half (0.69-0.79 px there) is the in-focus cluster's.  0.5: the median.
+# But the lower quartile of all the fits is pulled down by what is not a tracer's
+# width (bench_foreign's cmos-fpn-hot: 11 of 32 fits stuck at the fit's floor of
+# 0.3 px, one-pixel defects, so the quartile was 0.3 px and recall 0.967 -> 0.931; the
+# faint spots' widths scatter at 150 e/px, few-photons' quartile 0.63 px against 0.74
+# in focus, recall 0.897 -> 0.850).  The in-focus cluster is the most significant part
+# (an in-focus tracer's peak contrast ~ 1 / sigma^2, and the faint fits scatter most):
+# the video's sigma is the median width of the ``_SIGMA_TOP`` most significant share
+# of the fits off the floor.  The pipeline's first chunk of 120-frame videos (this,
+# lower quartile, median of the same fits; in focus 0.74 px): cmos-fpn-hot 0.694 /
+# 0.300 / 0.674, train-3 0.709 / 0.704 / 1.013, few-photons 0.765 / 0.631 / 0.759,
+# enter 0.839 / 0.839 / 1.078, dust-10 0.797 / 0.699 / 0.897.  Whole matrices: see
+# benchmarks/bench_foreign.py (24 December, h/robust).
+# None: ``_SIGMA_QUANTILE`` of all the fits (0.25 the code of h/split, 0.5 main's)
+_SIGMA_TOP = 0.5
+_SIGMA_QUANTILE = 0.5
+_SIGMA_FLOOR = 0.31  # (the fit's floor is 0.3 px, ``_mle``: a width there was not measured)
 # the joint refit of a split: two spots 2-3 px apart (2.5-4 sigma of an in-focus
 # tracer) are strongly coupled, and the fit's block-coordinate steps (each window with
 # its neighbours' current light) shrink slowly there; the main fit's stall rule (stop
@@ -110,8 +125,19 @@ def _estimate_sigma(img, p, sigma_guess, *, noise_model, saturation, r):
     return float(np.median(s)), start
 
 
-def _in_focus_sigma(s):
-    """The frame's sigma from its spots' fitted sigmas ``s`` (see ``_SIGMA_QUANTILE``)."""
+def _in_focus_sigma(s, significance=None):
+    """The video's sigma from its spots' fitted sigmas ``s`` and their ``significance``
+    (see ``_SIGMA_TOP``): the median width of the most significant share of the fits
+    off the fit's floor, or ``_SIGMA_QUANTILE`` of all when that leaves under 5 (or
+    without significances, or ``_SIGMA_TOP`` None)."""
+    s = np.asarray(s, float)
+    if _SIGMA_TOP is not None and significance is not None:
+        sig = np.asarray(significance, float)
+        ok = np.isfinite(s) & np.isfinite(sig) & (s > _SIGMA_FLOOR)
+        if ok.sum() >= 5:
+            s_ok, sig_ok = s[ok], sig[ok]
+            k = max(5, int(np.ceil(_SIGMA_TOP * len(s_ok))))
+            return float(np.median(s_ok[np.argsort(-sig_ok, kind="stable")[:k]]))
     return float(np.quantile(s, _SIGMA_QUANTILE))
 
 
