@@ -52,6 +52,15 @@ now masked with their fringe (0.038 -> 0.051 beyond 3 um; left, see the report o
 apart).  rim-cells: the rim's tail is wide at the sides (0.5 um); the image at half the
 rim's peak still reaches 1.1-1.3 um there, so a third of the tracers at 1-1.5 um stay
 dropped.
+
+``--matrix robustness|foreign V1,V2,... [bench args]``: ``bench_robustness`` or
+``bench_foreign`` with each case's video analysed once per setting of ``VARIANTS`` (the cells'
+mask constants and the split's, ``OWNERS``), one after the other, the rows side by side and
+the count of cases meeting every goal per setting at the end.  Measured on 24 December 2026
+(h/robust): robustness main 28/33, both 27/33, maskr2 26/33, top 26/33; foreign main 27/37,
+both 28/37 (the rows and the other settings on subsets: the docstrings of those benchmarks).
+The thick-faint mask (thick2's) loses cells-section's and section+vignetting's link precision
+(0.998 -> 0.876-0.962: not diagnosed yet) and wins h264-crf18, d6-T25 and 40x-0.35um.
 """
 
 import argparse

@@ -239,6 +239,43 @@ costs in-focus recall 0.005-0.018 at M = 1 (train-3 0.974 -> 0.982 and 100x 0.98
 would meet the goal, enter 0.953 -> 0.948 and fluorescence 0.964 -> 0.948 would miss
 recall's): the spots left out are found positions of both tracers.  Not a default; the
 close pairs' split in the detector is where these links are won.
+
+The cells' mask and the close pairs' split on the whole matrix (24 December 2026, h/robust on
+73f53c3 = main + h/mask + h/split; load 4-5; ``python benchmarks/bench_cell_mask.py --matrix
+foreign main,both --cases <all 37, the misses first>``, 09:11-09:38 UTC, 1654 s, each video
+analysed once per setting in one process; settings as in bench_robustness's docstring: main =
+main's quarter mask, one split round, the median sigma; both = the branch's thick-faint mask,
+two rounds, the lower-quartile sigma).  Every goal met: **main 27/37, both 28/37** (main's
+misses as listed above; both wins d6-T25, 100x-0.15um, train-3, enter and loses 16bit, dust-10,
+cmos-fpn-hot).  Recall / link recall / link precision, main -> both, where they differ in a goal:
+
+    d6-T25        0.932* 0.988 0.984  -> 0.964 0.989 0.989     few-photons  0.897* 0.977 0.973* -> 0.850* 0.980 0.976*
+    100x-0.15um   0.974  0.992 0.979* -> 0.984 0.990 0.981     h264-crf20   0.902* 0.976 0.896* -> 0.936* 0.944 0.843*
+    train-3       0.973  0.985 0.974* -> 0.986 0.992 0.988     16bit        0.981  0.989 0.986  -> 0.987  0.981 0.978*
+    enter         0.953  0.986 0.971* -> 0.990 0.990 0.987     dust-10      0.979  0.987 0.983  -> 0.987  0.986 0.876*
+    40x-0.35um    0.947* 0.986 0.982  -> 0.961 0.981 0.979*    cmos-fpn-hot 0.967  0.990 0.990  -> 0.937* 0.983 0.951*
+
+Elsewhere both raises recall by 0.002-0.011 and lowers link precision by 0.002-0.009 (base
+0.983 / 0.991 -> 0.987 / 0.983).  Each change apart, on the 11 cases where they differ
+(``--matrix foreign rounds2,q25,mask`` 09:39-09:47 and ``maskr2,top`` 09:49-09:57 UTC; mask =
+the thick-faint mask alone, rounds2 / q25 = one of h/split's two changes alone, maskr2 = both with
+the median sigma, top = both with ``ptv.detect._fits._SIGMA_TOP``, the defaults of aa67046),
+every goal met on those 11: main 4, both 5, rounds2 5, q25 4, mask 6, maskr2 7, top 7.  The
+lower-quartile sigma alone (q25) loses dust-10 (link precision 0.957), cmos-fpn-hot (recall 0.931,
+precision 0.951: its sigma came out at the fit's floor, 0.300 px) and few-photons' recall (0.850);
+it alone wins train-3 and enter.  The mask alone wins d6-T25 (0.956 / 0.983) and 40x-0.35um
+(0.957 / 0.980), loses nothing there.  Two rounds alone win 100x-0.15um (precision 0.981).
+top against maskr2, recall / link precision:
+
+    case           maskr2          top                case           maskr2          top
+    dust-10        0.983 / 0.983   0.986 / 0.967*     train-3        0.980 / 0.975*  0.987 / 0.989
+    cmos-fpn-hot   0.978 / 0.986   0.977 / 0.987      enter          0.968 / 0.972*  0.990 / 0.987
+    few-photons    0.897*/ 0.973*  0.863*/ 0.975*     40x-0.35um     0.958 / 0.980   0.952 / 0.979*
+    100x-0.15um    0.984 / 0.981   0.984 / 0.981      d6-T25         0.963 / 0.984   0.970 / 0.991
+    16bit          0.986 / 0.985   0.985 / 0.981      h264-crf20     0.938*/ 0.898*  0.936*/ 0.843*
+    base           0.987 / 0.992   0.988 / 0.987
+
+top and maskr2 were not run on the other 26 cases (main and both meet the same goals there).
 """
 
 import argparse

@@ -274,6 +274,53 @@ tracers-rings 0.954 / 0.795 -> 0.959 / 0.961 (missed), rings+mjpeg 0.963 / 0.815
 h264-crf18 0.842 -> 0.835.  The five that miss: h264-crf18 (recall 0.835), h264-crf23 (0.761,
 link precision 0.842), h264-crf28 (the video is mush: recall 0.011), cells-rim (d_RBC -2.41
 um, only bounded: ``d_rbc_range_um`` holds the truth), tracers-rings (link precision 0.961).
+
+The cells' mask and the close pairs' split on the whole matrix (24 December 2026, h/robust on
+73f53c3 = main + h/mask + h/split; 09:57-10:25 UTC, load 4-5, 1677 s; ``python benchmarks/
+bench_cell_mask.py --matrix robustness main,both,maskr2,top``: each case's video analysed once
+per setting, one after the other in one process).  Settings: main = the quarter mask
+(``_IMAGE_FRACTION`` 0.25, ``_FAINT_OPEN_PX`` 0), one split round, the median sigma; both =
+the merged branch's defaults (the thick-faint mask ``_FAINT_OPEN_PX`` 2, ``_SPLIT_ROUNDS`` 2,
+the lower quartile ``_SIGMA_QUANTILE`` 0.25); maskr2 = both with the median sigma; top = both
+with the sigma of ``ptv.detect._fits._SIGMA_TOP`` (the defaults of aa67046).  Every goal met:
+**main 28/33, both 27/33, maskr2 26/33, top 26/33**.  The rows that differ (the rest meet every
+goal under all four; ``[top]`` printed last, as the bench prints it):
+
+    case                     walls   polar  cells   d_err recall  rec_w    lrec  lprec dprec    period orb   t_s
+      [main]                 0.26    dark    2/2   -0.05  0.943* 0.924  0.995  0.992  0.997    +0.0%   10   8.3
+      [both]                 0.26    dark    2/2   -0.05  0.958  0.939  0.996  0.991  0.995    +0.1%    8   7.7
+      [maskr2]               0.26    dark    2/2   -0.05  0.961  0.942  0.995  0.992  0.997    +0.0%    9   7.8
+    h264-crf18               0.26    dark    2/2   -0.05  0.961  0.942  0.996  0.993  0.996    +0.0%    9   8.1
+      [main]                 0.24    dark    2/2   -0.19  0.916* 0.898  0.966  0.833* 0.859    +0.1%    8  14.3
+      [both]                 0.24    dark    2/2   -0.19  0.940* 0.921  0.963  0.814* 0.839   -93.6%*  10  15.1
+      [maskr2]               0.24    dark    2/2   -0.19  0.929* 0.910  0.966  0.833* 0.860    +0.1%    8  13.8
+    h264-crf23               0.24    dark    2/2   -0.19  0.934* 0.916  0.963  0.819* 0.843    +0.1%    7  14.5
+      [main]                 0.24    dark    2/2   -0.08  0.986  0.987  0.999  0.998  0.999    +0.0%    6   6.0
+      [both]                 0.24    dark    2/2   -0.08  0.990  0.990  0.997  0.876* 0.876    +0.0%    6   9.3
+      [maskr2]               0.24    dark    2/2   -0.08  0.986  0.987  0.999  0.915* 0.914    +0.0%    6   9.1
+    cells-section            0.24    dark    2/2   -0.08  0.990  0.990  0.997  0.877* 0.878    +0.0%    6  10.1
+      [main]                 0.24    dark    2/2   -0.08  0.951  0.946  0.999  0.956* 0.953    +0.0%    7  13.5
+      [both]                 0.24    dark    2/2   -0.08  0.963  0.959  0.999  0.971* 0.970    +0.0%    8  12.4
+      [maskr2]               0.24    dark    2/2   -0.08  0.958  0.954  0.999  0.955* 0.953    +0.0%    7  15.5
+    tracers-rings            0.24    dark    2/2   -0.08  0.939* 0.935  0.999  0.942* 0.939    +0.0%    8  11.3
+      [main]                 0.24    dark    2/2   -0.08  0.955  0.952  1.000  0.954  0.952    +0.0%    7  11.4
+      [both]                 0.24    dark    2/2   -0.08  0.963  0.960  0.999  0.954  0.952    -0.0%    8  13.7
+      [maskr2]               0.24    dark    2/2   -0.08  0.963  0.960  1.000  0.947* 0.944    +0.0%    7  13.1
+    rings+mjpeg              0.24    dark    2/2   -0.08  0.961  0.958  1.000  0.942* 0.939    +0.0%    7  11.5
+      [main]                 0.25    dark    2/2   -0.06  1.000  1.000  0.999  0.999  1.000    +0.0%    6   6.9
+      [both]                 0.25    dark    2/2   -0.06  0.992  0.992  0.998  0.955* 0.954    +0.0%    6  11.1
+      [maskr2]               0.25    dark    2/2   -0.06  1.000  1.000  0.999  0.961* 0.960    +0.0%    6  11.3
+    section+vignetting       0.25    dark    2/2   -0.06  0.990  0.990  0.998  0.962* 0.962    +0.0%    6  10.8
+
+(h264-crf28 and cells-rim miss under all four: recall 0.025-0.217 and d_RBC -2.41 um.)  In-focus
+recall rises with every non-main setting on the plain looks (baseline 0.973 -> 0.987-0.991, the
+walls' looks 0.969-0.972 -> 0.986-0.990).  What each change does, from the same run and
+``--matrix robustness split-top --cases cells-section,section+vignetting,h264-crf18,
+tracers-rings,rings+mjpeg`` (top's split and sigma on main's quarter mask, 10:25-10:27 UTC):
+the thick-faint mask wins h264-crf18 (split-top: recall 0.938, a miss) and loses cells-section
+and section+vignetting (split-top: link precision 0.998 both, as main: the section look's
+false positions come from the mask's opening); the sigma of the most significant fits loses
+rings+mjpeg's link precision (0.954 -> 0.942-0.946, its goal 0.95) and tracers-rings' recall.
 """
 
 import argparse
