@@ -52,6 +52,15 @@ now masked with their fringe (0.038 -> 0.051 beyond 3 um; left, see the report o
 apart).  rim-cells: the rim's tail is wide at the sides (0.5 um); the image at half the
 rim's peak still reaches 1.1-1.3 um there, so a third of the tracers at 1-1.5 um stay
 dropped.
+
+``--matrix robustness|foreign V1,V2,... [bench args]``: ``bench_robustness`` or
+``bench_foreign`` with each case's video analysed once per setting of ``VARIANTS`` (the cells'
+mask constants and the split's, ``OWNERS``), one after the other, the rows side by side and
+the count of cases meeting every goal per setting at the end.  Measured on 24 December 2026
+(h/robust): robustness main 28/33, both 27/33, maskr2 26/33, top 26/33; foreign main 27/37,
+both 28/37 (the rows and the other settings on subsets: the docstrings of those benchmarks).
+The thick-faint mask (thick2's) loses cells-section's and section+vignetting's link precision
+(0.998 -> 0.876-0.962: not diagnosed yet) and wins h264-crf18, d6-T25 and 40x-0.35um.
 """
 
 import argparse
@@ -280,7 +289,109 @@ def others(rec):
               f"y {np.min(ys):.0f}-{np.max(ys):.0f}")
 
 
+# the settings compared by --matrix: constants of ptv.detect.cells.detect (the cells' mask)
+# and of ptv.detect._fits (the close pairs' split); a variant sets every constant of
+# OWNERS, those it does not name to the value the code has at import
+VARIANTS = {
+    "quarter": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0},  # the code of 24 December 2026 (main 56b9958)
+    "half": {"_IMAGE_FRACTION": 0.5, "_FAINT_OPEN_PX": 0},
+    "thick2": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2},
+    "thick3": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 3},
+    # main's mask and split (main 56b9958: one round, the median sigma), and h/split's with each mask
+    "main": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 1, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.5},
+    "split": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.25},
+    "mask": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 1, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.5},
+    "both": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.25},
+    # h/split's two changes apart, on main's mask
+    "rounds2": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.5},
+    "q25": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 1, "_SIGMA_TOP": None, "_SIGMA_QUANTILE": 0.25},
+    # h/robust: the mask, two rounds, the video's sigma the most significant half's median width
+    "maskr2": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": None,
+               "_SIGMA_QUANTILE": 0.5},
+    "top": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 2, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": 0.5},
+    "split-top": {"_IMAGE_FRACTION": 0.25, "_FAINT_OPEN_PX": 0, "_SPLIT_ROUNDS": 2, "_SIGMA_TOP": 0.5},
+}
+OWNERS = {"_IMAGE_FRACTION": "ptv.detect.cells.detect", "_FAINT_OPEN_PX": "ptv.detect.cells.detect",
+          "_SPLIT_ROUNDS": "ptv.detect._fits", "_SIGMA_QUANTILE": "ptv.detect._fits", "_SIGMA_TOP": "ptv.detect._fits"}
+_AT_IMPORT = {}
+
+
+def _set_variant(name):
+    import importlib
+
+    for k, mod in OWNERS.items():
+        m = importlib.import_module(mod)
+        _AT_IMPORT.setdefault(k, getattr(m, k))
+        setattr(m, k, VARIANTS[name].get(k, _AT_IMPORT[k]))
+
+
+def matrix(bench, variants, rest):
+    """Run ``bench_robustness`` or ``bench_foreign`` (their own arguments ``rest``) with each
+    case analysed once per mask of ``variants`` on the same video, the rows side by side."""
+    import bench_foreign
+    import bench_robustness
+
+    counts = {v: [0, 0] for v in variants}
+    if bench == "robustness":
+        orig = bench_robustness.analyse
+
+        def analyse(path, scene, *a):
+            for v in variants:
+                _set_variant(v)
+                r = orig(path, scene, *a)
+                ok = all(r[f"{k}_ok"] for k in ("walls", "polarity", "cells", "d", "recall", "link_recall",
+                                                "precision", "period"))
+                counts[v][0] += ok
+                counts[v][1] += 1
+                if v != variants[-1]:
+                    print(bench_robustness.fmt_row(f"  [{v}]", r), flush=True)
+            print(f"  [{variants[-1]}]", flush=True)
+            return r
+
+        bench_robustness.analyse = analyse
+        bench_robustness.main(rest)
+    else:
+        real = bench_foreign.ptv.analyze_video
+        results = []
+
+        class _Ptv:  # bench_foreign's ptv, its analyze_video run once per mask
+            def __getattr__(self, k):
+                return getattr(ptv, k)
+
+            @staticmethod
+            def analyze_video(video, **kw):
+                results.clear()
+                for v in variants:
+                    _set_variant(v)
+                    t0 = time.perf_counter()
+                    results.append((v, real(video, **kw), time.perf_counter() - t0))
+                return results[-1][1]
+
+        orig_score = bench_foreign.score
+
+        def score(result, *a):
+            for v, res, t_s in results:
+                r = orig_score(res, *a)
+                r["time_s"] = t_s
+                counts[v][0] += all(val for k, val in r.items() if k.endswith("_ok"))
+                counts[v][1] += 1
+                print(bench_foreign.fmt_row(f"  [{v}]", r), flush=True)
+            return orig_score(result, *a)
+
+        bench_foreign.ptv, bench_foreign.score = _Ptv(), score
+        bench_foreign.main(rest)
+    print("every goal met: " + ", ".join(f"{v} {n}/{m}" for v, (n, m) in counts.items()))
+
+
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--matrix"]:
+        # python benchmarks/bench_cell_mask.py --matrix robustness|foreign quarter,thick2 [bench args]
+        names = argv[2].split(",")
+        unknown = sorted(set(names) - set(VARIANTS))
+        if unknown:
+            raise SystemExit(f"unknown mask {unknown[0]!r}; masks: {', '.join(VARIANTS)}")
+        return matrix(argv[1], names, argv[3:])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="base,fluorescence,h264-crf20")
     ap.add_argument("--frames", type=int, default=None)
