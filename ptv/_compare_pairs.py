@@ -32,7 +32,7 @@ def _pair_orbits(summary, tracks):
         ids = {o["particle"] for o in orbits}
         codes = set(tracks.loc[tracks["particle"].isin(ids) & (tracks["pair"] >= 0), "pair"].unique())
         tracks = tracks[tracks["pair"].isin(codes)]
-    table = pair_analysis(tracks, summary["d_rbc_um"])["orbits"]
+    table = pair_analysis(tracks, summary["d_rbc_um"], v_rbc_mm_s=summary.get("v_rbc_mm_s"))["orbits"]
     seen = {o["particle"] for o in orbits}
     out = table[table["reason"].astype(str).str.startswith("outlier") & ~table["particle"].isin(seen)
                 & np.isfinite(table["period_s"].to_numpy(float))]

@@ -168,6 +168,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     Analysis
     """
     from ptv.analysis import single_cell_analysis, train_analysis
+    from ptv.analysis._scene import _MAX_ORBIT_SPEED
     from ptv.track import comoving, link_arrays, pair_gaps
     from ptv.track._stuck import stuck_rows
     from ptv.track._wall_movers import wall_mover_rows
@@ -335,7 +336,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     if "pair" in tracks and (tracks["pair"] >= 0).any():
         # each gap of a train on its own tracers; summary.json's orbits and period are
         # those of the gap whose d_RBC it gives (the pair seen longest), every gap in "gaps"
-        gaps = train_analysis(tracks, _pair_table(pairs, cell_stage))
+        gaps = train_analysis(tracks, _pair_table(pairs, cell_stage), v_rbc_mm_s=v_rbc)
         reported = _reported_gap(gaps, cell_stage)
         if len(gaps) > 1:
             notes.append(_train_note(gaps, reported, len(cell_summary)))
@@ -354,6 +355,11 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
             o["used"] = o["particle"] in combined.particles
         if combined.note:
             notes.append(combined.note)
+        reasons = orbit_res["orbits"]["reason"].astype(str)
+        n_fast = int(reasons.str.startswith("faster than the vortex").sum())
+        if n_fast:
+            notes.append(f"{n_fast} track(s) set aside whose fitted period is shorter than the pair's vortex allows "
+                         f"(a loop of d_RBC at {_MAX_ORBIT_SPEED:g} x v_RBC): jitter, not orbits")
         if combined and (combined.partial_only or combined.n_orbits == 1):  # uncertain: on the one-line output
             period_warnings.append(f"period {1e3 * period:.3g} ms uncertain: {combined.note}")
     elif len(cell_summary) >= 2 and not gaps:

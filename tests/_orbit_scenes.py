@@ -53,3 +53,22 @@ def distractors(rng, first_id, *, n_frames=540, noise_um=0.03, false_period_s=0.
     out = pd.concat(rows, ignore_index=True)
     out[["x_gap_um", "y_gap_um"]] += rng.normal(0, noise_um, (len(out), 2))
     return out.assign(t_s=out["frame"] / FPS, pair=0)
+
+
+def codec_jitter(rng, first_id, *, n=8, noise_um=0.03, period_s=0.002, amplitude_um=0.2):
+    """Short tracks of a tracer image jumping back and forth, as H.264's skipped blocks
+    leave them (bench_robustness's h264-crf23: 11-17 frames, fitted as half a turn or
+    more of a 1.7-3.6 ms "orbit", 0.2 um across): ``n`` fragments of 11-17 frames, each a
+    small loop of ``period_s`` somewhere in the gap."""
+    rows = []
+    w = 2 * np.pi / (period_s * FPS)
+    for k in range(n):
+        f = np.arange(30 + 60 * k, 30 + 60 * k + int(rng.integers(11, 18)))
+        x0, y0 = rng.uniform(-3.0, 3.0), rng.choice([-1, 1]) * rng.uniform(0.5, 3.5)
+        ph = rng.uniform(0, 2 * np.pi)
+        rows.append(pd.DataFrame({"particle": first_id + k, "frame": f,
+                                  "x_gap_um": x0 + amplitude_um * np.cos(w * f + ph),
+                                  "y_gap_um": y0 + amplitude_um * np.sin(w * f + ph)}))
+    out = pd.concat(rows, ignore_index=True)
+    out[["x_gap_um", "y_gap_um"]] += rng.normal(0, noise_um, (len(out), 2))
+    return out.assign(t_s=out["frame"] / FPS, pair=0)

@@ -4,8 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from _orbit_scenes import broken_orbits, distractors
+from _orbit_scenes import FPS, broken_orbits, codec_jitter, distractors
 from ptv.analysis import pair_analysis, summary_period, train_analysis
+from ptv.analysis._scene import fastest_period_s
 from ptv.analysis._orbits_core import _shape_error
 
 
@@ -123,6 +124,45 @@ def test_period_of_a_pair_from_short_broken_tracks(seed):
     assert summary_period(out["orbits"]).period_s == pytest.approx(res.period_s)
     # the passing tracers are not trapped
     assert not out["trapped"].set_index("particle").loc[[false_arc + 1, false_arc + 2, false_arc + 3], "trapped"].any()
+
+
+def _whole_orbits(rng, period_s, loops=((2.5, 1.5), (2.0, 1.2)), n_frames=540, noise_um=0.03):
+    """Tracers seen over the whole video on nested loops (540 frames: two turns of 30 ms)."""
+    f = np.arange(n_frames)
+    w = 2 * np.pi / (period_s * FPS)
+    rows = [pd.DataFrame({"particle": k, "frame": f, "x_gap_um": a * np.cos(w * f + k) + rng.normal(0, noise_um, f.size),
+                          "y_gap_um": 1.9 + b * np.sin(w * f + k) + rng.normal(0, noise_um, f.size)})
+            for k, (a, b) in enumerate(loops)]
+    out = pd.concat(rows, ignore_index=True)
+    return out.assign(t_s=out["frame"] / FPS, pair=0)
+
+
+def test_jitter_faster_than_the_vortex_does_not_outvote_whole_orbits():
+    # bench_robustness's h264-crf23 (24 December 2026): two tracers seen over two whole
+    # turns at 30.0 ms and eight 11-17 frame fragments of a codec's jitter fitted as half
+    # a turn of ~2 ms each; the vote (turns, up to one each) took 2 ms
+    rng = np.random.default_rng(3)
+    tracks = pd.concat([_whole_orbits(rng, 0.030), codec_jitter(rng, 100)], ignore_index=True)
+    unbounded = pair_analysis(tracks, 9.8)
+    jitter = unbounded["orbits"].set_index("particle").loc[100:]
+    assert jitter["success"].sum() >= 5, jitter.to_string()  # the scene is the failure's: they fit as orbits
+    assert unbounded["period"].period_s < 0.005, unbounded["orbits"].to_string()
+    # with the cells' speed (3 mm/s) the vortex's fastest loop is 4.3 ms (Eq. 1's loop at
+    # twice v_RBC): the jitter is set aside, and the period is the whole orbits' (their
+    # noise is 0.03 um on 2-2.5 um loops over two turns: within 0.5 %)
+    out = pair_analysis(tracks, 9.8, v_rbc_mm_s=3.0)
+    t_min = fastest_period_s(9.8, 3.0)
+    assert 0.004 < t_min < 0.0045
+    assert out["period"].period_s == pytest.approx(0.030, rel=0.005), out["orbits"].to_string()
+    orbits = out["orbits"].set_index("particle")
+    fast = orbits.loc[100:]
+    assert not fast["success"].any()
+    fitted = fast["period_s"].to_numpy(float) < t_min
+    assert fitted.sum() >= 5 and fast["reason"][fitted].str.startswith("faster than the vortex").all()
+    assert orbits.loc[[0, 1], "success"].all()
+    # a bound far below real pairs: the paper's tracers run at 0.11-0.17 v_RBC, so its
+    # periods are 12-18x this one; and unknown speed or gap gives no bound
+    assert fastest_period_s(None, 3.0) is None and fastest_period_s(9.8, None) is None
 
 
 def test_each_gap_of_a_train_is_measured_on_its_own_tracers():

@@ -236,7 +236,7 @@ def test_orbits_set_aside_by_the_analysis_period_are_compared_too(measured, monk
     last = int(ok["particle"].iloc[-1])
     table["reason"] = np.where(table["particle"] == last, "outlier: 30 ms against the pair's 27 ms", "")
     table.loc[table["particle"] == last, "success"] = False
-    monkeypatch.setattr(ptv.analysis, "pair_analysis", lambda tracks, d: {"orbits": table})
+    monkeypatch.setattr(ptv.analysis, "pair_analysis", lambda tracks, d, **kw: {"orbits": table})
     summary = dict(analysis.summary, orbits=[o for o in analysis.summary["orbits"] if o["particle"] != last])
     orbits = _pair_orbits(summary, analysis.tracks)
     assert [o["particle"] for o in orbits] == list(ok["particle"])  # the analysis' first, then the set-aside one

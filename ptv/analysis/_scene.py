@@ -19,6 +19,17 @@ __all__ = ["PeriodSummary", "pair_analysis", "single_cell_analysis", "summary_pe
 _UM_PER_S_TO_MM_S = 1e-3
 _MIN_SIGMOID_POINTS = 15  # frames: four parameters and their errors need a margin
 _MAX_GAP_FRAMES = 90  # see pair_analysis
+# The fastest orbit a pair's vortex can have, as a multiple of the cells' speed: a tracer
+# on Eq. 1's loop (semi-axes 3 um and d_RBC / 2) running at twice v_RBC.  In the cells'
+# frame the walls move at v_RBC and the flow between the cells is driven by them; the
+# paper's tracers run at 0.11-0.17 v_RBC (its Fig. 4, measured and simulated) and ptv.bim's
+# rigid pairs at 0.21: the bound is 12-18x below their speeds.  Inner loops are smaller
+# but slower (a vortex's centre turns at a finite rate), so no loop of the vortex is
+# faster.  What is faster is not an orbit of the pair: H.264's skipped blocks make
+# tracers' images jump back and forth, and 11-17 frames of such jitter fit "half a turn"
+# of 2 ms (bench_robustness h264-crf23: eight of them outvoted two orbits seen over two
+# whole turns at 30.0 ms, and the period came out at 2.0 ms).
+_MAX_ORBIT_SPEED = 2.0
 
 
 def single_cell_analysis(tracks, cell_summary, *, fps, um_per_px, channel_width_um=12.0):
@@ -162,7 +173,19 @@ def _fit_dict(result):
     return out
 
 
-def pair_analysis(tracks, d_rbc_um):
+def fastest_period_s(d_rbc_um, v_rbc_mm_s):
+    """The shortest period a pair's vortex allows (s): Eq. 1's loop at d_RBC run at
+    ``_MAX_ORBIT_SPEED`` times v_RBC; None when either is unknown."""
+    from ._period_law import period_law
+
+    if d_rbc_um is None or v_rbc_mm_s is None or not (np.isfinite(d_rbc_um) and np.isfinite(v_rbc_mm_s)):
+        return None
+    if d_rbc_um <= 0 or v_rbc_mm_s <= 0:
+        return None
+    return float(period_law(d_rbc_um, _MAX_ORBIT_SPEED * abs(v_rbc_mm_s)))
+
+
+def pair_analysis(tracks, d_rbc_um, *, v_rbc_mm_s=None):
     """Orbits of the tracers trapped between the two cells of a pair.
 
     Parameters
@@ -174,13 +197,18 @@ def pair_analysis(tracks, d_rbc_um):
     d_rbc_um : float or None
         The interior gap (um): tracers trapped between the cells stay within
         ``|x_gap| < d_rbc_um / 2``; None: no bound.
+    v_rbc_mm_s : float or None
+        The cells' speed: with ``d_rbc_um``, orbits faster than the vortex allows
+        (:func:`fastest_period_s`) are no orbits of the pair (``success=False``, the
+        reason says so); None: no bound.
 
     Returns
     -------
     dict
         ``orbits``: :func:`ptv.analysis.orbit_periods` of the trapped tracks (one row per
-        track), the orbits that :func:`summary_period` rejects as outliers against the
-        others marked ``success=False`` with the reason; ``trapped``:
+        track), the orbits faster than the vortex allows and those that
+        :func:`summary_period` rejects as outliers against the others marked
+        ``success=False`` with the reason; ``trapped``:
         :func:`ptv.analysis.trapped_tracers` of the tracks after gap closing;
         ``period``: the :func:`summary_period` of the orbits (a PeriodSummary).
     """
@@ -222,6 +250,14 @@ def pair_analysis(tracks, d_rbc_um):
     sel = trapped_tracers(gap, half_gap_um=half, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
     trapped = gap[gap["particle"].isin(sel["particle"][sel["trapped"]])]
     orbits = orbit_periods(trapped, x="x_gap_um", y="y_gap_um", t="t_s", id="particle")
+    t_min = fastest_period_s(d_rbc_um, v_rbc_mm_s)
+    if t_min is not None:
+        fast = orbits["success"].to_numpy(bool) & (orbits["period_s"].to_numpy(float) < t_min)
+        for i in np.flatnonzero(fast):
+            orbits.iloc[i, orbits.columns.get_loc("reason")] = (
+                f"faster than the vortex allows: {1e3 * orbits['period_s'].iat[i]:.3g} ms against "
+                f"{1e3 * t_min:.3g} ms (a loop of d_RBC {d_rbc_um:.3g} um at {_MAX_ORBIT_SPEED:g} x v_RBC)")
+        orbits.loc[fast, "success"] = False
     period = summary_period(orbits)
     if period.n_rejected:
         # the loops of one pair's vortex share its period: a resolved "orbit" far from
@@ -237,7 +273,7 @@ def pair_analysis(tracks, d_rbc_um):
     return {"orbits": orbits, "trapped": sel, "period": period}
 
 
-def train_analysis(tracks, pairs, *, same_gap_um=0.5, same_gap_rel=0.05):
+def train_analysis(tracks, pairs, *, same_gap_um=0.5, same_gap_rel=0.05, v_rbc_mm_s=None):
     """Every gap between cells in view, each analysed on its own trapped tracers.
 
     A train of three or more cells has two or more gaps, each with its own vortex and
@@ -256,6 +292,10 @@ def train_analysis(tracks, pairs, *, same_gap_um=0.5, same_gap_rel=0.05):
     pairs : DataFrame
         One row per pair, in the order of ``tracks["pair"]``: ``leading, trailing``
         (cell ids), ``d_rbc_um`` (NaN: unknown), ``n_frames`` (frames in view together).
+    same_gap_um, same_gap_rel : float, optional
+        Pairs whose gaps agree within either are one gap (see above).
+    v_rbc_mm_s : float or None, optional
+        The cells' speed, for :func:`pair_analysis`'s bound on the orbits' speed.
 
     Returns
     -------
@@ -291,7 +331,7 @@ def train_analysis(tracks, pairs, *, same_gap_um=0.5, same_gap_rel=0.05):
         longest = members[int(np.argmax(n))]
         gap = float(d[longest]) if np.isfinite(d[longest]) else None
         cols = [c for c in ("particle", "frame", "t_s", "pair", "x_gap_um", "y_gap_um") if c in tracks]
-        res = pair_analysis(tracks.loc[rows, cols], gap)
+        res = pair_analysis(tracks.loc[rows, cols], gap, v_rbc_mm_s=v_rbc_mm_s)
         out.append({"pairs": members, "cells": [(int(pairs.at[i, "leading"]), int(pairs.at[i, "trailing"]))
                                                 for i in members],
                     "d_rbc_um": gap, "n_frames": int(n.sum()), **res})
