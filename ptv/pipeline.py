@@ -170,6 +170,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     from ptv.analysis import single_cell_analysis, train_analysis
     from ptv.analysis._scene import _MAX_ORBIT_SPEED
     from ptv.track import comoving, link_arrays, pair_gaps
+    from ptv.track._ghosts import ghost_rows
     from ptv.track._stuck import stuck_rows
     from ptv.track._wall_movers import wall_mover_rows
 
@@ -260,7 +261,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     notes.extend(cell_stage.notes + cell_stage.warnings if cell_stage else [])
     n_stale = sum(int(f.attrs.get("n_stale", 0)) for f in features)
     n_kept = sum(len(f) for f in features)
-    if n_stale > 0.01 * (n_stale + n_kept):
+    inter_frame = n_stale > 0.01 * (n_stale + n_kept)  # (an inter-frame codec: H.264, MPEG)
+    if inter_frame:
         notes.append(_stale_note(n_stale, n_kept))
     # drop detections on or within margin_px of an accepted cell (rim and body features;
     # blobs that were not accepted as cells, beads or dirt, mask nothing): a row mask per
@@ -308,6 +310,14 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
                      f"({int(gone.sum())} positions; within 0.4 px of one point over >= 60 frames: dirt on the "
                      "optics, dead pixels, stuck beads)")
         tracks = tracks[~gone].reset_index(drop=True)
+    if inter_frame:
+        # the codec's old tracer images touched up by a residual (not bit-identical copies)
+        gone, n_ghost, n_stale_pos = ghost_rows(tracks, cell_stage.walls if cell_stage else None,
+                                                 um_per_px=acq.um_per_px)
+        if gone.any():
+            notes.append(f"{n_ghost} tracks standing still in the flow and {n_stale_pos} positions where a moving "
+                         "track stood still for a frame were dropped: old tracer images the codec kept in place")
+            tracks = tracks[~gone].reset_index(drop=True)
     del gone
     tracks = comoving(tracks, cell_table, fps=acq.fps, um_per_px=acq.um_per_px)
     # tracks along a wall at their cell's speed: the cell's halo meeting the wall, no flow
