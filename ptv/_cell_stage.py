@@ -447,7 +447,14 @@ class _CellStage:
                                   f"{1 / self.min_area_ratio:.3g} times the area, or under {self.min_contrast_ratio:g} "
                                   "of the contrast, of the cells seen longest not taken for cells (a cell joined by "
                                   "other dark blobs, compression blocks, dirt)")
-                self._set_aside(good["cell"][large], opposite[large])
+                # their tracer detections are dropped, but not those on a blob of the other
+                # sign at least a cell's size: that is no defocused tracer's bright centre
+                # (0.3-0.5 of a cell) but the background's error where slow cells kept the
+                # median dark (bench_foreign's few-photons at 180 frames, cells at 1 mm/s:
+                # a bright blob of 0.94 of a cell over the gap for 60 frames, and the gap's
+                # trapped tracers went with it: recall 0.81, 0.60 in those frames)
+                mask = large & ~(opposite & ~small)
+                self._set_aside(good["cell"][mask], opposite[mask])
                 keep &= ~large
             if (keep & small).any():
                 self.notes.append(f"{int(np.count_nonzero(keep & small))} moving dark blobs under "
