@@ -85,3 +85,22 @@ def test_fits_at_the_floor_and_faint_fits_do_not_set_the_width():
     assert abs(fits._in_focus_sigma(s, g) - 0.74) < 0.05  # (0.04 the in-focus fits' spread)
     # without significances: the quantile of all (the floor's 0.3 px in the lower quartile)
     assert fits._in_focus_sigma(s) == pytest.approx(np.quantile(s, fits._SIGMA_QUANTILE))
+
+
+# The first chunk's fits on ptv.synth's tracers-rings look (bench_robustness's pair, 24
+# December 2026): in-focus tracers of 0.49 px (motion-blurred to ~0.55), defocused ones
+# imaged as dark rings, which fit wide (0.8-3 px, one at the 9 px cap) and are among the
+# most significant (the four over 18 are 0.58-0.99 px wide)
+RINGS_S = [0.539, 0.496, 0.665, 0.523, 0.478, 1.502, 1.173, 0.955, 1.793, 0.995, 1.68, 2.994, 2.886, 2.579, 0.536,
+           0.541, 9.0, 0.793, 0.599, 0.389, 0.907, 0.819, 0.434, 0.536, 0.457, 0.546, 0.928, 0.989, 0.535, 0.576,
+           0.633, 0.541, 0.458, 0.583, 0.882, 0.45]
+RINGS_SIG = [11.0, 11.4, 12.4, 12.0, 10.9, 10.5, 9.4, 20.0, 10.4, 11.6, 10.6, 6.1, 12.6, 10.8, 11.6, 12.4, 12.2, 9.9,
+             11.9, 10.1, 20.2, 12.4, 12.0, 10.9, 9.8, 12.2, 11.8, 18.3, 11.9, 11.4, 9.9, 12.6, 10.5, 20.2, 12.2, 7.0]
+
+
+def test_rings_more_significant_than_spots_do_not_widen_the_sigma():
+    s = fits._in_focus_sigma(RINGS_S, RINGS_SIG)
+    # the most significant half alone gave 0.742 px (in-focus recall 0.951 -> 0.934 on
+    # that video); the median of all, 0.616, is the smaller and is taken
+    assert s == pytest.approx(0.616, abs=0.001)
+    assert s < 0.7

@@ -23,7 +23,13 @@ _MAX_SIGMA_SAMPLES = 40
 # in focus, recall 0.897 -> 0.850).  The in-focus cluster is the most significant part
 # (an in-focus tracer's peak contrast ~ 1 / sigma^2, and the faint fits scatter most):
 # the video's sigma is the median width of the ``_SIGMA_TOP`` most significant share
-# of the fits off the floor.  The pipeline's first chunk of 120-frame videos (this,
+# of the fits off the floor, or the median of all when that is smaller: where the
+# defocused tracers image as dark rings (ptv.synth's tracers-rings look), a ring is
+# more significant than an in-focus spot and the top half's width was 0.742 px against
+# the median's 0.616 (in focus 0.49 px, motion-blurred to ~0.55): in-focus recall 0.951
+# -> 0.934, link precision 0.956 -> 0.947.  Each of the two is pulled up by its own
+# contamination (the median by a tail of wide fits, the top half by strong wide
+# objects); the in-focus width lies under both, so the smaller is the less pulled.  The pipeline's first chunk of 120-frame videos (this,
 # lower quartile, median of the same fits; in focus 0.74 px): cmos-fpn-hot 0.694 /
 # 0.300 / 0.674, train-3 0.709 / 0.704 / 1.013, few-photons 0.765 / 0.631 / 0.759,
 # enter 0.839 / 0.839 / 1.078, dust-10 0.797 / 0.699 / 0.897.  Whole matrices: see
@@ -128,8 +134,8 @@ def _estimate_sigma(img, p, sigma_guess, *, noise_model, saturation, r):
 def _in_focus_sigma(s, significance=None):
     """The video's sigma from its spots' fitted sigmas ``s`` and their ``significance``
     (see ``_SIGMA_TOP``): the median width of the most significant share of the fits
-    off the fit's floor, or ``_SIGMA_QUANTILE`` of all when that leaves under 5 (or
-    without significances, or ``_SIGMA_TOP`` None)."""
+    off the fit's floor or the median of all, whichever is smaller; ``_SIGMA_QUANTILE``
+    of all when that leaves under 5 (or without significances, or ``_SIGMA_TOP`` None)."""
     s = np.asarray(s, float)
     if _SIGMA_TOP is not None and significance is not None:
         sig = np.asarray(significance, float)
@@ -137,7 +143,8 @@ def _in_focus_sigma(s, significance=None):
         if ok.sum() >= 5:
             s_ok, sig_ok = s[ok], sig[ok]
             k = max(5, int(np.ceil(_SIGMA_TOP * len(s_ok))))
-            return float(np.median(s_ok[np.argsort(-sig_ok, kind="stable")[:k]]))
+            top = float(np.median(s_ok[np.argsort(-sig_ok, kind="stable")[:k]]))
+            return min(top, float(np.median(s[np.isfinite(s)])))
     return float(np.quantile(s, _SIGMA_QUANTILE))
 
 
