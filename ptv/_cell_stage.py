@@ -452,7 +452,8 @@ class _CellStage:
                 # (0.3-0.5 of a cell) but the background's error where slow cells kept the
                 # median dark (bench_foreign's few-photons at 180 frames, cells at 1 mm/s:
                 # a bright blob of 0.94 of a cell over the gap for 60 frames, and the gap's
-                # trapped tracers went with it: recall 0.81, 0.60 in those frames)
+                # trapped tracers went with it: in-focus recall 0.806, theirs 0.53 in those
+                # frames; tests/test_cells_bright_blob.py)
                 mask = large & ~(opposite & ~small)
                 self._set_aside(good["cell"][mask], opposite[mask])
                 keep &= ~large

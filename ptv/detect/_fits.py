@@ -29,8 +29,9 @@ _MAX_SIGMA_SAMPLES = 40
 # the median's 0.616 (in focus 0.49 px, motion-blurred to ~0.55): in-focus recall 0.951
 # -> 0.934, link precision 0.956 -> 0.947.  Each of the two is pulled up by its own
 # contamination (the median by a tail of wide fits, the top half by strong wide
-# objects); the in-focus width lies under both, so the smaller is the less pulled.  The pipeline's first chunk of 120-frame videos (this,
-# lower quartile, median of the same fits; in focus 0.74 px): cmos-fpn-hot 0.694 /
+# objects); the in-focus width lies under both, so the smaller is the less pulled.
+# The pipeline's first chunk of 120-frame videos (the top half, lower quartile, median
+# of the same fits; in focus 0.74 px): cmos-fpn-hot 0.694 /
 # 0.300 / 0.674, train-3 0.709 / 0.704 / 1.013, few-photons 0.765 / 0.631 / 0.759,
 # enter 0.839 / 0.839 / 1.078, dust-10 0.797 / 0.699 / 0.897.  Whole matrices: see
 # benchmarks/bench_foreign.py (24 December, h/robust).

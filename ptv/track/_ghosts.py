@@ -12,7 +12,7 @@ positions) stood still for 10-23 frames in the middle of a flow of 1.75 px per f
 and 111 positions inside moving tracks had a step under 0.2 px between two frames.
 
 Neither can be a tracer: in the lab frame a tracer in the channel is carried at the
-local flow's speed (0.07 px per frame even 0.2 um from a wall at these speeds), and a
+local flow's speed (a duct's flow 0.2 um from a wall is still ~6-10 % of its mean), and a
 tracer running at 1 px per frame does not stop for one frame (Stokes flow changes on
 the scale of the cells' passage, milliseconds).  So, in an inter-frame compressed video
 only (the pipeline applies these when ``ptv.detect._stale`` found copies):
@@ -24,8 +24,8 @@ only (the pipeline applies these when ``ptv.detect._stale`` found copies):
   the walls when they are known: dropped.  A tracer's centre is at least its radius
   (0.125 um) from a wall, where a duct's flow is still ~6 % of its mean; the ghosts on
   that video moved at 0.000-0.033 px per frame against the long tracks' 1.75 (under
-  2 %; the bound 3 %, half the slowest tracer's 6 %).  The stuck-object rule (``ptv.track._stuck``, >= 60 frames) is the long
-  version of it;
+  2 %; the bound 3 %, half the slowest tracer's 6 %).  The stuck-object rule
+  (``ptv.track._stuck``, >= 60 frames) is the long version of it;
 * a *stale position*: a step under ``max_step_px`` from the track's previous frame
   in a track whose median step is over ``min_step_px`` (four times more): dropped
   (the track keeps its id, with one frame fewer).
