@@ -315,8 +315,9 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         gone, n_ghost, n_stale_pos = ghost_rows(tracks, cell_stage.walls if cell_stage else None,
                                                  um_per_px=acq.um_per_px)
         if gone.any():
-            notes.append(f"{n_ghost} tracks standing still in the flow and {n_stale_pos} positions where a moving "
-                         "track stood still for a frame were dropped: old tracer images the codec kept in place")
+            what = ([f"{n_ghost} tracks standing still in the flow"] if n_ghost else []) + (
+                [f"{n_stale_pos} positions where a moving track stood still for a frame"] if n_stale_pos else [])
+            notes.append(f"{' and '.join(what)} dropped: old tracer images the codec kept in place")
             tracks = tracks[~gone].reset_index(drop=True)
     del gone
     tracks = comoving(tracks, cell_table, fps=acq.fps, um_per_px=acq.um_per_px)
