@@ -12,6 +12,14 @@ from ._measure_cy import _cusp_model
 
 
 def dimple_position(u, prof, u_tail, u_nose, noise):
+    """Rear surface of a cup-shaped cell on its axis line (see :func:`_kink`): the kink
+    of the body contrast, else the summit of the body just behind the nose's rim line
+    (:func:`_cap_summit`); NaN when neither stands out."""
+    k = _kink(u, prof, u_tail, u_nose, noise)
+    return k if np.isfinite(k) else _cap_summit(u, prof, u_tail, u_nose, noise)
+
+
+def _kink(u, prof, u_tail, u_nose, noise):
     """Rear surface of a cup-shaped cell on its axis line: the kink of the body contrast.
 
     Seen from above, the axis row of a croissant crosses the hole of its cup behind
@@ -75,8 +83,84 @@ def dimple_position(u, prof, u_tail, u_nose, noise):
         # errors are not independent from frame to frame)
         if not (b1 - b2 > 3.0 * se_drop and b1 > 3.0 * se1 and b2 < 0.5 * b1):
             return float("nan")
+        if not a >= max(_MIN_BODY, 10.0 * noise):
+            # a kink of a body at the background's level is no hole: a cell seen by its
+            # rim only (ptv.synth's "rim" look: the body 0.002-0.005 between its rims,
+            # from the tracers passing over it; a 200-frame mean made a kink of that
+            # 5.7 px inside the tail, 1.2 um short of the bottom)
+            return float("nan")
         return _cusp_fit(uu, y, k)
     return float("nan")
+
+
+_MIN_BODY = 0.015
+"""The least body contrast (fraction of the light) that can show a cup's hole: the
+cells' segmentation floor (``detect._MIN_CONTRAST``; ``ptv.track._cell_summary._MIN_BODY``
+for the flat-body test)."""
+
+
+def _cap_summit(u, prof, u_tail, u_nose, noise):
+    """Rear surface of a cup whose bottom lies just behind the nose's rim line: the summit
+    of the body's contrast there, or NaN.
+
+    Where the cap in front of the bottom is thin (ptv.bim's croissant: 0.8 um from the
+    bottom of its dimple to its nose, 3.5 px at 0.228 um/px; ptv.synth's: 1.5 um), the
+    projected thickness on the axis peaks at the bottom (behind it the axis crosses the
+    hole of the cup, in front of it the cap thins to the nose) within the inner flank
+    of the nose's rim line, where :func:`dimple_position`'s window does not reach.  A
+    rim line is symmetric about the outline (a function of the distance to it, blurred
+    by a symmetric kernel), so the profile mirrored about the nose, ``D(s) = p(nose - s)
+    - p(nose + s)``, has the rim's part taken out and holds the body (less its own
+    blurred tail outside the nose, which falls with s).  The bottom is the maximum of D
+    beyond the rim's reach (1.5 times the outer flank's half-height distance), when it
+    is an interior maximum that stands out of the noise and behind it the body falls
+    (the hole) by more than 4 % of its height and 6 noise sigmas, stays above 0.65 of
+    it (see the comment at the test) and does not rise again, before the tail's rim
+    line (the search stops 5 px inside the tail).  Measured on ptv.bim's croissant in the "filled" and "low" looks
+    (``tests/test_cells_cap.py``).
+    """
+    if not (np.isfinite(u_tail) and np.isfinite(u_nose)):
+        return float("nan")
+    step = 0.25
+    s = np.arange(0.0, u_nose - u_tail + 1e-9, step)
+    inner = np.interp(u_nose - s, u, prof)
+    outer = np.interp(u_nose + s, u, prof, right=0.0)
+    D = inner - outer
+    top = float(inner[0])
+    below = np.flatnonzero(outer <= 0.5 * top)
+    if not top > 0 or not below.size:
+        return float("nan")
+    # from the outer flank's half-height distance (the rim line's reach) to 5 px inside
+    # the tail (clear of the tail's rim line)
+    sel = np.flatnonzero((s >= float(s[below[0]])) & (s <= u_nose - u_tail - 5.0))
+    if sel.size < 8:
+        return float("nan")
+    j = int(sel[np.argmax(D[sel])])
+    if j <= sel[0] + 1 or j >= sel[-1] - 1:
+        return float("nan")  # at an end of the range: no summit of its own
+    peak = float(D[j])
+    nd = math.sqrt(2.0) * noise  # the noise of D: two samples of the profile
+    behind = D[j:sel[-1] + 1]
+    low = float(behind.min())
+    # the body behind the bottom (the cup's walls, seen through each other) keeps most of
+    # the cap's contrast: 0.92 of it on ptv.bim's croissant (0.69 on ptv.synth's, whose
+    # kink _kink finds); what falls to under 0.65 of its maximum is no cap's summit: the
+    # empty inside of a cell seen by its rim only (D falls to 0), the residue of a rim
+    # line whose centre is off the nose, or a body that rises into the nose's rim (H.264's
+    # smoothing, tests/test_cells_faint.py: 0.56)
+    if not (peak >= max(_MIN_BODY, 10.0 * nd) and peak - low > max(0.04 * peak, 6.0 * nd) and low >= 0.65 * peak):
+        return float("nan")
+    # behind the summit the body falls into the hole and stays low: a second rise behind
+    # it (ptv.synth's croissant, whose bottom lies 6.7 px behind the nose: D's first
+    # maximum, at 2 px, is what is left of the rim line where the nose is 0.2 px off its
+    # centre, and the bottom is a second maximum, 0.013 higher than the dip before it)
+    # means the first maximum is no summit of the body
+    if float(np.max(behind - np.minimum.accumulate(behind))) > 3.0 * nd:
+        return float("nan")
+    # the vertex of the parabola through the three samples about the maximum
+    den = D[j - 1] - 2.0 * D[j] + D[j + 1]
+    off = 0.5 * (D[j - 1] - D[j + 1]) / den if den < 0 else 0.0
+    return float(u_nose - (s[j] + step * min(max(off, -1.0), 1.0)))
 
 
 _SUMMIT_PAST_PX = 0.5
