@@ -149,3 +149,56 @@ def test_d_rbc_of_a_pair_of_bim_croissants(tmp_path, bim_body, look):
     true_len = float((first["nose_x_um"] - first["tail_x_um"]).iloc[0])
     assert abs(float(lead["length_um"]) - true_len) <= 0.3
     assert stage.d_range_um is None  # no "only bounded" range: the rear surface is seen
+
+
+def _synth_pair_video(tmp_path, look, d_um=10.0, n_frames=200):
+    """ptv.synth's pair of croissants (bench_robustness's scene on 80 x 640 px, 200 frames)."""
+    from ptv.synth import make_scene, write_synthetic
+
+    scene = make_scene("cluster", d_rbc_um=d_um, v_rbc_mm_s=3.0, vortex_period_s=0.030, cell_x_um=30.0,
+                       trapped_tracers=6, tracers_in_view=20, frame_shape=(80, 640), cell_style=look)
+    path = tmp_path / f"synth-{look}.avi"
+    write_synthetic(path, scene, n_frames, seed=15)
+    return path, pd.read_parquet(tmp_path / f"synth-{look}.cells.parquet")
+
+
+def test_d_rbc_under_a_shallow_depth_of_field(tmp_path):
+    # the "section" look: the tail was put at the end of the dark in-focus band (the bottom
+    # of the dimple), the cell 2.0 um long for 3.9, too short for the rear surface's search
+    # on the mean profile, and d_RBC ended there (-0.54 um on this video); with the faint
+    # cup's walls taken into the outline the rear surface is the step from them to the band
+    path, truth = _synth_pair_video(tmp_path, "section")
+    stage = _cell_stage(path)
+    first = truth[truth["frame"] == truth["frame"].min()].sort_values("x")
+    true_d = float(first["rear_x_um"].iloc[1] - first["nose_x_um"].iloc[0])
+    summary = stage.tracks.summary
+    lead = summary[summary["cell"] == int(stage.longest_pair()["lead"])].iloc[0]
+    assert lead["rear_method"] == "dimple (section)"
+    # issue 15's goal, +-0.3 um (measured -0.07)
+    assert abs(stage.gap_um() - true_d) <= 0.3
+
+
+def test_a_thin_in_focus_band_is_no_rim_line(tmp_path, bim_body):
+    # ptv.bim's croissant under a shallow depth of field: its in-focus section on the axis
+    # is a band 0.8 um wide (the cap), which was taken for a rim line with the nose and the
+    # tail on it (the cell 0.06 um long for 3.04); now nose and tail are the band's front
+    # step and the faint walls' rear end
+    path, truth = _mesh_pair_video(tmp_path, bim_body, "section")
+    stage = _cell_stage(path)
+    cells = stage.tracks.cells
+    whole = cells[~cells["partial"] & ~cells["merged"]]
+    length_um = float(np.median(whole["nose_x"] - whole["tail_x"])) * 0.228
+    true_len = float((truth["nose_x_um"] - truth["tail_x_um"]).median())
+    # no red cell is under 2.5 um long (detect._MIN_CELL_LENGTH_UM); measured 2.6-2.7 um of
+    # 3.04: the faint walls' last 0.4 um fade into the noise of one frame (not the goal's
+    # 0.3 um: see the helper's report)
+    assert 2.5 <= length_um <= true_len + 0.3
+    # the nose on the band's front step: the median error within 0.3 um (measured +0.01 um;
+    # on the band's centre it was -0.37)
+    err = []
+    for f, g in whole.groupby("frame"):
+        h = truth[truth["frame"] == f]
+        for x, nose in zip(g["x"], g["nose_x"]):
+            k = int(np.argmin(np.abs(h["x"].to_numpy() - x)))
+            err.append((nose - h["nose_x"].iloc[k]) * 0.228)
+    assert len(err) > 100 and abs(float(np.median(err))) <= 0.3

@@ -105,6 +105,59 @@ def _outer_edge(prof, lo, hi, direction, noise, allow_rim=True):
     return float(j + direction * frac), 0.0
 
 
+_ONE_LINE_PX = 3.0
+"""Edges closer than this (px) on the axis line lie on one line (a rim line is 2.6 px wide at
+half height at 0.23 um/px): a cell's nose and tail are 11 px apart at least."""
+
+
+_SHOULDER_REACH_PX = 8
+
+
+def _faint_shoulder(prof, e, lo, hi, direction, noise):
+    """The outer edge of a faint part of the cell beyond the step edge at ``e`` (profile
+    index), or ``e`` itself when there is none.
+
+    Under a shallow depth of field a cup's in-focus section is dark and the rest of its
+    body faint (ptv.synth's "section" look: 0.3 of the body's contrast, more blurred): on
+    the axis the dark band runs from the bottom of the dimple to the nose and the faint
+    cup's walls behind it to the rear outline, 2.4 um further (the tail was put at the
+    band's end: the cell 2.0 um long for 3.9).  A faint part is a level from 2 px
+    outside the step on (the step's own blur is over by then) of 3-35 % of the dark
+    plateau (the largest contrast within 5 px inside) and 3 noise sigmas of the profile
+    smoothed over 3 samples, which stays above half of itself for 3 px at least; its edge
+    is where the smoothed profile crosses that half (``prof``: the profile before it was
+    zeroed beyond the mask, zero beyond a train's cut).  A bright halo (a negative level), a blur tail falling at once, or a
+    rim line (not a step edge) is left as it is.
+    """
+    k = len(prof)
+    if not math.isfinite(e):
+        return e
+    inside = [prof[i] for i in range(int(round(e)), int(round(e)) - 6 * direction, -direction) if 0 <= i < k]
+    if not inside:
+        return e
+    plateau = max(inside)
+    sm = np.convolve(prof, np.ones(3) / 3.0, mode="same")
+    i0 = (math.floor(e) - 2) if direction < 0 else (math.ceil(e) + 2)
+    start = [i0 + direction * q for q in range(3)]
+    if not all(0 <= i < k for i in start):
+        return e
+    level = float(np.median(sm[start]))
+    if not (max(0.03 * plateau, 3.0 * noise / math.sqrt(3.0)) <= level <= 0.35 * plateau):
+        return e
+    half = 0.5 * level
+    i = i0
+    # (up to _SHOULDER_REACH_PX beyond the mask: the threshold leaves out the faint part's
+    # last px, 0.02-0.03 of contrast where the frames' noise is 0.01)
+    end = (lo - _SHOULDER_REACH_PX) if direction < 0 else (hi + _SHOULDER_REACH_PX)
+    while 0 <= i + direction < k and sm[i + direction] > half and (i + direction - end) * direction <= 0:
+        i += direction
+    if abs(i - i0) < 3 or not 0 <= i + direction < k:
+        return e
+    y0, y1 = sm[i], sm[i + direction]
+    frac = (y0 - half) / (y0 - y1) if y0 != y1 else 0.5
+    return float(i + direction * frac)
+
+
 def _flat_band(prof, e, direction, noise):
     """Whether the line at profile index ``e`` (the outermost maximum taken for a rim) is
     the flat top of a band: a rim line (~1 um wide) crossed at right angles falls from
@@ -214,6 +267,7 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
     line = np.ascontiguousarray(axis_y(xs) if on_axis else yc + tilt * (xs - xc), dtype=np.float64)
     prof = _band_profile(signed, line, xs, int(band_px))
     noise = sig_px / math.sqrt(2 * band_px + 1)
+    raw = prof.copy()  # (_axis_edges zeroes the profile beyond 3 px outside the mask, in place)
     args = (prof, signed, own, c0, line, xs, int(band_px), noise, mean_c, float(clip[0]), float(clip[1]))
     prof, wide, lo, hi, e_hi, s_hi, e_lo, s_lo, rims = (_axis_edges if np.isfinite(prof).all()
                                                         else _axis_python)(*args)
@@ -242,6 +296,21 @@ def _measure(yy, xx, *, signed, sig_c, axis_y, tilt, band_px, down, cols, on_axi
             e_hi, s_hi = _outer_edge(prof, lo, hi, +1, noise, allow_rim=False)
         if s_lo != 0 and cos_lo >= 0.8 and _flat_band(prof, e_lo, -1, noise):
             e_lo, s_lo = _outer_edge(prof, lo, hi, -1, noise, allow_rim=False)
+        if abs(e_hi - e_lo) < _ONE_LINE_PX:
+            # both edges on one line (a rim, or a rim and a step): no cell's two rims (a red cell is 2.5 um long) but a
+            # band too narrow to be flat, the in-focus section of a thin cap (ptv.bim's
+            # croissant under a shallow depth of field: 0.8 um from the bottom of its dimple
+            # to its nose; nose and tail were put 0.2 px apart on it): its two step edges
+            e_hi, s_hi = _outer_edge(prof, lo, hi, +1, noise, allow_rim=False)
+            e_lo, s_lo = _outer_edge(prof, lo, hi, -1, noise, allow_rim=False)
+        # a step edge with a faint part of the cell beyond it: the outline is the faint
+        # part's (a shallow depth of field)
+        if s_hi == 0 or s_lo == 0:
+            raw = np.where((xs >= clip[0]) & (xs <= clip[1]) & np.isfinite(raw), raw, 0.0)
+            if s_hi == 0:
+                e_hi = _faint_shoulder(raw, e_hi, lo, hi, +1, noise)
+            if s_lo == 0:
+                e_lo = _faint_shoulder(raw, e_lo, lo, hi, -1, noise)
         e_hi += math.copysign(min(abs(s_hi) * cos_hi**2, 0.5), s_hi) / cos_hi
         e_lo += math.copysign(min(abs(s_lo) * cos_lo**2, 0.5), s_lo) / cos_lo
         if partial_hi:
