@@ -20,6 +20,29 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
+Measured (2026-12-24, 12:47-12:55 UTC, ``--cases pair6 --fine 0``, main 7a388ae before, h/rear
+after, one run each in the same session): d_RBC, the leading croissant's rear surface now
+found on its track's mean profile (``ptv.detect.cells.dimple._cap_summit``: the bottom of
+ptv.bim's dimple lies 0.8 um behind its nose, inside the nose's rim line, where the kink
+search did not look; before, d_RBC ended at the rear outline, with the range 3.69-6.80
+um in the warning):
+
+    d_RBC true 5.94 measured 3.69 -> 6.03 um (outline width 9.59 um both: extent_y)
+    orbit  seen  T/T_sim          T/T_true        T/T_oracle
+    39     1.25  0.997 -> 1.078   1.001 -> 1.001  1.063 -> 1.062
+    41     1.20  0.999 -> 1.076   1.001 -> 1.001  1.058 -> 1.057
+    10     1.36  0.943 -> 0.959   0.999 -> 0.999  0.980 -> 0.979   (set aside by the analysis)
+    25     1.36  0.935 -> 0.951   0.997 -> 0.997  0.973 -> 0.971   (set aside by the analysis)
+
+(v_RBC 1.000, links 0.9995 / 0.9997, field RMS 1.4 % of v_RBC, sigmoid 1.043 -> 1.042, compare
+39.0 / 42.6 s: unchanged.)  With the gap right, compare's own scene gives the oracle's periods
+(T/T_sim within 1.5-2.1 % of T/T_oracle on the four orbits; 3.8-6.2 % apart before): orbits 10 and
+25 come within the goal (0.959, 0.951) and 39 and 41 leave it (1.078, 1.076).  Their 0.997 /
+0.999 before was the short gap cancelling what makes the oracle's simulated periods of these
+two loops 5.4-5.9 % short of the video's (the measured periods are right: T/T_true
+0.997-1.001): that part lies in compare (the scene it solves against the one the video was
+made of), not in the cells' measurement; not looked into here.
+
 Measured (2026-12-24, 09:29-09:48 UTC, ``--fine 0``, main b37d355, load 4-5; then
 09:55-10:03 ``--cases pair6 pair10`` after compare fits each orbit's simulated period
 over the time the measured orbit was seen and T_true is traced over that window too;

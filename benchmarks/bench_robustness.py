@@ -274,6 +274,36 @@ tracers-rings 0.954 / 0.795 -> 0.959 / 0.961 (missed), rings+mjpeg 0.963 / 0.815
 h264-crf18 0.842 -> 0.835.  The five that miss: h264-crf18 (recall 0.835), h264-crf23 (0.761,
 link precision 0.842), h264-crf28 (the video is mush: recall 0.011), cells-rim (d_RBC -2.41
 um, only bounded: ``d_rbc_range_um`` holds the truth), tracers-rings (link precision 0.961).
+
+The cells' rear surface and length on every cell look (24 December 2026, 12:26-12:42 UTC,
+the "rear" helper, h/rear on main 7a388ae; ``--cases baseline,cells-rim,cells-halo,
+cells-low,cells-section,section+vignetting``, 540 frames, before (main) then after, the same
+machine state, 167 / 168 s): every other column identical in every row (walls, polarity,
+cells, recall, rec_w, link recall and precision, dprec, period, orbits):
+
+    case                     d_err before -> after
+    baseline                 -0.08 -> -0.08
+    cells-rim                -2.41 -> -2.42*   (only bounded: see below)
+    cells-halo               -0.04 -> -0.04
+    cells-low                -0.10 -> -0.10
+    cells-section            -0.08 -> -0.07
+    section+vignetting       -0.06 -> -0.07
+
+What changed is not in these rows' d_err but in how they are reached and in the cells'
+length, measured on a shorter video of the same scene (80 x 640, 200 frames, the cell stage
+alone against the ground truth of every frame): cells-section's tail was the end of the
+dark in-focus band (the bottom of the dimple), the cell 2.0 um long for 3.94 (median error
+-1.90 um) and d_RBC right only because the outline there happens to be the rear surface
+(-0.54 um on that video, "outline"); now the faint cup's walls are taken into the outline
+(``ptv.detect.cells.measure._faint_shoulder``: length error -0.81 um, not yet the goal) and
+the rear surface is the step from them to the band (``dimple (section)``, -0.07 um).
+cells-rim: a 200-frame mean had given a false dimple (-1.13 um, a kink of a body at 0.002-
+0.005 of contrast between the rims); now no dimple, the outline and its range.  cells-rim
+cannot be measured from the video: that look draws the projected outline only (the rim is a
+function of the distance to the outline, the body at the background's level) and the
+trapped tracers stay 0.5 um clear of the projected outlines, so no pixel of the video
+depends on where the bottom of the dimple lies; the range warning (7.62-11.55 um on the
+200-frame video, the truth 10.0 inside it) is what can be said.
 """
 
 import argparse

@@ -1,5 +1,6 @@
-"""The rear surface of a cup-shaped cell (croissant) on its axis: the kink of the body
-contrast at the bottom of the dimple, on the mean axial profile of a track."""
+"""The rear surface of a cup-shaped cell (croissant) on its axis, on the mean axial profile
+of a track: the kink of the body contrast at the bottom of the dimple, or, where the bottom
+lies within the nose's rim line (a thin cap), the summit of the body there."""
 
 import functools
 import math
@@ -12,9 +13,28 @@ from ._measure_cy import _cusp_model
 
 
 def dimple_position(u, prof, u_tail, u_nose, noise):
-    """Rear surface of a cup-shaped cell on its axis line (see :func:`_kink`): the kink
-    of the body contrast, else the summit of the body just behind the nose's rim line
-    (:func:`_cap_summit`); NaN when neither stands out."""
+    """Rear surface of a cup-shaped cell on its axis line: the kink of the body contrast
+    at the bottom of its dimple (:func:`_kink`), else, for a cup whose bottom lies just
+    behind its nose, the summit of the body inside the nose's rim line
+    (:func:`_cap_summit`).
+
+    Parameters
+    ----------
+    u : (K,) ndarray
+        Downstream coordinate of the samples (px), increasing.
+    prof : (K,) ndarray
+        Contrast along the axis line (a mean over frames: the feature is faint).
+    u_tail, u_nose : float
+        The cell's outer edges (px).
+    noise : float
+        Standard deviation of one sample of ``prof``, treated as independent per px.
+
+    Returns
+    -------
+    k : float
+        Position of the rear surface (px, in ``u``), or NaN when neither stands out
+        (a convex or flat body, a cell seen by its rim only, or too much noise).
+    """
     k = _kink(u, prof, u_tail, u_nose, noise)
     return k if np.isfinite(k) else _cap_summit(u, prof, u_tail, u_nose, noise)
 
@@ -31,22 +51,7 @@ def _kink(u, prof, u_tail, u_nose, noise):
     than 3 standard errors and the rear segment rises by more than 3; k is then
     refined by fitting a blurred cusp (see ``_cusp_fit``).
 
-    Parameters
-    ----------
-    u : (K,) ndarray
-        Downstream coordinate of the samples (px), increasing.
-    prof : (K,) ndarray
-        Contrast along the axis line (a mean over frames: the feature is faint).
-    u_tail, u_nose : float
-        The cell's outer edges (px).
-    noise : float
-        Standard deviation of one sample of ``prof``, treated as independent per px.
-
-    Returns
-    -------
-    k : float
-        Position of the rear surface (px, in ``u``), or NaN when no kink stands out
-        (a convex body, or too much noise).
+    Parameters and result as :func:`dimple_position` (NaN: no kink stands out).
     """
     if not (np.isfinite(u_tail) and np.isfinite(u_nose)) or u_nose - u_tail < 10:
         return float("nan")
