@@ -73,3 +73,47 @@ def test_stuck_rows_clear_the_site_for_a_passing_tracer():
     assert mask[: len(speck)].all()
     cleared = tracks[mask & (tracks["particle"] == 1).to_numpy()]
     assert sorted(cleared["frame"]) == [60]  # x = 100 only: 99 and 101 are 1 px away
+
+
+def test_a_speck_fitted_at_two_points_in_broken_tracks_is_a_site():
+    # bench_foreign's dust-10: one speck fitted at either of two points 0.8 px apart
+    # (x 187.9 and 188.7), in 30 tracks of 2-105 frames (broken where the cells passed,
+    # each jumping between the points): none long and still enough for stuck_tracks
+    rng = np.random.default_rng(4)
+    parts, pid, f0 = [], 0, 0
+    while f0 < 540:
+        n = int(rng.integers(2, 40))
+        f = np.arange(f0, min(f0 + n, 540))
+        lobe = rng.integers(0, 2, f.size) * 0.8
+        parts.append(_track(pid, 187.9 + lobe + rng.normal(0, 0.06, f.size), 50.6 + rng.normal(0, 0.06, f.size), f))
+        pid, f0 = pid + 1, f0 + n + int(rng.integers(1, 8))
+    speck_ids = set(range(pid))
+    # what the flow does at its slowest and busiest: tracers along one streamline near a
+    # wall (0.07 px per frame), one after another through the same points 4 px apart
+    # (each ~21 frames in a 1.5 px square: 37 % of the frames), and 40 at 1.5 px per
+    # frame along the speck's own row
+    for k in range(10):
+        h = np.arange(57 * k, 57 * k + 200)
+        h = h[h < 540]
+        parts.append(_track(1000 + k, 300 + 0.07 * (h - 57 * k) + rng.normal(0, 0.05, h.size),
+                            12 + rng.normal(0, 0.05, h.size), h))
+    for k in range(40):
+        h = np.arange(13 * k, 13 * k + 60)
+        parts.append(_track(2000 + k, 100 + 1.5 * (h - 13 * k), 50.6 + rng.normal(0, 0.05, h.size), h))
+    tracks = pd.concat(parts, ignore_index=True)
+    assert stuck_tracks(tracks)[0].tolist() == []  # (the per-track rule sees none of it)
+    from ptv.track._stuck import recurring_sites
+
+    sites = recurring_sites(tracks)
+    assert len(sites) == 1 and np.allclose(sites[0], [188.3, 50.6], atol=0.3), sites
+    mask, n = stuck_rows(tracks)
+    speck = tracks["particle"].isin(speck_ids).to_numpy()
+    assert mask[speck].all()  # every position of the speck, at either point
+    assert n == len(speck_ids)
+    # the slow stream keeps every position; the fast one only loses its passages over
+    # the speck (within 1 px of it: one or two frames of each tracer)
+    slow = tracks["particle"].between(1000, 1999).to_numpy()
+    assert not mask[slow].any()
+    fast = tracks["particle"] >= 2000
+    lost = tracks[mask & fast.to_numpy()].groupby("particle").size()
+    assert lost.max() <= 2 and (np.abs(tracks.loc[mask & fast.to_numpy(), "x"] - 188.3) <= 1.0).all()

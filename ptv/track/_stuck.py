@@ -27,7 +27,7 @@ act on length and appearance, not on motion, so it is written here.
 import numpy as np
 import pandas as pd
 
-__all__ = ["stuck_rows", "stuck_tracks"]
+__all__ = ["recurring_sites", "stuck_rows", "stuck_tracks"]
 
 
 def _wanders(xy, segments=4):
@@ -111,19 +111,92 @@ def stuck_tracks(tracks, *, min_frames=60, max_spread_px=0.4, site_radius_px=0.7
     return np.array(sorted(ids), np.int64), sites
 
 
-def stuck_rows(tracks, *, site_radius_px=0.7, **kw):
+def recurring_sites(tracks, *, bin_px=0.5, min_share=0.5, min_frames=60, min_span=0.5):
+    """Points where detections recur through the video, whatever tracks they are in.
+
+    A static object whose image the detector fits at one of two or three points (a speck
+    wider than a tracer, fitted as one spot on either of its lobes or as two by the
+    close-pair split: bench_foreign's dust-10, 0.8 px apart) makes tracks that jump
+    between them, broken wherever a cell passes over it: none is long and still enough
+    for :func:`stuck_tracks` (on dust-10 one speck gave 30 tracks of 2-105 frames, 400
+    false positions in 540 frames).  Its point is occupied in most frames of the video,
+    which the flow's tracers are not: the slowest (0.07 px per frame, near a wall) stay
+    ~20 frames in a 1.5 px square, so a stream of them along one line occupies it for a
+    third of the frames when they run 5 px apart, half at 3 px (their images then
+    nearly touch).  So: the frames with a detection in each 3 x 3 block of ``bin_px``
+    bins (1.5 px), counted once per frame, and a site where they number at least
+    ``min_share`` of the video's frames (and ``min_frames``) spread over ``min_span`` of it
+    (beads released together and diffusing stay there for their first frames only);
+    each site at the mean of its block's detections, a block counted once (the local
+    maximum of its neighbourhood).
+
+    Returns ``(k, 2)`` site positions (x, y).
+    """
+    if not len(tracks):
+        return np.empty((0, 2))
+    f = tracks["frame"].to_numpy(np.int64)
+    n_frames = int(f.max() - f.min() + 1)
+    need = max(int(min_frames), int(np.ceil(min_share * n_frames)))
+    if n_frames < need:
+        return np.empty((0, 2))
+    xy = tracks[["x", "y"]].to_numpy(float)
+    ok = np.isfinite(xy).all(axis=1)
+    f, xy = f[ok], xy[ok]
+    ib = np.floor(xy / bin_px).astype(np.int64)
+    # each detection in the 9 blocks it belongs to (its bin and the 8 around, as block centres)
+    d = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], np.int64)
+    bx = (ib[:, 0][:, None] + d[None, :, 0]).ravel()
+    by = (ib[:, 1][:, None] + d[None, :, 1]).ravel()
+    ff = np.repeat(f, len(d))
+    key = pd.DataFrame({"bx": bx, "by": by, "f": ff}).drop_duplicates()
+    g = key.groupby(["bx", "by"])["f"]
+    stats = pd.DataFrame({"n": g.size(), "lo": g.min(), "hi": g.max()})
+    stats = stats[(stats["n"] >= need) & (stats["hi"] - stats["lo"] + 1 >= min_span * n_frames)]
+    if not len(stats):
+        return np.empty((0, 2))
+    # one site per neighbourhood: the blocks whose count is the largest within 1 bin
+    n_at = stats["n"].to_dict()
+    best = []
+    for (cx, cy), n in n_at.items():
+        if all(n_at.get((cx + a, cy + b), -1) <= n for a, b in d if (a, b) != (0, 0)) and not any(
+                (cx + a, cy + b) in best for a, b in d):
+            best.append((cx, cy))
+    sites = []
+    for cx, cy in best:
+        inside = (np.abs(ib[:, 0] - cx) <= 1) & (np.abs(ib[:, 1] - cy) <= 1)
+        sites.append(xy[inside].mean(axis=0))
+    return np.array(sites, float)
+
+
+def stuck_rows(tracks, *, site_radius_px=0.7, recurring_radius_px=1.0, **kw):
     """Rows of ``tracks`` that are static objects: the stuck tracks' rows and every other
     detection within ``site_radius_px`` of a stuck track's site (there the object and a
     tracer passing over it cannot be told apart, and a track that takes the object's
-    detection for a frame makes a false link).
+    detection for a frame makes a false link), and every detection within
+    ``recurring_radius_px`` of a :func:`recurring_sites` point (an object fitted at
+    points up to 0.8 px apart).
 
-    Returns ``(mask, n_tracks)``: a boolean row mask and the number of stuck tracks.
+    Returns ``(mask, n_tracks)``: a boolean row mask and the number of stuck tracks
+    (with those of a recurring site: nine in ten of their positions within its radius).
     """
+    from scipy.spatial import cKDTree
+
     ids, sites = stuck_tracks(tracks, site_radius_px=site_radius_px, **kw)
     mask = tracks["particle"].isin(ids).to_numpy().copy()
+    xy = tracks[["x", "y"]].to_numpy(float)
     if len(sites):
-        from scipy.spatial import cKDTree
-
-        d, _ = cKDTree(sites).query(tracks[["x", "y"]].to_numpy(float))
+        d, _ = cKDTree(sites).query(xy)
         mask |= d <= site_radius_px
-    return mask, len(ids)
+    n = len(ids)
+    more = recurring_sites(tracks)
+    if len(more) and len(sites):  # (the stuck tracks' own sites are cleared above)
+        d, _ = cKDTree(sites).query(more)
+        more = more[d > recurring_radius_px]
+    if len(more):
+        d, _ = cKDTree(more).query(xy)
+        at = d <= recurring_radius_px
+        # the tracks that were the object (nine in ten positions there), counted as stuck
+        share = pd.Series(at).groupby(tracks["particle"].to_numpy()).mean()
+        n += int(((share >= 0.9) & ~share.index.isin(ids)).sum())
+        mask |= at
+    return mask, n
