@@ -16,6 +16,7 @@
         [--flow-cfl 0.2] [--save PREFIX] [--resume PREFIX] [--elastic-only]
     python benchmarks/bench_elastic.py --settle --h 0.9 --start NPZ --keep-going  # stays steady?
     python benchmarks/bench_elastic.py --slipper [--h 1.2] [--max-ms 20]  # off-axis start at 6.50 mm/s
+    python benchmarks/bench_elastic.py --folds NPZ ... [--area-law vertex]  # mesh-scale folds of saved cells
 
 1. A spherical Skalak capsule (C = 1, no bending, viscosity ratio 1) in simple shear:
    Taylor deformation D at gamma t = 2 on three meshes, against the small-deformation
@@ -56,6 +57,20 @@
    of the parametric croissant, T from the median and from the largest orbit, d on
    the axis or between the outlines.
 
+8. Area law (``--area-law``, ``--folds``): one cell, 252 vertices, 2.83 mm/s, from rest,
+   cap 0.2 (``--settle --h 0.9 --max-ms 30 --keep-going --flow-cfl 0.2 --area-law X
+   --save X.npz``, then ``--folds X.npz --area-law X``; load ~3; docs/bim.md, "The
+   vertex area law does not remove the folds"):
+
+       law       t ms  v_RBC/u_mean  L/W/H/dimple um         bendE  J-1 rms  checker  ring J-1 rms  ring checker
+       triangle   16      1.6154     4.95/7.72/6.86/1.80     22.2   0.0071    1.12      0.0035        0.48
+       vertex     16      1.6217     4.97/7.55/6.89/1.90     23.8   0.0549    1.02      0.0067        1.03
+       triangle   30      1.6173     4.98/7.65/6.69/1.78     25.5   0.0073    1.10      0.0035        0.54
+       vertex     30      1.6354     5.00/7.31/6.79/1.87     34.2   0.1197    1.05      0.0136        1.15
+
+   The vertex law keeps the triangle-scale checkerboard (checker ~1) at 8-16 x the
+   amplitude and the cell narrows after ~18 ms: the default stays "triangle".
+
     python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
     python benchmarks/bench_elastic.py --pair cell.npz
 """
@@ -81,7 +96,8 @@ U_MEAN = 2.83 / 1.60
 
 
 def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0, scheme="semi-implicit"):
-    print(f"## 1. spherical Skalak capsule (C = 1) in simple shear, D at gamma t = {gamma_t:.1f}, {scheme}")
+    print(f"## 1. spherical Skalak capsule (C = 1) in simple shear, D at gamma t = {gamma_t:.1f}, {scheme}, "
+          f"area law {MEMBRANE_KW.get('area_law', 'triangle')}")
     print(" Ca  vertices  steps      D   D/(25/12 Ca)-1  vs finest   area drift   time s")
     for Ca in Ca_list:
         res = []
@@ -89,7 +105,7 @@ def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0, scheme="semi-im
             a, G, mu = 1.0, 1.0, 1.0
             gamma = Ca * G / (mu * a) * 1e3
             s = bim.sphere(a, element_size_um=h)
-            mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0)
+            mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0, **MEMBRANE_KW)
             scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=mu, shear_rate_1_s=gamma)
             t0 = time.perf_counter()
             r = bim.settle(scene, duration_s=gamma_t / gamma, scheme=scheme)
@@ -643,10 +659,14 @@ def fold_measures(cell):
     rms jump of H across an edge (1/um), the triangles' area dilatation J: its rms
     deviation and the rms difference across an edge / sqrt(2) over that rms (~1: a
     triangle-scale checkerboard, white noise; << 1: a smooth field), the most
-    compressive principal tension (pN/um, Skalak) and the fraction of triangles with a
-    compressive one, and the lowest eigenvalue (pN/um) of the membrane's Hessian
+    compressive principal tension (pN/um, Skalak; with ``area_law="vertex"`` the
+    isotropic part is the rings' dE/dA of each triangle) and the fraction of triangles
+    with a compressive one, and the lowest eigenvalue (pN/um) of the membrane's Hessian
     (elastic + bending, central differences of the exact forces) restricted to normal
-    displacements of the vertices: negative = a mesh-scale buckling mode is growing."""
+    displacements of the vertices: negative = a mesh-scale buckling mode is growing.
+    Last, the same two measures of the vertex rings' dilatation J_i (ring area over
+    its stress-free area: what ``area_law="vertex"`` penalises), the checker over the
+    mesh edges."""
     x = np.asarray(cell.shape.vertices, float)
     t = np.asarray(cell.shape.triangles)
     m = E.make_mechanics(cell.shape, cell.reference_shape, cell.membrane)
@@ -658,7 +678,11 @@ def fold_measures(cell):
     pr = _triangle_neighbours(t, len(x))
     checker = np.sqrt(((J[pr[:, 0]] - J[pr[:, 1]]) ** 2).mean() / 2) / J.std() if J.std() > 1e-12 else np.nan
     l2 = np.linalg.eigvalsh(Cg)[:, 0]
-    Tmin = m.G / J * (l2 * (l2 - 1) + m.C * J ** 2 * (J ** 2 - 1))
+    if m.area_law == "vertex":     # the isotropic tension of the ring law: dE/dA_t over the three rings
+        Jr = m._ring_areas(x) / m.A0_ring
+        Tmin = m.G / J * l2 * (l2 - 1) + (m.C * m.G / 3.0 * (Jr ** 2 - 1.0) * Jr)[t].sum(1)
+    else:
+        Tmin = m.G / J * (l2 * (l2 - 1) + m.C * J ** 2 * (J ** 2 - 1))
     n = len(x)
     nv, _ = E.vertex_normals(x, t)
     eps = 1e-6
@@ -668,8 +692,11 @@ def fold_measures(cell):
         d[i] = eps * nv[i]
         Hn[:, i] = -np.einsum("nd,nd->n", m.forces(x + d) - m.forces(x - d), nv) / (2 * eps)
     lowest = float(np.linalg.eigvalsh(0.5 * (Hn + Hn.T))[0])
+    Jr = m._ring_areas(x) / m.A0_ring
+    ring_checker = (np.sqrt(((Jr[ed[:, 0]] - Jr[ed[:, 1]]) ** 2).mean() / 2) / Jr.std() if Jr.std() > 1e-12
+                    else np.nan)
     return (m.bending_energy(x), H.min(), H.max(), jump.max(), float(np.sqrt((jump ** 2).mean())), J.std(), checker,
-            Tmin.min(), float((Tmin < 0).mean()), lowest)
+            Tmin.min(), float((Tmin < 0).mean()), lowest, Jr.std(), ring_checker)
 
 
 def folds(paths):
@@ -677,15 +704,15 @@ def folds(paths):
     --save``: both cells), with the membrane of ``--area-law``."""
     print("## mesh-scale folds of saved cells (fold_measures)")
     print("cell                         bendE pN um   H min/max 1/um  H jump max/rms   J-1 rms  checker  "
-          "T min pN/um  compressive  lowest normal mode pN/um")
+          "T min pN/um  compressive  lowest normal mode pN/um  ring J-1 rms  ring checker")
     for p in paths:
         z = np.load(p)
         cells = [load_settled(p)] if "reference" in z else load_pair(p)[0]
         for i, c in enumerate(cells):
-            b, h0, h1, jm, jr, js, ch, tm, fc, lo = fold_measures(c)
+            b, h0, h1, jm, jr, js, ch, tm, fc, lo, rs, rc = fold_measures(c)
             name = os.path.basename(p) + ("" if len(cells) == 1 else f"[{i}]")
             print(f"{name:28s} {b:11.1f}   {h0:+6.2f}/{h1:+5.2f}   {jm:6.2f}/{jr:5.2f}   {js:8.4f} {ch:8.2f}  "
-                  f"{tm:11.1f}  {fc:11.0%}  {lo:+10.2f}", flush=True)
+                  f"{tm:11.1f}  {fc:11.0%}  {lo:+10.2f}  {rs:12.4f} {rc:13.2f}", flush=True)
 
 
 def pair_gaps(cells):
@@ -883,7 +910,7 @@ if __name__ == "__main__":
     ap.add_argument("--resume", default=None, metavar="PREFIX", help="--pair-relax: continue from saved pairs")
     ap.add_argument("--viscosity-ratio", type=float, default=1.0, help="--pair-relax: the pairs' viscosity ratio")
     ap.add_argument("--area-law", default="triangle", choices=("triangle", "vertex"),
-                    help="the red cells' Membrane(area_law=...) (--settle, --pair-relax, --slipper, --fig4)")
+                    help="the membranes' area_law (--settle, --pair-relax, --slipper, --fig4, --folds, --shear)")
     ap.add_argument("--folds", nargs="+", default=None, metavar="NPZ",
                     help="mesh-scale folds of saved cells or pairs: bending energy, area checkerboard, buckling")
     ap.add_argument("--elastic-only", action="store_true", help="--pair-relax: without the frozen rigid pairs")

@@ -120,11 +120,14 @@ class Membrane:
         flat triangle, as the rest of the law.  "vertex": on the ring of triangles
         around every vertex (the dilatation J_i = ring area / its stress-free area;
         the shear part, Skalak with C = 0, stays per triangle).  Both give the same
-        energy for every uniform strain (the element tests); "vertex" removes the
-        triangle-scale checkerboard of the area dilatation (and of the isotropic
-        tension) that a nearly incompressible law on linear triangles develops
-        (area locking), which drove the mesh-scale folds of red cells at 8.6 mm/s
-        (docs/bim.md, "Mesh-scale folds: the cause").  Ignored by the neo-Hookean law.
+        energy for every uniform strain (the element tests).  Measured on a red cell
+        settled at 2.83 mm/s (252 vertices; docs/bim.md, "The vertex area law does
+        not remove the folds"), "vertex" does not remove the triangle-scale
+        checkerboard of the area dilatation: the n - 4 patterns of triangle areas
+        that keep every ring's area are held by G_s alone, the triangles' dilatation
+        grows 8-16 x, and the cell narrows after ~18 ms where the triangle law's
+        stays steady.  Kept as an option for such comparisons; ignored by the
+        neo-Hookean law.
     """
 
     def __init__(self, shear_modulus_uN_m=5.0, area_modulus_uN_m=500.0, bending_modulus_J=3e-19,
