@@ -158,6 +158,37 @@ def test_vertex_area_law_same_tensions_exact_gradient(lam):
         Membrane(area_law="edge")
 
 
+def _stiff_modes(law, X, t, G, K, threshold):
+    """Eigenvalues above ``threshold`` of the stress-free membrane's elastic Hessian
+    (central differences of the exact forces; the vertex law's own, not
+    ``elastic_hessian``'s triangle-law approximation)."""
+    mm = MembraneMechanics(X, t, shear_modulus=G, area_modulus=K, area_law=law)
+    n, eps = len(X), 1e-6
+    H = np.zeros((3 * n, 3 * n))
+    for i in range(n):
+        for d in range(3):
+            xp = X.copy(); xp[i, d] += eps
+            xm = X.copy(); xm[i, d] -= eps
+            H[:, 3 * i + d] = -(mm.elastic_forces(xp) - mm.elastic_forces(xm)).ravel() / (2 * eps)
+    return int((np.linalg.eigvalsh(0.5 * (H + H.T)) > threshold).sum())
+
+
+def test_vertex_area_law_leaves_triangle_area_modes_to_the_shear_modulus():
+    """Why area_law="vertex" does not remove the area checkerboard (docs/bim.md, "The
+    vertex area law does not remove the folds"): the triangle law makes every one of
+    the m triangle areas stiff (K_a), the vertex law only the n ring areas (n - 1
+    independent ones on this mesh), so about n patterns of triangle areas more are
+    held by G_s alone."""
+    s = sphere(1.0, element_size_um=0.5)
+    X, t = s.vertices, s.triangles
+    n, m = len(X), len(t)
+    # K_a / G_s = 1e6 separates the two families: measured on this 92-vertex mesh,
+    # the stiff eigenvalues are >= 7.2e3 (triangle law) / 2.3e4 (vertex law), the
+    # soft ones <= 8.9 (shear); 300 lies in the gap of both, a factor > 20 from each side.
+    assert _stiff_modes("triangle", X, t, 1.0, 1e6, 300.0) == m
+    assert _stiff_modes("vertex", X, t, 1.0, 1e6, 300.0) == n - 1
+
+
 def test_reference_shape_is_stress_free_and_rigid_motion_costs_nothing():
     s = biconcave(element_size_um=1.2)
     mm = MembraneMechanics(s.vertices, s.triangles, shear_modulus=5, area_modulus=500)

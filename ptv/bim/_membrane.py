@@ -123,8 +123,9 @@ class Membrane:
         energy for every uniform strain (the element tests).  Measured on a red cell
         settled at 2.83 mm/s (252 vertices; docs/bim.md, "The vertex area law does
         not remove the folds"), "vertex" does not remove the triangle-scale
-        checkerboard of the area dilatation: the n - 4 patterns of triangle areas
-        that keep every ring's area are held by G_s alone, the triangles' dilatation
+        checkerboard of the area dilatation: the ~n patterns of triangle areas
+        that keep every ring's area are held by G_s alone (n - 1 stiff modes
+        instead of the triangle law's m = 2n - 4; tests/test_bim_membrane.py), the triangles' dilatation
         grows 8-16 x, and the cell narrows after ~18 ms where the triangle law's
         stays steady.  Kept as an option for such comparisons; ignored by the
         neo-Hookean law.
