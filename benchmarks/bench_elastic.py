@@ -70,6 +70,13 @@
 
    The vertex law keeps the triangle-scale checkerboard (checker ~1) at 8-16 x the
    amplitude and the cell narrows after ~18 ms: the default stays "triangle".
+   Levers at 2.83 mm/s after 10 ms together (``--pair-relax ... --chunks-ms 10
+   --flow-cfl 0.2``; frozen: the same pairs solved rigid), v_t / v_RBC (paper ~0.126):
+
+       cell (triangle law)                     elastic  frozen  time s
+       h 0.9 um, 252 vertices, G_s 5 (before)   0.181    0.178    797
+       h 0.8 um, 362 vertices, G_s 5            0.180    0.176   1208
+       h 0.9 um, 252 vertices, G_s 2.5          0.171    0.161    365 + 41 (--shear-modulus 2.5)
 
     python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
     python benchmarks/bench_elastic.py --pair cell.npz
@@ -89,7 +96,8 @@ from ptv import bim  # noqa: E402
 from ptv.bim import _elastic as E  # noqa: E402
 
 DUCT = (12.0, 10.0)
-#: Membrane keywords of the red cells of every run (``--area-law`` sets ``area_law``).
+#: Membrane keywords of the red cells of every run (``--area-law`` sets ``area_law``,
+#: ``--shear-modulus`` ``shear_modulus_uN_m``).
 MEMBRANE_KW = {}
 #: u_mean for v_RBC ~ 2.83 mm/s (a settling red cell moves at ~1.60 u_mean, measured).
 U_MEAN = 2.83 / 1.60
@@ -105,7 +113,8 @@ def shear(Ca_list=(0.05,), sizes=(0.5, 0.35, 0.25), gamma_t=2.0, scheme="semi-im
             a, G, mu = 1.0, 1.0, 1.0
             gamma = Ca * G / (mu * a) * 1e3
             s = bim.sphere(a, element_size_um=h)
-            mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0, **MEMBRANE_KW)
+            mem = bim.Membrane(shear_modulus_uN_m=G, area_modulus_uN_m=3 * G, bending_modulus_J=0.0,
+                               area_law=MEMBRANE_KW.get("area_law", "triangle"))
             scene = bim.Scene([bim.Cell(s, membrane=mem)], viscosity_mpa_s=mu, shear_rate_1_s=gamma)
             t0 = time.perf_counter()
             r = bim.settle(scene, duration_s=gamma_t / gamma, scheme=scheme)
@@ -911,6 +920,8 @@ if __name__ == "__main__":
     ap.add_argument("--viscosity-ratio", type=float, default=1.0, help="--pair-relax: the pairs' viscosity ratio")
     ap.add_argument("--area-law", default="triangle", choices=("triangle", "vertex"),
                     help="the membranes' area_law (--settle, --pair-relax, --slipper, --fig4, --folds, --shear)")
+    ap.add_argument("--shear-modulus", type=float, default=None, metavar="UN_M",
+                    help="the red cells' Membrane(shear_modulus_uN_m=...) (default 5; K_a stays 500 uN/m)")
     ap.add_argument("--folds", nargs="+", default=None, metavar="NPZ",
                     help="mesh-scale folds of saved cells or pairs: bending energy, area checkerboard, buckling")
     ap.add_argument("--elastic-only", action="store_true", help="--pair-relax: without the frozen rigid pairs")
@@ -926,6 +937,8 @@ if __name__ == "__main__":
     ap.add_argument("--keep-going", action="store_true", help="--settle: do not stop when steady")
     a = ap.parse_args()
     MEMBRANE_KW["area_law"] = a.area_law
+    if a.shear_modulus is not None:
+        MEMBRANE_KW["shear_modulus_uN_m"] = a.shear_modulus
     if a.folds:
         folds(a.folds)
     if a.shear:
