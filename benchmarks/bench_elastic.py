@@ -76,7 +76,8 @@
        cell (triangle law)                     elastic  frozen  time s
        h 0.9 um, 252 vertices, G_s 5 (before)   0.181    0.178    797
        h 0.8 um, 362 vertices, G_s 5            0.180    0.176   1208
-       h 0.9 um, 252 vertices, G_s 2.5          0.171    0.161    365 + 41 (--shear-modulus 2.5)
+       h 0.9 um, 252 vertices, G_s 2.5          0.171    0.161    365 + 41 (--shear-modulus 2.5;
+                                                                          20 ms together: 0.171)
 
     python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
     python benchmarks/bench_elastic.py --pair cell.npz
