@@ -61,6 +61,21 @@ CLASSES = ["mask", "below", "neigh", "fit", "off", "stale", "cells", "link"]
 THRESHOLD = 6.0
 
 
+def apply_sets(ap, items):
+    """``--set MODULE.NAME=VALUE`` items: set ``ptv.detect.MODULE.NAME`` (a number, None,
+    True or False) and say so; ``ap.error`` for a name the module does not have."""
+    import importlib
+
+    for item in items:
+        target, value = item.split("=", 1)
+        mod, attr = target.rsplit(".", 1)
+        module = importlib.import_module(f"ptv.detect.{mod}")
+        if not hasattr(module, attr):
+            ap.error(f"ptv.detect.{mod} has no {attr}")
+        setattr(module, attr, eval(value, {}))
+        print(f"set ptv.detect.{mod}.{attr} = {getattr(module, attr)!r}")
+
+
 def wanted(scene, truth):
     """{frame: (xy of the wanted tracers, nearest other tracer's distance)} as bench_foreign's recall."""
     out = {}
@@ -236,16 +251,7 @@ def main(argv=None):
     ap.add_argument("--opt", action="append", default=[], metavar="NAME=VALUE",
                     help="an option of locate_tracers for ptv.analyze_video (locate_options, e.g. threshold=5), for experiments")
     args = ap.parse_args(argv)
-    import importlib
-
-    for item in args.set:
-        target, value = item.split("=", 1)
-        mod, attr = target.rsplit(".", 1)
-        module = importlib.import_module(f"ptv.detect.{mod}")
-        if not hasattr(module, attr):
-            ap.error(f"ptv.detect.{mod} has no {attr}")
-        setattr(module, attr, eval(value, {}))  # a number, None, True or False
-        print(f"set ptv.detect.{mod}.{attr} = {getattr(module, attr)!r}")
+    apply_sets(ap, args.set)
     extra = {}
     for item in args.opt:
         key, value = item.split("=", 1)

@@ -29,7 +29,6 @@ chi-square gate statistic and T of the merged pairs' windows, and the frame's si
 """
 
 import argparse
-import importlib
 import sys
 import tempfile
 import time
@@ -233,14 +232,9 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=270)
     ap.add_argument("--set", action="append", default=[], metavar="MODULE.NAME=VALUE")
     args = ap.parse_args(argv)
-    for item in args.set:
-        target, value = item.split("=", 1)
-        mod, attr = target.rsplit(".", 1)
-        module = importlib.import_module(f"ptv.detect.{mod}")
-        if not hasattr(module, attr):
-            ap.error(f"ptv.detect.{mod} has no {attr}")
-        setattr(module, attr, eval(value, {}))
-        print(f"set ptv.detect.{mod}.{attr} = {getattr(module, attr)!r}")
+    from bench_recall_loss import apply_sets
+
+    apply_sets(ap, args.set)
     names = args.cases.split(",")
     unknown = sorted(set(names) - set(CASES))
     if unknown:
