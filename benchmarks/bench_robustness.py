@@ -351,6 +351,23 @@ function of the distance to the outline, the body at the background's level) and
 trapped tracers stay 0.5 um clear of the projected outlines, so no pixel of the video
 depends on where the bottom of the dimple lies; the range warning (7.62-11.55 um on the
 200-frame video, the truth 10.0 inside it) is what can be said.
+
+The whole matrix on main c082e43 (24 December 2026, 13:47-13:54 UTC, load ~4, 442 s;
+after the merge of split-top, the sigma's min(top half, median), the orbits' speed bound,
+the codec's ghosts, the large bright blobs kept, the recurring sites, h/rear): **28/33**,
+the rows that miss (the others as in the tables above, every goal met):
+
+    case                     walls   polar  cells   d_err recall  rec_w    lrec  lprec dprec    period orb   t_s
+    h264-crf18               0.26    dark    2/2   -0.05  0.938* 0.919  0.996  0.993  0.996    +0.0%    9   6.8
+    h264-crf23               0.24    dark    2/2   -0.19  0.919* 0.901  0.967  0.861* 0.885    +0.1%    7  11.1
+    h264-crf28               0.28    dark    2/2   -0.15  0.025* 0.025  0.903* 0.305* 0.391        -*   0  16.3
+    cells-rim                0.24    dark    2/2   -2.42* 0.972  0.973  0.998  0.998  1.000    -0.0%    8   5.2
+    tracers-rings            0.24    dark    2/2   -0.08  0.951  0.946  0.999  0.956* 0.953    +0.0%    7   9.4
+
+h264-crf23's period: -93.3 % (2.0 ms from eight 11-17 frame fragments of the codec's
+jitter, which outvoted two orbits seen over two whole turns) before the orbits' speed
+bound (``ptv.analysis._scene.fastest_period_s``), +0.1 % after; its link precision 0.818
+-> 0.861 from the codec's ghosts (``ptv.track._ghosts``).
 """
 
 import argparse
