@@ -546,6 +546,10 @@ def run_case(name, args, tmp):
     return res
 
 
+def _range(r):
+    return "-" if not r else f"{r[0]:.3f}-{r[1]:.3f}"
+
+
 def _fmt(x, f="{:.3f}"):
     return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
 
@@ -567,9 +571,11 @@ def report(res):
         for o in (s or {}).get("difference", {}).get("period_ratio", []):
             per.setdefault(o["particle"], {"frac": o["fraction_observed"], "T": o["period_measured_s"],
                                            "rejected": o.get("rejected_by_analysis")})[label] = o["period_simulated_s"]
+            if o.get("ratio_range"):
+                per[o["particle"]][label + "_range"] = o["ratio_range"]
     if per:
         print(f"{'orbit':>6} {'seen':>5} {'T_meas ms':>9} {'/T_sim':>7} {'/T_true':>8} {'/T_oracle':>10} "
-              f"{'T_sim |dT|/T vs fine':>21}")
+              f"{'T_sim |dT|/T vs fine':>21} {'/T_sim seed +-0.5 px':>21} {'/T_oracle seed +-0.5 px':>24}")
         for pid, o in per.items():
             tt = res["true_T"].get(pid)
             r = [None if o.get(k) is None else o["T"] / o[k] for k in ("default",)]
@@ -581,7 +587,7 @@ def report(res):
             if o.get("rejected"):
                 flag += "  (set aside by the analysis' period: " + o["rejected"] + ")"
             print(f"{pid:>6} {o['frac']:5.2f} {1e3 * o['T']:9.2f} {_fmt(r[0]):>7} {_fmt(rt):>8} {_fmt(ro):>10} "
-                  f"{_fmt(err, '{:.4f}'):>21}{flag}")
+                  f"{_fmt(err, '{:.4f}'):>21} {_range(o.get('default_range')):>21} {_range(o.get('oracle_range')):>24}{flag}")
     for label in ("default", "fine", "oracle"):
         s = runs[label].get("summary")
         if not s:

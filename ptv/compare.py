@@ -442,6 +442,39 @@ def _windowed_periods(orbit_run, windows, full, orbit_periods, full_window_s=Non
     return pd.DataFrame(rows, columns=["particle", "period_s", "window_s"]).set_index("particle")
 
 
+# How well a pair's gap frame is located along the axis (px): its x = 0 comes from the
+# cells' edges on the axis (sub-pixel, but in a low-contrast look biased).  On the bim-flow
+# pair at d = 6 um of benchmarks/bench_closed_loop.py the measured gap frame lies 0.116 um
+# (0.51 px) behind the true one on all four orbits (median of x_gap - true, sd 0.013 um),
+# and a seed moved 0.1 um along the axis changes those loops' periods by 6-9 % (orbits 39,
+# 41) and 2-3 % (10, 25): the seed's loop is that sensitive.
+_SEED_SHIFT_PX = 0.5
+
+
+def _seed_shift_periods(trace, seeds, particles, shift_um, windows, orbit_periods):
+    """Each seed's windowed simulated period with the seed moved by -+``shift_um`` along the axis.
+
+    ``trace(points)`` traces the (m, 3) points over the orbit run (as ``_trace``);
+    returns particle -> [period (s) of the seed at x - shift, ... at x + shift] (those that
+    fit; a particle without any is left out).
+    """
+    if not (shift_um > 0) or not len(seeds):
+        return {}
+    pts = np.vstack([seeds - [shift_um, 0.0, 0.0], seeds + [shift_um, 0.0, 0.0]])
+    tr = trace(pts)
+    n = len(seeds)
+    k = tr["seed"].to_numpy()
+    tr = tr.assign(particle=k)  # one id per shifted seed
+    w = {i: windows.get(particles[i % n]) for i in range(2 * n)}
+    w = {i: v for i, v in w.items() if v is not None}
+    full = pd.DataFrame(columns=["period_s"])
+    got = _windowed_periods(tr, w, full, orbit_periods)
+    out = {}
+    for i, r in got.iterrows():
+        out.setdefault(particles[int(i) % n], []).append(float(r.period_s))
+    return out
+
+
 def _trace(sol, seeds, durations, scale, *, three_d, n_samples=120, table=None):
     """Trace seeds (m, 3) for their durations (s, at the measured speed), scaled flow.
 
@@ -580,6 +613,12 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                                  x="x_um", y="y_um", t="t_s", id="particle")
             full = full[full["success"]].set_index("particle")
             ok = _windowed_periods(orbit_run, windows, full, orbit_periods, full_window_s=turns_s)
+            shift_um = _SEED_SHIFT_PX * float(summary["um_per_px"])
+            spread = _seed_shift_periods(
+                lambda pts: _trace(sol, pts, np.full(len(pts), longest), scale, three_d=three_d,
+                                   n_samples=max(240, int(np.ceil(240 * longest / (orbit_turns * T_meas)))),
+                                   table=table),
+                seeds, np.asarray(first.index), shift_um, windows, orbit_periods)
             per_seed = []
             rejected = meas_orbits["rejected"] if "rejected" in meas_orbits else pd.Series(None, meas_orbits.index)
             for pid, row in meas_orbits.iterrows():
@@ -592,6 +631,23 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                                  else None,
                                  "ratio": None if t_sim is None else float(row["period_s"]) / t_sim,
                                  "rejected_by_analysis": why if isinstance(why, str) else None})
+                lo_hi = spread.get(pid)
+                if lo_hi is not None and t_sim is not None:
+                    # the measured period over the simulated ones of seeds shifted by the gap
+                    # frame's uncertainty along the axis (shorter period: larger ratio)
+                    per_seed[-1].update(period_simulated_range_s=[min(lo_hi + [t_sim]), max(lo_hi + [t_sim])],
+                                        ratio_range=[float(row["period_s"]) / max(lo_hi + [t_sim]),
+                                                     float(row["period_s"]) / min(lo_hi + [t_sim])],
+                                        seed_shift_um=shift_um)
+            wide = [p for p in per_seed if p.get("ratio_range") and p["ratio"] is not None
+                    and p["ratio_range"][1] - p["ratio_range"][0] > 0.05]
+            if wide:
+                notes.append(
+                    f"the simulated periods of orbit(s) {', '.join(str(p['particle']) for p in wide)} change with "
+                    f"the seed's position along the axis: seeds moved by +-{shift_um:.2f} um ({_SEED_SHIFT_PX:g} px, "
+                    "how well the gap frame is located: the cells' edges) give ratios "
+                    + ", ".join(f"{p['ratio_range'][0]:.3f}-{p['ratio_range'][1]:.3f}" for p in wide[:4])
+                    + " (ratio_range): their ratio is that uncertain, whatever the flow")
             drift = [p for p in per_seed if p["period_simulated_s"] and p["period_simulated_turns_s"]
                      and abs(p["period_simulated_turns_s"] / p["period_simulated_s"] - 1) > 0.02]
             if drift:
