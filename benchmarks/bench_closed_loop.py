@@ -20,6 +20,45 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
+Measured (2026-12-24, 13:36-13:45 UTC, ``--cases pair6 pair10 --fine 0``, h/loop6 f28d852;
+then the oracle alone, re-centred as below, on that run's saved analyses): why T/T_oracle of
+pair6's orbits 39 and 41 (here 9 and 40: the analysis' ids changed since) was 5-6 % off.
+Not the flow: the oracle's scene is the video's (the same meshes, positions, channel, 5166
+unknowns, h 0.744 um, U_cell 1.5741 / 1.5732, mean flow 2.3125 mm/s), and compare's
+solution traced from the true tracer's first position gives T/T 1.010 / 1.012 / 1.001 /
+1.003 (the video's own table flow 1.001 / 1.001 / 0.996 / 0.997).  Not the depth: ptv.synth
+seeds the trapped tracers at z = 0 and they stay there (true z 0.00 over the whole track).
+The seed's x: the measured gap frame lies 0.113 um (0.49 px) behind the flow's (median of
+x_gap_um - true over the 1635 in-gap samples, sd 0.005), because the cells' edges are found
+0.054 (trailing nose) and 0.083 um (leading rear) downstream of the video's bodies and the
+video draws the leading cell's rear surface (its signed-distance body) 0.073 um ahead of
+the mesh the flow was solved for; and these loops' periods are steep in the seed's x (the
+video's flow, orbit 39's seed moved -0.05 / -0.10 / +0.10 um: T/T 1.037 / 1.071 / 0.919; 10
+and 25: 2-3 % per 0.1 um).  The old oracle moved the gap frame by half the gap's error
+(+0.045 um, as if the trailing nose were exact), leaving 0.07 um; it is now re-centred on
+the flow's gap centre (``_mesh_gap_centre``).  compare gives each orbit's ratio over seeds
+moved +-0.5 px along the axis (``ratio_range``, printed ``seed +-0.5 px``) and a note when
+that spans more than 5 %:
+
+    case    orbit  seen  T/T_sim  seed +-0.5 px  T/T_true  T/T_oracle old -> re-centred (its +-0.5 px)
+    pair6   9      1.25  1.060    0.982-1.125    1.001     1.043 -> 0.991 (0.893-1.070)
+    pair6   40     1.20  1.073    1.007-1.131    1.001     1.057 -> 1.012 (0.924-1.081)
+    pair6   11     1.36  0.956    0.926-0.985    0.999     0.980 -> 1.003 (0.970-1.025)   (set aside by the analysis)
+    pair6   26     1.36  0.949    0.920-0.978    0.997     0.972 -> 0.996 (0.963-1.018)   (set aside by the analysis)
+    pair10  31     1.64  0.976    0.972-0.979    1.000     1.000 -> 0.999 (0.995-1.002)
+    pair10  6      1.55  0.986    0.981-0.990    1.000     1.005 -> 1.002 (0.996-1.008)   (set aside)
+    pair10  11     1.50  0.974    0.964-0.983    1.001     1.001 -> 1.005 (0.995-1.014)   (set aside)
+
+(pair10's T/T_sim the same as before the range was added; its partial orbits 72 (0.47
+turn) and 24 (0.76): 0.983 / 0.952, oracle re-centred 0.999 / 0.990.)  So the chain closes
+at d = 6 um given the gap frame right (the oracle 0.991-1.012); compare's own T/T_sim of 9
+and 40 (1.060, 1.073) miss 1 +- 0.05 but their ranges hold 1: at d = 6 um a loop's period
+cannot be compared to better than 6-7 % from seeds whose position relative to the cells is
+known to half a pixel.  What moves the frame lies outside compare: the cells' edges
+(``ptv/detect/cells``) and the synthetic video's drawn body against its mesh
+(``ptv/synth``).  pair6 in this run: v_RBC 1.000, d_RBC 6.03 um, field RMS 1.4 % of
+v_RBC, compare 42 s, links 0.9994 / 0.9997; pair10: 1.000, 9.99 um, 1.9 %, 62 s.
+
 Measured (2026-12-24, 12:47-12:55 UTC, ``--cases pair6 --fine 0``, main 7a388ae before, h/rear
 after, one run each in the same session): d_RBC, the leading croissant's rear surface now
 found on its track's mean profile (``ptv.detect.cells.dimple._cap_summit``: the bottom of
@@ -443,10 +482,26 @@ def _oracle(analysis, scene):
     cells["tail_x"] = cells["nose_x"] - (body.axis_extent()[1] - _tail_on_axis_row(body)) / um
     cells["rear_x"] = cells["nose_x"] - (nose - rear) / um
     tracks = analysis.tracks
-    if gaps and analysis.summary.get("d_rbc_um") is not None and "x_gap_um" in tracks:
-        # the measured gap frame is centred on the measured gap: re-centre on the true one
-        tracks = tracks.assign(x_gap_um=tracks["x_gap_um"] - 0.5 * (gaps[0] - analysis.summary["d_rbc_um"]))
+    if gaps and analysis.summary.get("d_rbc_um") is not None and {"x_gap_um", "x_um", "t_s"} <= set(tracks.columns):
+        # the measured gap frame is centred on the measured cells' edges: re-centre it on the
+        # flow's own gap centre (between the meshes' nose and rear surface on the axis, moving
+        # at the cells' speed).  Before, it was shifted by half the gap's error, which
+        # assumed the trailing nose exact; on pair6 (h/rear) the measured centre lies
+        # 0.113 um ahead of the true one (median over the 1635 in-gap samples, sd 0.005):
+        # the edges are found 0.05-0.08 um downstream, and the video draws the leading
+        # cell's rear surface (its signed-distance body) 0.07 um ahead of the mesh's
+        x0 = _mesh_gap_centre(scene)
+        tr = tracks["x_um"].to_numpy(float) - (x0 + scene.flow.v * 1e3 * tracks["t_s"].to_numpy(float))
+        tracks = tracks.assign(x_gap_um=np.where(tracks["x_gap_um"].notna(), tr, np.nan))
     return Analysis(cells=cells, tracks=tracks, summary=summary)
+
+
+def _mesh_gap_centre(scene):
+    """Lab x (um) at t = 0 of the first gap's centre on the axis, between the flow's meshes."""
+    flow = scene.flow
+    pos = np.asarray(flow.positions_um, float)
+    a, b = np.argsort(pos[:, 0])[:2]
+    return 0.5 * float(flow.shapes[a].axis_extent()[1] + pos[a, 0] + flow.shapes[b].axis_extent()[0] + pos[b, 0])
 
 
 def run_case(name, args, tmp):

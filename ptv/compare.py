@@ -22,7 +22,9 @@ amplitude ratio is given over its track's depth range too (``ratio_range``), and
 pair's orbit tracers start in the central plane z = 0 (the paper's choice) unless
 ``three_d`` asks for the depth too; each orbit's simulated period is fitted over the
 time its measured orbit was seen, from the same start (a loop need not be closed: its
-period may change from turn to turn), the fit over ``orbit_turns`` given beside it.  A train: the gap whose d_RBC the analysis gives is
+period may change from turn to turn), the fit over ``orbit_turns`` given beside it, and
+its ratio over seeds moved +-``_SEED_SHIFT_PX`` px along the axis (``ratio_range``: how
+well the gap frame is located; at d = 6 um that moves a loop's period 6-9 %).  A train: the gap whose d_RBC the analysis gives is
 simulated, with its own tracers' orbits.
 """
 
@@ -647,7 +649,7 @@ def compare(analysis_or_dir, *, element_size_um=None, max_seeds=12, orbit_turns=
                     f"the seed's position along the axis: seeds moved by +-{shift_um:.2f} um ({_SEED_SHIFT_PX:g} px, "
                     "how well the gap frame is located: the cells' edges) give ratios "
                     + ", ".join(f"{p['ratio_range'][0]:.3f}-{p['ratio_range'][1]:.3f}" for p in wide[:4])
-                    + " (ratio_range): their ratio is that uncertain, whatever the flow")
+                    + " (ratio_range): their ratio is that uncertain however right the simulated flow is")
             drift = [p for p in per_seed if p["period_simulated_s"] and p["period_simulated_turns_s"]
                      and abs(p["period_simulated_turns_s"] / p["period_simulated_s"] - 1) > 0.02]
             if drift:
