@@ -276,6 +276,24 @@ top against maskr2, recall / link precision:
     base           0.987 / 0.992   0.988 / 0.987
 
 top and maskr2 were not run on the other 26 cases (main and both meet the same goals there).
+
+The whole matrix on main c082e43 (24 December 2026, 13:55-14:08 UTC, load 2.5-4, 742 s;
+the code of bench_robustness's last table): **30/37** (this morning's main 27/37; the
+merged split-top 29/37: dust-10's link precision 0.967 -> 0.988 by the recurring static
+sites, ``ptv.track._stuck.recurring_sites``).  The rows that miss:
+
+    case                  walls   polar  cells   d_err  v_err  recall   lrec  lprec    period orb  time
+    few-photons           0.07    dark    2/2   +0.03   +0.0%  0.863* 0.981  0.975*   +0.1%n   12   9.4
+    h264-crf20            0.11    dark    2/2   +0.06   +0.0%  0.902* 0.945  0.838*   -0.1%n   11   9.2
+    d6-T25                0.07    dark    2/2   +0.07   -0.0%  0.946* 0.992  0.991    -0.1%n   10   6.8
+    fluorescence          0.28  bright    2/2   +0.07   -0.0%  0.968  0.985  0.978*   -0.0%n   12   6.1
+    fluorescence-dim      0.27  bright    2/2   +0.07   -0.0%  0.933* 0.987  0.983    +0.1%n   10   5.5
+    40x-0.35um            0.03    dark    2/2   +0.08   -0.0%  0.942* 0.983  0.981    +0.1%n    7   6.2
+    bright16+faint+vign   0.04    dark    2/2   +0.05   -0.0%  0.984  0.981  0.967*   -0.1%n   10  17.5
+
+few-photons: the detections find 0.866 of the in-focus tracers at 150 e/px (their
+significance 5-8 against the threshold of 6); over 180 frames it was 0.806 before the
+cell-sized bright blobs stopped masking the gap (``ptv._cell_stage``: 0.892 after).
 """
 
 import argparse
