@@ -38,6 +38,8 @@ true position still counts as "true" there).
 import numpy as np
 import pandas as pd
 
+from ._stuck import track_spread
+
 __all__ = ["ghost_rows"]
 
 
@@ -61,11 +63,9 @@ def ghost_rows(tracks, walls=None, *, um_per_px=None, min_frames=5, max_spread_p
     t = t.iloc[order].reset_index(drop=True)
     pid = t["particle"].to_numpy()
     x, y, f = t["x"].to_numpy(float), t["y"].to_numpy(float), t["frame"].to_numpy(np.int64)
-    g = t.groupby("particle", sort=False)
-    size = g["x"].transform("size").to_numpy()
-    med = g[["x", "y"]].transform("median")
-    dist = np.hypot(x - med["x"].to_numpy(), y - med["y"].to_numpy())
-    p90 = pd.Series(dist).groupby(pid, sort=False).transform(lambda s: s.quantile(0.9)).to_numpy()
+    spread = track_spread(t, max_spread_px).reindex(pid)  # (per track, on each of its rows)
+    size, p90, limit = spread["n"].to_numpy(), spread["p90"].to_numpy(), spread["limit"].to_numpy()
+    mx, my = spread["x"].to_numpy(), spread["y"].to_numpy()
     first = np.r_[True, pid[1:] != pid[:-1]]
     last = np.r_[pid[1:] != pid[:-1], True]
     i0 = np.maximum.accumulate(np.where(first, np.arange(n), 0))  # each row's track's first row
@@ -74,15 +74,10 @@ def ghost_rows(tracks, walls=None, *, um_per_px=None, min_frames=5, max_spread_p
     speed = np.hypot(x[i1] - x[i0], y[i1] - y[i0]) / span
     long_ = last & (size >= long_frames)
     flow = float(np.median(speed[long_])) if long_.any() else 0.0
-    limit = np.full(n, float(max_spread_px))
-    if "ep" in t:
-        ep = g["ep"].transform("median").to_numpy(float)
-        limit = np.where(np.isfinite(ep), np.maximum(limit, 3.0 * ep), limit)
     ghost = np.zeros(n, bool)
     if flow >= min_flow_px:
         ghost = (size >= min_frames) & (p90 <= limit) & (speed < speed_fraction * flow)
         if walls and um_per_px and ghost.any():
-            mx, my = med["x"].to_numpy(), med["y"].to_numpy()
             scale = np.sqrt(1.0 + walls.tilt ** 2)
             dist = np.minimum(my - (walls.top[0] + walls.top[1] * mx), walls.bottom[0] + walls.bottom[1] * mx - my)
             ghost &= dist / scale * um_per_px > wall_um

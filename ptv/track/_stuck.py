@@ -49,6 +49,28 @@ def _wanders(xy, segments=4):
     return bool(np.any(spread > 5.0 * sigma * np.sqrt(2.0 / k) + 0.03))
 
 
+def track_spread(tracks, max_spread_px):
+    """Per track (indexed by ``particle``, in order of first appearance): ``n`` positions,
+    ``x, y`` its median position, ``p90`` the 90th percentile of the distances from it
+    and ``limit``, the spread a static object may have: ``max_spread_px`` or three
+    times the track's median ``ep`` (when ``tracks`` has it), whichever is larger."""
+    cols = ["particle", "x", "y"] + (["ep"] if "ep" in tracks else [])
+    t = tracks[cols]
+    g = t.groupby("particle", sort=False)
+    centre = g[["x", "y"]].median()  # each track's median position
+    med = centre.reindex(t["particle"].to_numpy())
+    dist = np.hypot(t["x"].to_numpy() - med["x"].to_numpy(), t["y"].to_numpy() - med["y"].to_numpy())
+    per = pd.DataFrame({"particle": t["particle"].to_numpy(), "d": dist}).groupby("particle", sort=False)["d"]
+    stats = pd.DataFrame({"n": per.size(), "p90": per.quantile(0.9)})
+    stats[["x", "y"]] = centre
+    limit = np.full(len(stats), float(max_spread_px))
+    if "ep" in t:
+        ep = g["ep"].median().reindex(stats.index).to_numpy(float)
+        limit = np.where(np.isfinite(ep), np.maximum(limit, 3.0 * ep), limit)
+    stats["limit"] = limit
+    return stats
+
+
 def stuck_tracks(tracks, *, min_frames=60, max_spread_px=0.4, site_radius_px=0.7):
     """Ids of the tracks that do not move, and the sites they sit at.
 
@@ -75,19 +97,9 @@ def stuck_tracks(tracks, *, min_frames=60, max_spread_px=0.4, site_radius_px=0.7
     empty = (np.empty(0, np.int64), np.empty((0, 2)))
     if not len(tracks):
         return empty
-    cols = ["particle", "x", "y"] + (["ep"] if "ep" in tracks else [])
-    t = tracks[cols]
-    g = t.groupby("particle", sort=False)
-    centre = g[["x", "y"]].median()  # each track's median position
-    med = centre.reindex(t["particle"].to_numpy())
-    dist = np.hypot(t["x"].to_numpy() - med["x"].to_numpy(), t["y"].to_numpy() - med["y"].to_numpy())
-    per = pd.DataFrame({"particle": t["particle"].to_numpy(), "d": dist}).groupby("particle", sort=False)["d"]
-    stats = pd.DataFrame({"n": per.size(), "p90": per.quantile(0.9)})
-    stats[["x", "y"]] = centre
-    limit = np.full(len(stats), float(max_spread_px))
-    if "ep" in t:
-        ep = g["ep"].median().reindex(stats.index).to_numpy(float)
-        limit = np.where(np.isfinite(ep), np.maximum(limit, 3.0 * ep), limit)
+    t = tracks[["particle", "x", "y"]]
+    stats = track_spread(tracks, max_spread_px)
+    limit = stats["limit"].to_numpy()
     static = (stats["n"].to_numpy() >= min_frames) & (stats["p90"].to_numpy() <= limit)
     if static.any():
         # the candidates' rows gathered once, in frame order per track
