@@ -25,11 +25,12 @@ class _ChunkWork:
         from ptv.detect import locate_block
 
         stage, diameter, opts = self.cell_stage, self.diameter, self.opts
+        one = {k: v for k, v in opts.items() if k != "weak_threshold"}  # (locate_block's alone)
         cells_found, masks, near = stage.segment(start, block) if stage else (None, None, None)
         if polarity == "auto" and near is not None:
-            polarity = _decide_polarity(block, diameter, stage.core(diameter), near, opts) or polarity
+            polarity = _decide_polarity(block, diameter, stage.core(diameter), near, one) or polarity
         if sigma is None and near is not None and polarity != "auto":
-            sigma = _decide_sigma(block, diameter, stage.core(diameter), near, polarity, opts)
+            sigma = _decide_sigma(block, diameter, stage.core(diameter), near, polarity, one)
         exclude = stage.exclusion(near, masks) if near is not None else None
         if stage is not None:
             # the tracers are found with the walls' static scene out of the band along them

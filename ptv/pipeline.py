@@ -170,6 +170,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     from ptv.analysis import single_cell_analysis, train_analysis
     from ptv.analysis._scene import _MAX_ORBIT_SPEED
     from ptv.track import comoving, link_arrays, pair_gaps
+    from ptv.detect._weak import WEAK_LEVEL
+    from ptv.track._fill import fill_gaps
     from ptv.track._ghosts import ghost_rows
     from ptv.track._stuck import stuck_rows
     from ptv.track._wall_movers import wall_mover_rows
@@ -207,7 +209,7 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     timings["background_s"] = time.perf_counter() - t_start - compile_s
 
     # --- one pass over the frames: cells and tracers
-    features = []
+    features, weak_features = [], []
     opts = dict(locate_options or {})
     sigma = opts.pop("sigma", None)
     camera = cell_stage.bg.camera if cell_stage else None
@@ -222,6 +224,10 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         # the subtraction raised the tracked positions on sample_videos/cluster.avi from
         # 5901 to 8469 but 2.3 % of them, along a wall, were false: not used yet.)
         opts["background"] = cell_stage.bg
+    if opts.get("refine", "mle") == "mle":
+        # weak spots too (significance 4 to the threshold): not detections, the fillers of
+        # the tracks' gaps (ptv.track._fill: hysteresis)
+        opts.setdefault("weak_threshold", WEAK_LEVEL)
     work = _ChunkWork(cell_stage, diameter, opts)
     bar = progress(total=n, desc="analyzing")
     t0 = time.perf_counter()
@@ -232,6 +238,11 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         nonlocal done
         if cells_found is not None and len(cells_found):
             cell_stage.detections.append(cells_found)
+        if "weak" in f:
+            weak = f["weak"].to_numpy()
+            if weak.any():
+                weak_features.append(f[weak].drop(columns="weak").reset_index(drop=True))
+            f = f[~weak].drop(columns="weak").reset_index(drop=True) if weak.any() else f.drop(columns="weak")
         features.append(f)
         done += n_block
         bar.update(n_block)
@@ -269,8 +280,9 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     # chunk, the chunks' tables kept as they are until the tracks are gathered from them
     # (blobs set aside as defocused tracers or cells joined by other blobs: all of their
     # label, their threshold's fringe too)
-    parts, empty = _off_cell_parts(features, _accepted_labels(cell_table),
-                                   whole=cell_stage.masked_whole(polarity) if cell_stage else set())
+    accepted, whole = _accepted_labels(cell_table), cell_stage.masked_whole(polarity) if cell_stage else set()
+    parts, empty = _off_cell_parts(features, accepted, whole=whole)
+    weak_parts, _ = _off_cell_parts(weak_features, accepted, whole=whole)
     diagnostics = cell_stage.snapshot(video, cell_table, parts) if cell_stage else {}
     n_features = sum(int(keep.sum()) for _, keep in parts)
     if n_features == 0 and len(cell_table) == 0:
@@ -291,17 +303,43 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         frames = np.concatenate([f["frame"].to_numpy()[keep] for f, keep in parts])
         coords = np.concatenate([f[["x", "y"]].to_numpy(float)[keep] for f, keep in parts])
         ids = link_arrays(frames, coords, search_range, memory=memory, prior=prior)
-        del frames, coords
-        _release_free_memory()
         long = np.bincount(ids)[ids] >= min_track_length
-        tracks = _gather(parts, long)
-        tracks["particle"] = ids[long]
-        del ids, long
+        # the gaps the linker's memory bridged, filled from the detections in no track
+        # and the weak spots (ptv.track._fill)
+        spare = np.flatnonzero(~long)
+        wf = [f["frame"].to_numpy()[keep] for f, keep in weak_parts]
+        wc = [f[["x", "y"]].to_numpy(float)[keep] for f, keep in weak_parts]
+        sf = np.concatenate([frames[spare]] + wf)
+        sc = np.concatenate([coords[spare]] + wc) if len(sf) else np.zeros((0, 2))
+        take, filled_ids = fill_gaps(frames[long], coords[long, 0], coords[long, 1], ids[long], sf, sc[:, 0],
+                                     sc[:, 1], max_gap=memory)
+        del frames, coords, sf, sc, wf, wc
+        _release_free_memory()
+        n_filled = len(take)
+        strong = take < len(spare)
+        rows = long.copy()
+        rows[spare[take[strong]]] = True
+        ids[spare[take[strong]]] = filled_ids[strong]
+        tracks = _gather(parts, rows)
+        tracks["particle"] = ids[rows]
+        del ids, long, rows
+        if (~strong).any():
+            n_weak = sum(int(keep.sum()) for _, keep in weak_parts)
+            wrows = np.zeros(n_weak, bool)
+            wrows[take[~strong] - len(spare)] = True
+            wids = np.zeros(n_weak, tracks["particle"].dtype)
+            wids[take[~strong] - len(spare)] = filled_ids[~strong]
+            weak_tracks = _gather(weak_parts, wrows)
+            weak_tracks["particle"] = wids[wrows]
+            tracks = pd.concat([tracks, weak_tracks], ignore_index=True)
+            tracks = tracks.iloc[np.argsort(tracks["frame"].to_numpy(), kind="stable")].reset_index(drop=True)
+            del weak_tracks
     else:
         feats = (empty.reset_index(drop=True) if empty is not None
                  else pd.DataFrame(columns=["frame", "x", "y", "mass", "ep"]))
         tracks = feats.assign(particle=pd.Series(dtype=np.int64))
-    del parts, empty
+        n_filled = 0
+    del parts, empty, weak_parts
     _release_free_memory()
     # tracks that do not move (dirt on the optics, dead pixels, stuck beads) are no flow
     gone, n_stuck = stuck_rows(tracks)
@@ -416,6 +454,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         "n_features": int(n_features),
         "n_tracks": int(tracks["particle"].nunique()) if len(tracks) else 0,
         "n_stuck_tracks": int(n_stuck),
+        # track positions in gaps the linker bridged, from spots in no track (weak ones too)
+        "n_filled_positions": int(n_filled),
         "n_wall_mover_tracks": int(n_wall_movers),
         "flow_direction": acq.flow_direction,
         "processes": n_proc,

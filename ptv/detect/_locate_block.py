@@ -14,6 +14,7 @@ from ._refine import fit_centroid, fit_mle, segment_close_pairs, shape_moments, 
 from ._rings import _drop_ring_fragments
 from ._stale import stale_detections
 from ._static import _static_of
+from ._weak import weak_spots
 
 _BLOCK_SAMPLES = 4  # frames of a block whose noise estimates locate_block pools
 _BATCH_BYTES = 32 * 2**20  # significance maps locate_block holds at once
@@ -31,7 +32,8 @@ _BATCH_BYTES = 32 * 2**20  # significance maps locate_block holds at once
 DEFAULT_THRESHOLD = 6.0
 
 
-def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts, excludes=None, near=None):
+def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, opts, excludes=None, near=None,
+                  weak_out=None):
     """:func:`_locate_arrays` on the frames ``ks`` of ``block`` with a given ``sigma``.
 
     The same numbers as frame by frame, with the windows, the fits and the shape
@@ -40,7 +42,9 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     frames never interact (the fits' neighbour lists stay within a frame), and
     frames of another polarity or noise model are fitted in a call of their own.
 
-    Returns the merged column arrays and the number of rows per frame.
+    Returns the merged column arrays and the number of rows per frame.  With
+    ``weak_out`` (a list), the frames' weak spots (:mod:`ptv.detect._weak`, above
+    ``opts["weak_threshold"]``) are appended to it, as the same pair.
     """
     refine, fit_sigma, noise = opts["refine"], opts["fit_sigma"], opts["noise"]
     threshold, max_iter = opts["threshold"], opts["max_iter"]
@@ -50,7 +54,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     n_fr = len(ks)
     h, w = block.shape[1:]
     F = np.empty((n_fr, h, w), np.float32)  # the significance maps of the frames
-    preps, models, imgs, fmasks = [], [], [], []
+    preps, models, imgs, fmasks, levels = [], [], [], [], []
     saturation = opts["saturation"]
     plans = {}  # the mask plans, checked once per block rather than once per frame
     for t, k in enumerate(ks):
@@ -67,6 +71,7 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         t_frame = _threshold_of(threshold, nm, mask, img.shape, diameter, sigma)
         if t == 0:
             threshold_split = t_frame  # (the split's, when it follows the detection's)
+        levels.append(t_frame)
         preps.append(_prepare(img, diameter, polarity, mask, t_frame, sigma, opts["separation"], nm, out=F[t],
                               plan=plan, static=_static_of(opts.get("background")),
                               exclude=None if excludes is None else excludes[k]))
@@ -76,6 +81,14 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         fmasks.append(mask)
     sig = float(sigma)
     r = max(2, int(math.ceil(3.0 * sig)))
+    images = block[np.asarray(ks)] if not (ks[0] == 0 and len(ks) == len(block)) else block
+    if weak_out is not None:
+        wcy, wcx, ws, wfi, wpar, wex, wey, wsize, wecc = weak_spots(
+            images, F, preps, levels, fmasks, models, float(opts["weak_threshold"]), sig, r, diameter=diameter,
+            saturation=saturation, max_iter=max_iter)
+        widx = np.arange(len(wcy))
+        weak_out.append((_spot_columns(widx, wcx + wpar[:, 0], wcy + wpar[:, 1], wpar, wex, wey, ws, wsize, wecc),
+                         np.bincount(wfi, minlength=n_fr)))
     counts = np.array([len(p.cy) for p in preps], dtype=np.int64)
     seg = np.concatenate([[0], np.cumsum(counts)])
     n = int(seg[-1])
@@ -90,7 +103,6 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     params, ep_x, ep_y = np.empty((n, 5)), np.empty(n), np.empty(n)
     ok = np.zeros(n, bool)
     chi = np.full(n, np.nan)  # the windows' chi-square from the fits (for the split)
-    images = block[np.asarray(ks)] if not (ks[0] == 0 and len(ks) == len(block)) else block
     # frames fitted together: one polarity and one noise model (usually all of them)
     groups = {}
     for t, p in enumerate(preps):
@@ -219,7 +231,11 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
         a compressed video's skipped block, not a new exposure (see
         ``ptv.detect._stale``; integer frames with a noise above 0.5 ADU only).
     **options
-        Other options of :func:`locate_tracers` (not ``frame``).
+        Other options of :func:`locate_tracers` (not ``frame``); and ``weak_threshold``
+        (sd, the pipeline's): the frames' weak spots too (:mod:`ptv.detect._weak`:
+        extrema of the significance map above it and below the threshold, fitted alike),
+        after the spots, in a bool column ``weak`` (not detections: gap fillers for
+        tracks; none in the first frames, which decide the polarity and sigma).
 
     Returns
     -------
@@ -230,11 +246,13 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     sigma : float or None
     """
     opts = dict(threshold=DEFAULT_THRESHOLD, refine="mle", fit_sigma=False, noise="auto", gain=None, offset=None,
-                read_noise=None, saturation="auto", separation=None, max_iter=20, split=True, background=None)
+                read_noise=None, saturation="auto", separation=None, max_iter=20, split=True, background=None,
+                weak_threshold=None)
     unknown = set(options) - set(opts)
     if unknown:
         raise InputError(f"unknown option(s) for locate_block: {', '.join(sorted(unknown))}.")
     opts.update(options)
+    weak_level = opts.pop("weak_threshold")
     block = np.asarray(frames)
     if block.ndim != 3:
         raise InputError(f"a block of frames must be 3-D (T, M, N), not of shape {block.shape}.")
@@ -256,6 +274,7 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
             raise InputError(f"exclude must hold one (M, N) mask per frame of the block ({n_frames} of "
                              f"{block.shape[1:]}).")
     out, counts = [], []
+    weak = [] if weak_level is not None else None
     k = 0
     while k < n_frames and sigma is None:
         # until a frame with candidates decides the polarity and sigma: frame by frame
@@ -272,8 +291,9 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     step = max(1, _BATCH_BYTES // max(1, 4 * block.shape[1] * block.shape[2]))
     for a in range(k, n_frames, step):
         cols, n_per = _locate_batch(block, range(a, min(a + step, n_frames)), diameter, polarity=polarity,
-                                    masks=masks, sigma=sigma, noise_model=noise_model, opts=opts,
-                                    excludes=excludes, near=near)
+                                    masks=masks, sigma=sigma, noise_model=noise_model,
+                                    opts=dict(opts, weak_threshold=weak_level), excludes=excludes, near=near,
+                                    weak_out=weak)
         out.append(cols)
         counts.extend(int(c) for c in n_per)
     merged = {c: np.concatenate([o[c] for o in out]) if out else np.zeros(0) for c in COLUMNS}
@@ -283,9 +303,23 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     if stale.any():  # copies of the previous frame (a compressed video's skipped blocks)
         merged = {c: v[~stale] for c, v in merged.items()}
         frame = frame[~stale]
+    n_stale = int(stale.sum())
+    if weak is not None:
+        # the weak spots after the detections, by frame (the frames before the batches,
+        # which decided the polarity and sigma, have none)
+        wmerged = {c: np.concatenate([o[c] for o, _ in weak]) if weak else np.zeros(0) for c in COLUMNS}
+        wcounts = np.concatenate([np.zeros(k, np.int64)] + [n_per for _, n_per in weak])
+        wframe = np.repeat(np.arange(int(start), int(start) + n_frames, dtype=np.int64), wcounts)
+        wstale = stale_detections(block, None if previous is None else np.asarray(previous), wframe - int(start),
+                                  wmerged["x"], wmerged["y"])
+        merged = {c: np.concatenate([merged[c], wmerged[c][~wstale]]) for c in COLUMNS}
+        is_weak = np.r_[np.zeros(len(frame), bool), np.ones(int((~wstale).sum()), bool)]
+        frame = np.r_[frame, wframe[~wstale]]
     df = _to_frame(merged, None)
     df["frame"] = frame
-    df.attrs["n_stale"] = int(stale.sum())
+    df.attrs["n_stale"] = n_stale
+    if weak is not None:
+        df["weak"] = is_weak
     if near is not None:
         h, w = block.shape[1:]
         iy = np.clip(np.rint(merged["y"]).astype(int), 0, h - 1)
