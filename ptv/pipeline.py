@@ -404,6 +404,12 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
             o["used"] = o["particle"] in combined.particles
         if combined.note:
             notes.append(combined.note)
+        if not combined:
+            # no period, and why: what became of the tracks between the cells
+            why = orbit_res["orbits"]["reason"].astype(str).value_counts() if len(orbit_res["orbits"]) else {}
+            period_note = (f"no period: {combined.reason} among the {len(orbit_res['orbits'])} track(s) between the "
+                           "cells" + (" (" + "; ".join(f"{n}: {r}" for r, n in why.items()) + ")" if len(why) else ""))
+            notes.append(period_note)
         reasons = orbit_res["orbits"]["reason"].astype(str)
         n_fast = int(reasons.str.startswith("faster than the vortex").sum())
         if n_fast:
