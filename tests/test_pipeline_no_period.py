@@ -3,7 +3,6 @@ period_note and notes), rather than a bare null."""
 
 import warnings
 
-
 import ptv
 from _foreign import ForeignScene, render
 from ptv.io import write_avi
