@@ -309,11 +309,14 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         spare = np.flatnonzero(~long)
         wf = [f["frame"].to_numpy()[keep] for f, keep in weak_parts]
         wc = [f[["x", "y"]].to_numpy(float)[keep] for f, keep in weak_parts]
+        we = [f["ep"].to_numpy(float)[keep] for f, keep in parts + weak_parts]
         sf = np.concatenate([frames[spare]] + wf)
         sc = np.concatenate([coords[spare]] + wc) if len(sf) else np.zeros((0, 2))
+        se = np.concatenate(we[:len(parts)])[spare] if len(parts) else np.zeros(0)
+        se = np.concatenate([se] + we[len(parts):])
         take, filled_ids = fill_gaps(frames[long], coords[long, 0], coords[long, 1], ids[long], sf, sc[:, 0],
-                                     sc[:, 1], max_gap=memory)
-        del frames, coords, sf, sc, wf, wc
+                                     sc[:, 1], max_gap=memory, spare_ep=se)
+        del frames, coords, sf, sc, se, wf, wc, we
         _release_free_memory()
         n_filled = len(take)
         strong = take < len(spare)

@@ -17,7 +17,7 @@ def test_fill_gaps_takes_the_nearest_spot_of_each_missed_frame():
     pid = np.r_[np.zeros(7, int), np.ones(4, int)]
     # spares: the right ones (0.3 px off), a decoy farther from frame 3's prediction,
     # one in the right place but a frame where no gap is, and one 1.6 px off (outside
-    # the 1 px + a quarter of the 2 px step)
+    # the 0.6 px + a tenth of the 2 px step)
     sf = np.array([3, 3, 6, 7, 1, 6])
     sx = np.array([6.3, 6.9, 12.0, 14.2, 2.0, 10.4])
     sy = np.array([10.0, 10.0, 10.3, 10.0, 10.0, 11.6])
@@ -33,6 +33,12 @@ def test_fill_gaps_takes_the_nearest_spot_of_each_missed_frame():
     take, ids = fill_gaps(f2, x2, y2, np.array([5, 5, 7, 7]), np.array([1]), np.array([1.0]), np.array([0.8]),
                           max_gap=3)
     assert take.tolist() == [0] and ids.tolist() == [7]
+    # a spot 0.85 px off the prediction: too far for a well-fitted spot, within three
+    # fitted errors of a dim one (ep 0.3 px)
+    args = (np.array([0, 2]), np.array([0.0, 2.0]), np.array([0.0, 0.0]), np.array([3, 3]), np.array([1]),
+            np.array([1.0]), np.array([0.85]))
+    assert len(fill_gaps(*args, max_gap=3, spare_ep=np.array([0.1]))[0]) == 0
+    assert fill_gaps(*args, max_gap=3, spare_ep=np.array([0.3]))[0].tolist() == [0]
     # nothing to fill with
     assert len(fill_gaps(f, x, y, pid, np.zeros(0), np.zeros(0), np.zeros(0), max_gap=3)[0]) == 0
 
@@ -112,7 +118,8 @@ def test_the_pipeline_keeps_the_frames_a_tracer_was_dim_in(analysed):
     cover_plain, _ = _coverage(plain.tracks, truth)
     # without the weak spots a third of the positions are gaps (the dim frames; their
     # significance 4-6.5 puts a few over the threshold): 0.711 on this seed; with them
-    # 0.956 (the dim frames under 4 sd, about one in six, stay gaps)
+    # 0.941 (the dim frames under 4 sd, about one in six, stay gaps, and a few dim spots
+    # fitted farther than the gate)
     assert cover_plain < 0.8
     assert cover_filled >= 0.93
     assert far_filled == 0  # every filled position is the tracer's
