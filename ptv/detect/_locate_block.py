@@ -82,17 +82,13 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
     sig = float(sigma)
     r = max(2, int(math.ceil(3.0 * sig)))
     images = block[np.asarray(ks)] if not (ks[0] == 0 and len(ks) == len(block)) else block
-    if weak_out is not None:
-        wcy, wcx, ws, wfi, wpar, wex, wey, wsize, wecc = weak_spots(
-            images, F, preps, levels, fmasks, models, float(opts["weak_threshold"]), sig, r, diameter=diameter,
-            saturation=saturation, max_iter=max_iter)
-        widx = np.arange(len(wcy))
-        weak_out.append((_spot_columns(widx, wcx + wpar[:, 0], wcy + wpar[:, 1], wpar, wex, wey, ws, wsize, wecc),
-                         np.bincount(wfi, minlength=n_fr)))
     counts = np.array([len(p.cy) for p in preps], dtype=np.int64)
     seg = np.concatenate([[0], np.cumsum(counts)])
     n = int(seg[-1])
     if n == 0:
+        if weak_out is not None:
+            _weak_of(weak_out, images, F, preps, levels, fmasks, models, opts, sig, r, diameter, saturation, None,
+                     None if near is None else [near[k] for k in ks])
         return _empty_arrays(), np.zeros(n_fr, np.int64)
     cy = np.concatenate([p.cy for p in preps]).astype(np.int64)
     cx = np.concatenate([p.cx for p in preps]).astype(np.int64)
@@ -147,6 +143,9 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
         cy, cx, signif, seg, fi = fr.cy, fr.cx, fr.signif, fr.seg, fr.fi
         counts = np.diff(seg)
         win, wt, params, ep_x, ep_y, ok = fits
+    if weak_out is not None:
+        _weak_of(weak_out, images, F, preps, levels, fmasks, models, opts, sig, r, diameter, saturation,
+                 (fi[ok], cy[ok], cx[ok], params[ok]), None if near is None else [near[k] for k in ks])
     x = cx + params[:, 0]
     y = cy + params[:, 1]
     ok &= (x > -0.5) & (x < w - 0.5) & (y > -0.5) & (y < h - 0.5)
@@ -181,6 +180,16 @@ def _locate_batch(block, ks, diameter, *, polarity, masks, sigma, noise_model, o
                                             float(sign), float(diameter) / 2.0)
     cols = _spot_columns(idx, x, y, params, ep_x, ep_y, signif, size, ecc)
     return cols, np.bincount(fi[idx], minlength=n_fr)
+
+
+def _weak_of(weak_out, images, F, preps, levels, fmasks, models, opts, sig, r, diameter, saturation, spots, blobs):
+    """:func:`ptv.detect._weak.weak_spots` of a batch appended to ``weak_out`` as
+    ``(columns, rows per frame)``."""
+    wcy, wcx, ws, wfi, wpar, wex, wey, wsize, wecc = weak_spots(
+        images, F, preps, levels, fmasks, models, float(opts["weak_threshold"]), sig, r, diameter=diameter,
+        saturation=saturation, max_iter=opts["max_iter"], spots=spots, blobs=blobs)
+    weak_out.append((_spot_columns(np.arange(len(wcy)), wcx + wpar[:, 0], wcy + wpar[:, 1], wpar, wex, wey, ws,
+                                   wsize, wecc), np.bincount(wfi, minlength=len(preps))))
 
 
 def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma=None, near=None,
@@ -233,9 +242,10 @@ def locate_block(frames, diameter, *, polarity="auto", mask=None, start=0, sigma
     **options
         Other options of :func:`locate_tracers` (not ``frame``); and ``weak_threshold``
         (sd, the pipeline's): the frames' weak spots too (:mod:`ptv.detect._weak`:
-        extrema of the significance map above it and below the threshold, fitted alike),
-        after the spots, in a bool column ``weak`` (not detections: gap fillers for
-        tracks; none in the first frames, which decide the polarity and sigma).
+        3 x 3 extrema of the significance map above it that are no detection, off the
+        ``near`` blobs, fitted with their neighbouring detections' light), after the
+        spots, in a bool column ``weak`` (not detections: gap fillers for tracks; none
+        in the first frames, which decide the polarity and sigma).
 
     Returns
     -------
