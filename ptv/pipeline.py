@@ -171,7 +171,6 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     from ptv.analysis._scene import _MAX_ORBIT_SPEED
     from ptv.track import comoving, link_arrays, pair_gaps
     from ptv.detect._weak import WEAK_LEVEL
-    from ptv.track._fill import fill_gaps
     from ptv.track._ghosts import ghost_rows
     from ptv.track._stuck import stuck_rows
     from ptv.track._wall_movers import wall_mover_rows
@@ -225,8 +224,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         # 5901 to 8469 but 2.3 % of them, along a wall, were false: not used yet.)
         opts["background"] = cell_stage.bg
     if opts.get("refine", "mle") == "mle":
-        # weak spots too (significance 4 to the threshold): not detections, the fillers of
-        # the tracks' gaps (ptv.track._fill: hysteresis)
+        # the weak spots too (ptv.detect._weak: extrema above 4 sd that are no detection):
+        # not tracers, the fillers of the tracks' gaps (ptv.track._fill: hysteresis)
         opts.setdefault("weak_threshold", WEAK_LEVEL)
     work = _ChunkWork(cell_stage, diameter, opts)
     bar = progress(total=n, desc="analyzing")
@@ -304,39 +303,8 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
         coords = np.concatenate([f[["x", "y"]].to_numpy(float)[keep] for f, keep in parts])
         ids = link_arrays(frames, coords, search_range, memory=memory, prior=prior)
         long = np.bincount(ids)[ids] >= min_track_length
-        # the gaps the linker's memory bridged, filled from the detections in no track
-        # and the weak spots (ptv.track._fill)
-        spare = np.flatnonzero(~long)
-        wf = [f["frame"].to_numpy()[keep] for f, keep in weak_parts]
-        wc = [f[["x", "y"]].to_numpy(float)[keep] for f, keep in weak_parts]
-        we = [f["ep"].to_numpy(float)[keep] for f, keep in parts + weak_parts]
-        sf = np.concatenate([frames[spare]] + wf)
-        sc = np.concatenate([coords[spare]] + wc) if len(sf) else np.zeros((0, 2))
-        se = np.concatenate(we[:len(parts)])[spare] if len(parts) else np.zeros(0)
-        se = np.concatenate([se] + we[len(parts):])
-        take, filled_ids = fill_gaps(frames[long], coords[long, 0], coords[long, 1], ids[long], sf, sc[:, 0],
-                                     sc[:, 1], max_gap=memory, spare_ep=se)
-        del frames, coords, sf, sc, se, wf, wc, we
-        _release_free_memory()
-        n_filled = len(take)
-        strong = take < len(spare)
-        rows = long.copy()
-        rows[spare[take[strong]]] = True
-        ids[spare[take[strong]]] = filled_ids[strong]
-        tracks = _gather(parts, rows)
-        tracks["particle"] = ids[rows]
-        del ids, long, rows
-        if (~strong).any():
-            n_weak = sum(int(keep.sum()) for _, keep in weak_parts)
-            wrows = np.zeros(n_weak, bool)
-            wrows[take[~strong] - len(spare)] = True
-            wids = np.zeros(n_weak, tracks["particle"].dtype)
-            wids[take[~strong] - len(spare)] = filled_ids[~strong]
-            weak_tracks = _gather(weak_parts, wrows)
-            weak_tracks["particle"] = wids[wrows]
-            tracks = pd.concat([tracks, weak_tracks], ignore_index=True)
-            tracks = tracks.iloc[np.argsort(tracks["frame"].to_numpy(), kind="stable")].reset_index(drop=True)
-            del weak_tracks
+        tracks, n_filled = _filled_tracks(parts, weak_parts, frames, coords, ids, long, memory)
+        del frames, coords, ids, long
     else:
         feats = (empty.reset_index(drop=True) if empty is not None
                  else pd.DataFrame(columns=["frame", "x", "y", "mass", "ep"]))
@@ -576,6 +544,52 @@ def _noise_summary(camera, opts):
         "reason": "no background model (cells=False)"}
     d["used"] = opts.get("noise", "auto")
     return d
+
+
+def _filled_tracks(parts, weak_parts, frames, coords, ids, long, memory):
+    """The tracks (``long``: the rows of ``parts`` in tracks long enough, ``ids`` their
+    particles; ``frames, coords`` the parts' kept rows) with the gaps the linker's memory
+    bridged filled (:func:`ptv.track._fill.fill_gaps`) from the detections in no track
+    and the weak spots (``weak_parts``); returns ``(tracks, n_filled)``, by frame.
+    ``parts`` and ``weak_parts`` are emptied.
+    """
+    from ptv.track._fill import fill_gaps
+
+    spare = np.flatnonzero(~long)
+    wf = [f["frame"].to_numpy()[keep] for f, keep in weak_parts]
+    wc = [f[["x", "y"]].to_numpy(float)[keep] for f, keep in weak_parts]
+    ep = [f["ep"].to_numpy(float)[keep] for f, keep in parts + weak_parts]
+    sf = np.concatenate([frames[spare]] + wf)
+    sc = np.concatenate([coords[spare]] + wc) if len(sf) else np.zeros((0, 2))
+    se = np.concatenate([np.concatenate(ep[:len(parts)])[spare]] + ep[len(parts):])
+    take, filled_ids = fill_gaps(frames[long], coords[long, 0], coords[long, 1], ids[long], sf, sc[:, 0], sc[:, 1],
+                                 max_gap=memory, spare_ep=se)
+    del sf, sc, se, wf, wc, ep
+    strong = take < len(spare)
+    rows = long.copy()
+    rows[spare[take[strong]]] = True
+    ids = ids.copy()
+    ids[spare[take[strong]]] = filled_ids[strong]
+    tracks = _gather(parts, rows)
+    tracks["particle"] = ids[rows]
+    if not (~strong).any():
+        weak_parts.clear()
+        return tracks, len(take)
+    n_weak = sum(int(keep.sum()) for _, keep in weak_parts)
+    at = take[~strong] - len(spare)
+    wrows = np.zeros(n_weak, bool)
+    wrows[at] = True
+    wids = np.zeros(n_weak, tracks["particle"].dtype)
+    wids[at] = filled_ids[~strong]
+    weak = _gather(weak_parts, wrows)
+    weak["particle"] = wids[wrows]
+    # the few weak rows merged in by frame, column by column (no second full-size table)
+    order = np.argsort(np.r_[tracks["frame"].to_numpy(), weak["frame"].to_numpy()], kind="stable")
+    out = {}
+    for c in list(tracks.columns):
+        out[c] = np.concatenate([tracks[c].to_numpy(), weak[c].to_numpy()])[order]
+        del tracks[c]
+    return pd.DataFrame(out, copy=False), len(take)
 
 
 def _gather(parts, rows):
