@@ -265,6 +265,25 @@ class _CellStage:
         idx = np.flatnonzero(core.ravel())[::7]
         return delta, (idx, np.maximum(static.ravel()[idx], 1e-6))
 
+    def exposed_only(self, block):
+        """``block`` with its frames that are no exposure of the scene (blank, or their
+        level off the background's by over 2x: ``ptv.detect._background.exposed``) replaced
+        by the background (no cells in them), and a bool array of those frames."""
+        from ptv.detect._background import exposed
+
+        if not hasattr(self, "_level"):
+            self._level = float(np.median(self.bg.image[::4, ::4]))
+        ok = exposed(block, self._level)
+        if ok.all():
+            return block, ~ok
+        out = np.array(block, copy=True)
+        bg = self.bg.image
+        if np.issubdtype(out.dtype, np.integer):
+            info = np.iinfo(out.dtype)
+            bg = np.clip(np.rint(bg), info.min, info.max)
+        out[~ok] = bg.astype(out.dtype)
+        return out, ~ok
+
     def flatten(self, frames):
         """``frames`` (a block, or one frame) with the static scene of the wall band taken
         out (scaled by each frame's gain, its median ratio to the background in the channel's

@@ -26,7 +26,13 @@ class _ChunkWork:
 
         stage, diameter, opts = self.cell_stage, self.diameter, self.opts
         one = {k: v for k, v in opts.items() if k != "weak_threshold"}  # (locate_block's alone)
+        unexposed = None
+        if stage is not None:  # blank frames and the like: analysed as the empty background
+            block, unexposed = stage.exposed_only(block)
         cells_found, masks, near = stage.segment(start, block) if stage else (None, None, None)
+        if unexposed is not None and unexposed.any():  # ... with no tracer looked for
+            none = np.zeros(block.shape[1:], bool)
+            masks = [none if unexposed[k] else m for k, m in enumerate(masks)]
         if polarity == "auto" and near is not None:
             polarity = _decide_polarity(block, diameter, stage.core(diameter), near, one) or polarity
         if sigma is None and near is not None and polarity != "auto":
@@ -39,6 +45,7 @@ class _ChunkWork:
             block, previous = stage.flatten(block), stage.flatten(previous)
         f, polarity, sigma = locate_block(block, diameter, polarity=polarity, mask=masks, start=start,
                                           sigma=sigma, near=near, exclude=exclude, previous=previous, **opts)
+        f.attrs["n_unexposed"] = 0 if unexposed is None else int(unexposed.sum())
         _release_free_memory()
         return cells_found, f, polarity, sigma
 

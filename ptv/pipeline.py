@@ -269,6 +269,10 @@ def analyze_video(path_or_video, *, fps=None, um_per_px=None, diameter=None, pol
     timings["detect_s"] = time.perf_counter() - t0
     cell_table, cell_summary = cell_stage.finish(video) if cell_stage else (_empty_cells(), [])
     notes.extend(cell_stage.notes + cell_stage.warnings if cell_stage else [])
+    n_unexposed = sum(int(f.attrs.get("n_unexposed", 0)) for f in features)
+    if n_unexposed:
+        notes.append(f"{n_unexposed} frames are no exposure of the scene (all one value, or their level over 2x off "
+                     "the background's: a camera's blank frames, a closed shutter, a flash) and were analysed as empty")
     n_stale = sum(int(f.attrs.get("n_stale", 0)) for f in features)
     n_kept = sum(len(f) for f in features)
     inter_frame = n_stale > 0.01 * (n_stale + n_kept)  # (an inter-frame codec: H.264, MPEG)

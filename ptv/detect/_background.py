@@ -67,6 +67,8 @@ class Background:
         The camera's noise model from the photon-transfer curve of the sample.
     frame_gains : (k,) float ndarray or None
         Each sampled frame's illumination gain relative to the background.
+    n_unexposed : int
+        Sampled frames left out as no exposure of the scene (:func:`exposed`).
     """
 
     image: np.ndarray
@@ -75,6 +77,7 @@ class Background:
     pixel_sigma: np.ndarray = None
     camera: object = None
     frame_gains: np.ndarray = None
+    n_unexposed: int = 0
 
     @property
     def shape(self):
@@ -84,6 +87,29 @@ class Background:
     def noise(self):
         """Median of ``sigma`` over the image (counts): one number for the noise."""
         return float(np.median(self.sigma))
+
+
+# a frame whose median level is off the video's by more than this factor (either way), or
+# all one value, is no exposure of the scene: a camera's blank frames before the trigger,
+# a dark frame with the shutter closed, a flash's white-out (30 blank frames at the start
+# of a 360-frame pair video: 150 false tracer positions on them, 98 % of what was found
+# there, and the photon-transfer curve no longer fitting)
+_EXPOSURE_RATIO = 2.0
+
+
+def exposed(frames, level=None):
+    """Which of ``frames`` (T, M, N) are exposures of the scene: not all one value, and
+    with a median level (over every 4th pixel of every 4th row) within a factor
+    ``_EXPOSURE_RATIO`` of ``level`` (default: the median of the frames' levels; no level
+    test when it is not positive)."""
+    arr = np.asarray(frames)
+    sub = arr[:, ::4, ::4].reshape(len(arr), -1)
+    ok = sub.max(axis=1) > sub.min(axis=1)
+    lv = np.median(sub, axis=1).astype(np.float64)
+    ref = float(np.median(lv)) if level is None else float(level)
+    if ref > 0:
+        ok &= (lv <= _EXPOSURE_RATIO * ref) & (lv >= ref / _EXPOSURE_RATIO)
+    return ok
 
 
 def _sample_indices(n, n_frames):
@@ -136,6 +162,12 @@ def estimate_background(frames, *, n_frames=200, chunk_size=64, dark_objects=Tru
         sample = np.concatenate([block for _, block in frames[idx].iter_chunks(chunk_size)], axis=0)
     else:
         sample = np.asarray(frames)[idx]
+    good = exposed(sample)
+    n_unexposed = int((~good).sum())
+    if n_unexposed and good.sum() >= max(2, len(good) // 4):  # (most of them: the camera's look)
+        sample, idx = sample[good], idx[good]
+    else:
+        n_unexposed = 0
     k = sample.shape[0]
     srt = _sorted_samples(sample)
     lo_px, hi_px = srt[:, (k - 1) // 2], srt[:, k // 2]
@@ -170,7 +202,7 @@ def estimate_background(frames, *, n_frames=200, chunk_size=64, dark_objects=Tru
     pixel_sigma = np.sqrt(np.where(np.isfinite(t_var), np.maximum(t_var, 0.0), sigma.astype(np.float64) ** 2))
     return Background(image=med.astype(np.float32), sigma=sigma, frames_used=idx,
                       pixel_sigma=np.maximum(pixel_sigma, 1.0 / math.sqrt(12.0)).astype(np.float32),
-                      camera=camera, frame_gains=gains)
+                      camera=camera, frame_gains=gains, n_unexposed=n_unexposed)
 
 
 # dtypes whose samples are sorted as they are (exact in float32, no conversion); the
