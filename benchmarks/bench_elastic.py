@@ -98,7 +98,7 @@ from ptv.bim import _elastic as E  # noqa: E402
 
 DUCT = (12.0, 10.0)
 #: Membrane keywords of the red cells of every run (``--area-law`` sets ``area_law``,
-#: ``--shear-modulus`` ``shear_modulus_uN_m``).
+#: ``--shear-modulus`` ``shear_modulus_uN_m``, ``--viscosity-ratio`` ``viscosity_ratio``).
 MEMBRANE_KW = {}
 #: u_mean for v_RBC ~ 2.83 mm/s (a settling red cell moves at ~1.60 u_mean, measured).
 U_MEAN = 2.83 / 1.60
@@ -566,7 +566,8 @@ def load_pair(path, viscosity_ratio=1.0):
     z = np.load(path)
     t = z["triangles"]
     cells = [bim.Cell(bim.Shape(z[f"vertices_{i}"], t, name="settled"), position_um=z["positions"][i],
-                      membrane=bim.Membrane(viscosity_ratio=viscosity_ratio, **MEMBRANE_KW), reference_shape=bim.Shape(z[f"reference_{i}"], t, name="reference"))
+                      membrane=bim.Membrane(**{**MEMBRANE_KW, "viscosity_ratio": viscosity_ratio}),
+                      reference_shape=bim.Shape(z[f"reference_{i}"], t, name="reference"))
              for i in range(2)]
     return cells, float(z["t_ms"])
 
@@ -602,7 +603,7 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
         cells = {d: c for d, (c, _) in loaded.items()}
         t_ms = loaded[gaps[0]][1]
     else:
-        mem = bim.Membrane(viscosity_ratio=viscosity_ratio, **MEMBRANE_KW)
+        mem = bim.Membrane(**{**MEMBRANE_KW, "viscosity_ratio": viscosity_ratio})
         cells = {d: [bim.Cell(c.shape, position_um=c.position_um, membrane=mem, reference_shape=c.reference_shape)
                      for c in _pair_cells(cell, d)] for d in gaps}
     a0 = {d: sum(c.shape.area() for c in cells[d]) for d in gaps}
@@ -653,6 +654,98 @@ def pair_relax(path, gaps=(10.0, 20.0), chunks_ms=(5.0, 5.0, 5.0), u_mean=U_MEAN
             print(f"{t_ms:6.1f}  {k:8s}  {Ts}  {v:10.4f}  {r3[0]:9.3f}  {max(i[0] for i in info):14.1f}  "
                   f"{max(abs(i[1]) for i in info):+11.2%}  {time.perf_counter() - t0:6.0f}   ({r3[1]:.3f}; {r3[2]:.3f}; "
                   + " ".join(f"{x:.2f}" for x in g[:, 0]) + ")", flush=True)
+    return out
+
+
+def _rigid_fit(x, u, w):
+    """The rigid motion U + Omega x (x - c) nearest ``u`` (weights ``w``, the vertex
+    areas; c the weighted mean of x): U, Omega, and the residual u - rigid."""
+    c = (w[:, None] * x).sum(0) / w.sum()
+    r = x - c
+    # u_i ~ U + Omega x r_i = U - [r_i]_x Omega; weighted least squares in (U, Omega).
+    A = np.zeros((len(x), 3, 6))
+    A[:, :, :3] = np.eye(3)
+    A[:, 0, 4], A[:, 0, 5] = r[:, 2], -r[:, 1]
+    A[:, 1, 3], A[:, 1, 5] = -r[:, 2], r[:, 0]
+    A[:, 2, 3], A[:, 2, 4] = r[:, 1], -r[:, 0]
+    sw = np.sqrt(w)[:, None, None]
+    sol = np.linalg.lstsq((sw * A).reshape(-1, 6), (sw[:, :, 0] * u).ravel(), rcond=None)[0]
+    return sol[:3], sol[3:], u - np.einsum("nij,j->ni", A, sol)
+
+
+def membrane_motion(paths, viscosity_ratio=1.0, u_mean=U_MEAN, flow_cfl=None, relax_ms=0.0):
+    """Lever: the membrane's motion in the elastic field.  For each pair saved by
+    ``--pair-relax --save`` (its cells at ``viscosity_ratio``): the vertex velocities of
+    the elastic solve (``ElasticFlow``, as ``settle``'s last solve), less each cell's
+    nearest rigid motion: the rms normal and tangential residual (mm/s, and of v_RBC),
+    over the whole cell and over its face towards the gap; then the pocket's flow in
+    the cells' frame (the mid-plane z = 0 between the outlines, y 0-5 um) of the elastic
+    solution against the same shapes frozen rigid (``bim.solve``): rms of the
+    difference over rms of the frozen flow.  ``relax_ms`` > 0: first settle the pair
+    that long at ``flow_cfl`` (the step's fixed point vs the ODE's: a smaller step)."""
+    from ptv.bim._settle import _centroid_velocity
+
+    duct = bim.Channel.rectangular(*DUCT)
+    print(f"## membrane motion in the elastic field: u_mean = {u_mean:.3f} mm/s, viscosity ratio "
+          f"{viscosity_ratio:g}" + (f", after {relax_ms} ms more at cap {flow_cfl}" if relax_ms else ""))
+    print("pair                    cell  v_RBC mm/s  spin 1/s  rms normal  rms tangential (of v_RBC)  "
+          "gap face: normal  tangential   max |res| mm/s")
+    out = {}
+    for path in paths:
+        t0 = time.perf_counter()
+        cells, t_ms = load_pair(path, viscosity_ratio)
+        if relax_ms:
+            r = bim.settle(bim.Scene(cells, channel=duct, mean_velocity_mm_s=u_mean), duration_s=relax_ms * 1e-3,
+                           flow_cfl=flow_cfl)
+            print(f"   relaxed {relax_ms} ms: {r.info['steps']} steps of {r.info['time_step_s'] * 1e6:.2f} us, "
+                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+            cells = r.cells
+        scene = bim.Scene(cells, channel=duct, mean_velocity_mm_s=u_mean)
+        mechs = [E.make_mechanics(c.shape, c.reference_shape, c.membrane) for c in cells]
+        xs = [np.asarray(c.shape.vertices) + c.position_um for c in cells]
+        tris = [np.asarray(c.shape.triangles) for c in cells]
+        h_cell = min(float(np.linalg.norm(x[t] - np.roll(x[t], -1, axis=1), axis=-1).mean())
+                     for x, t in zip(xs, tris))
+        allv = np.concatenate(xs)
+        wall = duct.wall_nodes(allv[:, 0].min(), allv[:, 0].max(), 1.5 * h_cell, 2e-3)
+        flow = E.ElasticFlow(scene, mechs, wall, float(np.mean([x.mean(0)[0] for x in xs])))
+        us = flow.solve(xs)[0]
+        gap_lo, gap_hi = xs[0][:, 0].max(), xs[1][:, 0].min()
+        res_cells = []
+        for i, (x, t, u) in enumerate(zip(xs, tris, us)):
+            n, Ai = E.vertex_normals(x, t)
+            U = _centroid_velocity(x, t, u)
+            U0, Om, res = _rigid_fit(x, u, Ai)
+            rn = np.einsum("nd,nd->n", res, n)
+            rt = res - rn[:, None] * n
+            c = E.second_moment(x, t)[0]
+            face = x[:, 0] > c[0] if i == 0 else x[:, 0] < c[0]
+
+            def rms(a, m=slice(None), w=Ai):
+                a = a if a.ndim == 1 else np.linalg.norm(a, axis=1)
+                return float(np.sqrt((w[m] * a[m] ** 2).sum() / w[m].sum()))
+            res_cells.append(rms(rt, face))
+            print(f"{os.path.basename(path):22s} {i:5d} {U[0]:11.4f} {np.linalg.norm(Om) * 1e3:9.2f} "
+                  f"{rms(rn):11.5f} {rms(rt):11.5f} ({rms(rt) / U[0]:.2%})   {rms(rn, face):15.5f} "
+                  f"{rms(rt, face):11.5f} ({rms(rt, face) / U[0]:.2%})  {np.abs(res).max():9.4f}", flush=True)
+        # The pocket's flow, cells' frame, elastic vs frozen.
+        r = bim.settle(scene, duration_s=1e-9, flow_cfl=flow_cfl)
+        frozen = bim.solve(bim.Scene([bim.Cell(c.shape, position_um=c.position_um) for c in cells], channel=duct,
+                                     mean_velocity_mm_s=u_mean))
+        gx, gy = np.meshgrid(np.linspace(gap_lo + 0.3, gap_hi - 0.3, 15), np.linspace(0.0, 5.0, 11))
+        pts = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+        ue = r.solution.velocity(pts) - [r.solution.cell_velocity_mm_s[:, 0].mean(), 0, 0]
+        uf = frozen.velocity(pts) - [frozen.cell_velocity_mm_s[:, 0].mean(), 0, 0]
+        ok = np.all(np.isfinite(ue), 1) & np.all(np.isfinite(uf), 1)
+        diff = np.sqrt((np.linalg.norm(ue[ok] - uf[ok], axis=1) ** 2).mean())
+        ref = np.sqrt((np.linalg.norm(uf[ok], axis=1) ** 2).mean())
+        # The swirl: the flow back along the axis (y < 1.5 um) in the cells' frame.
+        ax = ok & (pts[:, 1] < 1.5)
+        print(f"   pocket (mid-plane, {ok.sum()} points): rms |u_el - u_frozen| {diff:.4f} mm/s = {diff / ref:.2%} of "
+              f"the frozen pocket flow's rms {ref:.4f}; on the axis u_x elastic {ue[ax, 0].mean():+.4f}, frozen "
+              f"{uf[ax, 0].mean():+.4f} mm/s; v_RBC elastic {r.solution.cell_velocity_mm_s[:, 0].mean():.4f}, frozen "
+              f"{frozen.cell_velocity_mm_s[:, 0].mean():.4f}; {time.perf_counter() - t0:.0f} s", flush=True)
+        out[path] = (res_cells, diff / ref)
     return out
 
 
@@ -918,13 +1011,16 @@ if __name__ == "__main__":
                     help="lever: pairs of the saved cell settled together in chunks (--chunks-ms)")
     ap.add_argument("--chunks-ms", type=float, nargs="+", default=(5.0, 5.0, 5.0), help="--pair-relax chunks")
     ap.add_argument("--resume", default=None, metavar="PREFIX", help="--pair-relax: continue from saved pairs")
-    ap.add_argument("--viscosity-ratio", type=float, default=1.0, help="--pair-relax: the pairs' viscosity ratio")
+    ap.add_argument("--viscosity-ratio", type=float, default=1.0, help="the red cells' viscosity ratio (--settle, --pair-relax, --membrane-motion)")
     ap.add_argument("--area-law", default="triangle", choices=("triangle", "vertex"),
                     help="the membranes' area_law (--settle, --pair-relax, --slipper, --fig4, --folds, --shear)")
     ap.add_argument("--shear-modulus", type=float, default=None, metavar="UN_M",
                     help="the red cells' Membrane(shear_modulus_uN_m=...) (default 5; K_a stays 500 uN/m)")
     ap.add_argument("--folds", nargs="+", default=None, metavar="NPZ",
                     help="mesh-scale folds of saved cells or pairs: bending energy, area checkerboard, buckling")
+    ap.add_argument("--membrane-motion", nargs="+", default=None, metavar="NPZ",
+                    help="pairs saved by --pair-relax --save: the membrane's non-rigid motion, elastic vs frozen pocket")
+    ap.add_argument("--relax-ms", type=float, default=0.0, help="--membrane-motion: settle the pair this long first")
     ap.add_argument("--elastic-only", action="store_true", help="--pair-relax: without the frozen rigid pairs")
     ap.add_argument("--flow-cfl", type=float, default=None,
                     help="--pair-relax / --settle: strain cap per step (0.05)")
@@ -940,6 +1036,8 @@ if __name__ == "__main__":
     MEMBRANE_KW["area_law"] = a.area_law
     if a.shear_modulus is not None:
         MEMBRANE_KW["shear_modulus_uN_m"] = a.shear_modulus
+    if a.viscosity_ratio != 1.0:        # the red cells of --settle, --pair-relax, --membrane-motion
+        MEMBRANE_KW["viscosity_ratio"] = a.viscosity_ratio
     if a.folds:
         folds(a.folds)
     if a.shear:
@@ -963,6 +1061,9 @@ if __name__ == "__main__":
     if a.pair_relax:
         pair_relax(a.pair_relax, chunks_ms=a.chunks_ms, flow_cfl=a.flow_cfl, save=a.save, rigid=not a.elastic_only,
                    resume=a.resume, u_mean=a.u_mean, viscosity_ratio=a.viscosity_ratio)
+    if a.membrane_motion:
+        membrane_motion(a.membrane_motion, viscosity_ratio=a.viscosity_ratio, u_mean=a.u_mean, flow_cfl=a.flow_cfl,
+                        relax_ms=a.relax_ms)
     if a.levers is not None:
         levers(cells=dict(x.rsplit("=", 1) for x in a.levers), parametric=not a.no_parametric)
     if a.slipper:
