@@ -79,6 +79,21 @@
        h 0.9 um, 252 vertices, G_s 2.5          0.171    0.161    365 + 41 (--shear-modulus 2.5;
                                                                           20 ms together: 0.171)
 
+   G_s 2.5 at the three speeds (252 vertices, h 0.9, ratio 1, cap 0.2, 10 ms together;
+   ``--shear-modulus 2.5 --settle ... --save c.npz`` then ``--pair-relax c.npz --chunks-ms
+   10 --flow-cfl 0.2``, u_mean 1.346 / 2.831 / 5.134; docs/bim.md, "G_s = 2.5 uN/m at the
+   three speeds"; wall time of both gaps with the frozen pairs, load 2-6):
+
+       v_RBC   L/W/H/dimple um (alone)   elastic  frozen  paper sim.  vs paper  pair s  max RSS
+        2.2    5.15/7.65/6.86/1.89        0.172    0.170    0.129      +33 %     460   1.42 GB
+        2.83   5.21/7.49/6.75/1.88        0.171    0.161   ~0.126      +36 %     406     -
+        4.7    5.77/7.14/6.50/2.30        0.154    0.141    0.118      +31 %     596   1.37 GB
+        8.6    6.44/6.90/6.37/3.01        0.128    0.124    0.113      +13 %     930   1.38 GB
+
+   Falls with speed (-26 % from 2.2 to 8.6; the paper -12 %); within 15 % only at 8.6 mm/s,
+   where the pair's cells fold (bending energy 28.6 -> 51 pN um in the 10 ms, at d = 20 as
+   at 10): not a resolved value.  Three-speed table 38 min (< 1 h), one cell 84-166 s.
+
     python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
     python benchmarks/bench_elastic.py --pair cell.npz
 """
