@@ -93,6 +93,11 @@
    Falls with speed (-26 % from 2.2 to 8.6; the paper -12 %); within 15 % only at 8.6 mm/s,
    where the pair's cells fold (bending energy 28.6 -> 51 pN um in the 10 ms, at d = 20 as
    at 10): not a resolved value.  Three-speed table 38 min (< 1 h), one cell 84-166 s.
+   Viscosity ratio 5 at 2.83 mm/s (G_s 2.5; ``--viscosity-ratio 5 --pair-relax x --resume
+   PG25 --chunks-ms 10 --flow-cfl 0.2``: the ratio-1 pair after 10 ms, 10 ms more at 5):
+   elastic 0.171, frozen 0.161, as ratio 1 (T 45.88 / 91.86 vs 45.94 / 91.95 ms; 1012 s,
+   1.52 GB); the cell from rest (``--viscosity-ratio 5 --settle --h 0.9 ...``) reaches the
+   ratio-1 croissant more slowly (dimple 2.00 vs 1.88 um at 30 ms), 2.1 x the time per ms.
 
     python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
     python benchmarks/bench_elastic.py --pair cell.npz
