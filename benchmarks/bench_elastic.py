@@ -98,6 +98,11 @@
    elastic 0.171, frozen 0.161, as ratio 1 (T 45.88 / 91.86 vs 45.94 / 91.95 ms; 1012 s,
    1.52 GB); the cell from rest (``--viscosity-ratio 5 --settle --h 0.9 ...``) reaches the
    ratio-1 croissant more slowly (dimple 2.00 vs 1.88 um at 30 ms), 2.1 x the time per ms.
+   Membrane motion (``--membrane-motion PG25_d10.npz PG25_d20.npz --shear-modulus 2.5``):
+   the settled pair's vertex velocity is rigid to 0.08 % of v_RBC (0.03 % with a 17 x
+   smaller step, 0.01 % at ratio 5), yet its pocket flow differs from the frozen pair's by
+   3.2-3.3 % rms and the cells move 0.84 % slower: the 6 % elastic-frozen gap at G_s 2.5 is
+   between the two discretisations, not the membrane's motion (docs/bim.md).
 
     python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
     python benchmarks/bench_elastic.py --pair cell.npz
