@@ -101,8 +101,10 @@
    Membrane motion (``--membrane-motion PG25_d10.npz PG25_d20.npz --shear-modulus 2.5``):
    the settled pair's vertex velocity is rigid to 0.08 % of v_RBC (0.03 % with a 17 x
    smaller step, 0.01 % at ratio 5), yet its pocket flow differs from the frozen pair's by
-   3.2-3.3 % rms and the cells move 0.84 % slower: the 6 % elastic-frozen gap at G_s 2.5 is
-   between the two discretisations, not the membrane's motion (docs/bim.md).
+   3.2-3.3 % rms and the cells move 0.84 % slower; at the triangle centroids (the
+   collocation points, before the spread to the vertices) the velocity is non-rigid by
+   1.5 % of v_RBC (6.5 % of the pocket flow): a triangle-scale artefact of the elastic
+   discretisation, the likely source of the 6 % elastic-frozen gap (docs/bim.md).
 
     python benchmarks/bench_elastic.py --settle --h 1.2 --max-ms 16 --save cell.npz
     python benchmarks/bench_elastic.py --pair cell.npz
@@ -698,6 +700,40 @@ def _rigid_fit(x, u, w):
     return sol[:3], sol[3:], u - np.einsum("nij,j->ni", A, sol)
 
 
+def _centroid_velocities(flow, xs):
+    """The elastic solve's velocity at the triangle centroids (viscosity ratio 1), before
+    ``ElasticFlow.solve`` spreads it to the vertices (an area average, which would hide
+    a triangle-scale pattern): the same three parts, membranes, wall, background."""
+    import scipy.linalg
+
+    from ptv.bim import _kernels as K
+    from ptv.bim._solver import _Mesh
+
+    _, q = flow.densities(xs)
+    qm = np.ascontiguousarray(np.concatenate(q))
+    V = np.ascontiguousarray(np.concatenate(xs))
+    offs = np.cumsum([0] + [len(x) for x in xs])
+    T = np.ascontiguousarray(np.concatenate([t + o for t, o in zip(flow.tris, offs[:-1])]))
+    cen = np.ascontiguousarray(V[T].mean(1))
+    ut = np.zeros_like(cen)
+    E.membrane_apply(cen, np.full(len(cen), -1, np.int64), np.arange(len(T), dtype=np.int64), V, T, qm, ut)
+    wall = flow.wall0.copy()
+    wall[:, :, 0] += flow.shift(xs)
+    wm = _Mesh([], wall)
+    Xw = np.ascontiguousarray(wm.cen)
+    uw = np.zeros_like(Xw)
+    none = np.full(len(Xw), -1, np.int64)
+    E.membrane_apply(Xw, none, none, V, T, qm, uw)
+    c = 1.0 / (8 * np.pi * flow.mu)
+    qw = scipy.linalg.lu_solve(flow.lu, -(c * uw).ravel(), check_finite=False).reshape(-1, 3)
+    uc = np.empty_like(cen)
+    K.apply(cen, np.full(len(cen), -1, np.int64), *wm.args(), np.ascontiguousarray(qw), uc)
+    u = flow.scene.background(cen) + c * (ut + uc)
+    nt = [len(t) for t in flow.tris]
+    o = np.cumsum([0] + nt)
+    return [cen[a:b] for a, b in zip(o[:-1], o[1:])], [u[a:b] for a, b in zip(o[:-1], o[1:])]
+
+
 def membrane_motion(paths, viscosity_ratio=1.0, u_mean=U_MEAN, flow_cfl=None, relax_ms=0.0):
     """Lever: the membrane's motion in the elastic field.  For each pair saved by
     ``--pair-relax --save`` (its cells at ``viscosity_ratio``): the vertex velocities of
@@ -735,6 +771,19 @@ def membrane_motion(paths, viscosity_ratio=1.0, u_mean=U_MEAN, flow_cfl=None, re
         wall = duct.wall_nodes(allv[:, 0].min(), allv[:, 0].max(), 1.5 * h_cell, 2e-3)
         flow = E.ElasticFlow(scene, mechs, wall, float(np.mean([x.mean(0)[0] for x in xs])))
         us = flow.solve(xs)[0]
+        if all(lam == 1.0 for lam in flow.lams):
+            for i, (cx, cu, t) in enumerate(zip(*_centroid_velocities(flow, xs), tris)):
+                P = xs[i][t]
+                At = 0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+                nt = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]) / (2 * At[:, None])
+                _, _, rc = _rigid_fit(cx, cu, At)
+                rcn = np.einsum("nd,nd->n", rc, nt)
+                rct = np.linalg.norm(rc - rcn[:, None] * nt, axis=1)
+                v0 = _centroid_velocity(xs[i], t, us[i])[0]
+                print(f"   cell {i} at the triangle centroids (before the spread to the vertices): rms normal "
+                      f"{np.sqrt((At * rcn ** 2).sum() / At.sum()):.5f}, tangential "
+                      f"{np.sqrt((At * rct ** 2).sum() / At.sum()):.5f} mm/s "
+                      f"({np.sqrt((At * rct ** 2).sum() / At.sum()) / v0:.2%} of v_RBC)", flush=True)
         gap_lo, gap_hi = xs[0][:, 0].max(), xs[1][:, 0].min()
         res_cells = []
         for i, (x, t, u) in enumerate(zip(xs, tris, us)):
