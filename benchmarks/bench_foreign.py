@@ -294,6 +294,33 @@ sites, ``ptv.track._stuck.recurring_sites``).  The rows that miss:
 few-photons: the detections find 0.866 of the in-focus tracers at 150 e/px (their
 significance 5-8 against the threshold of 6); over 180 frames it was 0.806 before the
 cell-sized bright blobs stopped masking the gap (``ptv._cell_stage``: 0.892 after).
+
+Hysteresis (24 December, afternoon, main 69acfe5 against c082e43's table above): the
+gaps of up to 3 frames that the linker's memory bridged are filled from the spots in no
+track and the weak spots (3 x 3 extrema above 4 sd that are no detection, fitted with
+their neighbours' light; ``ptv.detect._weak``, ``ptv.track._fill``).  The whole matrix
+(16:11-16:46 UTC, load 4-6, 2123 s): **30/37**, the rows that miss:
+
+    case                  walls   polar  cells   d_err  v_err  recall   lrec  lprec    period orb  time
+    few-photons           0.07    dark    2/2   +0.03   +0.0%  0.939* 0.981  0.976*   +0.1%n   11   8.1
+    h264-crf20            0.11    dark    2/2   +0.06   +0.0%  0.909* 0.946  0.836*   -0.1%n   11 101.1
+    d6-T25                0.07    dark    2/2   +0.07   -0.0%  0.947* 0.992  0.990    -0.1%n   10  36.4
+    fluorescence          0.28  bright    2/2   +0.07   -0.0%  0.971  0.984  0.977*   -0.0%n   12  27.5
+    fluorescence-dim      0.27  bright    2/2   +0.07   -0.0%  0.947* 0.987  0.983    +0.1%n   10  10.2
+    100x-0.15um           0.09    dark    2/2   +0.09   -0.0%  0.985  0.989  0.979*   -0.0%n   13  19.0
+    bright16+faint+vign   0.04    dark    2/2   +0.05   -0.0%  0.987  0.980  0.964*   -0.1%n    9  20.6
+
+Against c082e43, recall / link precision: few-photons 0.863 / 0.975 -> 0.939 / 0.976,
+fluorescence-dim 0.933 / 0.983 -> 0.947 / 0.983, 40x-0.35um 0.942 / 0.981 -> 0.957 / 0.981
+(every goal now), 100x-0.15um link precision 0.981 -> 0.979 (a miss now: its weak spots,
+fitted as in-focus ones, lie 0.5-1.5 px off the truth at 0.15 um/px, 12 % of the filled
+positions over 1 px), bright16+faint+vign 0.967 -> 0.964, fluorescence 0.978 -> 0.977;
+the other rows within +-0.003.  What is left of few-photons' and fluorescence-dim's
+misses: pairs of trapped tracers 1.7-2.5 px apart that merge into one extremum (96 % of
+the remaining short gaps); d6-T25's are gaps of over 8 frames (227 of its 318 misses),
+74 % of them with a detection within 1 px that sits in a track shorter than
+``min_track_length``.  A first version (a 1 px + 0.25 step gate, the disc's extrema
+only) gave 28/37: 16bit 0.980 and 100x 0.978 link precision.
 """
 
 import argparse
