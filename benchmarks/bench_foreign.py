@@ -314,8 +314,8 @@ Against c082e43, recall / link precision: few-photons 0.863 / 0.975 -> 0.939 / 0
 fluorescence-dim 0.933 / 0.983 -> 0.947 / 0.983, 40x-0.35um 0.942 / 0.981 -> 0.957 / 0.981
 (every goal now), 100x-0.15um link precision 0.981 -> 0.979 (a miss now: its weak spots,
 fitted as in-focus ones, lie 0.5-1.5 px off the truth at 0.15 um/px, 12 % of the filled
-positions over 1 px), bright16+faint+vign 0.967 -> 0.964, fluorescence 0.978 -> 0.977;
-the other rows within +-0.003.  What is left of few-photons' and fluorescence-dim's
+positions over 1 px), bright16+faint+vign 0.967 -> 0.964, fluorescence 0.978 -> 0.977
+(c082e43's other rows were not printed, so not compared here).  What is left of few-photons' and fluorescence-dim's
 misses: pairs of trapped tracers 1.7-2.5 px apart that merge into one extremum (96 % of
 the remaining short gaps); d6-T25's are gaps of over 8 frames (227 of its 318 misses),
 74 % of them with a detection within 1 px that sits in a track shorter than
