@@ -262,10 +262,15 @@ def cell_axis_extent(spec, *, y_um=None, z_um=None):
         The rear-most and front-most x where the line is inside the body (um), found
         by sampling at 0.01 um and refining by bisection to 1e-6 um; the rear of a
         croissant is the bottom of its dimple. ``(nan, nan)`` if the line misses the
-        body.
+        body.  A cell drawn from a mesh (:class:`ptv.synth._mesh_cells.MeshCellSpec`):
+        where the line crosses the mesh's curved elements, the surface its flow was
+        solved for (not the signed distance's zero level, 0.02 um off it).
     """
     y = spec.y_um if y_um is None else float(y_um)
     z = spec.z_um if z_um is None else float(z_um)
+    own = getattr(spec, "axis_extent", None)  # a mesh cell: on its curved elements (ptv.synth._mesh_cells)
+    if own is not None:
+        return own(y, z)
     xs = spec.x_um + np.arange(-7.0, 7.0, 0.01) * spec.scale
     pts = np.stack([xs, np.full_like(xs, y), np.full_like(xs, z)], -1)
     inside = cell_sdf(spec, pts) < 0

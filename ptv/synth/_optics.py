@@ -614,7 +614,7 @@ def digitize(mu_e, camera, rng):
     return np.clip(adu, 0, camera.top).astype(camera.dtype)
 
 
-def cell_contrast_template(thickness, *, fine_um, optics, blur_um, motion_um, section=None):
+def cell_contrast_template(thickness, *, fine_um, optics, blur_um, motion_um, section=None, centred_motion=False):
     """Contrast map of a cell from its projected thickness, blurred like the image.
 
     Parameters
@@ -634,6 +634,15 @@ def cell_contrast_template(thickness, *, fine_um, optics, blur_um, motion_um, se
     section : (M, K) ndarray, optional
         Thickness of the body within ``depth_of_field_um / 2`` of the focal plane
         (um); needed by ``cell_style="section"``.
+    centred_motion : bool
+        The motion blur a box of the path's exact length centred on the mid-exposure
+        position (:func:`motion_box`; the cells drawn from a mesh, whose flow is compared
+        with the video at a tenth of a pixel); False: a box of the nearest whole number of
+        samples, ``uniform_filter1d``, which lies half a sample (0.023 um at 0.228 um/px)
+        downstream when that number is even (3.64 mm/s at 9000 fps: 4 samples; 2.83 mm/s:
+        3, centred).  The parametric cells keep it: the bundled sample videos
+        (``sample_videos/make_samples.py``, compared bit for bit by
+        ``tests/test_synth_render.py``) are drawn with it.
 
     Returns
     -------
@@ -670,7 +679,32 @@ def cell_contrast_template(thickness, *, fine_um, optics, blur_um, motion_um, se
         faint = ndimage.gaussian_filter(0.3 * body, max(0.6, blur_um) / fine_um, mode="constant")
         c = np.clip(faint + dark, 0.0, 0.95)
     c = ndimage.gaussian_filter(c, blur_um / fine_um, mode="constant")
+    if centred_motion:
+        box = motion_box(motion_um / fine_um)
+        if box.size > 1:
+            c = ndimage.correlate1d(c, box, axis=1, mode="constant")
+        return c
     n = int(round(motion_um / fine_um))
     if n > 1:
         c = ndimage.uniform_filter1d(c, n, axis=1, mode="constant")
     return c
+
+
+def motion_box(length):
+    """Weights of a box ``length`` samples long centred on a sample (odd size, symmetric).
+
+    The exposure's motion blur: the cell is seen at every position of its path during
+    the exposure, centred on the mid-exposure one (the frame's time).  The end samples
+    take the box's fraction that covers them.  (A box of a whole number of samples,
+    ``uniform_filter1d(c, n)``, is shifted by half a sample when n is even and n / length
+    long: at 3.64 mm/s and 9000 fps the 0.20 um path was 4 samples of 0.046 um, the
+    cells drawn 0.023 um downstream of where the frame's time has them.)
+    """
+    L = float(length)
+    if not L > 1.0:
+        return np.ones(1)
+    half = 0.5 * L
+    K = int(np.ceil(half - 0.5))
+    k = np.arange(-K, K + 1, dtype=float)
+    w = np.clip(np.minimum(k + 0.5, half) - np.maximum(k - 0.5, -half), 0.0, None)
+    return w / w.sum()

@@ -295,6 +295,9 @@ def _axis_truth(spec, depth_um):
     rear, nose = cell_axis_extent(spec, y_um=0.0, z_um=0.0)
     if not np.isfinite(nose):
         return float("nan"), float("nan"), float("nan")
+    if hasattr(spec, "tail_on_row"):  # a mesh cell: its curved elements' section by y = 0
+        tail = spec.tail_on_row(0.0)
+        return float(rear), float(nose), min(tail, float(rear)) if np.isfinite(tail) else float(rear)
     (x0, x1), _, (z0, z1) = cell_bounds(spec)
     xs = np.arange(x0, x1, 0.01)
     zs = np.arange(max(z0, -depth_um / 2), min(z1, depth_um / 2) + 1e-9, 0.05)

@@ -42,16 +42,27 @@ class CellSprite:
         b = scene.channel_depth_um / 2
         nz = 64
         zs = -b + (np.arange(nz) + 0.5) * (2 * b / nz)
-        thick = np.zeros((len(ys), len(xs)))
-        section = np.zeros_like(thick) if style == "section" else None
         half_dof = scene.optics.depth_of_field_um / 2
-        for z in zs:  # 64 slices through the depth, each fully vectorized
-            X, Y = np.meshgrid(xs, ys)
-            pts = np.stack([X, Y, np.full_like(X, z)], -1)
-            slab = (cell_sdf(cell, pts) < 0) * (2 * b / nz)
-            thick += slab
-            if section is not None and abs(z - scene.optics.focus_z_um) <= half_dof:
-                section += slab
+        if hasattr(cell, "thickness"):
+            # a mesh cell: the thickness of its curved elements along each column, exact
+            # (64 slices would quantize it in 0.16 um steps: on ptv.bim's croissant the
+            # summit on the axis row, where the dimple's hole closes, lay 0.03 um behind
+            # the rear surface and was flat for 0.14 um)
+            thick = cell.thickness(xs, ys, -b, b)
+            section = None
+            if style == "section":
+                f = scene.optics.focus_z_um
+                section = cell.thickness(xs, ys, max(f - half_dof, -b), min(f + half_dof, b))
+        else:
+            thick = np.zeros((len(ys), len(xs)))
+            section = np.zeros_like(thick) if style == "section" else None
+            for z in zs:  # 64 slices through the depth, each fully vectorized
+                X, Y = np.meshgrid(xs, ys)
+                pts = np.stack([X, Y, np.full_like(X, z)], -1)
+                slab = (cell_sdf(cell, pts) < 0) * (2 * b / nz)
+                thick += slab
+                if section is not None and abs(z - scene.optics.focus_z_um) <= half_dof:
+                    section += slab
         inside = thick > 0
         # Truth from the unblurred projection: outline centroid and rear end.
         wsum = inside.sum()
@@ -60,8 +71,10 @@ class CellSprite:
         # The rear of the outline on the cell's axis line (the sub-row nearest to it).
         row = int(np.argmin(np.abs(ys - cell.y_um)))
         self.tail_um = float(xs[np.nonzero(inside[row])[0][0]])
-        c = cell_contrast_template(thick, fine_um=fine, optics=scene.optics,
-                                   blur_um=scene.optics.sigma0_um, motion_um=motion, section=section)
+        # a mesh cell (a bim flow's): the exposure's motion blur centred and of the path's
+        # exact length (see cell_contrast_template)
+        c = cell_contrast_template(thick, fine_um=fine, optics=scene.optics, blur_um=scene.optics.sigma0_um,
+                                   motion_um=motion, section=section, centred_motion=hasattr(cell, "thickness"))
         # Integrate over the pixel: mean of the 5 sub-rows, centred 5-sample box along x.
         c = c.reshape(r1 - r0, _OVERSAMPLE, -1).mean(axis=1)
         self.contrast = uniform_filter1d(c, _OVERSAMPLE, axis=1, mode="constant")
