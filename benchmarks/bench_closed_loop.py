@@ -442,23 +442,26 @@ def _depth_col(comp, col, pid):
 def _mesh_gaps(scene):
     """The interior gaps on the axis between the meshes the video's flow was solved for (um).
 
-    ``Scene.gaps_um`` measures them on the cells' signed-distance bodies, whose rear
-    surface on the axis (the dimple's bottom) lies 0.07 um ahead of the mesh's and nose
-    0.01 um: the flow's gap is 0.06 um narrower than the scene says (5.94 for 6 um).
+    On the meshes' curved elements, the surface the solver integrates over
+    (``ptv.compare._axis_extent``), as ``Scene.gaps_um`` now does (the video's cells are
+    drawn from those elements).  Before, on the vertices' flat triangles, which put the
+    rear surface 0.094 um behind the curved one and the nose 0.004 um: 5.94 for 6.03 um.
     """
+    from ptv.compare import _axis_extent
+
     flow = scene.flow
     pos = np.asarray(flow.positions_um, float)
     order = np.argsort(pos[:, 0])
     out = []
     for a, b in zip(order[:-1], order[1:]):
-        out.append(float(flow.shapes[b].axis_extent()[0] + pos[b, 0] - flow.shapes[a].axis_extent()[1] - pos[a, 0]))
+        out.append(float(_axis_extent(flow.shapes[b])[0] + pos[b, 0] - _axis_extent(flow.shapes[a])[1] - pos[a, 0]))
     return out
 
 
 def _oracle(analysis, scene):
     """The analysis with the true scene put in: d_RBC (between the flow's meshes), the
     cells' true outline (length, width, rear) and the channel's true width."""
-    from ptv.compare import _tail_on_axis_row
+    from ptv.compare import _axis_extent, _tail_on_axis_row
     from ptv.pipeline import Analysis
     from ptv.synth._cells import cell_axis_extent
 
@@ -479,7 +482,7 @@ def _oracle(analysis, scene):
     rear, nose = cell_axis_extent(spec)
     lo, hi = body.extent()
     cells["extent_y"] = (hi[1] - lo[1]) / um
-    cells["tail_x"] = cells["nose_x"] - (body.axis_extent()[1] - _tail_on_axis_row(body)) / um
+    cells["tail_x"] = cells["nose_x"] - (_axis_extent(body)[1] - _tail_on_axis_row(body)) / um
     cells["rear_x"] = cells["nose_x"] - (nose - rear) / um
     tracks = analysis.tracks
     if gaps and analysis.summary.get("d_rbc_um") is not None and {"x_gap_um", "x_um", "t_s"} <= set(tracks.columns):
@@ -498,10 +501,12 @@ def _oracle(analysis, scene):
 
 def _mesh_gap_centre(scene):
     """Lab x (um) at t = 0 of the first gap's centre on the axis, between the flow's meshes."""
+    from ptv.compare import _axis_extent
+
     flow = scene.flow
     pos = np.asarray(flow.positions_um, float)
     a, b = np.argsort(pos[:, 0])[:2]
-    return 0.5 * float(flow.shapes[a].axis_extent()[1] + pos[a, 0] + flow.shapes[b].axis_extent()[0] + pos[b, 0])
+    return 0.5 * float(_axis_extent(flow.shapes[a])[1] + pos[a, 0] + _axis_extent(flow.shapes[b])[0] + pos[b, 0])
 
 
 def run_case(name, args, tmp):

@@ -196,7 +196,7 @@ def _measured_outline(cells, um_per_px):
 def _outline(shape):
     """The shape's projected length (axis nose to the outline's rear edge on the axis row, as
     the cell table's ``tail_x``), width and axis thickness (nose to rear surface) (um)."""
-    rear, front = shape.axis_extent()
+    rear, front = _axis_extent(shape)
     lo, hi = shape.extent()
     return {"length": float(front - _tail_on_axis_row(shape)), "width": float(hi[1] - lo[1]),
             "axis": float(front - rear)}
@@ -302,8 +302,11 @@ def scene_from_analysis(summary, cells, *, notes=None):
         order = _upstream_first(cells, [f["cell"] for f in fits])
         shapes = [shapes[i] for i in order]
         fits = [fits[i] for i in order]
-        _, front_t = shapes[0].axis_extent()
-        rear_l, _ = shapes[1].axis_extent()
+        # on the curved elements, the surface the solver integrates over (the vertices' flat
+        # triangles put ptv.bim's croissant's rear surface 0.094 um behind it: the simulated
+        # gap was 0.09 um wider than d_RBC and its centre 0.045 um downstream of x = 0)
+        _, front_t = _axis_extent(shapes[0])
+        rear_l, _ = _axis_extent(shapes[1])
         lead = fits[1].get("measured") or {}
         short = bool(lead) and lead["length"] < 0.5 * fits[1]["model"]["axis"]
         if _rear_at_outline(cells, fits[1]["cell"]) and short:
@@ -347,14 +350,20 @@ def _rear_at_outline(cells, cid):
 
 
 def _tail_on_axis_row(shape):
-    """Rear-most x (um) of the shape's projection along z on the row y = 0 (flat triangles)."""
-    p = shape.vertices[shape.triangles]  # (m, 3, 3)
-    a, b = p, np.roll(p, -1, axis=1)
-    ya, yb = a[..., 1], b[..., 1]
-    cross = (ya <= 0) != (yb <= 0)
-    w = np.where(cross, ya / np.where(cross, ya - yb, 1.0), 0.0)
-    x = a[..., 0] + w * (b[..., 0] - a[..., 0])
-    return float(x[cross].min()) if cross.any() else float(shape.extent()[0][0])
+    """Rear-most x (um) of the shape's projection along z on the row y = 0 (its curved elements)."""
+    from ptv.synth._mesh_cells import curved_tail_on_row
+
+    x = curved_tail_on_row(shape, 0.0)
+    return x if np.isfinite(x) else float(shape.extent()[0][0])
+
+
+def _axis_extent(shape):
+    """(rear, front) x (um) where the axis y = z = 0 crosses the shape's curved elements (the
+    surface the solver integrates over; ``Shape.axis_extent`` intersects the flat triangles of
+    the vertices, ptv.synth's video truth the curved elements: :mod:`ptv.synth._mesh_cells`)."""
+    from ptv.synth._mesh_cells import curved_axis_extent
+
+    return curved_axis_extent(shape, 0.0, 0.0)
 
 
 def _upstream_first(cells, ids):

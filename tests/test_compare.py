@@ -17,7 +17,7 @@ import pytest
 from ptv import bim
 from ptv.analysis import orbit_periods
 from ptv.cli import main
-from ptv.compare import _tail_on_axis_row, compare, scene_from_analysis
+from ptv.compare import _axis_extent, _tail_on_axis_row, compare, scene_from_analysis
 from ptv.errors import InputError
 from ptv.pipeline import Analysis
 
@@ -29,7 +29,7 @@ GAP = 8.0
 
 
 def _outline_px(shape, position):
-    rear, front = shape.axis_extent()
+    rear, front = _axis_extent(shape)
     lo, hi = shape.extent()
     x = position[0]
     # tail_x: the outline's rear edge on the axis row, as the cell table defines it
@@ -40,7 +40,13 @@ def _outline_px(shape, position):
 @pytest.fixture(scope="module")
 def measured():
     shape = bim.croissant()
-    scene = bim.pair_scene(shape, GAP, mean_velocity_mm_s=1.0)
+    # the pair at the gap GAP between the curved elements (the surface the solver integrates
+    # over, and compare's; ptv.bim.pair_scene spaces them on the vertices' flat triangles,
+    # 0.09 um narrower), centred on x = 0
+    rear, front = _axis_extent(shape)
+    half, shift = 0.5 * (GAP + front - rear), -0.5 * (front + rear)
+    scene = bim.Scene([bim.Cell(shape, position_um=(-half + shift, 0, 0)), bim.Cell(shape, position_um=(half + shift, 0, 0))],
+                      channel=bim.Channel.rectangular(12.0, 10.0), mean_velocity_mm_s=1.0)
     sol = bim.solve(scene, element_size_um=H)
     u1 = sol.cell_velocity_mm_s[0, 0]
     seeds = np.array([[1.5, 2.2, 0.0], [-1.5, -2.2, 0.0], [0.0, 3.0, 0.0], [1.0, -3.2, 0.0]])
@@ -83,8 +89,8 @@ def test_scene_rebuilt_from_the_measurement(measured):
         assert fit["class"] == "croissant"
         assert fit["stretch"] == pytest.approx([1, 1, 1], abs=1e-9)
     # the gap on the axis is the measured one
-    _, front = scene.cells[0].shape.axis_extent()
-    rear, _ = scene.cells[1].shape.axis_extent()
+    _, front = _axis_extent(scene.cells[0].shape)
+    rear, _ = _axis_extent(scene.cells[1].shape)
     gap = (scene.cells[1].position_um[0] + rear) - (scene.cells[0].position_um[0] + front)
     assert gap == pytest.approx(GAP, abs=1e-9)
     assert scene.channel is not None and scene.channel.width_um == 12.0
@@ -100,8 +106,8 @@ def test_an_outline_too_short_to_be_a_projection_places_the_rear_surface(measure
     cells.loc[lead, "tail_x"] = cells.loc[lead, "rear_x"]
     notes = []
     scene, info = scene_from_analysis(analysis.summary, cells, notes=notes)
-    _, front = scene.cells[0].shape.axis_extent()
-    rear, _ = scene.cells[1].shape.axis_extent()
+    _, front = _axis_extent(scene.cells[0].shape)
+    rear, _ = _axis_extent(scene.cells[1].shape)
     # the measured d_RBC then ends at the leading cell's rear surface, and it says so
     assert (scene.cells[1].position_um[0] + rear) - (scene.cells[0].position_um[0] + front) == \
         pytest.approx(GAP, abs=1e-9)

@@ -13,7 +13,7 @@ import pytest
 
 from ptv import bim
 from ptv._compare_field import track_depths
-from ptv.compare import _tail_on_axis_row, compare, scene_from_analysis
+from ptv.compare import _axis_extent, _tail_on_axis_row, compare, scene_from_analysis
 from ptv.pipeline import Analysis
 
 UM = 0.23
@@ -24,7 +24,7 @@ DEPTHS = [0.0, 1.0, 2.0, 3.0, 3.5, 0.5, 2.5, 1.5]
 
 
 def _cells_table(shape, position):
-    rear, front = shape.axis_extent()
+    rear, front = _axis_extent(shape)
     lo, hi = shape.extent()
     x = position[0]
     return pd.DataFrame([dict(frame=f, cell=0, y=0.0, partial=False, merged=False, nose_x=(x + front) / UM,

@@ -59,11 +59,11 @@ def test_the_reported_gaps_cells_are_the_pair_simulated(train):
 
 def test_a_trains_scene_is_the_reported_gaps_pair_not_the_first_two_ids():
     from ptv import bim
-    from ptv.compare import _tail_on_axis_row, scene_from_analysis
+    from ptv.compare import _axis_extent, _tail_on_axis_row, scene_from_analysis
 
     um = 0.23
     shape = bim.croissant()
-    rear, front = shape.axis_extent()
+    rear, front = _axis_extent(shape)
     lo, hi = shape.extent()
     rows = []
     for cid, x in ((0, -20.0), (1, 0.0), (2, 20.0)):  # cell 2 leads, 0 trails
@@ -77,8 +77,8 @@ def test_a_trains_scene_is_the_reported_gaps_pair_not_the_first_two_ids():
     # the gap reported is between cells 1 (trailing) and 2 (leading): those are simulated,
     # upstream first, at that gap; cells 0 and 1 (the first two ids) would give the other gap
     assert [f["cell"] for f in info["cells"]] == [1, 2]
-    _, nose_t = scene.cells[0].shape.axis_extent()
-    rear_l, _ = scene.cells[1].shape.axis_extent()
+    _, nose_t = _axis_extent(scene.cells[0].shape)
+    rear_l, _ = _axis_extent(scene.cells[1].shape)
     assert (scene.cells[1].position_um[0] + rear_l) - (scene.cells[0].position_um[0] + nose_t) == \
         pytest.approx(13.0, abs=1e-9)
     assert any("train" in n and "cells 2 and 1" in n for n in notes)

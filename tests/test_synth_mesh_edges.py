@@ -127,3 +127,22 @@ def test_the_rendered_cell_is_where_the_frame_s_time_has_it(body, monkeypatch):
     assert sp.nose_um - 40.0 == pytest.approx(nose, abs=1e-5)
     assert sp.rear_um - 40.0 == pytest.approx(rear, abs=1e-5)
 
+
+def test_compare_places_the_simulated_cells_by_their_curved_surfaces(body):
+    from ptv.compare import _axis_extent, _tail_on_axis_row
+    from ptv.synth._mesh_cells import curved_tail_on_row
+
+    rear, nose = _exact_poles()
+    r, n = _axis_extent(body)
+    assert abs(r - rear) < 1e-5 and abs(n - nose) < 1e-5
+    # a stretched shape (compare's fit to the measured outline) keeps its curved elements
+    from ptv.compare import _stretched
+
+    r2, n2 = _axis_extent(_stretched(body, (1.1, 1.0, 1.0)))
+    c = body.centroid()[0]
+    assert r2 == pytest.approx(c + 1.1 * (rear - c), abs=1e-5) and n2 == pytest.approx(c + 1.1 * (nose - c), abs=1e-5)
+    # the outline's rear end on the axis row: the rim's, 2.3 um behind the rear surface, at
+    # the body's rearmost x (the curved elements bulge 0.0006 um beyond the vertices there)
+    tail = _tail_on_axis_row(body)
+    assert tail == pytest.approx(curved_tail_on_row(body, 0.0))
+    assert abs(tail - body.extent()[0][0]) < 0.005 and tail < rear - 2.0
