@@ -20,6 +20,61 @@ reconstruction's error from the rest of the chain).  Printed per case:
 * single cell: the median sigmoid amplitude ratio measured / simulated (goal 10 %);
 * the time of each compare (goal < 2 min per pair) and its error against ``--fine``.
 
+Measured (2026-12-24, 15:15-15:28 and 15:43-15:56 UTC, ``--cases pair6 pair10 --fine 0``, main
+aa4307f before, h/edges 6505b56 after): the surface the flow is solved on is the meshes'
+curved (quadratic) elements; ``Shape.axis_extent``, which the "mesh" of the 13:36 run below
+was, intersects the vertices' flat triangles and puts ``bim.croissant()``'s rear surface on
+the axis 0.094 um behind the curved one (nose 0.004).  So the video was drawing the rear
+0.020 um behind the curved surface, not 0.073 ahead (its signed distance's zero level; nose
+0.007 ahead), and 0.023 um downstream (the exposure's motion blur a box of 4 whole samples
+at 3.64 mm/s, half a sample off centre); compare placed its simulated cells on the flat
+triangles (its gap d_RBC + 0.09 um, centred 0.045 um downstream of the measured frame's);
+and the 13:36 table's "true" gap 5.94 was 6.03 on the curved elements.  ``ptv.synth`` now
+draws and tells a mesh cell on its curved elements (``tests/test_synth_mesh_edges.py``),
+compare and this benchmark measure on them (``ptv.compare._axis_extent``), and
+``make_scene(d_rbc_um=6)`` is 6.00 um between them (the scene, its seeds and its orbits
+are therefore not the same as before).  The cells' edges against the video's truth
+(median over the frames, um; before: against the truth of then, the signed-distance body;
+``/tmp`` script over the saved analyses):
+
+    case    cell       nose before -> after   rear before -> after
+    pair6   trailing   +0.054 -> +0.022       -
+    pair6   leading    -                      +0.083 -> +0.214
+    pair10  trailing   +0.044 -> +0.009       -
+    pair10  leading    -                      +0.037 -> +0.135
+
+    case    orbit (before / after: other tracers)  seen  T/T_sim  seed +-0.5 px  T/T_true  T/T_oracle
+    pair6   9 / 43        1.25 / 1.19   1.060 -> 1.114   0.982-1.125 -> 1.052-1.164   1.001 -> 1.001   0.991 -> 1.018
+    pair6   40 / 44       1.20 / 1.19   1.073 -> 1.102   1.007-1.131 -> 1.047-1.153   1.001 -> 1.001   1.012 -> 1.004
+    pair6   11 / 10 (*)   1.36 / 1.37   0.956 -> 0.981   0.926-0.985 -> 0.951-1.004   0.999 -> 0.998   1.001 -> 0.997
+    pair6   26 / 25 (*)   1.36 / 1.36   0.949 -> 0.976   0.920-0.978 -> 0.944-0.999   0.997 -> 0.997   0.994 -> 0.991
+    pair10  31 / 30       1.64          0.976 -> 0.973   0.972-0.979 -> 0.970-0.976   1.000 -> 1.000   0.999 -> 0.999
+    pair10  6 / 5 (*)     1.55          0.986 -> 0.986   0.981-0.990 -> 0.981-0.991   1.000 -> 1.000   1.002 -> 1.004
+    pair10  11 / 10 (*)   1.50          0.974 -> 0.975   0.964-0.983 -> 0.965-0.983   1.001 -> 1.000   1.005 -> 1.004
+    (*) set aside by the analysis' period
+
+d_RBC pair6 true 5.94 (flat; 6.03 curved) measured 6.03 -> true 6.00 measured 6.19 um, pair10
+9.94 (9.99 curved) / 9.99 -> 10.00 / 10.13 um; v_RBC 1.000 both; field RMS / v_RBC pair6 1.4 ->
+2.1 % (near the cells 1.3 -> 4.5 %), pair10 1.9 -> 2.0 %; links 0.9994 / 0.9997 -> 0.9993 /
+0.9998; compare 62 -> 50 s and 47 -> 54 s.  The oracle (the true scene, the frame re-centred
+on the flow's curved gap) closes the loop at d = 6 um (0.991-1.018); compare's own scene
+does not: the trailing nose is now found within 0.01-0.02 um, and the leading cell's rear
+surface (``ptv.detect.cells.dimple._cap_summit``, the summit of the nose-mirrored mean profile
+D) 0.13-0.21 um downstream, which widens the simulated gap by that and moves the frame's
+centre 0.12 um (about what the 0.107 um of before was: 0.062 from the edges, 0.045 from
+compare's flat placement).  Why the cap summit is off (found on noise-free renders of the
+mesh croissant at 3.64 mm/s, 40 frames, ``detect_cells`` per frame and
+``_dimple_depth``'s mean profile): D is flat over 1 px about its maximum (within 0.001 of a
+0.227 contrast), so the rim line's residue that a mirror point off the rim's centre
+leaves moves the maximum many times that offset, and not monotonically: mirrored about
+the true outline the summit lies 0.011 um from the rear surface; about the detected nose
+(0.0077 um, 0.034 px downstream of it) 0.124 um; 0.05 / 0.10 px further, -0.01 / -0.06 um.
+The body's own blurred summit (the drawn thickness blurred as the video is, no rim) lies
+0.04 um ahead of the rear surface.  Not fixed here: a rear surface at the tenth of a pixel
+the d = 6 um loops need takes an estimator that does not rest on the maximum of a plateau
+(a model of the rim and the body's cusp fitted together, say).  Before, the thickness of 64
+slices had a plateau of its own (0.14 um) whose maximum happened to fall nearer.
+
 Measured (2026-12-24, 13:36-13:45 UTC, ``--cases pair6 pair10 --fine 0``, h/loop6 f28d852;
 then the oracle alone, re-centred as below, on that run's saved analyses): why T/T_oracle of
 pair6's orbits 39 and 41 (here 9 and 40: the analysis' ids changed since) was 5-6 % off.
