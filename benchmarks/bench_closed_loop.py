@@ -68,7 +68,8 @@ mesh croissant at 3.64 mm/s, 40 frames, ``detect_cells`` per frame and
 0.227 contrast), so the rim line's residue that a mirror point off the rim's centre
 leaves moves the maximum many times that offset, and not monotonically: mirrored about
 the true outline the summit lies 0.011 um from the rear surface; about the detected nose
-(0.0077 um, 0.034 px downstream of it) 0.124 um; 0.05 / 0.10 px further, -0.01 / -0.06 um.
+(0.0077 um, 0.034 px downstream of it) 0.132 um; 0.05 / 0.10 px further, -0.01 / -0.06 um
+(``tests/test_cells_mesh_edges.py``, the last an xfail).
 The body's own blurred summit (the drawn thickness blurred as the video is, no rim) lies
 0.04 um ahead of the rear surface.  Not fixed here: a rear surface at the tenth of a pixel
 the d = 6 um loops need takes an estimator that does not rest on the maximum of a plateau
