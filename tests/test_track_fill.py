@@ -39,6 +39,10 @@ def test_fill_gaps_takes_the_nearest_spot_of_each_missed_frame():
             np.array([1.0]), np.array([0.85]))
     assert len(fill_gaps(*args, max_gap=3, spare_ep=np.array([0.1]))[0]) == 0
     assert fill_gaps(*args, max_gap=3, spare_ep=np.array([0.3]))[0].tolist() == [0]
+    # a track standing still (static structure, spanning under 2 px) gets no fills
+    still = (np.array([0, 2, 3]), np.array([5.0, 5.4, 5.2]), np.array([7.0, 7.2, 7.1]), np.array([4, 4, 4]),
+             np.array([1]), np.array([5.2]), np.array([7.1]))
+    assert len(fill_gaps(*still, max_gap=3)[0]) == 0
     # nothing to fill with
     assert len(fill_gaps(f, x, y, pid, np.zeros(0), np.zeros(0), np.zeros(0), max_gap=3)[0]) == 0
 

@@ -31,6 +31,12 @@ _STEP_SHARE = 0.1
 # dim spots of a wider PSF (sigma 1 px at significance ~5: ep 0.25-0.3 px) are fitted that
 # far off (tests/test_track_fill.py: 0.926 of the positions kept with 0.6 alone)
 _EP_GATE, _MAX_GATE = 3.0, 1.0
+# a track whose positions span less than this (px, the diagonal of their box) stands still:
+# static structure (a wall's edge: ptv.synth's d = 6 um cluster pair, a spot 0.3 um from
+# the wall whose 10 detections became 17 with fills, long enough to be taken for a trapped
+# tracer, and its 9.5 ms "orbit" outvoted the pair's true one of 33 ms), not a tracer whose
+# frames were missed: it gets no fills
+_MIN_SPAN = 2.0
 
 
 def fill_gaps(frame, x, y, particle, spare_frame, spare_x, spare_y, *, max_gap, radius=None, spare_ep=None):
@@ -52,6 +58,9 @@ def fill_gaps(frame, x, y, particle, spare_frame, spare_x, spare_y, *, max_gap, 
         The spare spots' fitted errors (px): a spot is taken up to three of them from the
         position (at most ``_MAX_GATE`` px) when that is farther than ``radius``.
 
+    A track whose positions span under ``_MIN_SPAN`` px stands still (static structure)
+    and gets no fills.
+
     Returns
     -------
     take, ids : (k,) ndarray
@@ -65,7 +74,12 @@ def fill_gaps(frame, x, y, particle, spare_frame, spare_x, spare_y, *, max_gap, 
     order = np.lexsort((frame, particle))
     f, px, py, pid = frame[order], np.asarray(x, float)[order], np.asarray(y, float)[order], np.asarray(particle)[order]
     gap = np.diff(f)
-    at = np.flatnonzero((pid[1:] == pid[:-1]) & (gap > 1) & (gap <= max_gap + 1))
+    first = np.r_[True, pid[1:] != pid[:-1]]
+    seg = np.flatnonzero(first)
+    span = np.hypot(np.maximum.reduceat(px, seg) - np.minimum.reduceat(px, seg),
+                    np.maximum.reduceat(py, seg) - np.minimum.reduceat(py, seg))
+    moving = np.repeat(span >= _MIN_SPAN, np.diff(np.r_[seg, len(pid)]))
+    at = np.flatnonzero((pid[1:] == pid[:-1]) & (gap > 1) & (gap <= max_gap + 1) & moving[:-1])
     if not len(at):
         return none
     span = gap[at]
@@ -95,6 +109,5 @@ def fill_gaps(frame, x, y, particle, spare_frame, spare_x, spare_y, *, max_gap, 
         return none
     # a spot to the nearest of the predictions that want it
     q = q[np.lexsort((d[q], j[q]))]
-    first = np.r_[True, j[q][1:] != j[q][:-1]]
-    q = q[first]
+    q = q[np.r_[True, j[q][1:] != j[q][:-1]]]
     return j[q].astype(np.int64), pid[g[q]]
