@@ -20,14 +20,11 @@ gate is what finds those.  So the weak spots are not detections:
 through a gap (hysteresis, as in Canny's edges).
 """
 
-import copy
-
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ._candidates import _peaks
 from ._refine import fit_mle, shape_moments, windows_and_start
-from ._rings import _ring_fragments
 
 WEAK_LEVEL = 4.0  # sd of the significance map: the weak spots' floor (see the docstring)
 
@@ -64,14 +61,11 @@ def weak_spots(images, F, preps, levels, masks, models, weak_level, sigma, r, *,
             own = np.isin(cy.astype(np.int64) * w + cx, p.cy.astype(np.int64) * w + p.cx)
         if blobs is not None and blobs[t] is not None:
             own |= blobs[t][cy, cx] > 0
-        cy, cx = cy[~own], cx[~own]
-        if len(cy):
-            # nor a point of a small defocus ring (the detection's own rule)
-            q = copy.copy(p)
-            q.cy, q.cx, q.signif = cy, cx, np.abs(F[t][cy, cx])
-            ring = _ring_fragments(q, diameter, images[t])
-            if (~ring).any():
-                found.append((t, cy[~ring], cx[~ring], q.signif[~ring]))
+        # (not screened by the ring-fragment rule, ptv.detect._rings: that cost
+        # bench_robustness's h264-crf18 0.018 of its in-focus recall, 0.962 -> 0.944, for
+        # +0.002 of tracers-rings' link precision)
+        if (~own).any():
+            found.append((t, cy[~own], cx[~own], np.abs(F[t][cy[~own], cx[~own]])))
     empty = np.zeros(0)
     none = (np.zeros(0, np.int64), np.zeros(0, np.int64), empty, np.zeros(0, np.int64), np.zeros((0, 5)), empty,
             empty, empty, empty)
