@@ -368,6 +368,25 @@ h264-crf23's period: -93.3 % (2.0 ms from eight 11-17 frame fragments of the cod
 jitter, which outvoted two orbits seen over two whole turns) before the orbits' speed
 bound (``ptv.analysis._scene.fastest_period_s``), +0.1 % after; its link precision 0.818
 -> 0.861 from the codec's ghosts (``ptv.track._ghosts``).
+
+Hysteresis (24 December, afternoon: the tracks' gaps filled from spare and weak spots,
+``ptv.track._fill``, ``ptv.detect._weak``; main 4b41796, 16:49-17:02 UTC, load ~5, 770 s):
+**28/33**, the rows that miss:
+
+    case                     walls   polar  cells   d_err recall  rec_w    lrec  lprec dprec    period orb   t_s
+    h264-crf23               0.24    dark    2/2   -0.19  0.933* 0.915  0.966  0.857* 0.882    +0.1%    7  12.1
+    h264-crf28               0.28    dark    2/2   -0.15  0.026* 0.025  0.893* 0.307* 0.391        -*   0  27.3
+    cells-rim                0.24    dark    2/2   -2.42* 0.975  0.975  0.998  0.998  1.000    -0.0%    8  10.9
+    tracers-rings            0.24    dark    2/2   -0.08  0.965  0.960  0.999  0.951* 0.948    +0.0%    7  14.4
+    rings+mjpeg              0.24    dark    2/2   -0.08  0.967  0.963  1.000  0.949* 0.947    +0.0%    7  28.2
+
+h264-crf18 0.938 -> 0.962 (every goal now), h264-crf23 recall 0.919 -> 0.933, tracers-rings
+recall 0.951 -> 0.965 but link precision 0.956 -> 0.951, rings+mjpeg 0.954 -> 0.949 (a miss
+now, by 0.001 of the compressed goal).  The final code differs by two things: a track
+spanning under 2 px gets no fills (static structure; 0a8facf) and the ring-fragment screen
+of the weak spots, tried and taken out (f30f61a): with it (0a8facf, 17:15-17:36, 27/33)
+h264-crf18 0.944, h264-crf23 0.926, tracers-rings 0.964 / 0.953, rings+mjpeg 0.967 / 0.950;
+without it, on the final code, h264-crf18 0.962 again (``--cases h264-crf18``, 17:38).
 """
 
 import argparse
