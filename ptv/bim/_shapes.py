@@ -54,6 +54,26 @@ def tri6_shape(u, v):
     return n, du, dv
 
 
+
+def ray_x_hits(tri, y, z):
+    """x of the crossings of the line (y, z) parallel to x with the flat triangles ``tri``
+    (m, 3, 3) (Moller-Trumbore)."""
+    o = np.array([0.0, y, z])
+    d = np.array([1.0, 0.0, 0.0])
+    e1 = tri[:, 1] - tri[:, 0]
+    e2 = tri[:, 2] - tri[:, 0]
+    h = np.cross(d, e2)
+    det = np.einsum("md,md->m", e1, h)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    sv = o - tri[:, 0]
+    u = np.einsum("md,md->m", sv, h) * inv
+    qv = np.cross(sv, e1)
+    v = (qv @ d) * inv
+    t = np.einsum("md,md->m", e2, qv) * inv
+    return t[ok & (u >= 0) & (v >= 0) & (u + v <= 1)]
+
+
 class Shape:
     """A closed surface: a triangle mesh with curved (quadratic) or flat elements.
 
@@ -145,24 +165,10 @@ class Shape:
     def axis_extent(self, y_um=0.0, z_um=0.0):
         """(x_rear, x_front) where the line y = y_um, z = z_um (parallel to x) enters and
         leaves the surface (um); NaNs if it misses.  Flat-triangle intersection."""
-        p = self.vertices[self.triangles]
-        o = np.array([0.0, y_um, z_um])
-        d = np.array([1.0, 0.0, 0.0])
-        e1 = p[:, 1] - p[:, 0]
-        e2 = p[:, 2] - p[:, 0]
-        h = np.cross(d, e2)
-        det = np.einsum("md,md->m", e1, h)
-        ok = np.abs(det) > 1e-14
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        sv = o - p[:, 0]
-        u = np.einsum("md,md->m", sv, h) * inv
-        qv = np.cross(sv, e1)
-        v = (qv @ d) * inv
-        t = np.einsum("md,md->m", e2, qv) * inv
-        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
-        if not hit.any():
+        t = ray_x_hits(self.vertices[self.triangles], y_um, z_um)
+        if not t.size:
             return (np.nan, np.nan)
-        return (float(t[hit].min()), float(t[hit].max()))
+        return (float(t.min()), float(t.max()))
 
     def extent(self):
         """(2, 3) array: minimum and maximum of the vertices along x, y, z (um)."""

@@ -50,7 +50,7 @@ def weak_spots(images, F, preps, levels, masks, models, weak_level, sigma, r, *,
     Returns ``(cy, cx, signif, fi, params, ep_x, ep_y, size, ecc)`` of the converged
     fits inside the frame and its mask (``fi``: the frame within the batch), by frame.
     """
-    h, w = F.shape[1:]
+    w = F.shape[2]
     found = []
     for t, p in enumerate(preps):
         cy, cx = _peaks(F[t], p.sign, weak_level, 1, masks[t])

@@ -38,6 +38,7 @@ import hashlib
 import numpy as np
 from scipy.ndimage import distance_transform_edt, map_coordinates
 
+from ptv.bim._shapes import ray_x_hits
 from ptv.errors import InputError
 from ptv.synth._cells import CellSpec
 
@@ -246,7 +247,7 @@ def _shape_mesh(shape):
 
 
 def _extent(tri, y, z):
-    t = _ray_hits(tri, y, z)
+    t = ray_x_hits(tri, y, z)
     return (float(t.min()), float(t.max())) if t.size else (float("nan"), float("nan"))
 
 
@@ -260,22 +261,6 @@ def _tail(tri, y):
     return float((a[..., 0][cross] + w * (b[..., 0][cross] - a[..., 0][cross])).min())
 
 
-def _ray_hits(tri, y, z):
-    """x of the crossings of the line (y, z) parallel to x with the flat triangles."""
-    o = np.array([0.0, y, z])
-    d = np.array([1.0, 0.0, 0.0])
-    e1 = tri[:, 1] - tri[:, 0]
-    e2 = tri[:, 2] - tri[:, 0]
-    h = np.cross(d, e2)
-    det = np.einsum("md,md->m", e1, h)
-    ok = np.abs(det) > 1e-14
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    sv = o - tri[:, 0]
-    u = np.einsum("md,md->m", sv, h) * inv
-    qv = np.cross(sv, e1)
-    v = (qv @ d) * inv
-    t = np.einsum("md,md->m", e2, qv) * inv
-    return t[ok & (u >= 0) & (v >= 0) & (u + v <= 1)]
 
 
 def _table(spec):
